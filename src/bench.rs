@@ -1,0 +1,81 @@
+//! Throughput benchmarks (`mavtrack bench env`, `cargo bench`) and the shared progress bar.
+//!
+//! Figures are environment steps per second, measured side by side in one run so ratios
+//! between rows are meaningful.
+
+use crate::config::Config;
+use crate::env::{BatchedEnv, CpuEnv, StepOut, ACT_DIM};
+use anyhow::Result;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::time::{Duration, Instant};
+
+/// A progress bar with rate and ETA (hidden when `visible` is false).
+pub fn progress_bar(len: u64, unit: &str, visible: bool) -> ProgressBar {
+    if !visible {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(len);
+    let template = format!("{{elapsed_precise}} [{{bar:30}}] {{pos}}/{{len}} {unit} {{per_sec}} ETA {{eta}} {{msg}}");
+    bar.set_style(ProgressStyle::with_template(&template).unwrap_or_else(|_| ProgressStyle::default_bar()).progress_chars("=> "));
+    bar
+}
+
+/// Environment steps per second of the CPU reference with `num_envs` environments on
+/// `threads` threads, stepping random actions for at least `min_time`.
+pub fn cpu_env_steps_per_sec(config: &Config, num_envs: usize, threads: Option<usize>, min_time: Duration) -> Result<f64> {
+    let mut env = CpuEnv::new(config, num_envs, threads)?;
+    let mut out = StepOut::new(num_envs, env.sim());
+    env.reset(config.seed, &mut out)?;
+    // Fixed pseudo-random actions, cycled: the kernel's cost does not depend on their values.
+    let actions: Vec<f32> = (0..num_envs * ACT_DIM * 8).map(|i| ((i as f32 * 0.618_034).fract() * 2.0 - 1.0) * 0.5).collect();
+    let block = num_envs * ACT_DIM;
+    for k in 0..3 {
+        env.step(&actions[(k % 8) * block..(k % 8 + 1) * block], &mut out)?;
+    }
+    let t0 = Instant::now();
+    let mut steps = 0usize;
+    while t0.elapsed() < min_time || steps < 3 {
+        let k = steps % 8;
+        env.step(&actions[k * block..(k + 1) * block], &mut out)?;
+        steps += 1;
+    }
+    Ok((steps * num_envs) as f64 / t0.elapsed().as_secs_f64())
+}
+
+/// One row of the environment benchmark.
+#[derive(Clone, Debug)]
+pub struct EnvBenchRow {
+    /// What ran.
+    pub backend: String,
+    /// Threads.
+    pub threads: usize,
+    /// Batch size.
+    pub num_envs: usize,
+    /// Environment steps per second.
+    pub steps_per_sec: f64,
+}
+
+/// Run the CPU environment benchmark for each size, 1 thread and all threads, and return the
+/// rows (printing a markdown table when `print` is set).
+pub fn run_env_bench(config: &Config, sizes: &[usize], min_time: Duration, print: bool) -> Result<Vec<EnvBenchRow>> {
+    let all = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let mut rows = Vec::new();
+    let bar = progress_bar((sizes.len() * 2) as u64, "cells", print);
+    for &n in sizes {
+        for threads in [1, all] {
+            let sps = cpu_env_steps_per_sec(config, n, Some(threads), min_time)?;
+            rows.push(EnvBenchRow { backend: "cpu-reference".into(), threads, num_envs: n, steps_per_sec: sps });
+            bar.inc(1);
+        }
+    }
+    bar.finish_and_clear();
+    if print {
+        println!("| backend | threads | N | env-steps/s | ratio to 1 thread |");
+        println!("|---|---:|---:|---:|---:|");
+        for r in &rows {
+            let base = rows.iter().find(|b| b.num_envs == r.num_envs && b.threads == 1).map(|b| b.steps_per_sec).unwrap_or(r.steps_per_sec);
+            println!("| {} | {} | {} | {:.3e} | {:.2} |", r.backend, r.threads, r.num_envs, r.steps_per_sec, r.steps_per_sec / base);
+        }
+    }
+    Ok(rows)
+}

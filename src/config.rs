@@ -1,0 +1,378 @@
+//! The configuration tree, mirroring `configs/paper.toml` section by section, and its
+//! validation.
+//!
+//! `Config::default()` is the one place the paper's Table I values (and the values the paper
+//! leaves open, taken from the authors' code where it has one) live in Rust; `configs/paper.toml`
+//! spells out the same values for people. A test checks the two agree.
+//! Every load goes through [`Config::validate`], which names the field, the value and the
+//! allowed range of the first bad entry it finds.
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// A configuration error: which field, what value, what was allowed.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ConfigError {
+    /// A value outside its allowed range.
+    #[error("{field} = {value}: must be {allowed}")]
+    OutOfRange {
+        /// Dotted path of the field, e.g. `dynamics.sampling_time`.
+        field: String,
+        /// The offending value as written.
+        value: String,
+        /// The allowed range in words.
+        allowed: String,
+    },
+    /// The file could not be read or parsed.
+    #[error("{0}")]
+    Parse(String),
+}
+
+fn bad(field: &str, value: impl std::fmt::Display, allowed: impl Into<String>) -> ConfigError {
+    ConfigError::OutOfRange { field: field.into(), value: value.to_string(), allowed: allowed.into() }
+}
+
+/// Which transition model the environment integrates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelVariant {
+    /// The paper's model: continuous delay (eq. 3), thrust integrated continuously (eq. 2).
+    Paper,
+    /// The authors' code: delay of 0 or 1 whole step, thrust held at its previous value for
+    /// the step and updated at its end (one step of thrust lag).
+    Authors,
+}
+
+/// Rigid-body model and actuator limits (paper eqs. 1-3).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DynamicsConfig {
+    /// Gravity magnitude g, m/s^2 (paper: 9.8).
+    pub gravity: f64,
+    /// Nominal mass m0, kg (Table I: 1).
+    pub nominal_mass: f64,
+    /// Sampling time t_s of the zero-order hold, s (Table I: 0.05).
+    pub sampling_time: f64,
+    /// RK4 sub-steps per constant-input segment of a step.
+    pub substeps: u32,
+    /// Minimum total thrust, N (authors: 0.1).
+    pub thrust_min: f64,
+    /// Maximum total thrust, N (authors: 2 g = 19.6).
+    pub thrust_max: f64,
+    /// Thrust at reset f0, N (authors: m0 g = 9.8, hover at the nominal mass).
+    pub initial_thrust: f64,
+    /// Body-rate saturation, rad/s (Table I: 4).
+    pub max_body_rate: f64,
+    /// Thrust-rate saturation, N/s (Table I: 20).
+    pub max_thrust_rate: f64,
+    /// `paper` (continuous delay) or `authors` (0/1-step delay and one-step thrust lag).
+    pub model: ModelVariant,
+}
+
+/// Domain randomisation, drawn uniformly once per episode.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DomainConfig {
+    /// Range of the gain alpha, m = alpha m0 (Table I: [0.6, 1.4]).
+    pub alpha: [f64; 2],
+    /// Range of the control delay delta, s (Table I: [0, 0.05]).
+    pub delay: [f64; 2],
+}
+
+/// Task: set point, observation, termination, episode length.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TaskConfig {
+    /// Desired set point y_r in the body frame, m (Table I: [0.75, 0, 0]).
+    pub set_point: [f64; 3],
+    /// Keep-out radius y_m, m (Table I: 0.4): |y| < y_m is a collision.
+    pub min_distance: f64,
+    /// Lost-target distance, m (authors: 10): |y| > this ends the episode.
+    pub lost_distance: f64,
+    /// Observation history length H, steps (Table I: 15).
+    pub history_len: u32,
+    /// Measurement noise std sigma_w on the actor's errors, m (Table I: 0.003).
+    pub noise_std: f64,
+    /// Target spawn noise std sigma_s, m (Table I: 0.1).
+    pub spawn_std: f64,
+    /// Tracker start position drawn in [-b, b]^3, m (authors: 2).
+    pub spawn_box: f64,
+    /// Tracker start yaw range, rad (authors: [0, 0], R(0) = I).
+    pub initial_yaw: [f64; 2],
+    /// Time limit, s (Table I: 40): a truncation, not a termination.
+    pub episode_duration: f64,
+}
+
+/// Reward, paper eqs. 7-11.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RewardConfig {
+    /// Exponent beta of r_e = (r_x r_y r_z)^beta (Table I: 1/3).
+    pub beta: f64,
+    /// Velocity penalty weight k_v (Table I: 0.4).
+    pub k_v: f64,
+    /// Control-effort penalty weight k_u (Table I: 0.4).
+    pub k_u: f64,
+    /// Collision penalty c (Table I: 10): reward -c when |y| < y_m.
+    pub collision_penalty: f64,
+    /// Reward when the target is lost (|y| > lost distance); the paper is silent, we use c.
+    pub lost_penalty: f64,
+}
+
+/// Relative frequencies of the target trajectory families (need not sum to 1).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FamilyWeights {
+    /// Target stays at its spawn point.
+    pub fixed: f64,
+    /// Paper's sinusoid per axis.
+    pub sinusoid: f64,
+    /// Straight line at constant speed (the paper's test-set ramps).
+    pub ramp: f64,
+}
+
+/// Target trajectory families and their parameter ranges.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TargetConfig {
+    /// Mix of trajectory families.
+    pub weights: FamilyWeights,
+    /// Sinusoid amplitude range for x and y, m (Table I: [1, 30]).
+    pub amplitude_xy: [f64; 2],
+    /// Sinusoid amplitude range for z, m (Table I: [1, 30]; the authors' code uses [1, 4]).
+    pub amplitude_z: [f64; 2],
+    /// Range of k in f = 1 / (A k) (authors: [5, 15]; gives f in [0.002, 0.2] Hz and at most
+    /// 2 pi / 5 = 1.26 m/s per axis).
+    pub period_factor: [f64; 2],
+    /// Sinusoid phase range, rad (Table I: [0, 2 pi]).
+    pub phase: [f64; 2],
+    /// Ramp speed range, m/s (the paper is silent; ours matches the sinusoids' speeds).
+    pub ramp_speed: [f64; 2],
+    /// Probability that the target stops once in an episode (authors: always).
+    pub stop_probability: f64,
+    /// How long a stop lasts, s (authors: 200 steps = 10 s).
+    pub stop_duration: f64,
+}
+
+/// The whole configuration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// Run seed for every counter-based draw.
+    pub seed: u32,
+    /// Rigid-body model and limits.
+    pub dynamics: DynamicsConfig,
+    /// Domain randomisation.
+    pub domain: DomainConfig,
+    /// Task definition.
+    pub task: TaskConfig,
+    /// Reward.
+    pub reward: RewardConfig,
+    /// Target trajectories.
+    pub target: TargetConfig,
+}
+
+impl Default for Config {
+    /// The paper's Table I and text, and the authors' code where the paper is silent.
+    fn default() -> Self {
+        let g = 9.8;
+        Config {
+            seed: 0,
+            dynamics: DynamicsConfig {
+                gravity: g,
+                nominal_mass: 1.0,
+                sampling_time: 0.05,
+                substeps: 4,
+                thrust_min: 0.1,
+                thrust_max: 2.0 * g,
+                initial_thrust: g,
+                max_body_rate: 4.0,
+                max_thrust_rate: 20.0,
+                model: ModelVariant::Paper,
+            },
+            domain: DomainConfig { alpha: [0.6, 1.4], delay: [0.0, 0.05] },
+            task: TaskConfig {
+                set_point: [0.75, 0.0, 0.0],
+                min_distance: 0.4,
+                lost_distance: 10.0,
+                history_len: 15,
+                noise_std: 0.003,
+                spawn_std: 0.1,
+                spawn_box: 2.0,
+                initial_yaw: [0.0, 0.0],
+                episode_duration: 40.0,
+            },
+            reward: RewardConfig {
+                beta: 1.0 / 3.0,
+                k_v: 0.4,
+                k_u: 0.4,
+                collision_penalty: 10.0,
+                lost_penalty: 10.0,
+            },
+            target: TargetConfig {
+                weights: FamilyWeights { fixed: 0.0, sinusoid: 1.0, ramp: 0.0 },
+                amplitude_xy: [1.0, 30.0],
+                amplitude_z: [1.0, 30.0],
+                period_factor: [5.0, 15.0],
+                phase: [0.0, std::f64::consts::TAU],
+                ramp_speed: [0.2, 1.2],
+                stop_probability: 1.0,
+                stop_duration: 10.0,
+            },
+        }
+    }
+}
+
+/// Past commands each environment keeps for the control delay: delays up to
+/// `CMD_BUF_LEN * t_s` are representable.
+pub const CMD_BUF_LEN: usize = 4;
+/// Largest history length H the kernel supports.
+pub const MAX_HISTORY: u32 = 256;
+
+impl Config {
+    /// Parse TOML text and validate it.
+    pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
+        let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Read, parse and validate a TOML file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ConfigError::Parse(format!("cannot read {}: {e}", path.display())))?;
+        Self::from_toml_str(&text).map_err(|e| match e {
+            ConfigError::Parse(m) => ConfigError::Parse(format!("{}: {m}", path.display())),
+            other => other,
+        })
+    }
+
+    /// Steps per episode: `episode_duration / sampling_time`.
+    pub fn max_episode_steps(&self) -> u32 {
+        (self.task.episode_duration / self.dynamics.sampling_time).round() as u32
+    }
+
+    /// Check every field; the first violation is returned.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let d = &self.dynamics;
+        positive("dynamics.gravity", d.gravity, 100.0, "m/s^2")?;
+        positive("dynamics.nominal_mass", d.nominal_mass, 1e3, "kg")?;
+        positive("dynamics.sampling_time", d.sampling_time, 1.0, "s")?;
+        if !(1..=1000).contains(&d.substeps) {
+            return Err(bad("dynamics.substeps", d.substeps, "an integer in [1, 1000]"));
+        }
+        positive("dynamics.thrust_min", d.thrust_min, 1e4, "N")?;
+        if !(d.thrust_max > d.thrust_min && d.thrust_max <= 1e4) {
+            return Err(bad("dynamics.thrust_max", d.thrust_max, format!("in (thrust_min = {}, 1e4] N", d.thrust_min)));
+        }
+        if !(d.initial_thrust >= d.thrust_min && d.initial_thrust <= d.thrust_max) {
+            return Err(bad(
+                "dynamics.initial_thrust",
+                d.initial_thrust,
+                format!("in [thrust_min, thrust_max] = [{}, {}] N", d.thrust_min, d.thrust_max),
+            ));
+        }
+        positive("dynamics.max_body_rate", d.max_body_rate, 100.0, "rad/s")?;
+        positive("dynamics.max_thrust_rate", d.max_thrust_rate, 1e4, "N/s")?;
+
+        interval("domain.alpha", self.domain.alpha, 0.0, 10.0, false, "")?;
+        let max_delay = CMD_BUF_LEN as f64 * d.sampling_time;
+        interval("domain.delay", self.domain.delay, 0.0, max_delay, true, " s (the command buffer holds CMD_BUF_LEN = 4 steps of t_s)")?;
+
+        let t = &self.task;
+        for (i, v) in t.set_point.iter().enumerate() {
+            if !v.is_finite() || v.abs() > 100.0 {
+                return Err(bad(&format!("task.set_point[{i}]"), v, "finite, in [-100, 100] m"));
+            }
+        }
+        positive("task.min_distance", t.min_distance, 100.0, "m")?;
+        if !(t.lost_distance > t.min_distance && t.lost_distance <= 1e4) {
+            return Err(bad("task.lost_distance", t.lost_distance, format!("in (min_distance = {}, 1e4] m", t.min_distance)));
+        }
+        let yr = t.set_point.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if !(yr > t.min_distance && yr < t.lost_distance) {
+            return Err(bad(
+                "task.set_point",
+                format!("{:?} (|y_r| = {yr})", t.set_point),
+                format!("of norm in (min_distance, lost_distance) = ({}, {}) m", t.min_distance, t.lost_distance),
+            ));
+        }
+        if !(1..=MAX_HISTORY).contains(&t.history_len) {
+            return Err(bad("task.history_len", t.history_len, format!("an integer in [1, {MAX_HISTORY}]")));
+        }
+        non_negative("task.noise_std", t.noise_std, 10.0, "m")?;
+        non_negative("task.spawn_std", t.spawn_std, 10.0, "m")?;
+        non_negative("task.spawn_box", t.spawn_box, 1e4, "m")?;
+        interval("task.initial_yaw", t.initial_yaw, -std::f64::consts::PI, std::f64::consts::PI, true, " rad")?;
+        positive("task.episode_duration", t.episode_duration, 1e5, "s")?;
+        let steps = t.episode_duration / d.sampling_time;
+        if (steps - steps.round()).abs() > 1e-6 || steps.round() < 1.0 {
+            return Err(bad(
+                "task.episode_duration",
+                t.episode_duration,
+                format!("a whole multiple of dynamics.sampling_time = {} s", d.sampling_time),
+            ));
+        }
+
+        let r = &self.reward;
+        positive("reward.beta", r.beta, 10.0, "")?;
+        non_negative("reward.k_v", r.k_v, 100.0, "")?;
+        non_negative("reward.k_u", r.k_u, 100.0, "")?;
+        non_negative("reward.collision_penalty", r.collision_penalty, 1e6, "")?;
+        non_negative("reward.lost_penalty", r.lost_penalty, 1e6, "")?;
+
+        let g = &self.target;
+        let w = &g.weights;
+        for (name, v) in [("fixed", w.fixed), ("sinusoid", w.sinusoid), ("ramp", w.ramp)] {
+            non_negative(&format!("target.weights.{name}"), v, 1e6, "")?;
+        }
+        if w.fixed + w.sinusoid + w.ramp <= 0.0 {
+            return Err(bad("target.weights", "all zero", "at least one weight > 0"));
+        }
+        interval("target.amplitude_xy", g.amplitude_xy, 0.0, 1e4, true, " m")?;
+        interval("target.amplitude_z", g.amplitude_z, 0.0, 1e4, true, " m")?;
+        if g.amplitude_xy[0] <= 0.0 || g.amplitude_z[0] <= 0.0 {
+            return Err(bad("target.amplitude_xy / amplitude_z", "a lower bound of 0", "> 0 (f = 1 / (A k))"));
+        }
+        interval("target.period_factor", g.period_factor, 1e-3, 1e4, true, "")?;
+        interval("target.phase", g.phase, -10.0, 10.0, true, " rad")?;
+        interval("target.ramp_speed", g.ramp_speed, 0.0, 100.0, true, " m/s")?;
+        if !(0.0..=1.0).contains(&g.stop_probability) {
+            return Err(bad("target.stop_probability", g.stop_probability, "in [0, 1]"));
+        }
+        if !(g.stop_duration >= 0.0 && g.stop_duration <= t.episode_duration) {
+            return Err(bad("target.stop_duration", g.stop_duration, format!("in [0, task.episode_duration = {}] s", t.episode_duration)));
+        }
+        Ok(())
+    }
+}
+
+fn positive(field: &str, v: f64, max: f64, unit: &str) -> Result<(), ConfigError> {
+    if v > 0.0 && v <= max {
+        Ok(())
+    } else {
+        Err(bad(field, v, format!("in (0, {max}] {unit}").trim_end().to_string()))
+    }
+}
+
+fn non_negative(field: &str, v: f64, max: f64, unit: &str) -> Result<(), ConfigError> {
+    if (0.0..=max).contains(&v) {
+        Ok(())
+    } else {
+        Err(bad(field, v, format!("in [0, {max}] {unit}").trim_end().to_string()))
+    }
+}
+
+/// `[lo, hi]` with `min <= lo <= hi <= max` (`min < lo` when `!lo_inclusive`).
+fn interval(field: &str, r: [f64; 2], min: f64, max: f64, lo_inclusive: bool, unit: &str) -> Result<(), ConfigError> {
+    let lo_ok = if lo_inclusive { r[0] >= min } else { r[0] > min };
+    let open = if lo_inclusive { "[" } else { "(" };
+    if !(lo_ok && r[1] <= max && r[0] <= r[1]) {
+        return Err(bad(
+            field,
+            format!("[{}, {}]", r[0], r[1]),
+            format!("[min, max] with min <= max inside {open}{min}, {max}]{unit}"),
+        ));
+    }
+    Ok(())
+}

@@ -1,0 +1,200 @@
+//! The per-environment kernel: pure `reset_env` and `step_env`, and `env_step`, which adds the
+//! observation history, reward and auto-reset. This is the CPU reference the WGSL kernel
+//! (`shaders/env.wgsl`, same function names, same order) is tested against.
+//!
+//! | index | actor observation (3 H values)                   |
+//! |-------|--------------------------------------------------|
+//! | 3 j .. 3 j + 3 | e + w of step k - H + 1 + j (oldest first) |
+//!
+//! | index | critic observation (9 values, noise-free)  |
+//! |-------|--------------------------------------------|
+//! | 0..3  | e                                          |
+//! | 3..6  | R^T (v - v_r)                              |
+//! | 6..9  | R^T (a - a_r)                              |
+//!
+//! Action: `[-1, 1]^4`, scaled to `w = 4 a[0..3]` rad/s and `lambda = 20 a[3]` N/s.
+//! Start: hover at rest, `f = f0`, yaw in the configured range; the target spawns at
+//! `p(0) + R(0) y_r + w_s`, redrawn until `y_m < |y(0)| < lost distance`.
+//! End: terminated on collision (|y| < y_m) or lost target; truncated at the time limit.
+
+use super::dynamics::{action_to_command, advance};
+use super::observe::{fill_history, noisy_error, observe, push_history, Observation, CRITIC_OBS_DIM};
+use super::params::{family, SimParams};
+use super::reward::reward;
+use super::rng::{lerp, normals, uniforms, RngKey, Stream};
+use super::state::{EnvState, EpisodeParams, StepInfo};
+use crate::math::{add, norm, quat_from_yaw, rotate, scale, Vec3};
+
+/// Spawn attempts before falling back to the noise-free spawn `R(0) y_r`.
+pub const MAX_SPAWN_ATTEMPTS: u32 = 16;
+
+/// The RNG key of environment `env` in episode `episode` at step `step`.
+#[inline]
+pub fn key(sim: &SimParams, env: u32, episode: u32, step: u32) -> RngKey {
+    RngKey { seed: sim.seed, env, episode, step }
+}
+
+/// Draw a fresh episode: tracker at rest in hover, domain parameters, target trajectory.
+pub fn reset_env(sim: &SimParams, env: u32, episode: u32) -> (EnvState, EpisodeParams) {
+    let k = key(sim, env, episode, 0);
+    let u = uniforms(k, Stream::TrackerInit, 0);
+    let p = [
+        sim.spawn_box * (2.0 * u[0] - 1.0),
+        sim.spawn_box * (2.0 * u[1] - 1.0),
+        sim.spawn_box * (2.0 * u[2] - 1.0),
+    ];
+    let q = quat_from_yaw(lerp(sim.yaw_min, sim.yaw_max, u[3]));
+    let state = EnvState {
+        p,
+        v: [0.0; 3],
+        q,
+        thrust: sim.initial_thrust,
+        step: 0,
+        episode,
+        ep_return: 0.0,
+        ep_err_sum: 0.0,
+        cmd_hist: [0.0; 16],
+        _pad: 0,
+    };
+
+    let d = uniforms(k, Stream::Domain, 0);
+    let alpha = lerp(sim.alpha_min, sim.alpha_max, d[0]);
+    let delay = if sim.model == 0 {
+        lerp(sim.delay_min, sim.delay_max, d[1])
+    } else {
+        // Authors' model: a whole number of steps, uniform over those in the range.
+        let lo = (sim.delay_min / sim.ts).ceil();
+        let hi = (sim.delay_max / sim.ts).floor();
+        let n = (lo + (d[1] * (hi - lo + 1.0)).floor()).min(hi);
+        n * sim.ts
+    };
+    let fam = if d[2] < sim.cdf_fixed {
+        family::FIXED
+    } else if d[2] < sim.cdf_sinusoid {
+        family::SINUSOID
+    } else {
+        family::RAMP
+    };
+    let mut ep = EpisodeParams {
+        alpha,
+        delay,
+        family: fam,
+        stop_start: 0.0,
+        stop_duration: 0.0,
+        target_p0: [0.0; 3],
+        amplitude: [0.0; 3],
+        frequency: [0.0; 3],
+        phase: [0.0; 3],
+        ramp_velocity: [0.0; 3],
+    };
+    if d[3] < sim.stop_probability && sim.stop_duration > 0.0 {
+        let horizon = sim.max_steps as f32 * sim.ts;
+        ep.stop_start = uniforms(k, Stream::TargetStop, 0)[0] * (horizon - sim.stop_duration).max(0.0);
+        ep.stop_duration = sim.stop_duration;
+    }
+    if fam == family::SINUSOID {
+        let ua = uniforms(k, Stream::TargetShape, 0);
+        let uk = uniforms(k, Stream::TargetShape, 1);
+        let up = uniforms(k, Stream::TargetShape, 2);
+        for i in 0..3 {
+            let (lo, hi) = if i < 2 { (sim.amp_xy_min, sim.amp_xy_max) } else { (sim.amp_z_min, sim.amp_z_max) };
+            ep.amplitude[i] = lerp(lo, hi, ua[i]);
+            ep.frequency[i] = 1.0 / (ep.amplitude[i] * lerp(sim.k_min, sim.k_max, uk[i]));
+            ep.phase[i] = lerp(sim.phase_min, sim.phase_max, up[i]);
+        }
+    } else if fam == family::RAMP {
+        let n = normals(k, Stream::TargetShape, 3);
+        let speed = lerp(sim.ramp_speed_min, sim.ramp_speed_max, uniforms(k, Stream::TargetShape, 4)[0]);
+        let dir = [n[0], n[1], n[2]];
+        let len = norm(dir);
+        let dir = if len > 1e-6 { scale(dir, 1.0 / len) } else { [1.0, 0.0, 0.0] };
+        ep.ramp_velocity = scale(dir, speed);
+    }
+
+    let nominal = rotate(q, sim.set_point());
+    let mut offset = nominal;
+    for attempt in 0..MAX_SPAWN_ATTEMPTS {
+        let w = normals(k, Stream::Spawn, attempt);
+        let cand = add(nominal, scale([w[0], w[1], w[2]], sim.spawn_std));
+        let r = norm(cand);
+        if r > sim.min_distance && r < sim.lost_distance {
+            offset = cand;
+            break;
+        }
+    }
+    ep.target_p0 = add(p, offset);
+    (state, ep)
+}
+
+/// Advance one environment by one step under a finite normalised action. Pure: returns the
+/// next state and the body rate acting at its end (for y').
+#[inline]
+pub fn step_env(sim: &SimParams, state: &EnvState, ep: &EpisodeParams, action: [f32; 4]) -> (EnvState, Vec3) {
+    advance(sim, ep, state, action_to_command(sim, action))
+}
+
+/// Where one environment writes its part of a batched step.
+pub struct EnvOut<'a> {
+    /// Actor observation after any auto-reset (3 H).
+    pub actor_obs: &'a mut [f32],
+    /// Critic observation after any auto-reset (9).
+    pub critic_obs: &'a mut [f32],
+    /// Actor observation reached by this step, before any reset (3 H): the s' of the transition.
+    pub final_actor_obs: &'a mut [f32],
+    /// Critic observation reached by this step, before any reset (9).
+    pub final_critic_obs: &'a mut [f32],
+    /// Reward, flags and metrics.
+    pub info: &'a mut StepInfo,
+}
+
+/// Reset one environment into `episode` and write its first observation into `hist` and
+/// `critic_obs`.
+pub fn env_reset(sim: &SimParams, env: u32, episode: u32, state: &mut EnvState, ep: &mut EpisodeParams, hist: &mut [f32], critic_obs: &mut [f32]) {
+    let (s, p) = reset_env(sim, env, episode);
+    *state = s;
+    *ep = p;
+    let obs = observe(sim, ep, state, [0.0; 3]);
+    fill_history(hist, noisy_error(sim, key(sim, env, episode, 0), obs.e));
+    critic_obs.copy_from_slice(&obs.critic);
+}
+
+/// One batched-step element: physics, observation history, reward, termination and
+/// auto-reset (the reset happens in the same step; the pre-reset observation goes to the
+/// `final_*` outputs).
+pub fn env_step(sim: &SimParams, env: u32, state: &mut EnvState, ep: &mut EpisodeParams, hist: &mut [f32], action: [f32; 4], out: EnvOut) {
+    let a = action.map(|x| x.clamp(-1.0, 1.0));
+    let (next, w) = step_env(sim, state, ep, a);
+    let obs: Observation = observe(sim, ep, &next, w);
+    push_history(hist, noisy_error(sim, key(sim, env, next.episode, next.step), obs.e));
+    let terms = reward(sim, &obs, a, next.step);
+    let err = norm(obs.e);
+    *state = next;
+    state.ep_return += terms.reward;
+    state.ep_err_sum += err;
+
+    out.final_actor_obs.copy_from_slice(hist);
+    out.final_critic_obs.copy_from_slice(&obs.critic);
+    let mut info = StepInfo {
+        reward: terms.reward,
+        r_e: terms.r_e,
+        r_v: terms.r_v,
+        r_u: terms.r_u,
+        track_err: err,
+        dist: terms.dist,
+        flags: terms.flags,
+        ..StepInfo::default()
+    };
+    if info.done() {
+        info.ep_len = state.step;
+        info.ep_return = state.ep_return;
+        info.ep_mean_err = state.ep_err_sum / state.step as f32;
+        let next_episode = state.episode.wrapping_add(1);
+        env_reset(sim, env, next_episode, state, ep, hist, out.critic_obs);
+    } else {
+        out.critic_obs.copy_from_slice(&obs.critic);
+    }
+    out.actor_obs.copy_from_slice(hist);
+    *out.info = info;
+}
+
+const _: () = assert!(CRITIC_OBS_DIM == 9);

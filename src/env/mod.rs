@@ -1,0 +1,20 @@
+//! The tracking environment: the CPU reference kernel and the batched API.
+//!
+//! Files follow the order of one step: [`rng`] (keys), [`dynamics`] (eqs. 1-3), [`target`],
+//! [`observe`] (eqs. 4-6, 9), [`reward`] (eqs. 7-11), [`kernel`] (reset, step, auto-reset)
+//! and [`batch`] (many environments at once).
+
+pub mod batch;
+pub mod dynamics;
+pub mod kernel;
+pub mod observe;
+pub mod params;
+pub mod reward;
+pub mod rng;
+pub mod state;
+pub mod target;
+
+pub use batch::{BatchedEnv, CpuEnv, EnvError, StepOut, ACT_DIM};
+pub use observe::CRITIC_OBS_DIM;
+pub use params::SimParams;
+pub use state::{flags, EnvState, EpisodeParams, StepInfo};

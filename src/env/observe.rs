@@ -1,0 +1,68 @@
+//! Observations, derived from the state and never stored: the output y (eq. 4), the error e
+//! (eq. 5), its noisy version for the actor history (eq. 6), the critic's privileged
+//! observation (eq. 9) and the analytic output rate y' used by the reward.
+
+use super::dynamics::acceleration;
+use super::params::SimParams;
+use super::rng::{normals, RngKey, Stream};
+use super::state::{EnvState, EpisodeParams};
+use super::target::target_at;
+use crate::math::{cross, rotate_inv, scale, sub, Vec3};
+
+/// Width of the critic observation o_c.
+pub const CRITIC_OBS_DIM: usize = 9;
+
+/// Everything derived from one state.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Observation {
+    /// y = R^T (p_r - p), eq. 4, m.
+    pub y: Vec3,
+    /// e = y_r - y, eq. 5, m.
+    pub e: Vec3,
+    /// y' = -w x y + R^T (v_r - v), m/s.
+    pub y_dot: Vec3,
+    /// o_c = [e, R^T (v - v_r), R^T (a - a_r)], eq. 9.
+    pub critic: [f32; CRITIC_OBS_DIM],
+}
+
+/// Observe `s` with body rate `w` acting.
+#[inline]
+pub fn observe(sim: &SimParams, ep: &EpisodeParams, s: &EnvState, w: Vec3) -> Observation {
+    let t = s.step as f32 * sim.ts;
+    let tgt = target_at(ep, t);
+    let y = rotate_inv(s.q, sub(tgt.p, s.p));
+    let e = sub(sim.set_point(), y);
+    let v_rel = rotate_inv(s.q, sub(s.v, tgt.v));
+    let a = acceleration(sim, ep.alpha, s.q, s.thrust);
+    let a_rel = rotate_inv(s.q, sub(a, tgt.a));
+    let y_dot = sub(scale(cross(w, y), -1.0), v_rel);
+    Observation {
+        y,
+        e,
+        y_dot,
+        critic: [e[0], e[1], e[2], v_rel[0], v_rel[1], v_rel[2], a_rel[0], a_rel[1], a_rel[2]],
+    }
+}
+
+/// e + w with w ~ N(0, sigma_w^2 I), keyed by the step the observation belongs to.
+#[inline]
+pub fn noisy_error(sim: &SimParams, key: RngKey, e: Vec3) -> Vec3 {
+    let n = normals(key, Stream::ObsNoise, 0);
+    [e[0] + sim.noise_std * n[0], e[1] + sim.noise_std * n[1], e[2] + sim.noise_std * n[2]]
+}
+
+/// Drop the oldest entry of the history (oldest first, 3 values each) and append `x`.
+#[inline]
+pub fn push_history(hist: &mut [f32], x: Vec3) {
+    let n = hist.len();
+    hist.copy_within(3.., 0);
+    hist[n - 3..].copy_from_slice(&x);
+}
+
+/// Fill the whole history with `x` (at reset).
+#[inline]
+pub fn fill_history(hist: &mut [f32], x: Vec3) {
+    for c in hist.chunks_exact_mut(3) {
+        c.copy_from_slice(&x);
+    }
+}

@@ -1,0 +1,189 @@
+//! `SimParams`: the constants every environment of a batch shares (one uniform buffer on the
+//! GPU), derived once from the validated [`Config`].
+
+use crate::config::{Config, ModelVariant};
+use bytemuck::{Pod, Zeroable};
+
+/// Shared simulation constants, in SI units, `f32` as the kernels use them.
+///
+/// Scalars only (no arrays), so the layout is the same in a WGSL uniform buffer; the size is
+/// a multiple of 16 bytes. Mirrored by `struct SimParams` in `shaders/env.wgsl`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+pub struct SimParams {
+    /// Gravity g, m/s^2.
+    pub gravity: f32,
+    /// Nominal mass m0, kg.
+    pub nominal_mass: f32,
+    /// Sampling time t_s, s.
+    pub ts: f32,
+    /// RK4 sub-steps per constant-input segment.
+    pub substeps: u32,
+    /// Thrust limits, N.
+    pub thrust_min: f32,
+    /// Thrust limits, N.
+    pub thrust_max: f32,
+    /// Thrust at reset, N.
+    pub initial_thrust: f32,
+    /// Body-rate saturation, rad/s.
+    pub max_body_rate: f32,
+    /// Thrust-rate saturation, N/s.
+    pub max_thrust_rate: f32,
+    /// 0: paper model, 1: authors' model (see [`ModelVariant`]).
+    pub model: u32,
+    /// Set point y_r, m.
+    pub set_point_x: f32,
+    /// Set point y_r, m.
+    pub set_point_y: f32,
+    /// Set point y_r, m.
+    pub set_point_z: f32,
+    /// Keep-out radius y_m, m.
+    pub min_distance: f32,
+    /// Lost-target distance, m.
+    pub lost_distance: f32,
+    /// History length H.
+    pub history_len: u32,
+    /// Measurement noise std, m.
+    pub noise_std: f32,
+    /// Spawn noise std, m.
+    pub spawn_std: f32,
+    /// Tracker start box half-width, m.
+    pub spawn_box: f32,
+    /// Start yaw range, rad.
+    pub yaw_min: f32,
+    /// Start yaw range, rad.
+    pub yaw_max: f32,
+    /// Steps per episode (time limit).
+    pub max_steps: u32,
+    /// Reward exponent beta.
+    pub beta: f32,
+    /// Velocity penalty weight.
+    pub k_v: f32,
+    /// Effort penalty weight.
+    pub k_u: f32,
+    /// Collision penalty c.
+    pub collision_penalty: f32,
+    /// Lost-target penalty.
+    pub lost_penalty: f32,
+    /// Alpha range.
+    pub alpha_min: f32,
+    /// Alpha range.
+    pub alpha_max: f32,
+    /// Delay range, s.
+    pub delay_min: f32,
+    /// Delay range, s.
+    pub delay_max: f32,
+    /// Cumulative family probability: fixed.
+    pub cdf_fixed: f32,
+    /// Cumulative family probability: fixed + sinusoid.
+    pub cdf_sinusoid: f32,
+    /// Sinusoid amplitude range x, y, m.
+    pub amp_xy_min: f32,
+    /// Sinusoid amplitude range x, y, m.
+    pub amp_xy_max: f32,
+    /// Sinusoid amplitude range z, m.
+    pub amp_z_min: f32,
+    /// Sinusoid amplitude range z, m.
+    pub amp_z_max: f32,
+    /// Range of k in f = 1 / (A k).
+    pub k_min: f32,
+    /// Range of k in f = 1 / (A k).
+    pub k_max: f32,
+    /// Phase range, rad.
+    pub phase_min: f32,
+    /// Phase range, rad.
+    pub phase_max: f32,
+    /// Ramp speed range, m/s.
+    pub ramp_speed_min: f32,
+    /// Ramp speed range, m/s.
+    pub ramp_speed_max: f32,
+    /// Probability of a stop per episode.
+    pub stop_probability: f32,
+    /// Stop duration, s.
+    pub stop_duration: f32,
+    /// Run seed.
+    pub seed: u32,
+    /// Padding to a multiple of 16 bytes.
+    pub _pad: [u32; 2],
+}
+
+/// Trajectory family codes stored in [`crate::env::EpisodeParams::family`].
+pub mod family {
+    /// Fixed point.
+    pub const FIXED: u32 = 0;
+    /// Sinusoid per axis.
+    pub const SINUSOID: u32 = 1;
+    /// Straight line at constant velocity.
+    pub const RAMP: u32 = 2;
+}
+
+impl SimParams {
+    /// Derive the kernel constants from a validated config.
+    pub fn from_config(c: &Config) -> Self {
+        let w = &c.target.weights;
+        let total = w.fixed + w.sinusoid + w.ramp;
+        let f = |x: f64| x as f32;
+        SimParams {
+            gravity: f(c.dynamics.gravity),
+            nominal_mass: f(c.dynamics.nominal_mass),
+            ts: f(c.dynamics.sampling_time),
+            substeps: c.dynamics.substeps,
+            thrust_min: f(c.dynamics.thrust_min),
+            thrust_max: f(c.dynamics.thrust_max),
+            initial_thrust: f(c.dynamics.initial_thrust),
+            max_body_rate: f(c.dynamics.max_body_rate),
+            max_thrust_rate: f(c.dynamics.max_thrust_rate),
+            model: match c.dynamics.model {
+                ModelVariant::Paper => 0,
+                ModelVariant::Authors => 1,
+            },
+            set_point_x: f(c.task.set_point[0]),
+            set_point_y: f(c.task.set_point[1]),
+            set_point_z: f(c.task.set_point[2]),
+            min_distance: f(c.task.min_distance),
+            lost_distance: f(c.task.lost_distance),
+            history_len: c.task.history_len,
+            noise_std: f(c.task.noise_std),
+            spawn_std: f(c.task.spawn_std),
+            spawn_box: f(c.task.spawn_box),
+            yaw_min: f(c.task.initial_yaw[0]),
+            yaw_max: f(c.task.initial_yaw[1]),
+            max_steps: c.max_episode_steps(),
+            beta: f(c.reward.beta),
+            k_v: f(c.reward.k_v),
+            k_u: f(c.reward.k_u),
+            collision_penalty: f(c.reward.collision_penalty),
+            lost_penalty: f(c.reward.lost_penalty),
+            alpha_min: f(c.domain.alpha[0]),
+            alpha_max: f(c.domain.alpha[1]),
+            delay_min: f(c.domain.delay[0]),
+            delay_max: f(c.domain.delay[1]),
+            cdf_fixed: f(w.fixed / total),
+            cdf_sinusoid: f((w.fixed + w.sinusoid) / total),
+            amp_xy_min: f(c.target.amplitude_xy[0]),
+            amp_xy_max: f(c.target.amplitude_xy[1]),
+            amp_z_min: f(c.target.amplitude_z[0]),
+            amp_z_max: f(c.target.amplitude_z[1]),
+            k_min: f(c.target.period_factor[0]),
+            k_max: f(c.target.period_factor[1]),
+            phase_min: f(c.target.phase[0]),
+            phase_max: f(c.target.phase[1]),
+            ramp_speed_min: f(c.target.ramp_speed[0]),
+            ramp_speed_max: f(c.target.ramp_speed[1]),
+            stop_probability: f(c.target.stop_probability),
+            stop_duration: f(c.target.stop_duration),
+            seed: c.seed,
+            _pad: [0; 2],
+        }
+    }
+
+    /// The set point y_r as a vector.
+    pub fn set_point(&self) -> [f32; 3] {
+        [self.set_point_x, self.set_point_y, self.set_point_z]
+    }
+
+    /// Actor observation width, 3 H.
+    pub fn actor_obs_dim(&self) -> usize {
+        3 * self.history_len as usize
+    }
+}

@@ -1,0 +1,106 @@
+//! Counter-based random numbers: no hidden generator state, every draw is a pure function of
+//! its key.
+//!
+//! A draw is keyed by `(seed, env, episode, step)` and a `(stream, block)` counter, and hashed
+//! with `pcg4d` (Jarzynski and Olano, "Hash Functions for GPU Rendering", JCGT 2020): 32-bit
+//! integer multiply, add, xor and shift only, so the WGSL kernel computes the same bits.
+//!
+//! ```text
+//! bits = pcg4d(pcg4d([seed, env, episode, step]) ^ [stream, block, C0, C1])   // 4 x u32
+//! ```
+//! Uniforms are `(bits >> 8) * 2^-24`, exact in `f32` on both sides; normals come from
+//! Box-Muller on two uniforms (transcendentals: equal to within a few ulps, not bit for bit).
+
+/// The four words of a draw's key.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RngKey {
+    /// Run seed.
+    pub seed: u32,
+    /// Environment index in the batch.
+    pub env: u32,
+    /// Episode counter of that environment.
+    pub episode: u32,
+    /// Step within the episode (0 for reset draws).
+    pub step: u32,
+}
+
+/// What a draw is for; each purpose has its own stream so adding a draw never shifts another.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u32)]
+pub enum Stream {
+    /// Tracker start position and yaw.
+    TrackerInit = 0,
+    /// Domain randomisation: alpha, delay, trajectory family, stop decision.
+    Domain = 1,
+    /// Target stop start time.
+    TargetStop = 2,
+    /// Target trajectory shape (blocks 0..=3).
+    TargetShape = 3,
+    /// Target spawn noise `w_s` (block = attempt).
+    Spawn = 4,
+    /// Measurement noise `w` of the actor observation.
+    ObsNoise = 5,
+}
+
+const C0: u32 = 0xA511_E9B3;
+const C1: u32 = 0x63D8_3595;
+
+/// The `pcg4d` hash.
+#[inline]
+pub fn pcg4d(v: [u32; 4]) -> [u32; 4] {
+    let mut v = v.map(|x| x.wrapping_mul(1_664_525).wrapping_add(1_013_904_223));
+    v[0] = v[0].wrapping_add(v[1].wrapping_mul(v[3]));
+    v[1] = v[1].wrapping_add(v[2].wrapping_mul(v[0]));
+    v[2] = v[2].wrapping_add(v[0].wrapping_mul(v[1]));
+    v[3] = v[3].wrapping_add(v[1].wrapping_mul(v[2]));
+    v = v.map(|x| x ^ (x >> 16));
+    v[0] = v[0].wrapping_add(v[1].wrapping_mul(v[3]));
+    v[1] = v[1].wrapping_add(v[2].wrapping_mul(v[0]));
+    v[2] = v[2].wrapping_add(v[0].wrapping_mul(v[1]));
+    v[3] = v[3].wrapping_add(v[1].wrapping_mul(v[2]));
+    v
+}
+
+/// Four random words for `key` in `stream`, block `block`.
+#[inline]
+pub fn draw_bits(key: RngKey, stream: Stream, block: u32) -> [u32; 4] {
+    let k = pcg4d([key.seed, key.env, key.episode, key.step]);
+    pcg4d([k[0] ^ stream as u32, k[1] ^ block, k[2] ^ C0, k[3] ^ C1])
+}
+
+/// A uniform in `[0, 1)` from the top 24 bits of `x`.
+#[inline]
+pub fn unit_uniform(x: u32) -> f32 {
+    (x >> 8) as f32 * (1.0 / 16_777_216.0)
+}
+
+/// Four uniforms in `[0, 1)`.
+#[inline]
+pub fn uniforms(key: RngKey, stream: Stream, block: u32) -> [f32; 4] {
+    draw_bits(key, stream, block).map(unit_uniform)
+}
+
+/// Four standard normals (two Box-Muller pairs).
+#[inline]
+pub fn normals(key: RngKey, stream: Stream, block: u32) -> [f32; 4] {
+    let b = draw_bits(key, stream, block);
+    let (z0, z1) = box_muller(b[0], b[1]);
+    let (z2, z3) = box_muller(b[2], b[3]);
+    [z0, z1, z2, z3]
+}
+
+#[inline]
+fn box_muller(a: u32, b: u32) -> (f32, f32) {
+    // u1 in (0, 1] so the log is finite.
+    let u1 = ((a >> 8) + 1) as f32 * (1.0 / 16_777_216.0);
+    let u2 = unit_uniform(b);
+    let r = (-2.0 * u1.ln()).sqrt();
+    let theta = std::f32::consts::TAU * u2;
+    (r * theta.cos(), r * theta.sin())
+}
+
+/// `lo + (hi - lo) u`.
+#[inline]
+pub fn lerp(lo: f32, hi: f32, u: f32) -> f32 {
+    lo + (hi - lo) * u
+}

@@ -1,0 +1,12 @@
+//! mavtrack: robust target tracking for micro aerial vehicles with deep RL.
+//!
+//! A reproduction of Dionigi et al., "Exploring Deep Reinforcement Learning for Robust Target
+//! Tracking using Micro Aerial Vehicles" (ICAR 2023). See `docs/ARCHITECTURE.md` for the map.
+
+#![warn(missing_docs)]
+
+pub mod bench;
+pub mod config;
+pub mod env;
+pub mod math;
+pub mod rollout;
