@@ -182,7 +182,7 @@ impl Default for Config {
                 gravity: g,
                 nominal_mass: 1.0,
                 sampling_time: 0.05,
-                substeps: 4,
+                substeps: 2,
                 thrust_min: 0.1,
                 thrust_max: 2.0 * g,
                 initial_thrust: g,

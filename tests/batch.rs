@@ -1,0 +1,109 @@
+//! The batched API: reproducibility, reset distributions, and refusal of bad actions.
+
+mod common;
+use common::*;
+use mavtrack::config::Config;
+use mavtrack::env::kernel::reset_env;
+use mavtrack::env::params::family;
+use mavtrack::env::{BatchedEnv, CpuEnv, EnvError, SimParams, StepOut};
+use mavtrack::math::{norm, rotate_inv, sub};
+
+fn run(c: &Config, seed: u32, threads: usize, n: usize, steps: usize) -> (StepOut, Vec<StepOut>) {
+    let mut env = CpuEnv::new(c, n, Some(threads)).unwrap();
+    let mut out = StepOut::new(n, env.sim());
+    env.reset(seed, &mut out).unwrap();
+    let first = out.clone();
+    let acts = wobble_actions(steps + n, 1.0);
+    let mut all = Vec::new();
+    for k in 0..steps {
+        let batch: Vec<f32> = (0..n).flat_map(|i| acts[k + i]).collect();
+        env.step(&batch, &mut out).unwrap();
+        all.push(out.clone());
+    }
+    (first, all)
+}
+
+#[test]
+fn identical_seeds_give_identical_batches_on_any_thread_count() {
+    let c = Config::default();
+    let (a0, a) = run(&c, 42, 1, 300, 200);
+    let (b0, b) = run(&c, 42, 2, 300, 200);
+    assert_eq!(a0, b0);
+    assert_eq!(a, b, "1 and 2 threads must agree bit for bit");
+    let (c0, _) = run(&c, 43, 2, 300, 1);
+    assert_ne!(a0.actor_obs, c0.actor_obs, "another seed gives other draws");
+    assert!(a.iter().any(|o| o.info.iter().any(|i| i.done())), "the run should cross an auto-reset");
+}
+
+#[test]
+fn reset_draws_stay_inside_their_ranges() {
+    let mut c = Config::default();
+    c.target.weights.fixed = 1.0;
+    c.target.weights.ramp = 1.0;
+    c.task.initial_yaw = [-0.5, 0.5];
+    let sim = SimParams::from_config(&c);
+    let mut counts = [0usize; 3];
+    let (mut amin, mut amax) = (f32::MAX, f32::MIN);
+    for env in 0..3000u32 {
+        let (s, ep) = reset_env(&sim, env, env % 7);
+        assert!(ep.alpha >= 0.6 && ep.alpha <= 1.4, "alpha {}", ep.alpha);
+        assert!(ep.delay >= 0.0 && ep.delay <= 0.05, "delay {}", ep.delay);
+        amin = amin.min(ep.alpha);
+        amax = amax.max(ep.alpha);
+        assert!(s.p.iter().all(|x| x.abs() <= 2.0));
+        assert_eq!(s.v, [0.0; 3]);
+        assert_eq!(s.thrust, 9.8);
+        let yaw = 2.0 * s.q[3].atan2(s.q[0]);
+        assert!((-0.5..=0.5).contains(&yaw), "yaw {yaw}");
+        let y = rotate_inv(s.q, sub(ep.target_p0, s.p));
+        let d = norm(y);
+        assert!(d > 0.4 && d < 10.0, "spawn distance {d}");
+        assert!(norm(sub(y, [0.75, 0.0, 0.0])) < 0.1 * 6.0, "spawn noise is sigma_s = 0.1 m");
+        counts[ep.family as usize] += 1;
+        assert!(ep.stop_duration == 10.0 && ep.stop_start >= 0.0 && ep.stop_start <= 30.0);
+        match ep.family {
+            family::SINUSOID => {
+                for i in 0..3 {
+                    let a = ep.amplitude[i];
+                    assert!((1.0..=30.0).contains(&a));
+                    let k = 1.0 / (a * ep.frequency[i]);
+                    assert!((5.0 - 1e-3..=15.0 + 1e-3).contains(&k), "k {k}");
+                    assert!(ep.frequency[i] >= 0.002 && ep.frequency[i] <= 0.2 + 1e-6);
+                    assert!((0.0..=std::f32::consts::TAU).contains(&ep.phase[i]));
+                    // Peak speed per axis: 2 pi A f = 2 pi / k <= 1.26 m/s.
+                    assert!(std::f32::consts::TAU * a * ep.frequency[i] <= 1.2567);
+                }
+            }
+            family::RAMP => {
+                let sp = norm(ep.ramp_velocity);
+                assert!((0.2 - 1e-5..=1.2 + 1e-5).contains(&sp), "ramp speed {sp}");
+            }
+            _ => {}
+        }
+    }
+    // Each family appears about a third of the time, and alpha spans its range.
+    assert!(counts.iter().all(|&n| n > 850 && n < 1150), "{counts:?}");
+    assert!(amin < 0.61 && amax > 1.39);
+}
+
+#[test]
+fn non_finite_or_missized_actions_are_refused_and_change_nothing() {
+    let c = Config::default();
+    let mut env = CpuEnv::new(&c, 5, Some(1)).unwrap();
+    let mut out = StepOut::new(5, env.sim());
+    env.reset(0, &mut out).unwrap();
+    let before = (env.states.clone(), env.history.clone(), out.clone());
+    let mut acts = vec![0.1f32; 20];
+    acts[3 * 4 + 2] = f32::NAN;
+    match env.step(&acts, &mut out) {
+        Err(EnvError::NonFiniteAction { env: 3, channel: 2, value }) => assert!(value.is_nan()),
+        other => panic!("expected NonFiniteAction for env 3, got {other:?}"),
+    }
+    acts[3 * 4 + 2] = f32::INFINITY;
+    let err = env.step(&acts, &mut out).unwrap_err();
+    assert!(err.to_string().contains("environment 3") && err.to_string().contains("inf"), "{err}");
+    assert_eq!(env.step(&acts[..19], &mut out), Err(EnvError::ActionLength { expected: 20, got: 19 }));
+    let mut wrong = StepOut::new(4, env.sim());
+    assert!(matches!(env.step(&[0.0; 20], &mut wrong), Err(EnvError::OutputShape { .. })));
+    assert_eq!((env.states.clone(), env.history.clone(), out.clone()), before);
+}

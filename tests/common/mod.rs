@@ -1,0 +1,67 @@
+//! Helpers shared by the integration tests.
+#![allow(dead_code)]
+
+use mavtrack::config::{CMD_BUF_LEN, Config};
+use mavtrack::env::params::family;
+use mavtrack::env::{EnvState, EpisodeParams, SimParams};
+
+/// The paper config with one deterministic episode: alpha 1, no delay, fixed target at the
+/// set point, no noise, no stop.
+pub fn easy_config() -> Config {
+    let mut c = Config::default();
+    c.domain.alpha = [1.0, 1.0];
+    c.domain.delay = [0.0, 0.0];
+    c.task.noise_std = 0.0;
+    c.task.spawn_std = 0.0;
+    c.target.weights.fixed = 1.0;
+    c.target.weights.sinusoid = 0.0;
+    c.target.stop_probability = 0.0;
+    c
+}
+
+/// Tracker at the origin in hover, identity attitude.
+pub fn hover_state(sim: &SimParams) -> EnvState {
+    EnvState {
+        p: [0.0; 3],
+        v: [0.0; 3],
+        q: [1.0, 0.0, 0.0, 0.0],
+        thrust: sim.gravity * sim.nominal_mass,
+        step: 0,
+        episode: 0,
+        ep_return: 0.0,
+        ep_err_sum: 0.0,
+        cmd_hist: [0.0; 4 * CMD_BUF_LEN],
+        _pad: 0,
+    }
+}
+
+/// Fixed target at `p0`, the given alpha and delay.
+pub fn fixed_episode(p0: [f32; 3], alpha: f32, delay: f32) -> EpisodeParams {
+    EpisodeParams {
+        alpha,
+        delay,
+        family: family::FIXED,
+        stop_start: 0.0,
+        stop_duration: 0.0,
+        target_p0: p0,
+        amplitude: [0.0; 3],
+        frequency: [0.0; 3],
+        phase: [0.0; 3],
+        ramp_velocity: [0.0; 3],
+    }
+}
+
+/// A deterministic pseudo-random action sequence in [-1, 1]^4 (no RNG state).
+pub fn wobble_actions(n: usize, amp: f32) -> Vec<[f32; 4]> {
+    (0..n)
+        .map(|k| {
+            let t = k as f32;
+            [amp * (0.7 * t).sin(), amp * (1.3 * t + 1.0).sin(), amp * (0.4 * t + 2.0).sin(), amp * (0.9 * t + 0.5).sin()]
+        })
+        .collect()
+}
+
+/// Max abs difference of two slices.
+pub fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+}

@@ -1,0 +1,94 @@
+//! `configs/paper.toml` equals the defaults, and every validation path names its field.
+
+use mavtrack::config::{Config, ConfigError};
+
+#[test]
+fn paper_toml_equals_the_defaults() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/paper.toml");
+    let c = Config::load(&path).expect("paper.toml must load");
+    assert_eq!(c, Config::default());
+    assert_eq!(c.max_episode_steps(), 800);
+    // And it round-trips through TOML.
+    let text = toml::to_string(&c).unwrap();
+    assert_eq!(Config::from_toml_str(&text).unwrap(), c);
+}
+
+fn expect_err(edit: impl FnOnce(&mut Config), field: &str) {
+    let mut c = Config::default();
+    edit(&mut c);
+    let err = c.validate().expect_err(&format!("{field} should be refused"));
+    let msg = err.to_string();
+    assert!(matches!(err, ConfigError::OutOfRange { .. }), "{msg}");
+    assert!(msg.starts_with(field), "message {msg:?} should name {field}");
+    assert!(msg.contains("must be"), "message {msg:?} should give the allowed range");
+}
+
+#[test]
+fn every_validation_error_names_field_value_and_range() {
+    expect_err(|c| c.dynamics.sampling_time = -0.05, "dynamics.sampling_time");
+    expect_err(|c| c.dynamics.sampling_time = f64::NAN, "dynamics.sampling_time");
+    expect_err(|c| c.dynamics.gravity = 0.0, "dynamics.gravity");
+    expect_err(|c| c.dynamics.nominal_mass = -1.0, "dynamics.nominal_mass");
+    expect_err(|c| c.dynamics.substeps = 0, "dynamics.substeps");
+    expect_err(|c| c.dynamics.thrust_min = 0.0, "dynamics.thrust_min");
+    expect_err(|c| c.dynamics.thrust_max = 0.05, "dynamics.thrust_max");
+    expect_err(|c| c.dynamics.initial_thrust = 30.0, "dynamics.initial_thrust");
+    expect_err(|c| c.dynamics.max_body_rate = 0.0, "dynamics.max_body_rate");
+    expect_err(|c| c.dynamics.max_thrust_rate = f64::INFINITY, "dynamics.max_thrust_rate");
+    expect_err(|c| c.domain.alpha = [1.4, 0.6], "domain.alpha");
+    expect_err(|c| c.domain.alpha = [0.0, 1.0], "domain.alpha");
+    expect_err(|c| c.domain.delay = [-0.01, 0.05], "domain.delay");
+    expect_err(|c| c.domain.delay = [0.0, 0.25], "domain.delay"); // larger than the command buffer
+    expect_err(|c| c.task.set_point = [0.3, 0.0, 0.0], "task.set_point"); // inside the keep-out radius
+    expect_err(|c| c.task.set_point = [f64::NAN, 0.0, 0.0], "task.set_point[0]");
+    expect_err(|c| c.task.min_distance = 0.0, "task.min_distance");
+    expect_err(|c| c.task.lost_distance = 0.2, "task.lost_distance");
+    expect_err(|c| c.task.history_len = 0, "task.history_len");
+    expect_err(|c| c.task.history_len = 1000, "task.history_len");
+    expect_err(|c| c.task.noise_std = -0.1, "task.noise_std");
+    expect_err(|c| c.task.spawn_std = -0.1, "task.spawn_std");
+    expect_err(|c| c.task.spawn_box = -1.0, "task.spawn_box");
+    expect_err(|c| c.task.initial_yaw = [1.0, 0.0], "task.initial_yaw");
+    expect_err(|c| c.task.episode_duration = 0.0, "task.episode_duration");
+    expect_err(|c| c.task.episode_duration = 40.01, "task.episode_duration"); // not whole steps
+    expect_err(|c| c.reward.beta = 0.0, "reward.beta");
+    expect_err(|c| c.reward.k_v = -0.4, "reward.k_v");
+    expect_err(|c| c.reward.k_u = -0.4, "reward.k_u");
+    expect_err(|c| c.reward.collision_penalty = -10.0, "reward.collision_penalty");
+    expect_err(|c| c.reward.lost_penalty = -10.0, "reward.lost_penalty");
+    expect_err(|c| c.target.weights.ramp = -1.0, "target.weights.ramp");
+    expect_err(|c| c.target.weights.sinusoid = 0.0, "target.weights");
+    expect_err(|c| c.target.amplitude_xy = [30.0, 1.0], "target.amplitude_xy");
+    expect_err(|c| c.target.amplitude_z = [0.0, 1.0], "target.amplitude_xy / amplitude_z");
+    expect_err(|c| c.target.period_factor = [0.0, 15.0], "target.period_factor");
+    expect_err(|c| c.target.phase = [0.0, 100.0], "target.phase");
+    expect_err(|c| c.target.ramp_speed = [1.0, 0.5], "target.ramp_speed");
+    expect_err(|c| c.target.stop_probability = 1.5, "target.stop_probability");
+    expect_err(|c| c.target.stop_duration = 50.0, "target.stop_duration");
+}
+
+#[test]
+fn unknown_and_missing_fields_are_parse_errors_that_name_them() {
+    let text = toml::to_string(&Config::default()).unwrap();
+    let typo = text.replace("k_v = ", "kv = ");
+    let msg = Config::from_toml_str(&typo).unwrap_err().to_string();
+    assert!(msg.contains("kv"), "{msg}");
+    let bad_type = text.replace("history_len = 15", "history_len = -3");
+    assert!(Config::from_toml_str(&bad_type).unwrap_err().to_string().contains("history_len"));
+    let bad_model = text.replace("model = \"paper\"", "model = \"nope\"");
+    assert!(Config::from_toml_str(&bad_model).unwrap_err().to_string().contains("nope"));
+}
+
+#[test]
+fn the_cli_refuses_a_bad_config_with_the_field_name() {
+    let dir = std::env::temp_dir().join(format!("mavtrack-cfg-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join("bad.toml");
+    let text = toml::to_string(&Config::default()).unwrap().replace("sampling_time = 0.05", "sampling_time = -0.05");
+    std::fs::write(&p, text).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_mavtrack")).args(["config", "--config"]).arg(&p).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("dynamics.sampling_time = -0.05: must be in (0, 1] s"), "{err}");
+    assert!(!err.contains("panicked"));
+}

@@ -1,0 +1,98 @@
+//! Observation history (eq. 6), critic observation (eq. 9), noise, and the final observation
+//! reported across an auto-reset.
+
+mod common;
+use common::*;
+use mavtrack::config::Config;
+use mavtrack::env::kernel::key;
+use mavtrack::env::observe::{noisy_error, observe};
+use mavtrack::env::{BatchedEnv, CpuEnv, StepOut};
+
+#[test]
+fn history_is_oldest_first_and_filled_at_reset() {
+    let c = Config::default();
+    let mut env = CpuEnv::new(&c, 4, Some(1)).unwrap();
+    let mut out = StepOut::new(4, env.sim());
+    env.reset(3, &mut out).unwrap();
+    let h = 15;
+    for i in 0..4 {
+        let o = out.actor(i);
+        assert_eq!(o.len(), 3 * h);
+        for j in 1..h {
+            assert_eq!(&o[3 * j..3 * j + 3], &o[0..3], "reset fills every slot with the first observation");
+        }
+    }
+    let mut prev = out.actor_obs.clone();
+    let acts = wobble_actions(5, 0.2);
+    for (k, a) in acts.iter().enumerate() {
+        let batch: Vec<f32> = (0..4).flat_map(|_| *a).collect();
+        env.step(&batch, &mut out).unwrap();
+        for i in 0..4 {
+            if out.info[i].done() {
+                continue;
+            }
+            let o = out.actor(i);
+            // Shifted by one entry: the old entries 1..H are now 0..H-1.
+            assert_eq!(&o[..3 * (h - 1)], &prev[i * 3 * h + 3..(i + 1) * 3 * h]);
+            // The newest entry is this step's noisy error.
+            let s = &env.states[i];
+            let sim = *env.sim();
+            let w = [a[0] * 4.0, a[1] * 4.0, a[2] * 4.0];
+            let e = observe(&sim, &env.episodes[i], s, w).e;
+            let want = noisy_error(&sim, key(&sim, i as u32, s.episode, (k + 1) as u32), e);
+            assert_eq!(&o[3 * (h - 1)..], &want);
+            // The critic gets the noise-free error.
+            assert_eq!(&out.critic(i)[..3], &e);
+        }
+        prev = out.actor_obs.clone();
+    }
+}
+
+#[test]
+fn measurement_noise_has_the_configured_std() {
+    let c = Config::default();
+    let sim = mavtrack::env::SimParams::from_config(&c);
+    let n = 20_000;
+    let (mut s1, mut s2) = (0.0f64, 0.0f64);
+    for k in 0..n {
+        let x = noisy_error(&sim, key(&sim, k % 97, k / 97, k), [0.0; 3]);
+        for v in x {
+            s1 += v as f64;
+            s2 += (v as f64) * (v as f64);
+        }
+    }
+    let m = s1 / (3 * n) as f64;
+    let sd = (s2 / (3 * n) as f64 - m * m).sqrt();
+    assert!(m.abs() < 1e-4, "mean {m}");
+    assert!((sd - 0.003).abs() < 0.003 * 0.03, "std {sd}");
+}
+
+#[test]
+fn final_observation_is_reported_separately_across_auto_reset() {
+    let mut c = easy_config();
+    c.task.episode_duration = 0.5; // 10 steps
+    c.task.noise_std = 0.003;
+    let mut env = CpuEnv::new(&c, 2, Some(1)).unwrap();
+    let mut out = StepOut::new(2, env.sim());
+    env.reset(1, &mut out).unwrap();
+    let acts = vec![0.3, 0.0, 0.0, 0.1, 0.3, 0.0, 0.0, 0.1];
+    for k in 1..=10 {
+        env.step(&acts, &mut out).unwrap();
+        if k < 10 {
+            assert_eq!(out.final_actor_obs, out.actor_obs);
+            assert_eq!(out.final_critic_obs, out.critic_obs);
+        }
+    }
+    assert!(out.info.iter().all(|i| i.truncated()));
+    assert_ne!(out.final_actor_obs, out.actor_obs);
+    // The post-reset observation is a freshly filled history at hover; the final one is not.
+    for i in 0..2 {
+        let o = out.actor(i);
+        assert!((1..15).all(|j| o[3 * j..3 * j + 3] == o[0..3]));
+        let f = &out.final_actor_obs[i * 45..(i + 1) * 45];
+        assert!((1..15).any(|j| f[3 * j..3 * j + 3] != f[0..3]));
+        // Critic: the rotated tracker had a velocity; the fresh one is at rest.
+        assert_ne!(&out.final_critic_obs[i * 9 + 3..i * 9 + 6], &[0.0; 3]);
+        assert_eq!(&out.critic(i)[3..6], &[0.0; 3]);
+    }
+}
