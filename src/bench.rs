@@ -79,3 +79,56 @@ pub fn run_env_bench(config: &Config, sizes: &[usize], min_time: Duration, print
     }
     Ok(rows)
 }
+
+/// SAC updates per second on a replay buffer of random transitions, on `threads` threads.
+pub fn sac_updates_per_sec(config: &Config, threads: usize, min_time: Duration) -> Result<f64> {
+    use crate::rng::CounterRng;
+    use crate::sac::{Batch, ReplayBuffer, Sac};
+    let sim = crate::env::SimParams::from_config(config);
+    let h = sim.actor_obs_dim();
+    let mut rng = CounterRng::new(config.seed, 99);
+    let mut replay = ReplayBuffer::new(10_000, h, crate::env::CRITIC_OBS_DIM);
+    let mut obs = vec![0.0f32; h + 3];
+    let mut rest = vec![0.0f32; 9 + 9 + 4];
+    for _ in 0..10_000 {
+        rng.fill_normal(&mut obs);
+        rng.fill_normal(&mut rest);
+        let next: Vec<f32> = obs[3..].to_vec();
+        replay.push(&obs[..h], &rest[..9], &rest[18..22], rest[0], false, false, &next, &rest[9..18]);
+    }
+    let mut sac = Sac::new(&config.sac, h, &mut rng);
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
+    let (mut batch, mut idx) = (Batch::default(), Vec::new());
+    pool.install(|| {
+        for _ in 0..3 {
+            replay.sample(config.sac.batch_size, &mut rng, &mut idx, &mut batch);
+            sac.update(&batch, &mut rng);
+        }
+        let t0 = Instant::now();
+        let mut n = 0usize;
+        while t0.elapsed() < min_time || n < 3 {
+            replay.sample(config.sac.batch_size, &mut rng, &mut idx, &mut batch);
+            sac.update(&batch, &mut rng);
+            n += 1;
+        }
+        Ok(n as f64 / t0.elapsed().as_secs_f64())
+    })
+}
+
+/// Print SAC updates/s for 1 and all threads.
+pub fn run_sac_bench(config: &Config, min_time: Duration, print: bool) -> Result<Vec<(usize, f64)>> {
+    let all = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let mut rows = Vec::new();
+    for threads in [1, all] {
+        rows.push((threads, sac_updates_per_sec(config, threads, min_time)?));
+    }
+    if print {
+        println!("SAC update, batch {}, actor {:?}, critics {:?}", config.sac.batch_size, config.sac.actor_hidden, config.sac.critic_hidden);
+        println!("| threads | updates/s | ms/update | ratio to 1 thread |");
+        println!("|---:|---:|---:|---:|");
+        for (t, u) in &rows {
+            println!("| {t} | {u:.1} | {:.2} | {:.2} |", 1000.0 / u, u / rows[0].1);
+        }
+    }
+    Ok(rows)
+}

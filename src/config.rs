@@ -154,6 +154,60 @@ pub struct TargetConfig {
     pub stop_duration: f64,
 }
 
+/// Soft Actor-Critic hyperparameters (paper section III-C, Table I; SB3 defaults elsewhere).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SacConfig {
+    /// Hidden layer widths of the actor A-DNN (paper: 3 x 256, ReLU).
+    pub actor_hidden: Vec<usize>,
+    /// Hidden layer widths of each critic C-DNN (paper: 3 x 256, ReLU).
+    pub critic_hidden: Vec<usize>,
+    /// Adam learning rate for actor, critics and temperature (Table I: 3e-4).
+    pub learning_rate: f64,
+    /// Minibatch size (Table I: 256).
+    pub batch_size: usize,
+    /// Replay buffer capacity, transitions (Table I: 1e6).
+    pub buffer_size: usize,
+    /// Discount gamma (Table I: 0.99).
+    pub gamma: f64,
+    /// Polyak coefficient of the target critics (SB3: 0.005).
+    pub tau: f64,
+    /// Target entropy of the automatic temperature (SB3: -dim(action) = -4).
+    pub target_entropy: f64,
+    /// Initial temperature alpha (SB3 "auto": 1.0).
+    pub initial_temperature: f64,
+    /// Clamp of the actor's log-std (SB3: [-20, 2]).
+    pub log_std_range: [f64; 2],
+}
+
+/// Training-loop settings the paper leaves open (issue 6 tunes them for this machine).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Environments stepped in parallel (paper: 8 agents).
+    pub num_envs: usize,
+    /// Gradient updates after each batched environment step (SB3 with 8 envs: 1).
+    pub updates_per_step: usize,
+    /// Environment steps collected with uniform random actions before learning starts.
+    pub warmup_steps: u64,
+    /// Stop after this many environment steps (0: no limit).
+    pub budget_env_steps: u64,
+    /// Stop after this many gradient updates (0: no limit).
+    pub budget_updates: u64,
+    /// Stop after this many minutes of training wall-clock, summed over resumes (0: no limit).
+    pub budget_minutes: f64,
+    /// Deterministic evaluation every this many updates (0: never).
+    pub eval_every_updates: u64,
+    /// Episodes (one per environment) of each evaluation.
+    pub eval_episodes: usize,
+    /// Seed of the evaluation episodes (fixed, so evaluations are comparable).
+    pub eval_seed: u32,
+    /// Checkpoint every this many updates (0: only at the end).
+    pub checkpoint_every_updates: u64,
+    /// Metrics row every this many updates.
+    pub log_every_updates: u64,
+}
+
 /// The whole configuration.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -170,6 +224,10 @@ pub struct Config {
     pub reward: RewardConfig,
     /// Target trajectories.
     pub target: TargetConfig,
+    /// SAC hyperparameters.
+    pub sac: SacConfig,
+    /// Training loop.
+    pub train: TrainConfig,
 }
 
 impl Default for Config {
@@ -218,6 +276,31 @@ impl Default for Config {
                 ramp_speed: [0.2, 1.2],
                 stop_probability: 1.0,
                 stop_duration: 10.0,
+            },
+            sac: SacConfig {
+                actor_hidden: vec![256, 256, 256],
+                critic_hidden: vec![256, 256, 256],
+                learning_rate: 3e-4,
+                batch_size: 256,
+                buffer_size: 1_000_000,
+                gamma: 0.99,
+                tau: 0.005,
+                target_entropy: -4.0,
+                initial_temperature: 1.0,
+                log_std_range: [-20.0, 2.0],
+            },
+            train: TrainConfig {
+                num_envs: 16,
+                updates_per_step: 2,
+                warmup_steps: 10_000,
+                budget_env_steps: 0,
+                budget_updates: 0,
+                budget_minutes: 60.0,
+                eval_every_updates: 10_000,
+                eval_episodes: 16,
+                eval_seed: 1_000_003,
+                checkpoint_every_updates: 10_000,
+                log_every_updates: 1_000,
             },
         }
     }
@@ -342,6 +425,54 @@ impl Config {
         }
         if !(g.stop_duration >= 0.0 && g.stop_duration <= t.episode_duration) {
             return Err(bad("target.stop_duration", g.stop_duration, format!("in [0, task.episode_duration = {}] s", t.episode_duration)));
+        }
+
+        let a = &self.sac;
+        for (name, layers) in [("sac.actor_hidden", &a.actor_hidden), ("sac.critic_hidden", &a.critic_hidden)] {
+            if layers.is_empty() || layers.len() > 16 || layers.iter().any(|&w| !(1..=8192).contains(&w)) {
+                return Err(bad(name, format!("{layers:?}"), "1 to 16 layer widths, each in [1, 8192]"));
+            }
+        }
+        positive("sac.learning_rate", a.learning_rate, 1.0, "")?;
+        if !(1..=65_536).contains(&a.batch_size) {
+            return Err(bad("sac.batch_size", a.batch_size, "in [1, 65536]"));
+        }
+        if !(a.batch_size..=100_000_000).contains(&a.buffer_size) {
+            return Err(bad("sac.buffer_size", a.buffer_size, format!("in [batch_size = {}, 1e8]", a.batch_size)));
+        }
+        if !(a.gamma >= 0.0 && a.gamma < 1.0) {
+            return Err(bad("sac.gamma", a.gamma, "in [0, 1)"));
+        }
+        positive("sac.tau", a.tau, 1.0, "")?;
+        if !(a.target_entropy.is_finite() && a.target_entropy.abs() <= 100.0) {
+            return Err(bad("sac.target_entropy", a.target_entropy, "in [-100, 100]"));
+        }
+        positive("sac.initial_temperature", a.initial_temperature, 1e3, "")?;
+        interval("sac.log_std_range", a.log_std_range, -50.0, 10.0, true, "")?;
+
+        let tr = &self.train;
+        if !(1..=1 << 22).contains(&tr.num_envs) {
+            return Err(bad("train.num_envs", tr.num_envs, "in [1, 4194304]"));
+        }
+        if !(1..=1024).contains(&tr.updates_per_step) {
+            return Err(bad("train.updates_per_step", tr.updates_per_step, "in [1, 1024]"));
+        }
+        if tr.warmup_steps < a.batch_size as u64 || tr.warmup_steps > a.buffer_size as u64 {
+            return Err(bad(
+                "train.warmup_steps",
+                tr.warmup_steps,
+                format!("in [sac.batch_size = {}, sac.buffer_size = {}]", a.batch_size, a.buffer_size),
+            ));
+        }
+        non_negative("train.budget_minutes", tr.budget_minutes, 1e6, "")?;
+        if tr.budget_env_steps == 0 && tr.budget_updates == 0 && tr.budget_minutes == 0.0 {
+            return Err(bad("train.budget_env_steps / budget_updates / budget_minutes", "all 0", "at least one budget > 0"));
+        }
+        if !(1..=4096).contains(&tr.eval_episodes) {
+            return Err(bad("train.eval_episodes", tr.eval_episodes, "in [1, 4096]"));
+        }
+        if tr.log_every_updates == 0 {
+            return Err(bad("train.log_every_updates", 0, ">= 1"));
         }
         Ok(())
     }

@@ -9,4 +9,8 @@ pub mod bench;
 pub mod config;
 pub mod env;
 pub mod math;
+pub mod nn;
+pub mod rng;
 pub mod rollout;
+pub mod sac;
+pub mod train;

@@ -45,6 +45,33 @@ enum Command {
         #[arg(long, default_value_t = 800)]
         steps: usize,
     },
+    /// Train the asymmetric SAC agent (paper defaults: configs/paper.toml).
+    Train {
+        /// Config file (TOML). On --resume the run's saved config is used (budgets excepted).
+        #[arg(long, default_value = "configs/paper.toml")]
+        config: PathBuf,
+        /// Run directory (default runs/<config name>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Continue the run in this directory from its latest checkpoint.
+        #[arg(long, conflicts_with = "out")]
+        resume: Option<PathBuf>,
+        /// Override the config's seed.
+        #[arg(long)]
+        seed: Option<u32>,
+        /// Override train.budget_minutes.
+        #[arg(long)]
+        budget_minutes: Option<f64>,
+        /// Override train.budget_updates.
+        #[arg(long)]
+        budget_updates: Option<u64>,
+        /// Override train.budget_env_steps.
+        #[arg(long)]
+        budget_env_steps: Option<u64>,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
     /// Throughput benchmarks.
     Bench {
         #[command(subcommand)]
@@ -54,6 +81,15 @@ enum Command {
 
 #[derive(Subcommand)]
 enum BenchWhat {
+    /// SAC updates per second at the config's batch and layer sizes, 1 and 2 threads.
+    Sac {
+        /// Config file (TOML).
+        #[arg(long, default_value = "configs/paper.toml")]
+        config: PathBuf,
+        /// Seconds per cell.
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+    },
     /// Environment steps per second of the CPU reference, 1 thread and all threads.
     Env {
         /// Config file (TOML).
@@ -94,6 +130,51 @@ fn main() -> Result<()> {
                     s.steps_per_sec, s.episodes, s.collisions, s.lost, s.truncations, s.mean_return, s.mean_err
                 );
             }
+        }
+        Command::Train { config, out, resume, seed, budget_minutes, budget_updates, budget_env_steps, quiet } => {
+            let mut c = load(&config)?;
+            if let Some(s) = seed {
+                c.seed = s;
+            }
+            if let Some(m) = budget_minutes {
+                c.train.budget_minutes = m;
+            }
+            if let Some(u) = budget_updates {
+                c.train.budget_updates = u;
+            }
+            if let Some(e) = budget_env_steps {
+                c.train.budget_env_steps = e;
+            }
+            c.validate()?;
+            let stem = config.file_stem().and_then(|s| s.to_str()).unwrap_or("run").to_string();
+            let (dir, is_resume) = match resume {
+                Some(r) => (r, true),
+                None => (out.unwrap_or_else(|| PathBuf::from("runs").join(stem)), false),
+            };
+            let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+            {
+                let stop = stop.clone();
+                ctrlc::set_handler(move || {
+                    eprintln!("\ninterrupted: writing a final checkpoint");
+                    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+                })
+                .context("installing the Ctrl-C handler")?;
+            }
+            let opts = mavtrack::train::TrainOptions { out: dir.clone(), resume: is_resume, progress: !quiet, session_updates: None };
+            let s = mavtrack::train::train(&c, &opts, &stop)?;
+            println!(
+                "{}: {} env steps, {} updates, {} episodes, {:.1} min; policy {}",
+                dir.display(), s.progress.env_steps, s.progress.updates, s.progress.episodes, s.progress.wall_secs / 60.0,
+                dir.join("policy.safetensors").display()
+            );
+            if let Some(e) = s.last_eval {
+                println!("last evaluation: return {:.2}, mean |e| {:.2} cm, {} collisions, {} lost", e.mean_return, 100.0 * e.mean_err, e.collisions, e.lost);
+            }
+            println!("peak RSS {:.0} MiB", mavtrack::train::peak_rss_mb());
+        }
+        Command::Bench { what: BenchWhat::Sac { config, seconds } } => {
+            let c = load(&config)?;
+            mavtrack::bench::run_sac_bench(&c, std::time::Duration::from_secs_f64(seconds), true)?;
         }
         Command::Bench { what: BenchWhat::Env { config, sizes, seconds } } => {
             let c = load(&config)?;

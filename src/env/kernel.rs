@@ -21,7 +21,7 @@ use super::dynamics::{action_to_command, advance};
 use super::observe::{fill_history, noisy_error, observe, push_history, Observation, CRITIC_OBS_DIM};
 use super::params::{family, SimParams};
 use super::reward::reward;
-use super::rng::{lerp, normals, uniforms, RngKey, Stream};
+use crate::rng::{lerp, normals, uniforms, RngKey, Stream};
 use super::state::{EnvState, EpisodeParams, StepInfo};
 use crate::math::{add, norm, quat_from_yaw, rotate, scale, Vec3};
 

@@ -1,6 +1,7 @@
 //! The tracking environment: the CPU reference kernel and the batched API.
 //!
-//! Files follow the order of one step: [`rng`] (keys), [`dynamics`] (eqs. 1-3), [`target`],
+//! Files follow the order of one step: [`dynamics`] (eqs. 1-3),
+//! [`target`],
 //! [`observe`] (eqs. 4-6, 9), [`reward`] (eqs. 7-11), [`kernel`] (reset, step, auto-reset)
 //! and [`batch`] (many environments at once).
 
@@ -10,7 +11,6 @@ pub mod kernel;
 pub mod observe;
 pub mod params;
 pub mod reward;
-pub mod rng;
 pub mod state;
 pub mod target;
 

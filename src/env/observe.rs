@@ -4,7 +4,7 @@
 
 use super::dynamics::acceleration;
 use super::params::SimParams;
-use super::rng::{normals, RngKey, Stream};
+use crate::rng::{normals, RngKey, Stream};
 use super::state::{EnvState, EpisodeParams};
 use super::target::target_at;
 use crate::math::{cross, rotate_inv, scale, sub, Vec3};

@@ -104,3 +104,62 @@ fn box_muller(a: u32, b: u32) -> (f32, f32) {
 pub fn lerp(lo: f32, hi: f32, u: f32) -> f32 {
     lo + (hi - lo) * u
 }
+
+/// A counter-based generator for the learner (actions, replay sampling, initialisation): its
+/// whole state is `(seed, stream, counter)`, so checkpoints store three integers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct CounterRng {
+    /// Run seed.
+    pub seed: u32,
+    /// Which consumer this generator serves (keeps consumers independent).
+    pub stream: u32,
+    /// Blocks drawn so far.
+    pub counter: u64,
+}
+
+impl CounterRng {
+    /// A generator at counter 0.
+    pub fn new(seed: u32, stream: u32) -> Self {
+        CounterRng { seed, stream, counter: 0 }
+    }
+
+    /// The next four random words.
+    #[inline]
+    pub fn next_bits(&mut self) -> [u32; 4] {
+        let c = self.counter;
+        self.counter += 1;
+        let k = pcg4d([self.seed, self.stream ^ 0x5EED_0000, (c >> 32) as u32, c as u32]);
+        pcg4d([k[0] ^ C0, k[1], k[2] ^ C1, k[3]])
+    }
+
+    /// Fill `out` with uniforms in `[0, 1)`.
+    pub fn fill_uniform(&mut self, out: &mut [f32]) {
+        for chunk in out.chunks_mut(4) {
+            let b = self.next_bits();
+            chunk.iter_mut().zip(b).for_each(|(o, x)| *o = unit_uniform(x));
+        }
+    }
+
+    /// Fill `out` with standard normals.
+    pub fn fill_normal(&mut self, out: &mut [f32]) {
+        for chunk in out.chunks_mut(4) {
+            let b = self.next_bits();
+            let (z0, z1) = box_muller(b[0], b[1]);
+            let (z2, z3) = box_muller(b[2], b[3]);
+            chunk.iter_mut().zip([z0, z1, z2, z3]).for_each(|(o, z)| *o = z);
+        }
+    }
+
+    /// A uniform uniform integer in `[0, n)` for each slot of `out` (multiply-shift).
+    pub fn fill_index(&mut self, n: usize, out: &mut [usize]) {
+        for chunk in out.chunks_mut(4) {
+            let b = self.next_bits();
+            chunk.iter_mut().zip(b).for_each(|(o, x)| *o = ((x as u64 * n as u64) >> 32) as usize);
+        }
+    }
+
+    /// One uniform in `[0, 1)`.
+    pub fn uniform(&mut self) -> f32 {
+        unit_uniform(self.next_bits()[0])
+    }
+}

@@ -1,0 +1,146 @@
+//! A multi-layer perceptron with ReLU hidden layers and a linear output, forward and backward
+//! by hand over flat row-major buffers.
+//!
+//! Parameters are one flat vector, layer by layer: `W_l` as `[in, out]` row-major, then `b_l`
+//! (`[out]`), so `z = h W + b`. The same layout will be mirrored by a WGSL learner.
+
+use super::linalg::matmul;
+
+/// The parameters and layer sizes of an MLP.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Mlp {
+    /// Layer widths, input first: `[in, hidden.., out]`.
+    pub sizes: Vec<usize>,
+    /// All weights and biases, see the module doc for the layout.
+    pub params: Vec<f32>,
+}
+
+/// Buffers of one forward pass, kept for the backward pass (reused across calls).
+#[derive(Clone, Debug, Default)]
+pub struct Activations {
+    /// Batch size of the last forward pass.
+    pub batch: usize,
+    /// `h[l]`: input of layer `l` (`h[0]` is the network input, later ones post-ReLU).
+    pub h: Vec<Vec<f32>>,
+    /// Network output `[batch, out]`.
+    pub out: Vec<f32>,
+    d_a: Vec<f32>,
+    d_b: Vec<f32>,
+}
+
+impl Mlp {
+    /// PyTorch's default initialisation: every weight and bias ~ U(-1/sqrt(in), 1/sqrt(in)).
+    pub fn new(sizes: &[usize], uniform: &mut impl FnMut() -> f32) -> Self {
+        assert!(sizes.len() >= 2 && sizes.iter().all(|&s| s > 0), "an MLP needs at least 2 non-zero layer sizes");
+        let mut params = Vec::new();
+        for l in 0..sizes.len() - 1 {
+            let bound = 1.0 / (sizes[l] as f32).sqrt();
+            for _ in 0..sizes[l] * sizes[l + 1] + sizes[l + 1] {
+                params.push(bound * (2.0 * uniform() - 1.0));
+            }
+        }
+        Mlp { sizes: sizes.to_vec(), params }
+    }
+
+    /// Number of linear layers.
+    pub fn num_layers(&self) -> usize {
+        self.sizes.len() - 1
+    }
+
+    /// Input width.
+    pub fn input_dim(&self) -> usize {
+        self.sizes[0]
+    }
+
+    /// Output width.
+    pub fn output_dim(&self) -> usize {
+        *self.sizes.last().unwrap()
+    }
+
+    /// Offsets of `W_l` and `b_l` in [`Mlp::params`].
+    pub fn layer_offsets(&self, l: usize) -> (usize, usize) {
+        let mut off = 0;
+        for j in 0..l {
+            off += self.sizes[j] * self.sizes[j + 1] + self.sizes[j + 1];
+        }
+        (off, off + self.sizes[l] * self.sizes[l + 1])
+    }
+
+    /// Forward pass of `x` (`[batch, in]`); the output is `ws.out` (`[batch, out]`).
+    pub fn forward<'a>(&self, x: &[f32], batch: usize, ws: &'a mut Activations) -> &'a [f32] {
+        assert_eq!(x.len(), batch * self.input_dim(), "Mlp::forward: input is not batch x in");
+        let layers = self.num_layers();
+        ws.batch = batch;
+        ws.h.resize(layers, Vec::new());
+        ws.h[0].clear();
+        ws.h[0].extend_from_slice(x);
+        for l in 0..layers {
+            let (n_in, n_out) = (self.sizes[l], self.sizes[l + 1]);
+            let (w, b) = self.layer_offsets(l);
+            let mut z = std::mem::take(if l + 1 < layers { &mut ws.h[l + 1] } else { &mut ws.out });
+            z.resize(batch * n_out, 0.0);
+            for row in z.chunks_exact_mut(n_out) {
+                row.copy_from_slice(&self.params[b..b + n_out]);
+            }
+            matmul(&mut z, &ws.h[l], &self.params[w..w + n_in * n_out], batch, n_out, n_in, false, false, true);
+            if l + 1 < layers {
+                z.iter_mut().for_each(|v| *v = v.max(0.0));
+                ws.h[l + 1] = z;
+            } else {
+                ws.out = z;
+            }
+        }
+        &ws.out
+    }
+
+    /// Backward pass from `d_out = dL/d(out)` (`[batch, out]`) of the last forward pass in `ws`.
+    /// Writes `dL/d(params)` into `grad` (overwriting) and `dL/d(x)` into `d_input` when given.
+    pub fn backward(&self, ws: &mut Activations, d_out: &[f32], mut grad: Option<&mut [f32]>, d_input: Option<&mut [f32]>) {
+        let batch = ws.batch;
+        assert_eq!(d_out.len(), batch * self.output_dim(), "Mlp::backward: d_out is not batch x out");
+        let layers = self.num_layers();
+        let mut d = std::mem::take(&mut ws.d_a);
+        let mut d_prev = std::mem::take(&mut ws.d_b);
+        d.clear();
+        d.extend_from_slice(d_out);
+        let want_input = d_input.is_some();
+        for l in (0..layers).rev() {
+            let (n_in, n_out) = (self.sizes[l], self.sizes[l + 1]);
+            let (w, b) = self.layer_offsets(l);
+            if let Some(g) = grad.as_deref_mut() {
+                // dW = h^T d, db = column sums of d.
+                matmul(&mut g[w..w + n_in * n_out], &ws.h[l], &d, n_in, n_out, batch, true, false, false);
+                let gb = &mut g[b..b + n_out];
+                gb.fill(0.0);
+                for row in d.chunks_exact(n_out) {
+                    for (s, v) in gb.iter_mut().zip(row) {
+                        *s += *v;
+                    }
+                }
+            }
+            if l > 0 || want_input {
+                // dh = d W^T, then through the ReLU that produced h (l > 0).
+                d_prev.resize(batch * n_in, 0.0);
+                matmul(&mut d_prev, &d, &self.params[w..w + n_in * n_out], batch, n_in, n_out, false, true, false);
+                if l > 0 {
+                    // Branch-free so it vectorises.
+                    for (g, &h) in d_prev.iter_mut().zip(&ws.h[l]) {
+                        *g = if h > 0.0 { *g } else { 0.0 };
+                    }
+                }
+                std::mem::swap(&mut d, &mut d_prev);
+            }
+        }
+        if let Some(di) = d_input {
+            di.copy_from_slice(&d);
+        }
+        ws.d_a = d;
+        ws.d_b = d_prev;
+    }
+
+    /// Polyak averaging `self <- tau src + (1 - tau) self` (target networks).
+    pub fn polyak_from(&mut self, src: &Mlp, tau: f32) {
+        assert_eq!(self.sizes, src.sizes);
+        self.params.iter_mut().zip(&src.params).for_each(|(t, s)| *t += tau * (s - *t));
+    }
+}

@@ -1,0 +1,118 @@
+//! The exported policy file: the actor alone, plus what it was trained with (observation
+//! layout, action scaling, the config), checked at load so a policy is never silently run
+//! against an environment it does not fit.
+
+use super::checkpoint::{LoadedTensors, Tensors};
+use super::squash::{mean_action, ACT};
+use crate::env::SimParams;
+use crate::nn::{Activations, Mlp};
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::path::Path;
+
+/// Observation layout tag: the noisy error history e + w, oldest first, 3 values per step.
+pub const OBS_LAYOUT: &str = "noisy-error-history-oldest-first/v1";
+/// Action layout tag: tanh(mu) in [-1, 1]^4, scaled to [w_x, w_y, w_z] rad/s and lambda N/s.
+pub const ACTION_LAYOUT: &str = "tanh-normalised-[wx,wy,wz,lambda]/v1";
+
+/// What a policy file says about itself.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PolicyMeta {
+    /// [`OBS_LAYOUT`] of the training environment.
+    pub obs_layout: String,
+    /// [`ACTION_LAYOUT`] of the training environment.
+    pub action_layout: String,
+    /// History length H.
+    pub history_len: u32,
+    /// Set point y_r, m.
+    pub set_point: [f32; 3],
+    /// Body-rate scale of an action of 1, rad/s.
+    pub max_body_rate: f32,
+    /// Thrust-rate scale of an action of 1, N/s.
+    pub max_thrust_rate: f32,
+    /// Actor layer sizes.
+    pub actor_sizes: Vec<usize>,
+    /// Crate version that wrote the file.
+    pub crate_version: String,
+    /// Training provenance: seed, env steps, updates, wall-clock minutes, config (TOML).
+    pub provenance: HashMap<String, String>,
+}
+
+/// A deterministic policy: `u = tanh(mu(o))`.
+#[derive(Clone, Debug)]
+pub struct Policy {
+    /// The actor network.
+    pub actor: Mlp,
+    /// Its metadata.
+    pub meta: PolicyMeta,
+    ws: Activations,
+}
+
+impl Policy {
+    /// Wrap an actor trained on `sim`.
+    pub fn new(actor: Mlp, sim: &SimParams, provenance: HashMap<String, String>) -> Self {
+        let meta = PolicyMeta {
+            obs_layout: OBS_LAYOUT.into(),
+            action_layout: ACTION_LAYOUT.into(),
+            history_len: sim.history_len,
+            set_point: sim.set_point(),
+            max_body_rate: sim.max_body_rate,
+            max_thrust_rate: sim.max_thrust_rate,
+            actor_sizes: actor.sizes.clone(),
+            crate_version: env!("CARGO_PKG_VERSION").into(),
+            provenance,
+        };
+        Policy { actor, meta, ws: Activations::default() }
+    }
+
+    /// Write the policy file (atomically).
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let mut t = Tensors::default();
+        t.add_mlp("actor", &self.actor);
+        t.write(path, HashMap::from([("mavtrack_policy".to_string(), serde_json::to_string(&self.meta)?)]))
+    }
+
+    /// Read a policy file.
+    pub fn load(path: &Path) -> Result<Self> {
+        let t = LoadedTensors::read(path)?;
+        let meta: PolicyMeta = serde_json::from_str(t.meta.get("mavtrack_policy").with_context(|| format!("{}: not a mavtrack policy file (no metadata)", path.display()))?)
+            .with_context(|| format!("{}: policy metadata unreadable", path.display()))?;
+        let actor = t.mlp("actor", &meta.actor_sizes)?;
+        Ok(Policy { actor, meta, ws: Activations::default() })
+    }
+
+    /// Refuse to run against an environment whose observation or action contract differs.
+    pub fn check_compatible(&self, sim: &SimParams) -> Result<()> {
+        let m = &self.meta;
+        if m.obs_layout != OBS_LAYOUT {
+            bail!("policy observation layout {:?} is not this build's {OBS_LAYOUT:?}", m.obs_layout);
+        }
+        if m.action_layout != ACTION_LAYOUT {
+            bail!("policy action layout {:?} is not this build's {ACTION_LAYOUT:?}", m.action_layout);
+        }
+        if m.history_len != sim.history_len || m.actor_sizes[0] != sim.actor_obs_dim() {
+            bail!("policy was trained with task.history_len = {} but the config has {}", m.history_len, sim.history_len);
+        }
+        if m.set_point != sim.set_point() {
+            bail!("policy was trained with task.set_point = {:?} but the config has {:?}", m.set_point, sim.set_point());
+        }
+        if m.max_body_rate != sim.max_body_rate || m.max_thrust_rate != sim.max_thrust_rate {
+            bail!(
+                "policy action scaling (max_body_rate {}, max_thrust_rate {}) differs from the config ({}, {})",
+                m.max_body_rate, m.max_thrust_rate, sim.max_body_rate, sim.max_thrust_rate
+            );
+        }
+        if *m.actor_sizes.last().unwrap() != 2 * ACT {
+            bail!("policy head has {} outputs, expected {}", m.actor_sizes.last().unwrap(), 2 * ACT);
+        }
+        Ok(())
+    }
+
+    /// Deterministic actions for a batch of actor observations.
+    pub fn act(&mut self, obs: &[f32], actions: &mut [f32]) {
+        let b = actions.len() / ACT;
+        let head = self.actor.forward(obs, b, &mut self.ws);
+        mean_action(head, actions);
+    }
+}

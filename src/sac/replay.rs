@@ -1,0 +1,146 @@
+//! The replay buffer: a ring of transitions, sampled uniformly.
+//!
+//! The next actor observation is not stored: it is always the stored observation shifted by
+//! one history entry plus the newest noisy error (also across an auto-reset, because the
+//! environment reports the pre-reset final observation). That keeps a transition at
+//! 3H + 3 + 9 + 9 + 4 + 2 floats (288 bytes for H = 15) instead of 6H + 24.
+//! Terminations and truncations are stored apart: only terminations cut the bootstrap.
+
+use crate::rng::CounterRng;
+
+/// A sampled minibatch, flat row-major.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Batch {
+    /// Rows.
+    pub len: usize,
+    /// Actor observations o, `[B, 3H]`.
+    pub obs: Vec<f32>,
+    /// Critic observations o_c, `[B, 9]`.
+    pub critic_obs: Vec<f32>,
+    /// Actions u, `[B, 4]`.
+    pub actions: Vec<f32>,
+    /// Rewards r, `[B]`.
+    pub rewards: Vec<f32>,
+    /// 1 where the transition terminated (no bootstrap), `[B]`.
+    pub terminated: Vec<f32>,
+    /// Next actor observations o', `[B, 3H]`.
+    pub next_obs: Vec<f32>,
+    /// Next critic observations o_c', `[B, 9]`.
+    pub next_critic_obs: Vec<f32>,
+}
+
+/// Fixed-capacity ring of transitions.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReplayBuffer {
+    /// Capacity, transitions.
+    pub capacity: usize,
+    /// Actor observation width 3H.
+    pub obs_dim: usize,
+    /// Critic observation width.
+    pub critic_dim: usize,
+    /// Transitions stored (<= capacity).
+    pub len: usize,
+    /// Next slot to write.
+    pub head: usize,
+    /// `[cap, 3H]`.
+    pub obs: Vec<f32>,
+    /// Newest noisy error of the next observation, `[cap, 3]`.
+    pub next_err: Vec<f32>,
+    /// `[cap, 9]`.
+    pub critic_obs: Vec<f32>,
+    /// `[cap, 9]`.
+    pub next_critic_obs: Vec<f32>,
+    /// `[cap, 4]`.
+    pub actions: Vec<f32>,
+    /// `[cap]`.
+    pub rewards: Vec<f32>,
+    /// `[cap]`: bit 0 terminated, bit 1 truncated.
+    pub flags: Vec<u8>,
+}
+
+impl ReplayBuffer {
+    /// An empty buffer. Memory is allocated lazily as it fills.
+    pub fn new(capacity: usize, obs_dim: usize, critic_dim: usize) -> Self {
+        assert!(capacity > 0 && obs_dim >= 3 && obs_dim % 3 == 0);
+        ReplayBuffer {
+            capacity,
+            obs_dim,
+            critic_dim,
+            len: 0,
+            head: 0,
+            obs: Vec::new(),
+            next_err: Vec::new(),
+            critic_obs: Vec::new(),
+            next_critic_obs: Vec::new(),
+            actions: Vec::new(),
+            rewards: Vec::new(),
+            flags: Vec::new(),
+        }
+    }
+
+    /// Bytes held by the stored data.
+    pub fn bytes(&self) -> usize {
+        4 * (self.obs.len() + self.next_err.len() + self.critic_obs.len() + self.next_critic_obs.len() + self.actions.len() + self.rewards.len()) + self.flags.len()
+    }
+
+    /// Store one transition. `next_obs` must be `obs` shifted by one entry plus a new one
+    /// (what the environment's `final_actor_obs` is); only its newest entry is kept.
+    #[allow(clippy::too_many_arguments)]
+    pub fn push(&mut self, obs: &[f32], critic_obs: &[f32], action: &[f32], reward: f32, terminated: bool, truncated: bool, next_obs: &[f32], next_critic_obs: &[f32]) {
+        debug_assert_eq!(&next_obs[..self.obs_dim - 3], &obs[3..], "next_obs must be obs shifted by one entry");
+        let (h, c) = (self.obs_dim, self.critic_dim);
+        let flags = u8::from(terminated) | (u8::from(truncated) << 1);
+        if self.len < self.capacity && self.head == self.len {
+            self.obs.extend_from_slice(obs);
+            self.next_err.extend_from_slice(&next_obs[h - 3..]);
+            self.critic_obs.extend_from_slice(critic_obs);
+            self.next_critic_obs.extend_from_slice(next_critic_obs);
+            self.actions.extend_from_slice(action);
+            self.rewards.push(reward);
+            self.flags.push(flags);
+        } else {
+            let i = self.head;
+            self.obs[i * h..(i + 1) * h].copy_from_slice(obs);
+            self.next_err[i * 3..(i + 1) * 3].copy_from_slice(&next_obs[h - 3..]);
+            self.critic_obs[i * c..(i + 1) * c].copy_from_slice(critic_obs);
+            self.next_critic_obs[i * c..(i + 1) * c].copy_from_slice(next_critic_obs);
+            self.actions[i * 4..(i + 1) * 4].copy_from_slice(action);
+            self.rewards[i] = reward;
+            self.flags[i] = flags;
+        }
+        self.head = (self.head + 1) % self.capacity;
+        self.len = (self.len + 1).min(self.capacity);
+    }
+
+    /// Write rows `idx` into `out`.
+    pub fn gather(&self, idx: &[usize], out: &mut Batch) {
+        let (h, c, b) = (self.obs_dim, self.critic_dim, idx.len());
+        out.len = b;
+        out.obs.resize(b * h, 0.0);
+        out.next_obs.resize(b * h, 0.0);
+        out.critic_obs.resize(b * c, 0.0);
+        out.next_critic_obs.resize(b * c, 0.0);
+        out.actions.resize(b * 4, 0.0);
+        out.rewards.resize(b, 0.0);
+        out.terminated.resize(b, 0.0);
+        for (r, &i) in idx.iter().enumerate() {
+            let o = &self.obs[i * h..(i + 1) * h];
+            out.obs[r * h..(r + 1) * h].copy_from_slice(o);
+            out.next_obs[r * h..(r + 1) * h - 3].copy_from_slice(&o[3..]);
+            out.next_obs[(r + 1) * h - 3..(r + 1) * h].copy_from_slice(&self.next_err[i * 3..(i + 1) * 3]);
+            out.critic_obs[r * c..(r + 1) * c].copy_from_slice(&self.critic_obs[i * c..(i + 1) * c]);
+            out.next_critic_obs[r * c..(r + 1) * c].copy_from_slice(&self.next_critic_obs[i * c..(i + 1) * c]);
+            out.actions[r * 4..(r + 1) * 4].copy_from_slice(&self.actions[i * 4..(i + 1) * 4]);
+            out.rewards[r] = self.rewards[i];
+            out.terminated[r] = f32::from(self.flags[i] & 1);
+        }
+    }
+
+    /// Sample `batch` rows uniformly with replacement.
+    pub fn sample(&self, batch: usize, rng: &mut CounterRng, idx: &mut Vec<usize>, out: &mut Batch) {
+        assert!(self.len > 0, "sampling an empty replay buffer");
+        idx.resize(batch, 0);
+        rng.fill_index(self.len, idx);
+        self.gather(idx, out);
+    }
+}

@@ -1,0 +1,445 @@
+//! `mavtrack train`: the training loop. Collect transitions from the batched environment,
+//! store them, run SAC updates, log metrics, evaluate deterministically, checkpoint, resume.
+//!
+//! A run directory holds `config.toml` (resolved), `metrics.csv`, `ckpt/` (latest and best,
+//! see [`crate::sac::checkpoint`]) and `policy.safetensors` / `policy_best.safetensors`.
+//! Seeded CPU runs are bit-for-bit reproducible, across resumes too: every random draw comes
+//! from a counter-based generator whose counter is checkpointed.
+
+use crate::config::Config;
+use crate::env::{BatchedEnv, CpuEnv, EnvState, EpisodeParams, SimParams, StepOut, ACT_DIM, CRITIC_OBS_DIM};
+use crate::rng::CounterRng;
+use crate::sac::checkpoint::{checkpoint_dir, commit_checkpoint, load_sac, read_replay, sac_tensors, write_replay, LoadedTensors, Tensors};
+use crate::sac::policy::Policy;
+use crate::sac::{Batch, ReplayBuffer, Sac, UpdateStats};
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+/// Streams of the learner's generators.
+mod stream {
+    pub const INIT: u32 = 1;
+    pub const ACT: u32 = 2;
+    pub const REPLAY: u32 = 3;
+    pub const UPDATE: u32 = 4;
+}
+
+/// How to run a training session.
+#[derive(Clone, Debug)]
+pub struct TrainOptions {
+    /// Run directory.
+    pub out: PathBuf,
+    /// Continue the run in `out` from its latest checkpoint.
+    pub resume: bool,
+    /// Show a progress bar.
+    pub progress: bool,
+    /// Stop this session (with a checkpoint) after this many updates in it (tests, staged runs).
+    pub session_updates: Option<u64>,
+}
+
+/// Counters and generator states saved with every checkpoint.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Progress {
+    /// Environment steps taken (transitions collected).
+    pub env_steps: u64,
+    /// Gradient updates done.
+    pub updates: u64,
+    /// Episodes finished.
+    pub episodes: u64,
+    /// Training wall-clock seconds over all sessions.
+    pub wall_secs: f64,
+    /// Best evaluation return so far.
+    pub best_eval_return: Option<f64>,
+    /// Generator of exploration actions.
+    pub rng_act: Option<CounterRng>,
+    /// Generator of replay indices.
+    pub rng_replay: Option<CounterRng>,
+    /// Generator of the update's noise.
+    pub rng_update: Option<CounterRng>,
+    /// Metrics accumulated since the last row.
+    pub window: Window,
+    /// Crate version that wrote the checkpoint.
+    pub crate_version: String,
+}
+
+/// Running sums between two metrics rows.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Window {
+    episodes: u64,
+    ep_return: f64,
+    ep_err: f64,
+    ep_len: f64,
+    collisions: u64,
+    lost: u64,
+    updates: u64,
+    q_loss: f64,
+    actor_loss: f64,
+    alpha: f64,
+    log_pi: f64,
+    q_mean: f64,
+    env_steps: u64,
+    secs: f64,
+}
+
+/// What a deterministic evaluation measured.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct EvalResult {
+    /// Mean return of the episodes.
+    pub mean_return: f64,
+    /// Mean |e| over all steps of all episodes, m.
+    pub mean_err: f64,
+    /// Episodes ended by a collision.
+    pub collisions: u64,
+    /// Episodes ended by losing the target.
+    pub lost: u64,
+}
+
+/// Run one episode per environment with deterministic actions `act` on fixed seeds.
+pub fn evaluate(config: &Config, episodes: usize, seed: u32, mut act: impl FnMut(&[f32], &mut [f32])) -> Result<EvalResult> {
+    let mut env = CpuEnv::new(config, episodes, None)?;
+    let mut out = StepOut::new(episodes, env.sim());
+    env.reset(seed, &mut out)?;
+    let steps = env.sim().max_steps;
+    let mut alive = vec![true; episodes];
+    let mut actions = vec![0.0f32; episodes * ACT_DIM];
+    let (mut err_sum, mut err_n, mut ret) = (0.0f64, 0u64, 0.0f64);
+    let mut res = EvalResult::default();
+    for _ in 0..steps {
+        act(&out.actor_obs, &mut actions);
+        env.step(&actions, &mut out)?;
+        for (i, inf) in out.info.iter().enumerate() {
+            if !alive[i] {
+                continue;
+            }
+            err_sum += inf.track_err as f64;
+            err_n += 1;
+            ret += inf.reward as f64;
+            if inf.done() {
+                alive[i] = false;
+                res.collisions += u64::from(inf.flags & crate::env::flags::COLLISION != 0);
+                res.lost += u64::from(inf.flags & crate::env::flags::LOST != 0);
+            }
+        }
+        if !alive.iter().any(|&a| a) {
+            break;
+        }
+    }
+    res.mean_return = ret / episodes as f64;
+    res.mean_err = err_sum / err_n.max(1) as f64;
+    Ok(res)
+}
+
+const METRICS_HEADER: &str = "env_steps,updates,episodes,wall_s,env_steps_per_s,updates_per_s,ep_return,ep_mean_err,ep_len,collisions,lost,q_loss,actor_loss,alpha,log_pi,q_mean,eval_return,eval_err,eval_collisions,peak_rss_mb";
+
+/// Peak resident set size of this process, MiB (Linux; 0 elsewhere).
+pub fn peak_rss_mb() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok()))
+        .map(|kb| kb / 1024.0)
+        .unwrap_or(0.0)
+}
+
+/// Keep only the metrics rows of updates <= `updates` (drops rows a killed session wrote
+/// after its last checkpoint, so a resumed log has no duplicates).
+fn truncate_metrics(path: &Path, updates: u64) -> Result<()> {
+    if !path.exists() {
+        return Ok(());
+    }
+    let text = std::fs::read_to_string(path)?;
+    let mut kept = String::new();
+    for (i, line) in text.lines().enumerate() {
+        let keep = i == 0 || line.split(',').nth(1).and_then(|u| u.parse::<u64>().ok()).is_some_and(|u| u <= updates);
+        if keep {
+            kept.push_str(line);
+            kept.push('\n');
+        }
+    }
+    crate::sac::checkpoint::atomic_write(path, kept.as_bytes())
+}
+
+struct Run {
+    config: Config,
+    sim: SimParams,
+    env: CpuEnv,
+    out: StepOut,
+    sac: Sac,
+    replay: ReplayBuffer,
+    p: Progress,
+}
+
+impl Run {
+    fn fresh(config: &Config) -> Result<Self> {
+        let n = config.train.num_envs;
+        let mut env = CpuEnv::new(config, n, None)?;
+        let sim = *env.sim();
+        let mut out = StepOut::new(n, &sim);
+        env.reset(config.seed, &mut out)?;
+        let sac = Sac::new(&config.sac, sim.actor_obs_dim(), &mut CounterRng::new(config.seed, stream::INIT));
+        let replay = ReplayBuffer::new(config.sac.buffer_size, sim.actor_obs_dim(), CRITIC_OBS_DIM);
+        let p = Progress {
+            rng_act: Some(CounterRng::new(config.seed, stream::ACT)),
+            rng_replay: Some(CounterRng::new(config.seed, stream::REPLAY)),
+            rng_update: Some(CounterRng::new(config.seed, stream::UPDATE)),
+            crate_version: env!("CARGO_PKG_VERSION").into(),
+            ..Progress::default()
+        };
+        Ok(Run { config: config.clone(), sim, env, out, sac, replay, p })
+    }
+
+    fn save(&self, dir: &Path, kind: &str, with_replay: bool) -> Result<PathBuf> {
+        commit_checkpoint(dir, kind, self.p.updates, |d| {
+            let mut t = Tensors::default();
+            let mut meta = sac_tensors(&self.sac, &mut t);
+            t.add_bytes("env.states", bytemuck::cast_slice(&self.env.states));
+            t.add_bytes("env.episodes", bytemuck::cast_slice(&self.env.episodes));
+            t.add_f32("env.history", &[self.env.history.len()], &self.env.history);
+            t.add_f32("env.actor_obs", &[self.out.actor_obs.len()], &self.out.actor_obs);
+            t.add_f32("env.critic_obs", &[self.out.critic_obs.len()], &self.out.critic_obs);
+            meta.insert("progress".into(), serde_json::to_string(&self.p)?);
+            meta.insert("config".into(), toml::to_string(&self.config)?);
+            meta.insert("env_seed".into(), self.sim.seed.to_string());
+            t.write(&d.join("model.safetensors"), meta)?;
+            if with_replay {
+                write_replay(&d.join("replay.bin"), &self.replay)?;
+            }
+            Ok(())
+        })
+    }
+
+    fn load(dir: &Path) -> Result<Self> {
+        let t = LoadedTensors::read(&dir.join("model.safetensors"))?;
+        let config = Config::from_toml_str(t.meta.get("config").context("checkpoint has no config")?)?;
+        let mut run = Run::fresh(&config)?;
+        load_sac(&t, &mut run.sac)?;
+        run.p = serde_json::from_str(t.meta.get("progress").context("checkpoint has no progress")?)?;
+        let n = config.train.num_envs;
+        let states: Vec<EnvState> = bytemuck::allocation::pod_collect_to_vec(t.bytes("env.states")?);
+        let episodes: Vec<EpisodeParams> = bytemuck::allocation::pod_collect_to_vec(t.bytes("env.episodes")?);
+        anyhow::ensure!(states.len() == n && episodes.len() == n, "checkpoint holds {} environments, config says {n}", states.len());
+        run.env.states = states;
+        run.env.episodes = episodes;
+        run.env.history = t.f32("env.history", &[run.env.history.len()])?;
+        run.out.actor_obs = t.f32("env.actor_obs", &[run.out.actor_obs.len()])?;
+        run.out.critic_obs = t.f32("env.critic_obs", &[run.out.critic_obs.len()])?;
+        run.replay = read_replay(&dir.join("replay.bin"))?;
+        Ok(run)
+    }
+
+    fn provenance(&self) -> HashMap<String, String> {
+        HashMap::from([
+            ("seed".into(), self.config.seed.to_string()),
+            ("env_steps".into(), self.p.env_steps.to_string()),
+            ("updates".into(), self.p.updates.to_string()),
+            ("wall_minutes".into(), format!("{:.2}", self.p.wall_secs / 60.0)),
+            ("config".into(), toml::to_string(&self.config).unwrap_or_default()),
+        ])
+    }
+}
+
+/// Summary of a finished session.
+#[derive(Clone, Debug)]
+pub struct TrainSummary {
+    /// Final counters.
+    pub progress: Progress,
+    /// Last evaluation, if any ran.
+    pub last_eval: Option<EvalResult>,
+    /// Run directory.
+    pub out: PathBuf,
+}
+
+/// Fraction of the budget used, in [0, 1].
+fn budget_fraction(c: &Config, p: &Progress) -> f64 {
+    let t = &c.train;
+    let mut f: f64 = 0.0;
+    if t.budget_env_steps > 0 {
+        f = f.max(p.env_steps as f64 / t.budget_env_steps as f64);
+    }
+    if t.budget_updates > 0 {
+        f = f.max(p.updates as f64 / t.budget_updates as f64);
+    }
+    if t.budget_minutes > 0.0 {
+        f = f.max(p.wall_secs / (60.0 * t.budget_minutes));
+    }
+    f.min(1.0)
+}
+
+/// Train, or continue training, in `opts.out`. `stop` (Ctrl-C) ends the session with a
+/// checkpoint.
+pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> {
+    let ckpt = opts.out.join("ckpt");
+    let mut run = if opts.resume {
+        let dir = checkpoint_dir(&ckpt, "latest")?.with_context(|| format!("--resume: {} has no checkpoint", opts.out.display()))?;
+        let mut r = Run::load(&dir)?;
+        // The caller may extend the budget of a resumed run; nothing else changes.
+        r.config.train.budget_env_steps = config.train.budget_env_steps;
+        r.config.train.budget_updates = config.train.budget_updates;
+        r.config.train.budget_minutes = config.train.budget_minutes;
+        r.config.validate()?;
+        r
+    } else {
+        if checkpoint_dir(&ckpt, "latest")?.is_some() {
+            bail!("{} already holds a run: pass --resume to continue it, or choose another --out", opts.out.display());
+        }
+        std::fs::create_dir_all(&opts.out).with_context(|| format!("cannot create {}", opts.out.display()))?;
+        Run::fresh(config)?
+    };
+    let c = run.config.clone();
+    crate::sac::checkpoint::atomic_write(&opts.out.join("config.toml"), toml::to_string(&c)?.as_bytes())?;
+    let metrics_path = opts.out.join("metrics.csv");
+    if opts.resume {
+        truncate_metrics(&metrics_path, run.p.updates)?;
+    } else {
+        std::fs::write(&metrics_path, format!("{METRICS_HEADER}\n"))?;
+    }
+    let mut metrics = std::fs::OpenOptions::new().append(true).open(&metrics_path)?;
+
+    let n = c.train.num_envs;
+    let (h, cd) = (run.sim.actor_obs_dim(), CRITIC_OBS_DIM);
+    let mut actions = vec![0.0f32; n * ACT_DIM];
+    let mut prev_obs = vec![0.0f32; n * h];
+    let mut prev_critic = vec![0.0f32; n * cd];
+    let mut batch = Batch::default();
+    let mut idx = Vec::new();
+    let mut rng_act = run.p.rng_act.take().context("checkpoint lacks rng_act")?;
+    let mut rng_replay = run.p.rng_replay.take().context("checkpoint lacks rng_replay")?;
+    let mut rng_update = run.p.rng_update.take().context("checkpoint lacks rng_update")?;
+    let mut last_eval = None;
+
+    let bar = crate::bench::progress_bar(1000, "permille", false);
+    let bar = if opts.progress {
+        let b = indicatif::ProgressBar::new(1000);
+        b.set_style(indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:25}] {percent:>3}% ETA {eta} {msg}")?.progress_chars("=> "));
+        b
+    } else {
+        bar
+    };
+    let session_start = Instant::now();
+    let wall0 = run.p.wall_secs;
+    let start_updates = run.p.updates;
+    let mut window_t = Instant::now();
+    let mut stats = UpdateStats::default();
+
+    loop {
+        run.p.wall_secs = wall0 + session_start.elapsed().as_secs_f64();
+        let frac = budget_fraction(&c, &run.p);
+        let session_done = opts.session_updates.is_some_and(|s| run.p.updates >= start_updates + s);
+        if frac >= 1.0 || session_done || stop.load(Ordering::Relaxed) {
+            break;
+        }
+
+        // Act: uniform random during warm-up, then the stochastic policy.
+        if run.p.env_steps < c.train.warmup_steps {
+            rng_act.fill_uniform(&mut actions);
+            actions.iter_mut().for_each(|a| *a = 2.0 * *a - 1.0);
+        } else {
+            run.sac.sample_actions(&run.out.actor_obs, &mut rng_act, &mut actions);
+        }
+        prev_obs.copy_from_slice(&run.out.actor_obs);
+        prev_critic.copy_from_slice(&run.out.critic_obs);
+        run.env.step(&actions, &mut run.out)?;
+        for i in 0..n {
+            let inf = run.out.info[i];
+            run.replay.push(
+                &prev_obs[i * h..(i + 1) * h],
+                &prev_critic[i * cd..(i + 1) * cd],
+                &actions[i * ACT_DIM..(i + 1) * ACT_DIM],
+                inf.reward,
+                inf.terminated(),
+                inf.truncated(),
+                &run.out.final_actor_obs[i * h..(i + 1) * h],
+                &run.out.final_critic_obs[i * cd..(i + 1) * cd],
+            );
+            if inf.done() {
+                let w = &mut run.p.window;
+                run.p.episodes += 1;
+                w.episodes += 1;
+                w.ep_return += inf.ep_return as f64;
+                w.ep_err += inf.ep_mean_err as f64;
+                w.ep_len += inf.ep_len as f64;
+                w.collisions += u64::from(inf.flags & crate::env::flags::COLLISION != 0);
+                w.lost += u64::from(inf.flags & crate::env::flags::LOST != 0);
+            }
+        }
+        run.p.env_steps += n as u64;
+        run.p.window.env_steps += n as u64;
+        if run.p.env_steps < c.train.warmup_steps {
+            continue;
+        }
+
+        for _ in 0..c.train.updates_per_step {
+            run.replay.sample(c.sac.batch_size, &mut rng_replay, &mut idx, &mut batch);
+            stats = run.sac.update(&batch, &mut rng_update);
+            run.p.updates += 1;
+            let w = &mut run.p.window;
+            w.updates += 1;
+            w.q_loss += 0.5 * (stats.q1_loss + stats.q2_loss) as f64;
+            w.actor_loss += stats.actor_loss as f64;
+            w.alpha += stats.alpha as f64;
+            w.log_pi += stats.log_pi as f64;
+            w.q_mean += stats.q_mean as f64;
+            let u = run.p.updates;
+
+            let mut eval = None;
+            if c.train.eval_every_updates > 0 && u % c.train.eval_every_updates == 0 {
+                let sac = &mut run.sac;
+                let e = evaluate(&c, c.train.eval_episodes, c.train.eval_seed, |o, a| sac.mean_actions(o, a))?;
+                if run.p.best_eval_return.is_none_or(|b| e.mean_return > b) {
+                    run.p.best_eval_return = Some(e.mean_return);
+                    run.save(&ckpt, "best", false)?;
+                    Policy::new(run.sac.actor.clone(), &run.sim, run.provenance()).save(&opts.out.join("policy_best.safetensors"))?;
+                }
+                eval = Some(e);
+                last_eval = Some(e);
+            }
+            if u % c.train.log_every_updates == 0 || eval.is_some() {
+                let w = std::mem::take(&mut run.p.window);
+                let secs = w.secs + window_t.elapsed().as_secs_f64();
+                window_t = Instant::now();
+                let per = |x: f64, k: u64| if k > 0 { x / k as f64 } else { f64::NAN };
+                let (er, ee, ec) = eval.map_or((f64::NAN, f64::NAN, f64::NAN), |e| (e.mean_return, e.mean_err, e.collisions as f64));
+                writeln!(
+                    metrics,
+                    "{},{},{},{:.1},{:.1},{:.2},{:.4},{:.5},{:.1},{},{},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.5},{},{:.0}",
+                    run.p.env_steps, u, run.p.episodes, run.p.wall_secs, w.env_steps as f64 / secs, w.updates as f64 / secs,
+                    per(w.ep_return, w.episodes), per(w.ep_err, w.episodes), per(w.ep_len, w.episodes), w.collisions, w.lost,
+                    per(w.q_loss, w.updates), per(w.actor_loss, w.updates), per(w.alpha, w.updates), per(w.log_pi, w.updates), per(w.q_mean, w.updates),
+                    er, ee, ec, peak_rss_mb()
+                )?;
+                metrics.flush()?;
+                bar.set_message(format!(
+                    "{:.0} env-steps/s {:.0} upd/s | ep {} return {:.1} |e| {:.3} m | eval |e| {:.3}",
+                    w.env_steps as f64 / secs, w.updates as f64 / secs, run.p.episodes, per(w.ep_return, w.episodes), per(w.ep_err, w.episodes),
+                    last_eval.map_or(f64::NAN, |e| e.mean_err)
+                ));
+            }
+            if c.train.checkpoint_every_updates > 0 && u % c.train.checkpoint_every_updates == 0 {
+                run.p.window.secs += window_t.elapsed().as_secs_f64();
+                window_t = Instant::now();
+                save_latest(&mut run, &ckpt, &opts.out, &rng_act, &rng_replay, &rng_update)?;
+            }
+        }
+        bar.set_position((budget_fraction(&c, &run.p) * 1000.0) as u64);
+    }
+    bar.finish_and_clear();
+    run.p.wall_secs = wall0 + session_start.elapsed().as_secs_f64();
+    run.p.window.secs += window_t.elapsed().as_secs_f64();
+    save_latest(&mut run, &ckpt, &opts.out, &rng_act, &rng_replay, &rng_update)?;
+    let _ = stats;
+    Ok(TrainSummary { progress: run.p.clone(), last_eval, out: opts.out.clone() })
+}
+
+fn save_latest(run: &mut Run, ckpt: &Path, out: &Path, a: &CounterRng, r: &CounterRng, u: &CounterRng) -> Result<()> {
+    run.p.rng_act = Some(*a);
+    run.p.rng_replay = Some(*r);
+    run.p.rng_update = Some(*u);
+    run.save(ckpt, "latest", true)?;
+    run.p.rng_act = None;
+    run.p.rng_replay = None;
+    run.p.rng_update = None;
+    Policy::new(run.sac.actor.clone(), &run.sim, run.provenance()).save(&out.join("policy.safetensors"))
+}
