@@ -178,6 +178,12 @@ pub struct SacConfig {
     pub initial_temperature: f64,
     /// Clamp of the actor's log-std (SB3: [-20, 2]).
     pub log_std_range: [f64; 2],
+    /// Initial log-std of the policy: the bias of the actor's log-std outputs, whose weights
+    /// start at zero, so exploration starts at this std everywhere (SB3 starts near 0).
+    pub initial_log_std: f64,
+    /// Scale of the actor's initial mean-output weights (1: PyTorch default). Small values
+    /// start the policy near u = 0, which holds attitude and thrust.
+    pub initial_mean_scale: f64,
 }
 
 /// Training-loop settings the paper leaves open (issue 6 tunes them for this machine).
@@ -288,6 +294,8 @@ impl Default for Config {
                 target_entropy: -4.0,
                 initial_temperature: 1.0,
                 log_std_range: [-20.0, 2.0],
+                initial_log_std: 0.0,
+                initial_mean_scale: 1.0,
             },
             train: TrainConfig {
                 num_envs: 16,
@@ -423,9 +431,7 @@ impl Config {
         if !(0.0..=1.0).contains(&g.stop_probability) {
             return Err(bad("target.stop_probability", g.stop_probability, "in [0, 1]"));
         }
-        if !(g.stop_duration >= 0.0 && g.stop_duration <= t.episode_duration) {
-            return Err(bad("target.stop_duration", g.stop_duration, format!("in [0, task.episode_duration = {}] s", t.episode_duration)));
-        }
+        non_negative("target.stop_duration", g.stop_duration, 1e5, "s")?;
 
         let a = &self.sac;
         for (name, layers) in [("sac.actor_hidden", &a.actor_hidden), ("sac.critic_hidden", &a.critic_hidden)] {
@@ -449,6 +455,10 @@ impl Config {
         }
         positive("sac.initial_temperature", a.initial_temperature, 1e3, "")?;
         interval("sac.log_std_range", a.log_std_range, -50.0, 10.0, true, "")?;
+        if !(a.initial_log_std >= a.log_std_range[0] && a.initial_log_std <= a.log_std_range[1]) {
+            return Err(bad("sac.initial_log_std", a.initial_log_std, format!("inside sac.log_std_range = {:?}", a.log_std_range)));
+        }
+        non_negative("sac.initial_mean_scale", a.initial_mean_scale, 10.0, "")?;
 
         let tr = &self.train;
         if !(1..=1 << 22).contains(&tr.num_envs) {

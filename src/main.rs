@@ -108,8 +108,14 @@ fn load(path: &PathBuf) -> Result<Config> {
     Ok(Config::load(path)?)
 }
 
-fn main() -> Result<()> {
-    let cli = Cli::parse();
+fn main() {
+    if let Err(e) = run(Cli::parse()) {
+        eprintln!("error: {e:#}");
+        std::process::exit(2);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Config { config } => {
             let c = load(&config)?;

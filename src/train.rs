@@ -271,6 +271,7 @@ fn budget_fraction(c: &Config, p: &Progress) -> f64 {
 /// Train, or continue training, in `opts.out`. `stop` (Ctrl-C) ends the session with a
 /// checkpoint.
 pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> {
+    config.validate()?;
     let ckpt = opts.out.join("ckpt");
     let mut run = if opts.resume {
         let dir = checkpoint_dir(&ckpt, "latest")?.with_context(|| format!("--resume: {} has no checkpoint", opts.out.display()))?;

@@ -64,7 +64,7 @@ fn every_validation_error_names_field_value_and_range() {
     expect_err(|c| c.target.phase = [0.0, 100.0], "target.phase");
     expect_err(|c| c.target.ramp_speed = [1.0, 0.5], "target.ramp_speed");
     expect_err(|c| c.target.stop_probability = 1.5, "target.stop_probability");
-    expect_err(|c| c.target.stop_duration = 50.0, "target.stop_duration");
+    expect_err(|c| c.target.stop_duration = -1.0, "target.stop_duration");
 }
 
 #[test]

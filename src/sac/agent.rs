@@ -228,7 +228,21 @@ impl Sac {
         let mut uniform = || rng.uniform();
         let actor_sizes: Vec<usize> = std::iter::once(obs_dim).chain(cfg.actor_hidden.iter().copied()).chain([2 * ACT]).collect();
         let critic_sizes: Vec<usize> = std::iter::once(CRITIC_IN).chain(cfg.critic_hidden.iter().copied()).chain([1]).collect();
-        let actor = Mlp::new(&actor_sizes, &mut uniform);
+        let mut actor = Mlp::new(&actor_sizes, &mut uniform);
+        // Output layer: mean weights scaled, log-std weights zero and bias = initial log-std.
+        let last = actor.num_layers() - 1;
+        let (w, b) = actor.layer_offsets(last);
+        let n_in = actor.sizes[last];
+        for k in 0..n_in {
+            for j in 0..2 * ACT {
+                let p = &mut actor.params[w + k * 2 * ACT + j];
+                *p = if j < ACT { *p * cfg.initial_mean_scale as f32 } else { 0.0 };
+            }
+        }
+        for j in 0..ACT {
+            actor.params[b + j] *= cfg.initial_mean_scale as f32;
+            actor.params[b + ACT + j] = cfg.initial_log_std as f32;
+        }
         let q1 = Mlp::new(&critic_sizes, &mut uniform);
         let q2 = Mlp::new(&critic_sizes, &mut uniform);
         let lr = cfg.learning_rate as f32;

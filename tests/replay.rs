@@ -1,0 +1,86 @@
+//! Replay buffer: wrap-around, the next-observation reconstruction, flags, and uniform sampling.
+
+use mavtrack::config::Config;
+use mavtrack::env::{BatchedEnv, CpuEnv, StepOut};
+use mavtrack::rng::CounterRng;
+use mavtrack::sac::{Batch, ReplayBuffer};
+
+fn push_n(r: &mut ReplayBuffer, from: usize, n: usize) {
+    for k in from..from + n {
+        let obs: Vec<f32> = (0..6).map(|j| (k * 10 + j) as f32).collect();
+        let mut next = obs[3..].to_vec();
+        next.extend([k as f32 + 0.5; 3]);
+        r.push(&obs, &[k as f32; 9], &[k as f32; 4], k as f32, k % 3 == 0, k % 3 == 1, &next, &[-(k as f32); 9]);
+    }
+}
+
+#[test]
+fn ring_wraps_around_and_overwrites_the_oldest() {
+    let mut r = ReplayBuffer::new(5, 6, 9);
+    push_n(&mut r, 0, 3);
+    assert_eq!((r.len, r.head), (3, 3));
+    push_n(&mut r, 3, 4); // 7 pushed into 5 slots
+    assert_eq!((r.len, r.head), (5, 2));
+    // Slots 0 and 1 now hold transitions 5 and 6; slot 2 still holds transition 2.
+    assert_eq!(r.rewards, vec![5.0, 6.0, 2.0, 3.0, 4.0]);
+    let mut b = Batch::default();
+    r.gather(&[0, 2], &mut b);
+    assert_eq!(b.rewards, vec![5.0, 2.0]);
+    assert_eq!(&b.obs[..6], &[50.0, 51.0, 52.0, 53.0, 54.0, 55.0]);
+    assert_eq!(&b.next_obs[..6], &[53.0, 54.0, 55.0, 5.5, 5.5, 5.5]);
+    assert_eq!(&b.next_critic_obs[9..18], &[-2.0; 9]);
+    // Terminated (k % 3 == 0) cuts the bootstrap; truncated (k % 3 == 1) does not.
+    r.gather(&[3, 4], &mut b); // k = 3 (terminated), k = 4 (truncated)
+    assert_eq!(b.terminated, vec![1.0, 0.0]);
+    assert!(r.bytes() > 0);
+}
+
+#[test]
+fn sampling_is_uniform_over_the_stored_transitions() {
+    let mut r = ReplayBuffer::new(10, 6, 9);
+    push_n(&mut r, 0, 10);
+    let mut rng = CounterRng::new(5, 5);
+    let (mut idx, mut b) = (Vec::new(), Batch::default());
+    let mut counts = [0usize; 10];
+    for _ in 0..2000 {
+        r.sample(50, &mut rng, &mut idx, &mut b);
+        idx.iter().for_each(|&i| counts[i] += 1);
+    }
+    // 100k draws: each slot expects 10k; 5 sigma is about 470.
+    let chi2: f64 = counts.iter().map(|&c| (c as f64 - 10_000.0).powi(2) / 10_000.0).sum();
+    assert!(chi2 < 30.0, "chi-square {chi2} over 9 dof: {counts:?}");
+}
+
+#[test]
+fn stored_next_observation_equals_the_environments_final_observation() {
+    let c = Config::default();
+    let n = 8;
+    let mut env = CpuEnv::new(&c, n, Some(1)).unwrap();
+    let mut out = StepOut::new(n, env.sim());
+    env.reset(2, &mut out).unwrap();
+    let mut r = ReplayBuffer::new(10_000, 45, 9);
+    let mut rng = CounterRng::new(0, 0);
+    let mut acts = vec![0.0f32; n * 4];
+    let mut finals = Vec::new();
+    // Short episodes so auto-resets happen.
+    for _ in 0..300 {
+        rng.fill_uniform(&mut acts);
+        acts.iter_mut().for_each(|a| *a = 2.0 * *a - 1.0);
+        let prev = out.clone();
+        env.step(&acts, &mut out).unwrap();
+        for i in 0..n {
+            let inf = out.info[i];
+            r.push(prev.actor(i), prev.critic(i), &acts[i * 4..i * 4 + 4], inf.reward, inf.terminated(), inf.truncated(), &out.final_actor_obs[i * 45..(i + 1) * 45], &out.final_critic_obs[i * 9..(i + 1) * 9]);
+            finals.push((out.final_actor_obs[i * 45..(i + 1) * 45].to_vec(), inf.done()));
+        }
+    }
+    let all: Vec<usize> = (0..r.len).collect();
+    let mut b = Batch::default();
+    r.gather(&all, &mut b);
+    let mut resets = 0;
+    for (k, (f, done)) in finals.iter().enumerate() {
+        assert_eq!(&b.next_obs[k * 45..(k + 1) * 45], &f[..], "transition {k}");
+        resets += usize::from(*done);
+    }
+    assert!(resets > 0, "the check must cross auto-resets");
+}

@@ -1,0 +1,199 @@
+//! Training loop: seeded reproducibility, checkpoint round trip and resume, the policy file,
+//! and a short learning test on an easy setting.
+
+use mavtrack::config::Config;
+use mavtrack::sac::policy::Policy;
+use mavtrack::train::{evaluate, train, TrainOptions};
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+
+fn tiny_config() -> Config {
+    let mut c = Config::default();
+    c.sac.actor_hidden = vec![32, 32];
+    c.sac.critic_hidden = vec![32, 32];
+    c.sac.batch_size = 64;
+    c.sac.buffer_size = 5_000;
+    c.train.num_envs = 4;
+    c.train.updates_per_step = 1;
+    c.train.warmup_steps = 200;
+    c.train.budget_minutes = 0.0;
+    c.train.budget_updates = 300;
+    c.train.eval_every_updates = 100;
+    c.train.eval_episodes = 2;
+    c.train.checkpoint_every_updates = 100;
+    c.train.log_every_updates = 50;
+    c.task.episode_duration = 2.0;
+    c.target.stop_probability = 0.0;
+    c
+}
+
+/// The trained actor's parameters (the policy file's metadata holds wall-clock provenance).
+fn actor_params(out: &PathBuf) -> Vec<f32> {
+    Policy::load(&out.join("policy.safetensors")).unwrap().actor.params
+}
+
+fn dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("mavtrack-train-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn opts(out: &PathBuf, resume: bool, session: Option<u64>) -> TrainOptions {
+    TrainOptions { out: out.clone(), resume, progress: false, session_updates: session }
+}
+
+/// metrics.csv without the columns that measure time or memory.
+fn metrics_without_timing(out: &PathBuf) -> Vec<String> {
+    let text = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    let timing = [3usize, 4, 5, 19];
+    text.lines().map(|l| l.split(',').enumerate().filter(|(i, _)| !timing.contains(i)).map(|(_, v)| v).collect::<Vec<_>>().join(",")).collect()
+}
+
+#[test]
+fn seeded_runs_are_bit_for_bit_reproducible() {
+    let c = tiny_config();
+    let (a, b) = (dir("repro-a"), dir("repro-b"));
+    let stop = AtomicBool::new(false);
+    let sa = train(&c, &opts(&a, false, None), &stop).unwrap();
+    let sb = train(&c, &opts(&b, false, None), &stop).unwrap();
+    assert_eq!(sa.progress.updates, 300);
+    assert_eq!(sa.progress.env_steps, sb.progress.env_steps);
+    assert_eq!(actor_params(&a), actor_params(&b));
+    let (ma, mb) = (metrics_without_timing(&a), metrics_without_timing(&b));
+    assert_eq!(ma, mb);
+    assert_eq!(ma.len(), 1 + 300 / 50);
+    // Another seed trains another policy.
+    let mut c2 = c.clone();
+    c2.seed = 1;
+    let d = dir("repro-c");
+    train(&c2, &opts(&d, false, None), &stop).unwrap();
+    assert_ne!(actor_params(&a), actor_params(&d));
+}
+
+#[test]
+fn a_stopped_and_resumed_run_equals_an_uninterrupted_one() {
+    let c = tiny_config();
+    let stop = AtomicBool::new(false);
+    let straight = dir("straight");
+    train(&c, &opts(&straight, false, None), &stop).unwrap();
+    let staged = dir("staged");
+    let s1 = train(&c, &opts(&staged, false, Some(130)), &stop).unwrap();
+    assert_eq!(s1.progress.updates, 130);
+    // A killed session may have logged rows past its checkpoint: simulate one.
+    let mut m = std::fs::read_to_string(staged.join("metrics.csv")).unwrap();
+    m.push_str("999999,150,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0\n");
+    std::fs::write(staged.join("metrics.csv"), m).unwrap();
+    let s2 = train(&c, &opts(&staged, true, None), &stop).unwrap();
+    assert_eq!(s2.progress.updates, 300);
+    assert_eq!(actor_params(&straight), actor_params(&staged), "resumed run must equal the straight run");
+    assert_eq!(metrics_without_timing(&straight), metrics_without_timing(&staged));
+    // Best checkpoint and policy exist; a fresh train into a used directory is refused.
+    assert!(staged.join("policy_best.safetensors").exists());
+    assert!(staged.join("ckpt/best.json").exists());
+    let err = train(&c, &opts(&staged, false, None), &stop).unwrap_err().to_string();
+    assert!(err.contains("--resume"), "{err}");
+}
+
+#[test]
+fn policy_file_round_trips_and_checks_the_contract() {
+    let c = tiny_config();
+    let out = dir("policy");
+    train(&c, &opts(&out, false, None), &stop_flag()).unwrap();
+    let mut p = Policy::load(&out.join("policy.safetensors")).unwrap();
+    let sim = mavtrack::env::SimParams::from_config(&c);
+    p.check_compatible(&sim).unwrap();
+    let obs = vec![0.1f32; 2 * 45];
+    let mut a1 = vec![0.0; 8];
+    p.act(&obs, &mut a1);
+    assert!(a1.iter().all(|a| a.abs() <= 1.0));
+    assert_eq!(&a1[..4], &a1[4..], "deterministic and row-independent");
+    let mut other = c.clone();
+    other.task.history_len = 10;
+    let err = p.check_compatible(&mavtrack::env::SimParams::from_config(&other)).unwrap_err().to_string();
+    assert!(err.contains("history_len"), "{err}");
+    let mut other = c.clone();
+    other.dynamics.max_body_rate = 3.0;
+    assert!(p.check_compatible(&mavtrack::env::SimParams::from_config(&other)).unwrap_err().to_string().contains("scaling"));
+    assert!(Policy::load(&out.join("metrics.csv")).is_err());
+}
+
+fn stop_flag() -> AtomicBool {
+    AtomicBool::new(false)
+}
+
+/// SAC learns to hold a fixed target at the set point (alpha 1, no delay, no noise, spawn
+/// noise 0.3 m, gentler actuators: 1 rad/s and 5 N/s full scale): far below what hovering in
+/// place (0.50 m) or random actions (2.9 m) reach. About 20 s of training.
+#[test]
+fn sac_learns_the_easy_setting() {
+    let mut c = Config::default();
+    c.domain.alpha = [1.0, 1.0];
+    c.domain.delay = [0.0, 0.0];
+    c.dynamics.max_body_rate = 1.0;
+    c.dynamics.max_thrust_rate = 5.0;
+    c.task.noise_std = 0.0;
+    c.task.spawn_std = 0.3;
+    c.task.episode_duration = 5.0;
+    c.target.weights.fixed = 1.0;
+    c.target.weights.sinusoid = 0.0;
+    c.target.stop_probability = 0.0;
+    c.sac.actor_hidden = vec![64, 64];
+    c.sac.critic_hidden = vec![64, 64];
+    c.sac.batch_size = 128;
+    c.sac.buffer_size = 100_000;
+    c.sac.gamma = 0.95;
+    c.sac.initial_temperature = 0.1;
+    c.train.num_envs = 8;
+    c.train.updates_per_step = 4;
+    c.train.warmup_steps = 500;
+    c.train.budget_minutes = 0.0;
+    c.train.budget_updates = 30_000;
+    c.train.eval_every_updates = 0;
+    c.train.checkpoint_every_updates = 0;
+    c.train.log_every_updates = 2000;
+    let out = dir("learn");
+    train(&c, &opts(&out, false, None), &stop_flag()).unwrap();
+    let mut p = Policy::load(&out.join("policy.safetensors")).unwrap();
+    let trained = evaluate(&c, 32, 77, |o, a| p.act(o, a)).unwrap();
+    let hover = evaluate(&c, 32, 77, |_, a| a.fill(0.0)).unwrap();
+    let mut rng = mavtrack::rng::CounterRng::new(0, 9);
+    let random = evaluate(&c, 32, 77, |_, a| {
+        rng.fill_uniform(a);
+        a.iter_mut().for_each(|x| *x = 2.0 * *x - 1.0)
+    })
+    .unwrap();
+    eprintln!("mean |e|: trained {:.3} m, hover {:.3} m, random {:.3} m", trained.mean_err, hover.mean_err, random.mean_err);
+    assert!(trained.mean_err < 0.4, "trained policy error {} m", trained.mean_err);
+    assert!(hover.mean_err > 0.45 && random.mean_err > 0.45);
+}
+
+/// The update itself, on a one-step problem: the deterministic action converges to the
+/// reward's maximiser (no bootstrap: every transition terminates).
+#[test]
+fn sac_solves_a_bandit() {
+    use mavtrack::sac::{Batch, ReplayBuffer, Sac};
+    let mut c = Config::default();
+    c.sac.actor_hidden = vec![64, 64];
+    c.sac.critic_hidden = vec![64, 64];
+    let mut rng = mavtrack::rng::CounterRng::new(0, 0);
+    let mut sac = Sac::new(&c.sac, 45, &mut rng);
+    let mut rb = ReplayBuffer::new(10_000, 45, 9);
+    let target = [0.5f32, -0.3, 0.1, 0.7];
+    let (mut obs, mut a) = (vec![0.0f32; 48], vec![0.0f32; 4]);
+    let (mut b, mut idx) = (Batch::default(), Vec::new());
+    for it in 0..5000 {
+        rng.fill_normal(&mut obs);
+        sac.sample_actions(&obs[..45], &mut rng, &mut a);
+        let r = -a.iter().zip(&target).map(|(x, t)| (x - t) * (x - t)).sum::<f32>();
+        rb.push(&obs[..45], &obs[..9], &a, r, true, false, &obs[3..48], &obs[..9]);
+        if it >= 256 {
+            rb.sample(256, &mut rng, &mut idx, &mut b);
+            sac.update(&b, &mut rng);
+        }
+    }
+    let mut m = vec![0.0; 4];
+    sac.mean_actions(&obs[..45], &mut m);
+    for (x, t) in m.iter().zip(&target) {
+        assert!((x - t).abs() < 0.1, "mean action {m:?} vs optimum {target:?}");
+    }
+}
