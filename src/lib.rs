@@ -8,6 +8,7 @@
 pub mod bench;
 pub mod config;
 pub mod env;
+pub mod gpu;
 pub mod math;
 pub mod nn;
 pub mod rng;

@@ -15,6 +15,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// List the wgpu adapters, their limits, and which one each backend would use.
+    Info,
     /// Validate a config and print it fully resolved.
     Config {
         /// Config file (TOML).
@@ -117,6 +119,10 @@ fn main() {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Info => {
+            println!("mavtrack {} ({} CPU threads)", env!("CARGO_PKG_VERSION"), rayon::current_num_threads());
+            print!("{}", mavtrack::gpu::info_text());
+        }
         Command::Config { config } => {
             let c = load(&config)?;
             print!("{}", toml::to_string(&c).context("serialising config")?);

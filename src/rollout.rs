@@ -119,7 +119,7 @@ impl InitSpec {
             ep_return: 0.0,
             ep_err_sum: 0.0,
             cmd_hist: [0.0; 4 * CMD_BUF_LEN],
-            _pad: 0,
+            hist_head: 0,
         };
         let ep = EpisodeParams {
             alpha: self.alpha as f32,

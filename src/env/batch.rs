@@ -35,6 +35,9 @@ pub enum EnvError {
         /// The value.
         value: f32,
     },
+    /// The device failed (GPU backends).
+    #[error("device error: {0}")]
+    Device(String),
     /// The output buffers were made for another batch.
     #[error("StepOut was made for {got} environments, this batch has {expected}")]
     OutputShape {
@@ -120,7 +123,8 @@ pub struct CpuEnv {
     pub states: Vec<EnvState>,
     /// Per-environment episode parameters.
     pub episodes: Vec<EpisodeParams>,
-    /// Per-environment noisy error history, `[N, 3H]`, oldest first.
+    /// Per-environment noisy error history rings, `[N, 3H]` (`EnvState::hist_head` is the
+    /// oldest slot; the actor observation is the ring unrolled).
     pub history: Vec<f32>,
     pool: rayon::ThreadPool,
 }
@@ -174,14 +178,13 @@ impl BatchedEnv for CpuEnv {
         let h = sim.actor_obs_dim();
         let CpuEnv { states, episodes, history, pool, .. } = self;
         pool.install(|| {
-            (states.par_iter_mut(), episodes.par_iter_mut(), history.par_chunks_mut(h), out.critic_obs.par_chunks_mut(CRITIC_OBS_DIM))
+            (states.par_iter_mut(), episodes.par_iter_mut(), history.par_chunks_mut(h), out.actor_obs.par_chunks_mut(h), out.critic_obs.par_chunks_mut(CRITIC_OBS_DIM))
                 .into_par_iter()
                 .with_min_len(CHUNK)
                 .enumerate()
-                .for_each(|(i, (s, e, hist, c))| env_reset(&sim, i as u32, 0, s, e, hist, c));
+                .for_each(|(i, (s, e, hist, a, c))| env_reset(&sim, i as u32, 0, s, e, hist, a, c));
         });
-        out.actor_obs.copy_from_slice(history);
-        out.final_actor_obs.copy_from_slice(history);
+        out.final_actor_obs.copy_from_slice(&out.actor_obs);
         out.final_critic_obs.copy_from_slice(&out.critic_obs);
         out.info.fill(StepInfo::default());
         Ok(())

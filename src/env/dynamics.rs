@@ -109,7 +109,7 @@ pub fn advance(sim: &SimParams, ep: &EpisodeParams, state: &EnvState, cmd: Comma
         }
     } else {
         // Authors' model: a whole-step delay and the thrust updated after the step.
-        let n = ((ep.delay / sim.ts).round() as u32).min(CMD_BUF_LEN as u32);
+        let n = ((ep.delay / sim.ts + 0.5).floor() as u32).min(CMD_BUF_LEN as u32);
         let c = command_at(state, cmd, n);
         integrate_segment(sim, ep.alpha, &mut s, c, sim.ts, true);
         s.thrust = thrust_after(sim, state.thrust, c[3], sim.ts);

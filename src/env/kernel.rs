@@ -18,7 +18,7 @@
 //! End: terminated on collision (|y| < y_m) or lost target; truncated at the time limit.
 
 use super::dynamics::{action_to_command, advance};
-use super::observe::{fill_history, noisy_error, observe, push_history, Observation, CRITIC_OBS_DIM};
+use super::observe::{fill_history, noisy_error, observe, push_history, unroll_history, Observation, CRITIC_OBS_DIM};
 use super::params::{family, SimParams};
 use super::reward::reward;
 use crate::rng::{lerp, normals, uniforms, RngKey, Stream};
@@ -54,7 +54,7 @@ pub fn reset_env(sim: &SimParams, env: u32, episode: u32) -> (EnvState, EpisodeP
         ep_return: 0.0,
         ep_err_sum: 0.0,
         cmd_hist: [0.0; 16],
-        _pad: 0,
+        hist_head: 0,
     };
 
     let d = uniforms(k, Stream::Domain, 0);
@@ -147,14 +147,16 @@ pub struct EnvOut<'a> {
     pub info: &'a mut StepInfo,
 }
 
-/// Reset one environment into `episode` and write its first observation into `hist` and
-/// `critic_obs`.
-pub fn env_reset(sim: &SimParams, env: u32, episode: u32, state: &mut EnvState, ep: &mut EpisodeParams, hist: &mut [f32], critic_obs: &mut [f32]) {
+/// Reset one environment into `episode` and write its first observation into `hist` (the
+/// ring), `actor_obs` and `critic_obs`.
+#[allow(clippy::too_many_arguments)]
+pub fn env_reset(sim: &SimParams, env: u32, episode: u32, state: &mut EnvState, ep: &mut EpisodeParams, hist: &mut [f32], actor_obs: &mut [f32], critic_obs: &mut [f32]) {
     let (s, p) = reset_env(sim, env, episode);
     *state = s;
     *ep = p;
     let obs = observe(sim, ep, state, [0.0; 3]);
-    fill_history(hist, noisy_error(sim, key(sim, env, episode, 0), obs.e));
+    state.hist_head = fill_history(hist, noisy_error(sim, key(sim, env, episode, 0), obs.e));
+    unroll_history(hist, state.hist_head, actor_obs);
     critic_obs.copy_from_slice(&obs.critic);
 }
 
@@ -165,14 +167,14 @@ pub fn env_step(sim: &SimParams, env: u32, state: &mut EnvState, ep: &mut Episod
     let a = action.map(|x| x.clamp(-1.0, 1.0));
     let (next, w) = step_env(sim, state, ep, a);
     let obs: Observation = observe(sim, ep, &next, w);
-    push_history(hist, noisy_error(sim, key(sim, env, next.episode, next.step), obs.e));
     let terms = reward(sim, &obs, a, next.step);
     let err = norm(obs.e);
     *state = next;
+    state.hist_head = push_history(hist, state.hist_head, noisy_error(sim, key(sim, env, state.episode, state.step), obs.e));
     state.ep_return += terms.reward;
     state.ep_err_sum += err;
 
-    out.final_actor_obs.copy_from_slice(hist);
+    unroll_history(hist, state.hist_head, out.final_actor_obs);
     out.final_critic_obs.copy_from_slice(&obs.critic);
     let mut info = StepInfo {
         reward: terms.reward,
@@ -189,11 +191,11 @@ pub fn env_step(sim: &SimParams, env: u32, state: &mut EnvState, ep: &mut Episod
         info.ep_return = state.ep_return;
         info.ep_mean_err = state.ep_err_sum / state.step as f32;
         let next_episode = state.episode.wrapping_add(1);
-        env_reset(sim, env, next_episode, state, ep, hist, out.critic_obs);
+        env_reset(sim, env, next_episode, state, ep, hist, out.actor_obs, out.critic_obs);
     } else {
+        out.actor_obs.copy_from_slice(out.final_actor_obs);
         out.critic_obs.copy_from_slice(&obs.critic);
     }
-    out.actor_obs.copy_from_slice(hist);
     *out.info = info;
 }
 

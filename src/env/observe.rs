@@ -51,18 +51,30 @@ pub fn noisy_error(sim: &SimParams, key: RngKey, e: Vec3) -> Vec3 {
     [e[0] + sim.noise_std * n[0], e[1] + sim.noise_std * n[1], e[2] + sim.noise_std * n[2]]
 }
 
-/// Drop the oldest entry of the history (oldest first, 3 values each) and append `x`.
+/// The history is a ring of H entries of 3 values; `head` is the slot of the oldest entry.
+/// Overwrite the oldest entry with `x` and return the new head.
 #[inline]
-pub fn push_history(hist: &mut [f32], x: Vec3) {
-    let n = hist.len();
-    hist.copy_within(3.., 0);
-    hist[n - 3..].copy_from_slice(&x);
+pub fn push_history(hist: &mut [f32], head: u32, x: Vec3) -> u32 {
+    let h = (hist.len() / 3) as u32;
+    let s = 3 * head as usize;
+    hist[s..s + 3].copy_from_slice(&x);
+    (head + 1) % h
 }
 
-/// Fill the whole history with `x` (at reset).
+/// Fill every slot with `x` (at reset); the head goes to slot 0.
 #[inline]
-pub fn fill_history(hist: &mut [f32], x: Vec3) {
+pub fn fill_history(hist: &mut [f32], x: Vec3) -> u32 {
     for c in hist.chunks_exact_mut(3) {
         c.copy_from_slice(&x);
     }
+    0
+}
+
+/// The actor observation: the ring unrolled oldest first (eq. 6 in time order).
+#[inline]
+pub fn unroll_history(hist: &[f32], head: u32, out: &mut [f32]) {
+    let h = hist.len() / 3;
+    let head = head as usize;
+    out[..3 * (h - head)].copy_from_slice(&hist[3 * head..]);
+    out[3 * (h - head)..].copy_from_slice(&hist[..3 * head]);
 }

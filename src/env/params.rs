@@ -103,8 +103,10 @@ pub struct SimParams {
     pub stop_duration: f32,
     /// Run seed.
     pub seed: u32,
-    /// Padding to a multiple of 16 bytes.
-    pub _pad: [u32; 2],
+    /// Padding to a multiple of 16 bytes (scalars: WGSL uniform arrays need a 16-byte stride).
+    pub _pad0: u32,
+    /// Padding.
+    pub _pad1: u32,
 }
 
 /// Trajectory family codes stored in [`crate::env::EpisodeParams::family`].
@@ -173,7 +175,8 @@ impl SimParams {
             stop_probability: f(c.target.stop_probability),
             stop_duration: f(c.target.stop_duration),
             seed: c.seed,
-            _pad: [0; 2],
+            _pad0: 0,
+            _pad1: 0,
         }
     }
 

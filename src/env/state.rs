@@ -31,8 +31,8 @@ pub struct EnvState {
     /// Past commands `[w_x, w_y, w_z, lambda]` (rad/s, N/s), newest first:
     /// `cmd_hist[4 j .. 4 j + 4]` is u(k - 1 - j).
     pub cmd_hist: [f32; 4 * CMD_BUF_LEN],
-    /// Padding to 128 bytes.
-    pub _pad: u32,
+    /// Slot of the oldest entry in this environment's observation-history ring.
+    pub hist_head: u32,
 }
 
 /// What is drawn once per episode: the domain randomisation and the target trajectory.

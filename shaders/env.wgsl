@@ -1,0 +1,766 @@
+// The environment kernel on the GPU: one invocation per environment.
+//
+// Mirrors the CPU reference function by function and in the same order (src/rng.rs,
+// src/math.rs, src/env/{dynamics,target,observe,reward,kernel}.rs); the structs mirror
+// src/env/{params,state}.rs field by field (tests/gpu_layout.rs checks the offsets).
+// Entry points: `reset_main` (episode 0 of every environment) and `step_main` (K steps per
+// dispatch, state kept in registers between them).
+
+const CMD_BUF_LEN: u32 = 4u;
+const CRITIC_OBS_DIM: u32 = 9u;
+const MAX_SPAWN_ATTEMPTS: u32 = 16u;
+const TAU: f32 = 6.28318530717958647692;
+
+const FAMILY_FIXED: u32 = 0u;
+const FAMILY_SINUSOID: u32 = 1u;
+const FAMILY_RAMP: u32 = 2u;
+
+const FLAG_TERMINATED: u32 = 1u;
+const FLAG_TRUNCATED: u32 = 2u;
+const FLAG_COLLISION: u32 = 4u;
+const FLAG_LOST: u32 = 8u;
+
+const STREAM_TRACKER_INIT: u32 = 0u;
+const STREAM_DOMAIN: u32 = 1u;
+const STREAM_TARGET_STOP: u32 = 2u;
+const STREAM_TARGET_SHAPE: u32 = 3u;
+const STREAM_SPAWN: u32 = 4u;
+const STREAM_OBS_NOISE: u32 = 5u;
+
+struct SimParams {
+    gravity: f32,
+    nominal_mass: f32,
+    ts: f32,
+    substeps: u32,
+    thrust_min: f32,
+    thrust_max: f32,
+    initial_thrust: f32,
+    max_body_rate: f32,
+    max_thrust_rate: f32,
+    model: u32,
+    set_point_x: f32,
+    set_point_y: f32,
+    set_point_z: f32,
+    min_distance: f32,
+    lost_distance: f32,
+    history_len: u32,
+    noise_std: f32,
+    spawn_std: f32,
+    spawn_box: f32,
+    yaw_min: f32,
+    yaw_max: f32,
+    max_steps: u32,
+    beta: f32,
+    k_v: f32,
+    k_u: f32,
+    collision_penalty: f32,
+    lost_penalty: f32,
+    alpha_min: f32,
+    alpha_max: f32,
+    delay_min: f32,
+    delay_max: f32,
+    cdf_fixed: f32,
+    cdf_sinusoid: f32,
+    amp_xy_min: f32,
+    amp_xy_max: f32,
+    amp_z_min: f32,
+    amp_z_max: f32,
+    k_min: f32,
+    k_max: f32,
+    phase_min: f32,
+    phase_max: f32,
+    ramp_speed_min: f32,
+    ramp_speed_max: f32,
+    stop_probability: f32,
+    stop_duration: f32,
+    seed: u32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+struct EnvState {
+    p: array<f32, 3>,
+    v: array<f32, 3>,
+    q: array<f32, 4>,
+    thrust: f32,
+    step: u32,
+    episode: u32,
+    ep_return: f32,
+    ep_err_sum: f32,
+    cmd_hist: array<f32, 16>,
+    hist_head: u32,
+}
+
+struct EpisodeParams {
+    alpha: f32,
+    delay: f32,
+    family: u32,
+    stop_start: f32,
+    stop_duration: f32,
+    target_p0: array<f32, 3>,
+    amplitude: array<f32, 3>,
+    frequency: array<f32, 3>,
+    phase: array<f32, 3>,
+    ramp_velocity: array<f32, 3>,
+}
+
+struct StepInfo {
+    reward: f32,
+    r_e: f32,
+    r_v: f32,
+    r_u: f32,
+    track_err: f32,
+    dist: f32,
+    flags: u32,
+    ep_len: u32,
+    ep_return: f32,
+    ep_mean_err: f32,
+    _pad: array<u32, 2>,
+}
+
+// Per-dispatch constants (mirrors `gpu::DispatchParams`).
+struct DispatchParams {
+    num_envs: u32,
+    k_steps: u32,
+    // Invocations per row of the 2-D dispatch grid (workgroups_x * 64).
+    row_width: u32,
+    // 1: write the final and post-reset observations after the last step.
+    write_obs: u32,
+}
+
+@group(0) @binding(0) var<uniform> sim: SimParams;
+@group(0) @binding(1) var<uniform> dp: DispatchParams;
+@group(0) @binding(2) var<storage, read_write> states: array<EnvState>;
+@group(0) @binding(3) var<storage, read_write> episodes: array<EpisodeParams>;
+@group(0) @binding(4) var<storage, read_write> history: array<f32>;
+@group(0) @binding(5) var<storage, read> actions: array<f32>;
+// [actor_obs N*3H | critic_obs N*9 | final_actor_obs N*3H | final_critic_obs N*9]
+@group(0) @binding(6) var<storage, read_write> obs_out: array<f32>;
+@group(0) @binding(7) var<storage, read_write> infos: array<StepInfo>;
+
+// ---- rng (src/rng.rs) ----
+
+const C0: u32 = 0xA511E9B3u;
+const C1: u32 = 0x63D83595u;
+
+fn pcg4d(v_in: vec4<u32>) -> vec4<u32> {
+    var v = v_in * 1664525u + 1013904223u;
+    v.x += v.y * v.w;
+    v.y += v.z * v.x;
+    v.z += v.x * v.y;
+    v.w += v.y * v.z;
+    v = v ^ (v >> vec4<u32>(16u));
+    v.x += v.y * v.w;
+    v.y += v.z * v.x;
+    v.z += v.x * v.y;
+    v.w += v.y * v.z;
+    return v;
+}
+
+fn draw_bits(env: u32, episode: u32, step: u32, stream: u32, block: u32) -> vec4<u32> {
+    let k = pcg4d(vec4<u32>(sim.seed, env, episode, step));
+    return pcg4d(vec4<u32>(k.x ^ stream, k.y ^ block, k.z ^ C0, k.w ^ C1));
+}
+
+fn unit_uniform(x: u32) -> f32 {
+    return f32(x >> 8u) * (1.0 / 16777216.0);
+}
+
+fn uniforms(env: u32, episode: u32, step: u32, stream: u32, block: u32) -> vec4<f32> {
+    let b = draw_bits(env, episode, step, stream, block);
+    return vec4<f32>(unit_uniform(b.x), unit_uniform(b.y), unit_uniform(b.z), unit_uniform(b.w));
+}
+
+fn box_muller(a: u32, b: u32) -> vec2<f32> {
+    let u1 = f32((a >> 8u) + 1u) * (1.0 / 16777216.0);
+    let u2 = unit_uniform(b);
+    let r = sqrt(-2.0 * log(u1));
+    let theta = TAU * u2;
+    return vec2<f32>(r * cos(theta), r * sin(theta));
+}
+
+fn normals(env: u32, episode: u32, step: u32, stream: u32, block: u32) -> vec4<f32> {
+    let b = draw_bits(env, episode, step, stream, block);
+    return vec4<f32>(box_muller(b.x, b.y), box_muller(b.z, b.w));
+}
+
+fn lerp(lo: f32, hi: f32, u: f32) -> f32 {
+    return lo + (hi - lo) * u;
+}
+
+// ---- math (src/math.rs) ----
+
+fn quat_mul(a: vec4<f32>, b: vec4<f32>) -> vec4<f32> {
+    return vec4<f32>(
+        a.x * b.x - a.y * b.y - a.z * b.z - a.w * b.w,
+        a.x * b.y + a.y * b.x + a.z * b.w - a.w * b.z,
+        a.x * b.z - a.y * b.w + a.z * b.x + a.w * b.y,
+        a.x * b.w + a.y * b.z - a.z * b.y + a.w * b.x,
+    );
+}
+
+fn quat_normalize(q: vec4<f32>) -> vec4<f32> {
+    let n = sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w);
+    return q / n;
+}
+
+fn quat_exp_rate(w: vec3<f32>, dt: f32) -> vec4<f32> {
+    let rate = sqrt(dot(w, w));
+    let half_angle = 0.5 * rate * dt;
+    var c: f32;
+    var s: f32;
+    if (half_angle < 1e-4) {
+        c = 1.0 - 0.5 * half_angle * half_angle;
+        s = 0.5 * dt * (1.0 - half_angle * half_angle / 6.0);
+    } else {
+        c = cos(half_angle);
+        s = sin(half_angle) / rate;
+    }
+    return vec4<f32>(c, w * s);
+}
+
+fn quat_from_yaw(yaw: f32) -> vec4<f32> {
+    let h = 0.5 * yaw;
+    return vec4<f32>(cos(h), 0.0, 0.0, sin(h));
+}
+
+// quaternions are (w, x, y, z) in (x, y, z, w) of the vec4.
+fn rotate(q: vec4<f32>, v: vec3<f32>) -> vec3<f32> {
+    let u = q.yzw;
+    let t = 2.0 * cross(u, v);
+    return v + t * q.x + cross(u, t);
+}
+
+fn rotate_inv(q: vec4<f32>, v: vec3<f32>) -> vec3<f32> {
+    return rotate(vec4<f32>(q.x, -q.y, -q.z, -q.w), v);
+}
+
+fn body_z(q: vec4<f32>) -> vec3<f32> {
+    return vec3<f32>(
+        2.0 * (q.y * q.w + q.x * q.z),
+        2.0 * (q.z * q.w - q.x * q.y),
+        1.0 - 2.0 * (q.y * q.y + q.z * q.z),
+    );
+}
+
+// ---- the state in registers ----
+
+struct Phys {
+    p: vec3<f32>,
+    v: vec3<f32>,
+    q: vec4<f32>,
+    thrust: f32,
+}
+
+struct Episode {
+    alpha: f32,
+    delay: f32,
+    family: u32,
+    stop_start: f32,
+    stop_duration: f32,
+    target_p0: vec3<f32>,
+    amplitude: vec3<f32>,
+    frequency: vec3<f32>,
+    phase: vec3<f32>,
+    ramp_velocity: vec3<f32>,
+}
+
+fn load_episode(i: u32) -> Episode {
+    let e = episodes[i];
+    return Episode(e.alpha, e.delay, e.family, e.stop_start, e.stop_duration,
+        vec3<f32>(e.target_p0[0], e.target_p0[1], e.target_p0[2]),
+        vec3<f32>(e.amplitude[0], e.amplitude[1], e.amplitude[2]),
+        vec3<f32>(e.frequency[0], e.frequency[1], e.frequency[2]),
+        vec3<f32>(e.phase[0], e.phase[1], e.phase[2]),
+        vec3<f32>(e.ramp_velocity[0], e.ramp_velocity[1], e.ramp_velocity[2]));
+}
+
+fn store_episode(i: u32, e: Episode) {
+    episodes[i] = EpisodeParams(e.alpha, e.delay, e.family, e.stop_start, e.stop_duration,
+        array<f32, 3>(e.target_p0.x, e.target_p0.y, e.target_p0.z),
+        array<f32, 3>(e.amplitude.x, e.amplitude.y, e.amplitude.z),
+        array<f32, 3>(e.frequency.x, e.frequency.y, e.frequency.z),
+        array<f32, 3>(e.phase.x, e.phase.y, e.phase.z),
+        array<f32, 3>(e.ramp_velocity.x, e.ramp_velocity.y, e.ramp_velocity.z));
+}
+
+fn set_point() -> vec3<f32> {
+    return vec3<f32>(sim.set_point_x, sim.set_point_y, sim.set_point_z);
+}
+
+// ---- dynamics (src/env/dynamics.rs) ----
+
+fn acceleration(alpha: f32, q: vec4<f32>, thrust: f32) -> vec3<f32> {
+    let a = body_z(q) * (thrust / (alpha * sim.nominal_mass));
+    return vec3<f32>(a.x, a.y, a.z - sim.gravity);
+}
+
+fn thrust_after(f0: f32, lambda: f32, t: f32) -> f32 {
+    return clamp(f0 + lambda * t, sim.thrust_min, sim.thrust_max);
+}
+
+fn action_to_command(action: vec4<f32>) -> vec4<f32> {
+    let a = clamp(action, vec4<f32>(-1.0), vec4<f32>(1.0));
+    return vec4<f32>(a.xyz * sim.max_body_rate, a.w * sim.max_thrust_rate);
+}
+
+fn integrate_segment(alpha: f32, s_in: Phys, cmd: vec4<f32>, dur: f32, hold_thrust: bool) -> Phys {
+    var s = s_in;
+    if (dur <= 0.0) {
+        return s;
+    }
+    let w = cmd.xyz;
+    var lambda = cmd.w;
+    if (hold_thrust) {
+        lambda = 0.0;
+    }
+    let h = dur / f32(sim.substeps);
+    let dq_half = quat_exp_rate(w, 0.5 * h);
+    for (var i = 0u; i < sim.substeps; i++) {
+        let f0 = s.thrust;
+        let f_mid = thrust_after(f0, lambda, 0.5 * h);
+        let f1 = thrust_after(f0, lambda, h);
+        let q_mid = quat_normalize(quat_mul(s.q, dq_half));
+        let q1 = quat_normalize(quat_mul(q_mid, dq_half));
+        let a0 = acceleration(alpha, s.q, f0);
+        let a_mid = acceleration(alpha, q_mid, f_mid);
+        let a1 = acceleration(alpha, q1, f1);
+        let dp = s.v * h + (a0 + a_mid * 2.0) * (h * h / 6.0);
+        let dv = (a0 + a_mid * 4.0 + a1) * (h / 6.0);
+        s.p = s.p + dp;
+        s.v = s.v + dv;
+        s.q = q1;
+        s.thrust = f1;
+    }
+    return s;
+}
+
+fn delay_split(delay: f32) -> vec2<f32> {
+    let x = delay / sim.ts;
+    let n = min(u32(max(ceil(x - 1e-4), 0.0)), CMD_BUF_LEN);
+    let tau = clamp(f32(n) * sim.ts - delay, 0.0, sim.ts);
+    return vec2<f32>(f32(n), sim.ts - tau);
+}
+
+// ---- target (src/env/target.rs) ----
+
+struct TargetKinematics {
+    p: vec3<f32>,
+    v: vec3<f32>,
+    a: vec3<f32>,
+}
+
+fn target_at(ep: Episode, t: f32) -> TargetKinematics {
+    var tau = t;
+    var moving = 1.0;
+    if (ep.stop_duration > 0.0 && t >= ep.stop_start) {
+        if (t < ep.stop_start + ep.stop_duration) {
+            tau = ep.stop_start;
+            moving = 0.0;
+        } else {
+            tau = t - ep.stop_duration;
+        }
+    }
+    var off = vec3<f32>(0.0);
+    var v = vec3<f32>(0.0);
+    var a = vec3<f32>(0.0);
+    if (ep.family == FAMILY_SINUSOID) {
+        for (var i = 0; i < 3; i++) {
+            let omega = TAU * ep.frequency[i];
+            let arg = omega * tau + ep.phase[i];
+            let s = sin(arg);
+            let c = cos(arg);
+            off[i] = ep.amplitude[i] * s - ep.amplitude[i] * sin(ep.phase[i]);
+            v[i] = moving * ep.amplitude[i] * omega * c;
+            a[i] = -moving * ep.amplitude[i] * omega * omega * s;
+        }
+    } else if (ep.family == FAMILY_RAMP) {
+        off = ep.ramp_velocity * tau;
+        v = moving * ep.ramp_velocity;
+    }
+    return TargetKinematics(ep.target_p0 + off, v, a);
+}
+
+// ---- observe (src/env/observe.rs) ----
+
+struct Observation {
+    y: vec3<f32>,
+    e: vec3<f32>,
+    y_dot: vec3<f32>,
+    v_rel: vec3<f32>,
+    a_rel: vec3<f32>,
+}
+
+fn observe(ep: Episode, s: Phys, step: u32, w: vec3<f32>) -> Observation {
+    let t = f32(step) * sim.ts;
+    let tgt = target_at(ep, t);
+    let y = rotate_inv(s.q, tgt.p - s.p);
+    let e = set_point() - y;
+    let v_rel = rotate_inv(s.q, s.v - tgt.v);
+    let a = acceleration(ep.alpha, s.q, s.thrust);
+    let a_rel = rotate_inv(s.q, a - tgt.a);
+    let y_dot = -cross(w, y) - v_rel;
+    return Observation(y, e, y_dot, v_rel, a_rel);
+}
+
+fn noisy_error(env: u32, episode: u32, step: u32, e: vec3<f32>) -> vec3<f32> {
+    let n = normals(env, episode, step, STREAM_OBS_NOISE, 0u);
+    return e + sim.noise_std * n.xyz;
+}
+
+// ---- reward (src/env/reward.rs) ----
+
+struct RewardTerms {
+    reward: f32,
+    r_e: f32,
+    r_v: f32,
+    r_u: f32,
+    dist: f32,
+    flags: u32,
+}
+
+fn reward(obs: Observation, a: vec4<f32>, step: u32) -> RewardTerms {
+    let r_x = max(1.0 - abs(obs.e.x), 0.0);
+    let r_y = max(1.0 - abs(obs.e.y), 0.0);
+    let r_z = max(1.0 - abs(obs.e.z), 0.0);
+    let prod = r_x * r_y * r_z;
+    var r_e = 0.0;
+    if (prod > 0.0) {
+        r_e = pow(prod, sim.beta);
+    }
+    let yd = sqrt(dot(obs.y_dot, obs.y_dot));
+    let r_v = yd / (1.0 + yd);
+    let un = sqrt(a.x * a.x + a.y * a.y + a.z * a.z + a.w * a.w);
+    let r_u = un / (1.0 + un);
+    let dist = sqrt(dot(obs.y, obs.y));
+    var f = 0u;
+    var r = 0.0;
+    if (dist < sim.min_distance) {
+        f = FLAG_COLLISION | FLAG_TERMINATED;
+        r = -sim.collision_penalty;
+    } else if (dist > sim.lost_distance) {
+        f = FLAG_LOST | FLAG_TERMINATED;
+        r = -sim.lost_penalty;
+    } else {
+        r = r_e - sim.k_v * r_v - sim.k_u * r_u;
+    }
+    if ((f & FLAG_TERMINATED) == 0u && step >= sim.max_steps) {
+        f = f | FLAG_TRUNCATED;
+    }
+    return RewardTerms(r, r_e, r_v, r_u, dist, f);
+}
+
+// ---- kernel (src/env/kernel.rs) ----
+
+struct Env {
+    phys: Phys,
+    step: u32,
+    episode: u32,
+    ep_return: f32,
+    ep_err_sum: f32,
+    cmd: array<vec4<f32>, 4>,
+    hist_head: u32,
+    ep: Episode,
+}
+
+fn load_env(i: u32) -> Env {
+    let s = states[i];
+    var env: Env;
+    env.phys = Phys(vec3<f32>(s.p[0], s.p[1], s.p[2]), vec3<f32>(s.v[0], s.v[1], s.v[2]),
+        vec4<f32>(s.q[0], s.q[1], s.q[2], s.q[3]), s.thrust);
+    env.step = s.step;
+    env.episode = s.episode;
+    env.ep_return = s.ep_return;
+    env.ep_err_sum = s.ep_err_sum;
+    for (var j = 0u; j < CMD_BUF_LEN; j++) {
+        env.cmd[j] = vec4<f32>(s.cmd_hist[4u * j], s.cmd_hist[4u * j + 1u], s.cmd_hist[4u * j + 2u], s.cmd_hist[4u * j + 3u]);
+    }
+    env.hist_head = s.hist_head;
+    env.ep = load_episode(i);
+    return env;
+}
+
+fn store_env(i: u32, env: Env) {
+    var s: EnvState;
+    s.p = array<f32, 3>(env.phys.p.x, env.phys.p.y, env.phys.p.z);
+    s.v = array<f32, 3>(env.phys.v.x, env.phys.v.y, env.phys.v.z);
+    s.q = array<f32, 4>(env.phys.q.x, env.phys.q.y, env.phys.q.z, env.phys.q.w);
+    s.thrust = env.phys.thrust;
+    s.step = env.step;
+    s.episode = env.episode;
+    s.ep_return = env.ep_return;
+    s.ep_err_sum = env.ep_err_sum;
+    for (var j = 0u; j < CMD_BUF_LEN; j++) {
+        s.cmd_hist[4u * j] = env.cmd[j].x;
+        s.cmd_hist[4u * j + 1u] = env.cmd[j].y;
+        s.cmd_hist[4u * j + 2u] = env.cmd[j].z;
+        s.cmd_hist[4u * j + 3u] = env.cmd[j].w;
+    }
+    s.hist_head = env.hist_head;
+    states[i] = s;
+    store_episode(i, env.ep);
+}
+
+fn reset_env(i: u32, episode: u32) -> Env {
+    var env: Env;
+    let u = uniforms(i, episode, 0u, STREAM_TRACKER_INIT, 0u);
+    let p = vec3<f32>(sim.spawn_box * (2.0 * u.x - 1.0), sim.spawn_box * (2.0 * u.y - 1.0), sim.spawn_box * (2.0 * u.z - 1.0));
+    let q = quat_from_yaw(lerp(sim.yaw_min, sim.yaw_max, u.w));
+    env.phys = Phys(p, vec3<f32>(0.0), q, sim.initial_thrust);
+    env.step = 0u;
+    env.episode = episode;
+    env.ep_return = 0.0;
+    env.ep_err_sum = 0.0;
+    for (var j = 0u; j < CMD_BUF_LEN; j++) {
+        env.cmd[j] = vec4<f32>(0.0);
+    }
+    env.hist_head = 0u;
+
+    let d = uniforms(i, episode, 0u, STREAM_DOMAIN, 0u);
+    var ep: Episode;
+    ep.alpha = lerp(sim.alpha_min, sim.alpha_max, d.x);
+    if (sim.model == 0u) {
+        ep.delay = lerp(sim.delay_min, sim.delay_max, d.y);
+    } else {
+        let lo = ceil(sim.delay_min / sim.ts);
+        let hi = floor(sim.delay_max / sim.ts);
+        let n = min(lo + floor(d.y * (hi - lo + 1.0)), hi);
+        ep.delay = n * sim.ts;
+    }
+    if (d.z < sim.cdf_fixed) {
+        ep.family = FAMILY_FIXED;
+    } else if (d.z < sim.cdf_sinusoid) {
+        ep.family = FAMILY_SINUSOID;
+    } else {
+        ep.family = FAMILY_RAMP;
+    }
+    ep.stop_start = 0.0;
+    ep.stop_duration = 0.0;
+    ep.amplitude = vec3<f32>(0.0);
+    ep.frequency = vec3<f32>(0.0);
+    ep.phase = vec3<f32>(0.0);
+    ep.ramp_velocity = vec3<f32>(0.0);
+    if (d.w < sim.stop_probability && sim.stop_duration > 0.0) {
+        let horizon = f32(sim.max_steps) * sim.ts;
+        ep.stop_start = uniforms(i, episode, 0u, STREAM_TARGET_STOP, 0u).x * max(horizon - sim.stop_duration, 0.0);
+        ep.stop_duration = sim.stop_duration;
+    }
+    if (ep.family == FAMILY_SINUSOID) {
+        let ua = uniforms(i, episode, 0u, STREAM_TARGET_SHAPE, 0u);
+        let uk = uniforms(i, episode, 0u, STREAM_TARGET_SHAPE, 1u);
+        let up = uniforms(i, episode, 0u, STREAM_TARGET_SHAPE, 2u);
+        for (var j = 0; j < 3; j++) {
+            var lo = sim.amp_xy_min;
+            var hi = sim.amp_xy_max;
+            if (j == 2) {
+                lo = sim.amp_z_min;
+                hi = sim.amp_z_max;
+            }
+            ep.amplitude[j] = lerp(lo, hi, ua[j]);
+            ep.frequency[j] = 1.0 / (ep.amplitude[j] * lerp(sim.k_min, sim.k_max, uk[j]));
+            ep.phase[j] = lerp(sim.phase_min, sim.phase_max, up[j]);
+        }
+    } else if (ep.family == FAMILY_RAMP) {
+        let n = normals(i, episode, 0u, STREAM_TARGET_SHAPE, 3u);
+        let speed = lerp(sim.ramp_speed_min, sim.ramp_speed_max, uniforms(i, episode, 0u, STREAM_TARGET_SHAPE, 4u).x);
+        let dir = n.xyz;
+        let len = sqrt(dot(dir, dir));
+        var unit_dir = vec3<f32>(1.0, 0.0, 0.0);
+        if (len > 1e-6) {
+            unit_dir = dir * (1.0 / len);
+        }
+        ep.ramp_velocity = unit_dir * speed;
+    }
+
+    let nominal = rotate(q, set_point());
+    var offset = nominal;
+    for (var attempt = 0u; attempt < MAX_SPAWN_ATTEMPTS; attempt++) {
+        let w = normals(i, episode, 0u, STREAM_SPAWN, attempt);
+        let cand = nominal + w.xyz * sim.spawn_std;
+        let r = sqrt(dot(cand, cand));
+        if (r > sim.min_distance && r < sim.lost_distance) {
+            offset = cand;
+            break;
+        }
+    }
+    ep.target_p0 = p + offset;
+    env.ep = ep;
+    return env;
+}
+
+fn hist_base(i: u32) -> u32 {
+    return i * 3u * sim.history_len;
+}
+
+fn fill_history(i: u32, x: vec3<f32>) {
+    let b = hist_base(i);
+    for (var j = 0u; j < sim.history_len; j++) {
+        history[b + 3u * j] = x.x;
+        history[b + 3u * j + 1u] = x.y;
+        history[b + 3u * j + 2u] = x.z;
+    }
+}
+
+fn push_history(i: u32, head: u32, x: vec3<f32>) -> u32 {
+    let b = hist_base(i) + 3u * head;
+    history[b] = x.x;
+    history[b + 1u] = x.y;
+    history[b + 2u] = x.z;
+    return (head + 1u) % sim.history_len;
+}
+
+// Unroll the ring oldest first into obs_out at `base`.
+fn unroll_history(i: u32, head: u32, base: u32) {
+    let b = hist_base(i);
+    let h = sim.history_len;
+    for (var j = 0u; j < h; j++) {
+        let slot = (head + j) % h;
+        obs_out[base + 3u * j] = history[b + 3u * slot];
+        obs_out[base + 3u * j + 1u] = history[b + 3u * slot + 1u];
+        obs_out[base + 3u * j + 2u] = history[b + 3u * slot + 2u];
+    }
+}
+
+fn write_critic(base: u32, obs: Observation) {
+    obs_out[base] = obs.e.x;
+    obs_out[base + 1u] = obs.e.y;
+    obs_out[base + 2u] = obs.e.z;
+    obs_out[base + 3u] = obs.v_rel.x;
+    obs_out[base + 4u] = obs.v_rel.y;
+    obs_out[base + 5u] = obs.v_rel.z;
+    obs_out[base + 6u] = obs.a_rel.x;
+    obs_out[base + 7u] = obs.a_rel.y;
+    obs_out[base + 8u] = obs.a_rel.z;
+}
+
+// Offsets of the four regions of obs_out.
+fn actor_base(i: u32) -> u32 {
+    return i * 3u * sim.history_len;
+}
+fn critic_base(i: u32) -> u32 {
+    return dp.num_envs * 3u * sim.history_len + i * CRITIC_OBS_DIM;
+}
+fn final_actor_base(i: u32) -> u32 {
+    return dp.num_envs * (3u * sim.history_len + CRITIC_OBS_DIM) + i * 3u * sim.history_len;
+}
+fn final_critic_base(i: u32) -> u32 {
+    return dp.num_envs * (6u * sim.history_len + CRITIC_OBS_DIM) + i * CRITIC_OBS_DIM;
+}
+
+// env_reset: reset, fill the history with the first noisy error; returns the first observation.
+fn env_reset(i: u32, episode: u32, env: ptr<function, Env>) -> Observation {
+    *env = reset_env(i, episode);
+    let obs = observe((*env).ep, (*env).phys, 0u, vec3<f32>(0.0));
+    fill_history(i, noisy_error(i, episode, 0u, obs.e));
+    (*env).hist_head = 0u;
+    return obs;
+}
+
+fn env_index(gid: vec3<u32>) -> u32 {
+    return gid.y * dp.row_width + gid.x;
+}
+
+@compute @workgroup_size(64)
+fn reset_main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = env_index(gid);
+    if (i >= dp.num_envs) {
+        return;
+    }
+    var env: Env;
+    let obs = env_reset(i, 0u, &env);
+    store_env(i, env);
+    unroll_history(i, 0u, actor_base(i));
+    unroll_history(i, 0u, final_actor_base(i));
+    write_critic(critic_base(i), obs);
+    write_critic(final_critic_base(i), obs);
+    infos[i] = StepInfo(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0u, 0u, 0.0, 0.0, array<u32, 2>(0u, 0u));
+}
+
+@compute @workgroup_size(64)
+fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = env_index(gid);
+    if (i >= dp.num_envs) {
+        return;
+    }
+    var env = load_env(i);
+    var info: StepInfo;
+    var last_obs: Observation;
+    var reset_obs: Observation;
+    var done = false;
+    for (var k = 0u; k < dp.k_steps; k++) {
+        let ab = 4u * (k * dp.num_envs + i);
+        let a = clamp(vec4<f32>(actions[ab], actions[ab + 1u], actions[ab + 2u], actions[ab + 3u]), vec4<f32>(-1.0), vec4<f32>(1.0));
+        // step_env / advance
+        let cmd = action_to_command(a);
+        let prev_phys = env.phys;
+        var acting: vec4<f32>;
+        if (sim.model == 0u) {
+            let split = delay_split(env.ep.delay);
+            let n = u32(split.x);
+            let first_dur = split.y;
+            var first = cmd;
+            if (n > 0u) {
+                first = env.cmd[n - 1u];
+            }
+            env.phys = integrate_segment(env.ep.alpha, env.phys, first, first_dur, false);
+            let rest = sim.ts - first_dur;
+            acting = first;
+            if (n > 0u && rest > 0.0) {
+                var second = cmd;
+                if (n > 1u) {
+                    second = env.cmd[n - 2u];
+                }
+                env.phys = integrate_segment(env.ep.alpha, env.phys, second, rest, false);
+                acting = second;
+            }
+        } else {
+            let n = min(u32(floor(env.ep.delay / sim.ts + 0.5)), CMD_BUF_LEN);
+            var c = cmd;
+            if (n > 0u) {
+                c = env.cmd[n - 1u];
+            }
+            env.phys = integrate_segment(env.ep.alpha, env.phys, c, sim.ts, true);
+            env.phys.thrust = thrust_after(prev_phys.thrust, c.w, sim.ts);
+            acting = c;
+        }
+        for (var j = CMD_BUF_LEN - 1u; j > 0u; j--) {
+            env.cmd[j] = env.cmd[j - 1u];
+        }
+        env.cmd[0] = cmd;
+        env.step += 1u;
+
+        // env_step: observe, reward, history, auto-reset
+        let obs = observe(env.ep, env.phys, env.step, acting.xyz);
+        let terms = reward(obs, a, env.step);
+        let err = sqrt(dot(obs.e, obs.e));
+        env.hist_head = push_history(i, env.hist_head, noisy_error(i, env.episode, env.step, obs.e));
+        env.ep_return += terms.reward;
+        env.ep_err_sum += err;
+        info = StepInfo(terms.reward, terms.r_e, terms.r_v, terms.r_u, err, terms.dist, terms.flags, 0u, 0.0, 0.0, array<u32, 2>(0u, 0u));
+        last_obs = obs;
+        done = (terms.flags & (FLAG_TERMINATED | FLAG_TRUNCATED)) != 0u;
+        if (done) {
+            info.ep_len = env.step;
+            info.ep_return = env.ep_return;
+            info.ep_mean_err = env.ep_err_sum / f32(env.step);
+            if (dp.write_obs == 1u && k + 1u == dp.k_steps) {
+                unroll_history(i, env.hist_head, final_actor_base(i));
+                write_critic(final_critic_base(i), obs);
+            }
+            reset_obs = env_reset(i, env.episode + 1u, &env);
+        }
+    }
+    store_env(i, env);
+    if (dp.write_obs == 1u) {
+        if (done) {
+            unroll_history(i, env.hist_head, actor_base(i));
+            write_critic(critic_base(i), reset_obs);
+        } else {
+            unroll_history(i, env.hist_head, final_actor_base(i));
+            unroll_history(i, env.hist_head, actor_base(i));
+            write_critic(final_critic_base(i), last_obs);
+            write_critic(critic_base(i), last_obs);
+        }
+    }
+    infos[i] = info;
+}

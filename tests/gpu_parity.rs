@@ -1,0 +1,270 @@
+//! The WGSL kernel against the CPU reference, on whatever adapter wgpu finds (lavapipe in
+//! CI). With `CI` set, a missing adapter fails the tests instead of skipping them.
+//!
+//! Tolerance: the kernels run the same f32 operations in the same order, but the GPU compiler
+//! may fuse multiply-adds and its transcendentals (sin, cos, log, pow) are not bit-exact, so
+//! floats are compared relative to their magnitude: |a - b| <= TOL * max(1, |a|, |b|) with
+//! TOL = 2e-5 after one step (a few f32 ulps of the largest term). Integer fields (episode,
+//! step, family, flags) must agree exactly except where a value lies within tolerance of a
+//! threshold; such cases are counted and reported.
+
+mod common;
+use common::*;
+use mavtrack::config::Config;
+use mavtrack::env::{flags, BatchedEnv, CpuEnv, EnvState, EpisodeParams, StepOut};
+use mavtrack::gpu::{GpuContext, GpuEnv};
+use mavtrack::rng::CounterRng;
+
+const TOL: f32 = 2e-5;
+
+fn context() -> Option<GpuContext> {
+    match GpuContext::open(None) {
+        Ok(c) => {
+            eprintln!("adapter: {} ({:?})", c.info.name, c.info.backend);
+            Some(c)
+        }
+        Err(e) if std::env::var_os("CI").is_some() => panic!("CI is set but no wgpu adapter is usable: {e:#}"),
+        Err(e) => {
+            eprintln!("skipping GPU parity: {e:#}");
+            None
+        }
+    }
+}
+
+/// Worst |a - b| / max(1, |a|, |b|) over two slices.
+fn worst_rel(a: &[f32], b: &[f32]) -> (f32, usize) {
+    assert_eq!(a.len(), b.len());
+    let mut worst = (0.0f32, 0usize);
+    for (i, (x, y)) in a.iter().zip(b).enumerate() {
+        let r = (x - y).abs() / 1f32.max(x.abs()).max(y.abs());
+        if r > worst.0 || r.is_nan() {
+            worst = (r, i);
+        }
+    }
+    worst
+}
+
+fn state_floats(s: &[EnvState]) -> Vec<f32> {
+    s.iter().flat_map(|x| x.p.iter().chain(&x.v).chain(&x.q).chain([&x.thrust, &x.ep_return, &x.ep_err_sum]).chain(&x.cmd_hist).copied().collect::<Vec<_>>()).collect()
+}
+
+fn episode_floats(e: &[EpisodeParams]) -> Vec<f32> {
+    e.iter()
+        .flat_map(|x| [x.alpha, x.delay, x.stop_start, x.stop_duration].into_iter().chain(x.target_p0).chain(x.amplitude).chain(x.frequency).chain(x.phase).chain(x.ramp_velocity).collect::<Vec<_>>())
+        .collect()
+}
+
+fn check_out(cpu: &StepOut, gpu: &StepOut, tol: f32, what: &str) {
+    for (name, a, b) in [
+        ("actor_obs", &cpu.actor_obs, &gpu.actor_obs),
+        ("critic_obs", &cpu.critic_obs, &gpu.critic_obs),
+        ("final_actor_obs", &cpu.final_actor_obs, &gpu.final_actor_obs),
+        ("final_critic_obs", &cpu.final_critic_obs, &gpu.final_critic_obs),
+    ] {
+        let (r, i) = worst_rel(a, b);
+        eprintln!("{what}: {name} worst relative difference {r:.2e}");
+        assert!(r <= tol, "{what}: {name}[{i}] cpu {} vs gpu {} (rel {r:e})", a[i], b[i]);
+    }
+    let rc: Vec<f32> = cpu.info.iter().map(|i| i.reward).collect();
+    let rg: Vec<f32> = gpu.info.iter().map(|i| i.reward).collect();
+    let (r, i) = worst_rel(&rc, &rg);
+    eprintln!("{what}: reward worst relative difference {r:.2e}");
+    assert!(r <= tol, "{what}: reward[{i}] {} vs {}", rc[i], rg[i]);
+}
+
+fn random_actions(rng: &mut CounterRng, n: usize) -> Vec<f32> {
+    let mut a = vec![0.0f32; n * 4];
+    rng.fill_uniform(&mut a);
+    a.iter_mut().for_each(|x| *x = 2.0 * *x - 1.0);
+    a
+}
+
+#[test]
+fn same_seed_gives_the_same_reset_draws() {
+    let Some(ctx) = context() else { return };
+    let c = {
+        let mut c = Config::default();
+        c.target.weights.fixed = 1.0;
+        c.target.weights.ramp = 1.0;
+        c.task.initial_yaw = [-3.0, 3.0];
+        c
+    };
+    let n = 4096;
+    let mut gpu = GpuEnv::new(ctx, &c, n, 1).unwrap();
+    let mut cpu = CpuEnv::new(&c, n, None).unwrap();
+    let (mut og, mut oc) = (StepOut::new(n, gpu.sim()), StepOut::new(n, cpu.sim()));
+    gpu.reset(11, &mut og).unwrap();
+    cpu.reset(11, &mut oc).unwrap();
+    check_out(&oc, &og, TOL, "reset");
+    let (sg, eg, hg) = gpu.read_state().unwrap();
+    let fam_mismatch = eg.iter().zip(&cpu.episodes).filter(|(a, b)| a.family != b.family).count();
+    assert_eq!(fam_mismatch, 0, "trajectory families must agree");
+    let (r, i) = worst_rel(&episode_floats(&cpu.episodes), &episode_floats(&eg));
+    eprintln!("reset: episode parameters worst relative difference {r:.2e}");
+    assert!(r <= TOL, "episode float {i}");
+    let (r, _) = worst_rel(&state_floats(&cpu.states), &state_floats(&sg));
+    assert!(r <= TOL, "reset states differ by {r}");
+    let (r, _) = worst_rel(&cpu.history, &hg);
+    assert!(r <= TOL, "reset noise differs by {r}");
+    // The noise itself (history minus noise-free error) agrees: same noise sequence.
+    assert!(sg.iter().zip(&cpu.states).all(|(a, b)| a.episode == b.episode && a.step == b.step && a.hist_head == b.hist_head));
+}
+
+#[test]
+fn one_step_from_identical_states_agrees() {
+    let Some(ctx) = context() else { return };
+    let c = Config::default();
+    let n = 2048;
+    let mut cpu = CpuEnv::new(&c, n, None).unwrap();
+    let mut oc = StepOut::new(n, cpu.sim());
+    cpu.reset(3, &mut oc).unwrap();
+    let mut rng = CounterRng::new(3, 3);
+    let mut gpu = GpuEnv::new(ctx, &c, n, 1).unwrap();
+    let mut og = StepOut::new(n, gpu.sim());
+    gpu.reset(3, &mut og).unwrap(); // same seed as the CPU batch
+    let mut worst = 0.0f32;
+    // Many random states: snapshot after 0, 7, 30, 120 random steps, then one step each.
+    let mut taken = 0;
+    for target in [0usize, 7, 30, 120] {
+        while taken < target {
+            cpu.step(&random_actions(&mut rng, n), &mut oc).unwrap();
+            taken += 1;
+        }
+        gpu.write_state(&cpu.states, &cpu.episodes, &cpu.history).unwrap();
+        let a = random_actions(&mut rng, n);
+        let mut cpu2 = CpuEnv::new(&c, n, None).unwrap();
+        cpu2.reset(3, &mut StepOut::new(n, cpu2.sim())).unwrap();
+        cpu2.states = cpu.states.clone();
+        cpu2.episodes = cpu.episodes.clone();
+        cpu2.history = cpu.history.clone();
+        let mut oc2 = StepOut::new(n, cpu2.sim());
+        cpu2.step(&a, &mut oc2).unwrap();
+        gpu.step(&a, &mut og).unwrap();
+        let mut near = 0;
+        for i in 0..n {
+            let (fc, fg) = (oc2.info[i].flags, og.info[i].flags);
+            if fc != fg {
+                let d = oc2.info[i].dist;
+                let sim = cpu2.sim();
+                let near_threshold = (d - sim.min_distance).abs() <= TOL * 10.0 || (d - sim.lost_distance).abs() <= TOL * 10.0;
+                assert!(near_threshold, "env {i}: flags {fc} vs {fg} at |y| = {d}");
+                near += 1;
+            }
+        }
+        eprintln!("after {target} steps: {near} flag disagreements at thresholds");
+        let (sg, _, hg) = gpu.read_state().unwrap();
+        let (r, i) = worst_rel(&state_floats(&cpu2.states), &state_floats(&sg));
+        assert!(r <= TOL, "state float {i}: rel {r}");
+        let (rh, _) = worst_rel(&cpu2.history, &hg);
+        assert!(rh <= TOL);
+        check_out(&oc2, &og, TOL, &format!("step after {target}"));
+        worst = worst.max(r);
+    }
+    eprintln!("one step: worst state relative difference {worst:.2e}");
+}
+
+#[test]
+fn whole_episodes_under_a_fixed_action_sequence_stay_close() {
+    let Some(ctx) = context() else { return };
+    let mut c = Config::default();
+    c.target.stop_probability = 0.5;
+    let n = 256;
+    let mut cpu = CpuEnv::new(&c, n, None).unwrap();
+    let mut gpu = GpuEnv::new(ctx, &c, n, 1).unwrap();
+    let (mut oc, mut og) = (StepOut::new(n, cpu.sim()), StepOut::new(n, gpu.sim()));
+    cpu.reset(5, &mut oc).unwrap();
+    gpu.reset(5, &mut og).unwrap();
+    let seq = wobble_actions(800, 0.05);
+    let (mut reward_mismatch, mut flag_mismatch, mut worst_reward) = (0usize, 0usize, 0.0f32);
+    for (k, a) in seq.iter().enumerate() {
+        let batch: Vec<f32> = (0..n).flat_map(|_| *a).collect();
+        cpu.step(&batch, &mut oc).unwrap();
+        gpu.step(&batch, &mut og).unwrap();
+        for i in 0..n {
+            let (ic, ig) = (oc.info[i], og.info[i]);
+            let rel = (ic.reward - ig.reward).abs() / 1f32.max(ic.reward.abs());
+            worst_reward = worst_reward.max(rel);
+            if ic.flags != ig.flags {
+                flag_mismatch += 1;
+                let near = (ic.dist - 0.4).abs() < 1e-3 || (ic.dist - 10.0).abs() < 1e-3;
+                assert!(near, "step {k} env {i}: flags {} vs {} at |y| = {} / {}", ic.flags, ig.flags, ic.dist, ig.dist);
+            }
+            if rel > 1e-3 {
+                reward_mismatch += 1;
+            }
+        }
+    }
+    let (sg, _, _) = gpu.read_state().unwrap();
+    let (r, i) = worst_rel(&state_floats(&cpu.states), &state_floats(&sg));
+    eprintln!("800 steps: worst state relative difference {r:.2e}, worst reward relative difference {worst_reward:.2e}, {flag_mismatch} flag and {reward_mismatch} reward disagreements");
+    assert!(r < 1e-3, "state float {i} drifted by {r}");
+    assert!(flag_mismatch <= 2 && reward_mismatch <= 2 * flag_mismatch + 2);
+    assert!(cpu.states.iter().zip(&sg).all(|(a, b)| a.episode == b.episode));
+    let done = cpu.states.iter().filter(|s| s.episode > 0).count();
+    assert!(done > 0, "the run must cross episode ends");
+}
+
+#[test]
+fn auto_reset_keeps_episode_counters_and_draws_in_lockstep() {
+    let Some(ctx) = context() else { return };
+    let mut c = Config::default();
+    c.task.episode_duration = 1.0;
+    let n = 512;
+    let mut cpu = CpuEnv::new(&c, n, None).unwrap();
+    let mut gpu = GpuEnv::new(ctx, &c, n, 1).unwrap();
+    let (mut oc, mut og) = (StepOut::new(n, cpu.sim()), StepOut::new(n, gpu.sim()));
+    cpu.reset(9, &mut oc).unwrap();
+    gpu.reset(9, &mut og).unwrap();
+    let mut rng = CounterRng::new(9, 9);
+    let mut ended = 0usize;
+    for _ in 0..300 {
+        let a = random_actions(&mut rng, n);
+        cpu.step(&a, &mut oc).unwrap();
+        gpu.step(&a, &mut og).unwrap();
+        ended += oc.info.iter().filter(|i| i.done()).count();
+    }
+    let (sg, eg, _) = gpu.read_state().unwrap();
+    let lockstep = cpu.states.iter().zip(&sg).filter(|(a, b)| a.episode == b.episode).count();
+    eprintln!("auto-reset: {ended} episodes ended; {lockstep}/{n} environments on the same episode");
+    assert!(ended > 3 * n, "short episodes: several resets per environment");
+    assert!(lockstep >= n - 2, "episode counters diverged in {} environments", n - lockstep);
+    let same: Vec<usize> = (0..n).filter(|&i| cpu.states[i].episode == sg[i].episode).collect();
+    let ec: Vec<EpisodeParams> = same.iter().map(|&i| cpu.episodes[i]).collect();
+    let egs: Vec<EpisodeParams> = same.iter().map(|&i| eg[i]).collect();
+    let (r, _) = worst_rel(&episode_floats(&ec), &episode_floats(&egs));
+    assert!(r <= TOL, "reset draws differ by {r}");
+    let _ = flags::TERMINATED;
+}
+
+#[test]
+fn k_steps_per_submission_equals_k_single_steps() {
+    let Some(ctx) = context() else { return };
+    let c = Config::default();
+    let n = 300;
+    let mut a_env = GpuEnv::new(ctx, &c, n, 8).unwrap();
+    let mut o = StepOut::new(n, a_env.sim());
+    a_env.reset(2, &mut o).unwrap();
+    let mut rng = CounterRng::new(2, 2);
+    let rows: Vec<f32> = (0..8).flat_map(|_| random_actions(&mut rng, n)).collect();
+    a_env.step_k(&rows, 8, Some(&mut o)).unwrap();
+    let (s_k, _, _) = a_env.read_state().unwrap();
+    let mut cpu = CpuEnv::new(&c, n, None).unwrap();
+    let mut oc = StepOut::new(n, cpu.sim());
+    cpu.reset(2, &mut oc).unwrap();
+    for r in 0..8 {
+        cpu.step(&rows[r * n * 4..(r + 1) * n * 4], &mut oc).unwrap();
+    }
+    let (r, _) = worst_rel(&state_floats(&cpu.states), &state_floats(&s_k));
+    eprintln!("8 steps in one submission: worst state relative difference {r:.2e}");
+    assert!(r < 1e-4);
+    check_out(&oc, &o, 1e-4, "k-step");
+}
+
+#[test]
+fn too_many_environments_is_a_clear_error() {
+    let Some(ctx) = context() else { return };
+    let limit = ctx.device.limits().max_storage_buffer_binding_size as usize;
+    let n = limit / 64 + 1; // 128-byte states overflow the binding limit
+    let err = GpuEnv::new(ctx, &Config::default(), n, 1).err().expect("must refuse").to_string();
+    assert!(err.contains("use at most"), "{err}");
+}
