@@ -200,8 +200,8 @@ fn quat_mul(a: vec4<f32>, b: vec4<f32>) -> vec4<f32> {
 }
 
 fn quat_normalize(q: vec4<f32>) -> vec4<f32> {
-    let n = sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w);
-    return q / n;
+    let inv = 1.0 / sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w);
+    return q * inv;
 }
 
 fn quat_exp_rate(w: vec3<f32>, dt: f32) -> vec4<f32> {
@@ -291,7 +291,11 @@ fn set_point() -> vec3<f32> {
 // ---- dynamics (src/env/dynamics.rs) ----
 
 fn acceleration(alpha: f32, q: vec4<f32>, thrust: f32) -> vec3<f32> {
-    let a = body_z(q) * (thrust / (alpha * sim.nominal_mass));
+    return accel_inv_mass(1.0 / (alpha * sim.nominal_mass), q, thrust);
+}
+
+fn accel_inv_mass(inv_mass: f32, q: vec4<f32>, thrust: f32) -> vec3<f32> {
+    let a = body_z(q) * (thrust * inv_mass);
     return vec3<f32>(a.x, a.y, a.z - sim.gravity);
 }
 
@@ -316,21 +320,23 @@ fn integrate_segment(alpha: f32, s_in: Phys, cmd: vec4<f32>, dur: f32, hold_thru
     }
     let h = dur / f32(sim.substeps);
     let dq_half = quat_exp_rate(w, 0.5 * h);
+    let inv_mass = 1.0 / (alpha * sim.nominal_mass);
+    var a0 = accel_inv_mass(inv_mass, s.q, s.thrust);
     for (var i = 0u; i < sim.substeps; i++) {
         let f0 = s.thrust;
         let f_mid = thrust_after(f0, lambda, 0.5 * h);
         let f1 = thrust_after(f0, lambda, h);
         let q_mid = quat_normalize(quat_mul(s.q, dq_half));
         let q1 = quat_normalize(quat_mul(q_mid, dq_half));
-        let a0 = acceleration(alpha, s.q, f0);
-        let a_mid = acceleration(alpha, q_mid, f_mid);
-        let a1 = acceleration(alpha, q1, f1);
+        let a_mid = accel_inv_mass(inv_mass, q_mid, f_mid);
+        let a1 = accel_inv_mass(inv_mass, q1, f1);
         let dp = s.v * h + (a0 + a_mid * 2.0) * (h * h / 6.0);
         let dv = (a0 + a_mid * 4.0 + a1) * (h / 6.0);
         s.p = s.p + dp;
         s.v = s.v + dv;
         s.q = q1;
         s.thrust = f1;
+        a0 = a1;
     }
     return s;
 }
@@ -365,15 +371,14 @@ fn target_at(ep: Episode, t: f32) -> TargetKinematics {
     var v = vec3<f32>(0.0);
     var a = vec3<f32>(0.0);
     if (ep.family == FAMILY_SINUSOID) {
-        for (var i = 0; i < 3; i++) {
-            let omega = TAU * ep.frequency[i];
-            let arg = omega * tau + ep.phase[i];
-            let s = sin(arg);
-            let c = cos(arg);
-            off[i] = ep.amplitude[i] * s - ep.amplitude[i] * sin(ep.phase[i]);
-            v[i] = moving * ep.amplitude[i] * omega * c;
-            a[i] = -moving * ep.amplitude[i] * omega * omega * s;
-        }
+        // Component-wise, exactly as the CPU loop over the three axes.
+        let omega = TAU * ep.frequency;
+        let arg = omega * tau + ep.phase;
+        let s = sin(arg);
+        let c = cos(arg);
+        off = ep.amplitude * s - ep.amplitude * sin(ep.phase);
+        v = moving * ep.amplitude * omega * c;
+        a = -moving * ep.amplitude * omega * omega * s;
     } else if (ep.family == FAMILY_RAMP) {
         off = ep.ramp_velocity * tau;
         v = moving * ep.ramp_velocity;
@@ -458,9 +463,23 @@ struct Env {
     episode: u32,
     ep_return: f32,
     ep_err_sum: f32,
-    cmd: array<vec4<f32>, 4>,
+    // u(k-1) .. u(k-4): named slots, not an array, so they stay in registers.
+    c1: vec4<f32>,
+    c2: vec4<f32>,
+    c3: vec4<f32>,
+    c4: vec4<f32>,
     hist_head: u32,
     ep: Episode,
+}
+
+// The command issued j steps ago (j = 0: the current one).
+fn command_at(env: Env, cmd: vec4<f32>, j: u32) -> vec4<f32> {
+    var c = cmd;
+    c = select(c, env.c1, j == 1u);
+    c = select(c, env.c2, j == 2u);
+    c = select(c, env.c3, j == 3u);
+    c = select(c, env.c4, j == 4u);
+    return c;
 }
 
 fn load_env(i: u32) -> Env {
@@ -472,9 +491,10 @@ fn load_env(i: u32) -> Env {
     env.episode = s.episode;
     env.ep_return = s.ep_return;
     env.ep_err_sum = s.ep_err_sum;
-    for (var j = 0u; j < CMD_BUF_LEN; j++) {
-        env.cmd[j] = vec4<f32>(s.cmd_hist[4u * j], s.cmd_hist[4u * j + 1u], s.cmd_hist[4u * j + 2u], s.cmd_hist[4u * j + 3u]);
-    }
+    env.c1 = vec4<f32>(s.cmd_hist[0], s.cmd_hist[1], s.cmd_hist[2], s.cmd_hist[3]);
+    env.c2 = vec4<f32>(s.cmd_hist[4], s.cmd_hist[5], s.cmd_hist[6], s.cmd_hist[7]);
+    env.c3 = vec4<f32>(s.cmd_hist[8], s.cmd_hist[9], s.cmd_hist[10], s.cmd_hist[11]);
+    env.c4 = vec4<f32>(s.cmd_hist[12], s.cmd_hist[13], s.cmd_hist[14], s.cmd_hist[15]);
     env.hist_head = s.hist_head;
     env.ep = load_episode(i);
     return env;
@@ -490,12 +510,8 @@ fn store_env(i: u32, env: Env) {
     s.episode = env.episode;
     s.ep_return = env.ep_return;
     s.ep_err_sum = env.ep_err_sum;
-    for (var j = 0u; j < CMD_BUF_LEN; j++) {
-        s.cmd_hist[4u * j] = env.cmd[j].x;
-        s.cmd_hist[4u * j + 1u] = env.cmd[j].y;
-        s.cmd_hist[4u * j + 2u] = env.cmd[j].z;
-        s.cmd_hist[4u * j + 3u] = env.cmd[j].w;
-    }
+    s.cmd_hist = array<f32, 16>(env.c1.x, env.c1.y, env.c1.z, env.c1.w, env.c2.x, env.c2.y, env.c2.z, env.c2.w,
+        env.c3.x, env.c3.y, env.c3.z, env.c3.w, env.c4.x, env.c4.y, env.c4.z, env.c4.w);
     s.hist_head = env.hist_head;
     states[i] = s;
     store_episode(i, env.ep);
@@ -511,9 +527,10 @@ fn reset_env(i: u32, episode: u32) -> Env {
     env.episode = episode;
     env.ep_return = 0.0;
     env.ep_err_sum = 0.0;
-    for (var j = 0u; j < CMD_BUF_LEN; j++) {
-        env.cmd[j] = vec4<f32>(0.0);
-    }
+    env.c1 = vec4<f32>(0.0);
+    env.c2 = vec4<f32>(0.0);
+    env.c3 = vec4<f32>(0.0);
+    env.c4 = vec4<f32>(0.0);
     env.hist_head = 0u;
 
     let d = uniforms(i, episode, 0u, STREAM_DOMAIN, 0u);
@@ -546,20 +563,14 @@ fn reset_env(i: u32, episode: u32) -> Env {
         ep.stop_duration = sim.stop_duration;
     }
     if (ep.family == FAMILY_SINUSOID) {
-        let ua = uniforms(i, episode, 0u, STREAM_TARGET_SHAPE, 0u);
-        let uk = uniforms(i, episode, 0u, STREAM_TARGET_SHAPE, 1u);
-        let up = uniforms(i, episode, 0u, STREAM_TARGET_SHAPE, 2u);
-        for (var j = 0; j < 3; j++) {
-            var lo = sim.amp_xy_min;
-            var hi = sim.amp_xy_max;
-            if (j == 2) {
-                lo = sim.amp_z_min;
-                hi = sim.amp_z_max;
-            }
-            ep.amplitude[j] = lerp(lo, hi, ua[j]);
-            ep.frequency[j] = 1.0 / (ep.amplitude[j] * lerp(sim.k_min, sim.k_max, uk[j]));
-            ep.phase[j] = lerp(sim.phase_min, sim.phase_max, up[j]);
-        }
+        let ua = uniforms(i, episode, 0u, STREAM_TARGET_SHAPE, 0u).xyz;
+        let uk = uniforms(i, episode, 0u, STREAM_TARGET_SHAPE, 1u).xyz;
+        let up = uniforms(i, episode, 0u, STREAM_TARGET_SHAPE, 2u).xyz;
+        let lo = vec3<f32>(sim.amp_xy_min, sim.amp_xy_min, sim.amp_z_min);
+        let hi = vec3<f32>(sim.amp_xy_max, sim.amp_xy_max, sim.amp_z_max);
+        ep.amplitude = lo + (hi - lo) * ua;
+        ep.frequency = 1.0 / (ep.amplitude * (sim.k_min + (sim.k_max - sim.k_min) * uk));
+        ep.phase = sim.phase_min + (sim.phase_max - sim.phase_min) * up;
     } else if (ep.family == FAMILY_RAMP) {
         let n = normals(i, episode, 0u, STREAM_TARGET_SHAPE, 3u);
         let speed = lerp(sim.ramp_speed_min, sim.ramp_speed_max, uniforms(i, episode, 0u, STREAM_TARGET_SHAPE, 4u).x);
@@ -647,13 +658,18 @@ fn final_critic_base(i: u32) -> u32 {
     return dp.num_envs * (6u * sim.history_len + CRITIC_OBS_DIM) + i * CRITIC_OBS_DIM;
 }
 
-// env_reset: reset, fill the history with the first noisy error; returns the first observation.
-fn env_reset(i: u32, episode: u32, env: ptr<function, Env>) -> Observation {
-    *env = reset_env(i, episode);
-    let obs = observe((*env).ep, (*env).phys, 0u, vec3<f32>(0.0));
+// env_reset: a fresh episode with its history filled by the first noisy error, and the first
+// observation.
+struct Reset {
+    env: Env,
+    obs: Observation,
+}
+
+fn env_reset(i: u32, episode: u32) -> Reset {
+    let env = reset_env(i, episode);
+    let obs = observe(env.ep, env.phys, 0u, vec3<f32>(0.0));
     fill_history(i, noisy_error(i, episode, 0u, obs.e));
-    (*env).hist_head = 0u;
-    return obs;
+    return Reset(env, obs);
 }
 
 fn env_index(gid: vec3<u32>) -> u32 {
@@ -666,9 +682,9 @@ fn reset_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (i >= dp.num_envs) {
         return;
     }
-    var env: Env;
-    let obs = env_reset(i, 0u, &env);
-    store_env(i, env);
+    let r = env_reset(i, 0u);
+    let obs = r.obs;
+    store_env(i, r.env);
     unroll_history(i, 0u, actor_base(i));
     unroll_history(i, 0u, final_actor_base(i));
     write_critic(critic_base(i), obs);
@@ -698,35 +714,26 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
             let split = delay_split(env.ep.delay);
             let n = u32(split.x);
             let first_dur = split.y;
-            var first = cmd;
-            if (n > 0u) {
-                first = env.cmd[n - 1u];
-            }
+            let first = command_at(env, cmd, n);
             env.phys = integrate_segment(env.ep.alpha, env.phys, first, first_dur, false);
             let rest = sim.ts - first_dur;
             acting = first;
             if (n > 0u && rest > 0.0) {
-                var second = cmd;
-                if (n > 1u) {
-                    second = env.cmd[n - 2u];
-                }
+                let second = command_at(env, cmd, n - 1u);
                 env.phys = integrate_segment(env.ep.alpha, env.phys, second, rest, false);
                 acting = second;
             }
         } else {
             let n = min(u32(floor(env.ep.delay / sim.ts + 0.5)), CMD_BUF_LEN);
-            var c = cmd;
-            if (n > 0u) {
-                c = env.cmd[n - 1u];
-            }
+            let c = command_at(env, cmd, n);
             env.phys = integrate_segment(env.ep.alpha, env.phys, c, sim.ts, true);
             env.phys.thrust = thrust_after(prev_phys.thrust, c.w, sim.ts);
             acting = c;
         }
-        for (var j = CMD_BUF_LEN - 1u; j > 0u; j--) {
-            env.cmd[j] = env.cmd[j - 1u];
-        }
-        env.cmd[0] = cmd;
+        env.c4 = env.c3;
+        env.c3 = env.c2;
+        env.c2 = env.c1;
+        env.c1 = cmd;
         env.step += 1u;
 
         // env_step: observe, reward, history, auto-reset
@@ -747,7 +754,9 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
                 unroll_history(i, env.hist_head, final_actor_base(i));
                 write_critic(final_critic_base(i), obs);
             }
-            reset_obs = env_reset(i, env.episode + 1u, &env);
+            let r = env_reset(i, env.episode + 1u);
+            env = r.env;
+            reset_obs = r.obs;
         }
     }
     store_env(i, env);

@@ -45,36 +45,89 @@ pub fn cpu_env_steps_per_sec(config: &Config, num_envs: usize, threads: Option<u
 /// One row of the environment benchmark.
 #[derive(Clone, Debug)]
 pub struct EnvBenchRow {
-    /// What ran.
+    /// What ran: `cpu-reference` or the adapter name.
     pub backend: String,
-    /// Threads.
+    /// Threads (CPU) or 0 (GPU).
     pub threads: usize,
+    /// Mode: `per-step` (actions up, outputs down every step) or `K=..` (one submission).
+    pub mode: String,
     /// Batch size.
     pub num_envs: usize,
-    /// Environment steps per second.
-    pub steps_per_sec: f64,
+    /// Environment steps per second (None: the configuration did not fit, see `note`).
+    pub steps_per_sec: Option<f64>,
+    /// Why a cell was skipped.
+    pub note: String,
 }
 
-/// Run the CPU environment benchmark for each size, 1 thread and all threads, and return the
-/// rows (printing a markdown table when `print` is set).
-pub fn run_env_bench(config: &Config, sizes: &[usize], min_time: Duration, print: bool) -> Result<Vec<EnvBenchRow>> {
+/// Environment steps per second of a GPU batch: per step (`k = None`), or `k` steps per
+/// submission with no host round trip in between.
+pub fn gpu_env_steps_per_sec(ctx: crate::gpu::GpuContext, config: &Config, num_envs: usize, k: Option<usize>, min_time: Duration) -> Result<f64> {
+    let mut env = crate::gpu::GpuEnv::new(ctx, config, num_envs, 1)?;
+    let mut out = StepOut::new(num_envs, env.sim());
+    env.reset(config.seed, &mut out)?;
+    let actions: Vec<f32> = (0..num_envs * ACT_DIM).map(|i| ((i as f32 * 0.618_034).fract() * 2.0 - 1.0) * 0.5).collect();
+    let mut run = |env: &mut crate::gpu::GpuEnv| -> Result<usize> {
+        match k {
+            None => {
+                env.step(&actions, &mut out)?;
+                Ok(num_envs)
+            }
+            Some(k) => {
+                env.step_k(&actions, k, None)?;
+                Ok(num_envs * k)
+            }
+        }
+    };
+    run(&mut env)?;
+    let t0 = Instant::now();
+    let mut steps = 0usize;
+    while t0.elapsed() < min_time {
+        steps += run(&mut env)?;
+    }
+    Ok(steps as f64 / t0.elapsed().as_secs_f64())
+}
+
+/// Run the environment benchmark: CPU reference on 1 and all threads, and every wgpu
+/// adapter per step and with `k` steps per submission, for each size. Prints a markdown
+/// table with ratios to the multi-threaded CPU reference when `print` is set.
+pub fn run_env_bench(config: &Config, sizes: &[usize], min_time: Duration, k: usize, gpu: bool, print: bool) -> Result<Vec<EnvBenchRow>> {
     let all = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let adapters = if gpu { crate::gpu::summaries(&crate::gpu::enumerate().1) } else { Vec::new() };
+    let cells = sizes.len() * (2 + 2 * adapters.len());
+    let bar = progress_bar(cells as u64, "cells", print);
     let mut rows = Vec::new();
-    let bar = progress_bar((sizes.len() * 2) as u64, "cells", print);
     for &n in sizes {
         for threads in [1, all] {
             let sps = cpu_env_steps_per_sec(config, n, Some(threads), min_time)?;
-            rows.push(EnvBenchRow { backend: "cpu-reference".into(), threads, num_envs: n, steps_per_sec: sps });
+            rows.push(EnvBenchRow { backend: "cpu-reference".into(), threads, mode: "per-step".into(), num_envs: n, steps_per_sec: Some(sps), note: String::new() });
             bar.inc(1);
+        }
+        for a in &adapters {
+            for mode in [None, Some(k)] {
+                let (_inst, list) = crate::gpu::enumerate();
+                let adapter = list.into_iter().nth(a.index).expect("same adapter list");
+                let r = crate::gpu::GpuContext::from_adapter(adapter).and_then(|ctx| gpu_env_steps_per_sec(ctx, config, n, mode, min_time));
+                let (sps, note) = match r {
+                    Ok(s) => (Some(s), String::new()),
+                    Err(e) => (None, format!("{e:#}")),
+                };
+                let name = format!("{} ({:?})", a.info.name, a.info.backend);
+                let mode = mode.map_or("per-step".to_string(), |k| format!("K={k}"));
+                rows.push(EnvBenchRow { backend: name, threads: 0, mode, num_envs: n, steps_per_sec: sps, note });
+                bar.inc(1);
+            }
         }
     }
     bar.finish_and_clear();
     if print {
-        println!("| backend | threads | N | env-steps/s | ratio to 1 thread |");
-        println!("|---|---:|---:|---:|---:|");
+        println!("| backend | threads | mode | N | env-steps/s | ratio to CPU {all} threads |");
+        println!("|---|---:|---|---:|---:|---:|");
         for r in &rows {
-            let base = rows.iter().find(|b| b.num_envs == r.num_envs && b.threads == 1).map(|b| b.steps_per_sec).unwrap_or(r.steps_per_sec);
-            println!("| {} | {} | {} | {:.3e} | {:.2} |", r.backend, r.threads, r.num_envs, r.steps_per_sec, r.steps_per_sec / base);
+            let base = rows.iter().find(|b| b.num_envs == r.num_envs && b.backend == "cpu-reference" && b.threads == all).and_then(|b| b.steps_per_sec);
+            match (r.steps_per_sec, base) {
+                (Some(s), Some(b)) => println!("| {} | {} | {} | {} | {:.3e} | {:.2} |", r.backend, r.threads, r.mode, r.num_envs, s, s / b),
+                _ => println!("| {} | {} | {} | {} | skipped | {} |", r.backend, r.threads, r.mode, r.num_envs, r.note.lines().next().unwrap_or("")),
+            }
         }
     }
     Ok(rows)

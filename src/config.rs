@@ -220,6 +220,11 @@ pub struct TrainConfig {
 pub struct Config {
     /// Run seed for every counter-based draw.
     pub seed: u32,
+    /// Where environments run: `auto` (a hardware GPU if any, else the CPU reference),
+    /// `wgpu` (any wgpu adapter, software ones included) or `cpu`.
+    pub backend: crate::gpu::Backend,
+    /// wgpu adapter by index or name substring (`mavtrack info`); empty: the preferred one.
+    pub adapter: String,
     /// Rigid-body model and limits.
     pub dynamics: DynamicsConfig,
     /// Domain randomisation.
@@ -242,6 +247,8 @@ impl Default for Config {
         let g = 9.8;
         Config {
             seed: 0,
+            backend: crate::gpu::Backend::Auto,
+            adapter: String::new(),
             dynamics: DynamicsConfig {
                 gravity: g,
                 nominal_mass: 1.0,

@@ -70,6 +70,12 @@ enum Command {
         /// Override train.budget_env_steps.
         #[arg(long)]
         budget_env_steps: Option<u64>,
+        /// Where environments run (overrides the config's `backend`).
+        #[arg(long, value_enum)]
+        backend: Option<mavtrack::gpu::Backend>,
+        /// wgpu adapter index or name substring (overrides the config's `adapter`).
+        #[arg(long)]
+        adapter: Option<String>,
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
@@ -98,11 +104,17 @@ enum BenchWhat {
         #[arg(long, default_value = "configs/paper.toml")]
         config: PathBuf,
         /// Batch sizes, comma separated.
-        #[arg(long, value_delimiter = ',', default_value = "1,1024,16384")]
+        #[arg(long, value_delimiter = ',', default_value = "1,256,1024,4096,16384,65536,262144,524288")]
         sizes: Vec<usize>,
         /// Seconds per cell.
         #[arg(long, default_value_t = 2.0)]
         seconds: f64,
+        /// Steps per submission of the K-step GPU mode.
+        #[arg(long, default_value_t = 100)]
+        k: usize,
+        /// CPU reference only.
+        #[arg(long)]
+        cpu_only: bool,
     },
 }
 
@@ -143,8 +155,14 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
         }
-        Command::Train { config, out, resume, seed, budget_minutes, budget_updates, budget_env_steps, quiet } => {
+        Command::Train { config, out, resume, seed, budget_minutes, budget_updates, budget_env_steps, backend, adapter, quiet } => {
             let mut c = load(&config)?;
+            if let Some(b) = backend {
+                c.backend = b;
+            }
+            if let Some(a) = adapter {
+                c.adapter = a;
+            }
             if let Some(s) = seed {
                 c.seed = s;
             }
@@ -188,11 +206,12 @@ fn run(cli: Cli) -> Result<()> {
             let c = load(&config)?;
             mavtrack::bench::run_sac_bench(&c, std::time::Duration::from_secs_f64(seconds), true)?;
         }
-        Command::Bench { what: BenchWhat::Env { config, sizes, seconds } } => {
+        Command::Bench { what: BenchWhat::Env { config, sizes, seconds, k, cpu_only } } => {
             let c = load(&config)?;
             anyhow::ensure!(seconds > 0.0 && seconds.is_finite(), "--seconds = {seconds}: must be > 0");
             anyhow::ensure!(sizes.iter().all(|&n| n >= 1), "--sizes: every size must be at least 1");
-            mavtrack::bench::run_env_bench(&c, &sizes, std::time::Duration::from_secs_f64(seconds), true)?;
+            anyhow::ensure!(k >= 1, "--k = 0: must be at least 1");
+            mavtrack::bench::run_env_bench(&c, &sizes, std::time::Duration::from_secs_f64(seconds), k, !cpu_only, true)?;
         }
     }
     Ok(())

@@ -67,8 +67,8 @@ pub fn quat_mul(a: Quat, b: Quat) -> Quat {
 /// `q / |q|`.
 #[inline]
 pub fn quat_normalize(q: Quat) -> Quat {
-    let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
-    [q[0] / n, q[1] / n, q[2] / n, q[3] / n]
+    let inv = 1.0 / (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+    [q[0] * inv, q[1] * inv, q[2] * inv, q[3] * inv]
 }
 
 /// The rotation a constant body rate `w` (rad/s) produces in `dt` seconds:

@@ -7,7 +7,7 @@
 //! from a counter-based generator whose counter is checkpointed.
 
 use crate::config::Config;
-use crate::env::{BatchedEnv, CpuEnv, EnvState, EpisodeParams, SimParams, StepOut, ACT_DIM, CRITIC_OBS_DIM};
+use crate::env::{BatchedEnv, CpuEnv, EnvSnapshot, EnvState, EpisodeParams, SimParams, StepOut, ACT_DIM, CRITIC_OBS_DIM};
 use crate::rng::CounterRng;
 use crate::sac::checkpoint::{checkpoint_dir, commit_checkpoint, load_sac, read_replay, sac_tensors, write_replay, LoadedTensors, Tensors};
 use crate::sac::policy::Policy;
@@ -165,7 +165,7 @@ fn truncate_metrics(path: &Path, updates: u64) -> Result<()> {
 struct Run {
     config: Config,
     sim: SimParams,
-    env: CpuEnv,
+    env: Box<dyn BatchedEnv>,
     out: StepOut,
     sac: Sac,
     replay: ReplayBuffer,
@@ -175,7 +175,7 @@ struct Run {
 impl Run {
     fn fresh(config: &Config) -> Result<Self> {
         let n = config.train.num_envs;
-        let mut env = CpuEnv::new(config, n, None)?;
+        let mut env = crate::gpu::make_env(config, n)?;
         let sim = *env.sim();
         let mut out = StepOut::new(n, &sim);
         env.reset(config.seed, &mut out)?;
@@ -195,9 +195,10 @@ impl Run {
         commit_checkpoint(dir, kind, self.p.updates, |d| {
             let mut t = Tensors::default();
             let mut meta = sac_tensors(&self.sac, &mut t);
-            t.add_bytes("env.states", bytemuck::cast_slice(&self.env.states));
-            t.add_bytes("env.episodes", bytemuck::cast_slice(&self.env.episodes));
-            t.add_f32("env.history", &[self.env.history.len()], &self.env.history);
+            let snap = self.env.snapshot()?;
+            t.add_bytes("env.states", bytemuck::cast_slice(&snap.states));
+            t.add_bytes("env.episodes", bytemuck::cast_slice(&snap.episodes));
+            t.add_f32("env.history", &[snap.history.len()], &snap.history);
             t.add_f32("env.actor_obs", &[self.out.actor_obs.len()], &self.out.actor_obs);
             t.add_f32("env.critic_obs", &[self.out.critic_obs.len()], &self.out.critic_obs);
             meta.insert("progress".into(), serde_json::to_string(&self.p)?);
@@ -211,9 +212,12 @@ impl Run {
         })
     }
 
-    fn load(dir: &Path) -> Result<Self> {
+    /// Load a checkpoint; the environments run where `current` says (backend, adapter).
+    fn load(dir: &Path, current: &Config) -> Result<Self> {
         let t = LoadedTensors::read(&dir.join("model.safetensors"))?;
-        let config = Config::from_toml_str(t.meta.get("config").context("checkpoint has no config")?)?;
+        let mut config = Config::from_toml_str(t.meta.get("config").context("checkpoint has no config")?)?;
+        config.backend = current.backend;
+        config.adapter.clone_from(&current.adapter);
         let mut run = Run::fresh(&config)?;
         load_sac(&t, &mut run.sac)?;
         run.p = serde_json::from_str(t.meta.get("progress").context("checkpoint has no progress")?)?;
@@ -221,9 +225,8 @@ impl Run {
         let states: Vec<EnvState> = bytemuck::allocation::pod_collect_to_vec(t.bytes("env.states")?);
         let episodes: Vec<EpisodeParams> = bytemuck::allocation::pod_collect_to_vec(t.bytes("env.episodes")?);
         anyhow::ensure!(states.len() == n && episodes.len() == n, "checkpoint holds {} environments, config says {n}", states.len());
-        run.env.states = states;
-        run.env.episodes = episodes;
-        run.env.history = t.f32("env.history", &[run.env.history.len()])?;
+        let history = t.f32("env.history", &[n * run.sim.actor_obs_dim()])?;
+        run.env.restore(&EnvSnapshot { seed: run.sim.seed, states, episodes, history })?;
         run.out.actor_obs = t.f32("env.actor_obs", &[run.out.actor_obs.len()])?;
         run.out.critic_obs = t.f32("env.critic_obs", &[run.out.critic_obs.len()])?;
         run.replay = read_replay(&dir.join("replay.bin"))?;
@@ -275,7 +278,7 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
     let ckpt = opts.out.join("ckpt");
     let mut run = if opts.resume {
         let dir = checkpoint_dir(&ckpt, "latest")?.with_context(|| format!("--resume: {} has no checkpoint", opts.out.display()))?;
-        let mut r = Run::load(&dir)?;
+        let mut r = Run::load(&dir, config)?;
         // The caller may extend the budget of a resumed run; nothing else changes.
         r.config.train.budget_env_steps = config.train.budget_env_steps;
         r.config.train.budget_updates = config.train.budget_updates;

@@ -268,3 +268,32 @@ fn too_many_environments_is_a_clear_error() {
     let err = GpuEnv::new(ctx, &Config::default(), n, 1).err().expect("must refuse").to_string();
     assert!(err.contains("use at most"), "{err}");
 }
+
+#[test]
+fn training_runs_on_the_wgpu_backend_and_resumes() {
+    let Some(_ctx) = context() else { return };
+    let mut c = Config::default();
+    c.backend = mavtrack::gpu::Backend::Wgpu;
+    c.sac.actor_hidden = vec![16];
+    c.sac.critic_hidden = vec![16];
+    c.sac.batch_size = 32;
+    c.sac.buffer_size = 2_000;
+    c.train.num_envs = 8;
+    c.train.warmup_steps = 64;
+    c.train.budget_minutes = 0.0;
+    c.train.budget_updates = 60;
+    c.train.eval_every_updates = 0;
+    c.train.checkpoint_every_updates = 0;
+    c.train.log_every_updates = 20;
+    let root = std::env::temp_dir().join(format!("mavtrack-gpu-train-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let opts = |d: &str, resume: bool, session: Option<u64>| mavtrack::train::TrainOptions { out: root.join(d), resume, progress: false, session_updates: session };
+    mavtrack::train::train(&c, &opts("straight", false, None), &stop).unwrap();
+    mavtrack::train::train(&c, &opts("staged", false, Some(30)), &stop).unwrap();
+    let s = mavtrack::train::train(&c, &opts("staged", true, None), &stop).unwrap();
+    assert_eq!(s.progress.updates, 60);
+    let p = |d: &str| mavtrack::sac::policy::Policy::load(&root.join(d).join("policy.safetensors")).unwrap().actor.params;
+    // One adapter and driver: the GPU run is deterministic too, so resume is exact.
+    assert_eq!(p("straight"), p("staged"));
+}

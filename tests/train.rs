@@ -9,6 +9,7 @@ use std::sync::atomic::AtomicBool;
 
 fn tiny_config() -> Config {
     let mut c = Config::default();
+    c.backend = mavtrack::gpu::Backend::Cpu; // tests never depend on a GPU
     c.sac.actor_hidden = vec![32, 32];
     c.sac.critic_hidden = vec![32, 32];
     c.sac.batch_size = 64;
@@ -127,6 +128,7 @@ fn stop_flag() -> AtomicBool {
 #[test]
 fn sac_learns_the_easy_setting() {
     let mut c = Config::default();
+    c.backend = mavtrack::gpu::Backend::Cpu; // tests never depend on a GPU
     c.domain.alpha = [1.0, 1.0];
     c.domain.delay = [0.0, 0.0];
     c.dynamics.max_body_rate = 1.0;
@@ -173,6 +175,7 @@ fn sac_learns_the_easy_setting() {
 fn sac_solves_a_bandit() {
     use mavtrack::sac::{Batch, ReplayBuffer, Sac};
     let mut c = Config::default();
+    c.backend = mavtrack::gpu::Backend::Cpu; // tests never depend on a GPU
     c.sac.actor_hidden = vec![64, 64];
     c.sac.critic_hidden = vec![64, 64];
     let mut rng = mavtrack::rng::CounterRng::new(0, 0);

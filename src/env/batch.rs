@@ -93,8 +93,27 @@ impl StepOut {
     }
 }
 
+/// Everything a batch needs to continue exactly where it was (checkpoints).
+#[derive(Clone, Debug, PartialEq)]
+pub struct EnvSnapshot {
+    /// Run seed of the draws.
+    pub seed: u32,
+    /// Per-environment state.
+    pub states: Vec<EnvState>,
+    /// Per-environment episode parameters.
+    pub episodes: Vec<EpisodeParams>,
+    /// History rings, `[N, 3H]`.
+    pub history: Vec<f32>,
+}
+
 /// A batch of environments stepped together.
 pub trait BatchedEnv {
+    /// Copy the batch's state out.
+    fn snapshot(&self) -> Result<EnvSnapshot, EnvError>;
+    /// Continue from a snapshot of a batch of the same size and config.
+    fn restore(&mut self, snap: &EnvSnapshot) -> Result<(), EnvError>;
+    /// Which backend this is, for logs.
+    fn backend_name(&self) -> String;
     /// Number of environments.
     fn num_envs(&self) -> usize;
     /// The shared constants.
@@ -163,6 +182,25 @@ impl CpuEnv {
 }
 
 impl BatchedEnv for CpuEnv {
+    fn snapshot(&self) -> Result<EnvSnapshot, EnvError> {
+        Ok(EnvSnapshot { seed: self.sim.seed, states: self.states.clone(), episodes: self.episodes.clone(), history: self.history.clone() })
+    }
+
+    fn restore(&mut self, snap: &EnvSnapshot) -> Result<(), EnvError> {
+        if snap.states.len() != self.num_envs() || snap.history.len() != self.history.len() {
+            return Err(EnvError::OutputShape { expected: self.num_envs(), got: snap.states.len() });
+        }
+        self.sim.seed = snap.seed;
+        self.states.clone_from(&snap.states);
+        self.episodes.clone_from(&snap.episodes);
+        self.history.clone_from(&snap.history);
+        Ok(())
+    }
+
+    fn backend_name(&self) -> String {
+        format!("cpu reference ({} threads)", self.threads())
+    }
+
     fn num_envs(&self) -> usize {
         self.states.len()
     }

@@ -18,7 +18,13 @@ pub type Command = [f32; 4];
 /// Tracker acceleration, eq. 1: `p'' = R e3 f / (alpha m0) - g e3`.
 #[inline]
 pub fn acceleration(sim: &SimParams, alpha: f32, q: Quat, thrust: f32) -> Vec3 {
-    let a = scale(body_z(q), thrust / (alpha * sim.nominal_mass));
+    accel_inv_mass(sim, 1.0 / (alpha * sim.nominal_mass), q, thrust)
+}
+
+/// [`acceleration`] with `1 / (alpha m0)` precomputed.
+#[inline]
+fn accel_inv_mass(sim: &SimParams, inv_mass: f32, q: Quat, thrust: f32) -> Vec3 {
+    let a = scale(body_z(q), thrust * inv_mass);
     [a[0], a[1], a[2] - sim.gravity]
 }
 
@@ -47,15 +53,17 @@ pub fn integrate_segment(sim: &SimParams, alpha: f32, s: &mut EnvState, cmd: Com
     let lambda = if hold_thrust { 0.0 } else { cmd[3] };
     let h = dur / sim.substeps as f32;
     let dq_half = quat_exp_rate(w, 0.5 * h);
+    let inv_mass = 1.0 / (alpha * sim.nominal_mass);
+    // The end of one sub-step is the start of the next: a1 becomes a0.
+    let mut a0 = accel_inv_mass(sim, inv_mass, s.q, s.thrust);
     for _ in 0..sim.substeps {
         let f0 = s.thrust;
         let f_mid = thrust_after(sim, f0, lambda, 0.5 * h);
         let f1 = thrust_after(sim, f0, lambda, h);
         let q_mid = quat_normalize(quat_mul(s.q, dq_half));
         let q1 = quat_normalize(quat_mul(q_mid, dq_half));
-        let a0 = acceleration(sim, alpha, s.q, f0);
-        let a_mid = acceleration(sim, alpha, q_mid, f_mid);
-        let a1 = acceleration(sim, alpha, q1, f1);
+        let a_mid = accel_inv_mass(sim, inv_mass, q_mid, f_mid);
+        let a1 = accel_inv_mass(sim, inv_mass, q1, f1);
         // RK4 with a(t) independent of (p, v).
         let dp = add(scale(s.v, h), scale(add(a0, scale(a_mid, 2.0)), h * h / 6.0));
         let dv = scale(add(add(a0, scale(a_mid, 4.0)), a1), h / 6.0);
@@ -63,6 +71,7 @@ pub fn integrate_segment(sim: &SimParams, alpha: f32, s: &mut EnvState, cmd: Com
         s.v = add(s.v, dv);
         s.q = q1;
         s.thrust = f1;
+        a0 = a1;
     }
 }
 

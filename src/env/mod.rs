@@ -14,7 +14,7 @@ pub mod reward;
 pub mod state;
 pub mod target;
 
-pub use batch::{BatchedEnv, CpuEnv, EnvError, StepOut, ACT_DIM};
+pub use batch::{BatchedEnv, CpuEnv, EnvError, EnvSnapshot, StepOut, ACT_DIM};
 pub use observe::CRITIC_OBS_DIM;
 pub use params::SimParams;
 pub use state::{flags, EnvState, EpisodeParams, StepInfo};

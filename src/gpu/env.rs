@@ -5,7 +5,7 @@
 use super::GpuContext;
 use crate::config::Config;
 use crate::env::batch::check_actions;
-use crate::env::{BatchedEnv, EnvError, EnvState, EpisodeParams, SimParams, StepInfo, StepOut, ACT_DIM, CRITIC_OBS_DIM};
+use crate::env::{BatchedEnv, EnvError, EnvSnapshot, EnvState, EpisodeParams, SimParams, StepInfo, StepOut, ACT_DIM, CRITIC_OBS_DIM};
 use anyhow::{bail, Result};
 use bytemuck::{Pod, Zeroable};
 use wgpu::util::DeviceExt;
@@ -308,6 +308,21 @@ fn to_env_error(e: anyhow::Error) -> EnvError {
 }
 
 impl BatchedEnv for GpuEnv {
+    fn snapshot(&self) -> Result<EnvSnapshot, EnvError> {
+        let (states, episodes, history) = self.read_state().map_err(to_env_error)?;
+        Ok(EnvSnapshot { seed: self.sim.seed, states, episodes, history })
+    }
+
+    fn restore(&mut self, snap: &EnvSnapshot) -> Result<(), EnvError> {
+        self.sim.seed = snap.seed;
+        self.ctx.queue.write_buffer(&self.sim_buf, 0, bytemuck::bytes_of(&self.sim));
+        self.write_state(&snap.states, &snap.episodes, &snap.history).map_err(|_| EnvError::OutputShape { expected: self.num_envs, got: snap.states.len() })
+    }
+
+    fn backend_name(&self) -> String {
+        format!("wgpu {} ({:?})", self.ctx.info.name, self.ctx.info.backend)
+    }
+
     fn num_envs(&self) -> usize {
         self.num_envs
     }

@@ -189,3 +189,12 @@ max_compute_workgroups_per_dimension {}, max_compute_invocations_per_workgroup {
     }
     s
 }
+
+/// The batched environment the config's `backend` (and `adapter`) asks for.
+pub fn make_env(config: &crate::config::Config, num_envs: usize) -> Result<Box<dyn crate::env::BatchedEnv>> {
+    let selector = Some(config.adapter.as_str()).filter(|s| !s.is_empty());
+    Ok(match resolve(config.backend, selector)? {
+        Some(ctx) => Box::new(GpuEnv::new(ctx, config, num_envs, 1)?),
+        None => Box::new(crate::env::CpuEnv::new(config, num_envs, None)?),
+    })
+}
