@@ -74,8 +74,12 @@ struct SimParams {
     stop_probability: f32,
     stop_duration: f32,
     seed: u32,
+    inertia_x: f32,
+    inertia_y: f32,
+    inertia_z: f32,
+    rate_gain: f32,
+    validation_substeps: u32,
     _pad0: u32,
-    _pad1: u32,
 }
 
 struct EnvState {
@@ -89,6 +93,9 @@ struct EnvState {
     ep_err_sum: f32,
     cmd_hist: array<f32, 16>,
     hist_head: u32,
+    // The validation model's body rate (CPU only; carried through unchanged here).
+    w_s: array<f32, 3>,
+    _pad: u32,
 }
 
 struct EpisodeParams {
@@ -513,6 +520,8 @@ fn store_env(i: u32, env: Env) {
     s.cmd_hist = array<f32, 16>(env.c1.x, env.c1.y, env.c1.z, env.c1.w, env.c2.x, env.c2.y, env.c2.z, env.c2.w,
         env.c3.x, env.c3.y, env.c3.z, env.c3.w, env.c4.x, env.c4.y, env.c4.z, env.c4.w);
     s.hist_head = env.hist_head;
+    s.w_s = array<f32, 3>(0.0, 0.0, 0.0);
+    s._pad = 0u;
     states[i] = s;
     store_episode(i, env.ep);
 }

@@ -41,6 +41,10 @@ pub enum ModelVariant {
     /// The authors' code: delay of 0 or 1 whole step, thrust held at its previous value for
     /// the step and updated at its end (one step of thrust lag).
     Authors,
+    /// The paper's validation model (section IV-B): the training model plus rigid-body
+    /// angular dynamics under a proportional rate loop, `J w_s' = k_w (w - w_s) - w_s x J w_s`,
+    /// with `R' = R [w_s]x`. Continuous delay as in `paper`. CPU reference only.
+    Validation,
 }
 
 /// Rigid-body model and actuator limits (paper eqs. 1-3).
@@ -65,8 +69,17 @@ pub struct DynamicsConfig {
     pub max_body_rate: f64,
     /// Thrust-rate saturation, N/s (Table I: 20).
     pub max_thrust_rate: f64,
-    /// `paper` (continuous delay) or `authors` (0/1-step delay and one-step thrust lag).
+    /// `paper` (continuous delay), `authors` (0/1-step delay and one-step thrust lag) or
+    /// `validation` (paper plus the rate loop below).
     pub model: ModelVariant,
+    /// Validation model: diagonal inertia J, kg m^2 (paper silent; a 1 kg quadrotor of
+    /// ~0.25 m span: diag(4.9e-3, 4.9e-3, 8.8e-3)).
+    pub inertia: [f64; 3],
+    /// Validation model: rate-loop gain k_w, N m s/rad (paper silent; 0.163 gives time constants
+    /// J / k_w of 30 ms in roll and pitch, 54 ms in yaw).
+    pub rate_gain: f64,
+    /// Validation model: RK4 sub-steps per constant-input segment (the rate loop is stiffer).
+    pub validation_substeps: u32,
 }
 
 /// Domain randomisation, drawn uniformly once per episode.
@@ -214,6 +227,48 @@ pub struct TrainConfig {
     pub log_every_updates: u64,
 }
 
+/// The feedback-linearisation + LQG baseline (paper section IV-B; weights are ours).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LqgConfig {
+    /// LQR weight on the relative position error, per axis.
+    pub q_pos: f64,
+    /// LQR weight on the relative velocity.
+    pub q_vel: f64,
+    /// LQR weight on the relative acceleration.
+    pub q_acc: f64,
+    /// LQR weight on the commanded jerk.
+    pub r_jerk: f64,
+    /// Kalman process noise: std of the target's jerk per step, m/s^3 (random-jerk model).
+    pub target_jerk_std: f64,
+    /// Kalman measurement noise std, m (the sensor's sigma_w).
+    pub meas_std: f64,
+    /// Heading loop: yaw rate per radian of target bearing, 1/s.
+    pub yaw_gain: f64,
+}
+
+/// The Monte Carlo evaluation (paper section IV-B, Table II).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalConfig {
+    /// Gain values of the grid (paper: 0.6, 0.7, ..., 1.4).
+    pub alphas: Vec<f64>,
+    /// Delays of the grid, s (paper: 0, 10, ..., 50 ms).
+    pub delays: Vec<f64>,
+    /// Runs per cell, each with its own target trajectory (paper: 20).
+    pub runs: usize,
+    /// Duration of a run, s (paper: 40); runs are not cut at a collision.
+    pub duration: f64,
+    /// Seed of the runs' draws: the same for every controller and cell.
+    pub seed: u32,
+    /// Trajectory families of the test set (paper: sinusoids and ramps).
+    pub weights: FamilyWeights,
+    /// Probability of a target stop in an evaluation run.
+    pub stop_probability: f64,
+    /// Transition model of the evaluation (paper: the validation model).
+    pub model: ModelVariant,
+}
+
 /// The whole configuration.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -239,6 +294,10 @@ pub struct Config {
     pub sac: SacConfig,
     /// Training loop.
     pub train: TrainConfig,
+    /// The LQG baseline.
+    pub lqg: LqgConfig,
+    /// The Monte Carlo evaluation.
+    pub eval: EvalConfig,
 }
 
 impl Default for Config {
@@ -260,6 +319,9 @@ impl Default for Config {
                 max_body_rate: 4.0,
                 max_thrust_rate: 20.0,
                 model: ModelVariant::Paper,
+                inertia: [4.9e-3, 4.9e-3, 8.8e-3],
+                rate_gain: 0.163,
+                validation_substeps: 8,
             },
             domain: DomainConfig { alpha: [0.6, 1.4], delay: [0.0, 0.05] },
             task: TaskConfig {
@@ -317,6 +379,17 @@ impl Default for Config {
                 checkpoint_every_updates: 10_000,
                 log_every_updates: 1_000,
             },
+            lqg: LqgConfig { q_pos: 1.0, q_vel: 0.1, q_acc: 0.001, r_jerk: 0.03, target_jerk_std: 5.0, meas_std: 0.003, yaw_gain: 2.0 },
+            eval: EvalConfig {
+                alphas: vec![0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3, 1.4],
+                delays: vec![0.0, 0.01, 0.02, 0.03, 0.04, 0.05],
+                runs: 20,
+                duration: 40.0,
+                seed: 2023,
+                weights: FamilyWeights { fixed: 0.0, sinusoid: 1.0, ramp: 1.0 },
+                stop_probability: 0.0,
+                model: ModelVariant::Validation,
+            },
         }
     }
 }
@@ -372,6 +445,13 @@ impl Config {
         }
         positive("dynamics.max_body_rate", d.max_body_rate, 100.0, "rad/s")?;
         positive("dynamics.max_thrust_rate", d.max_thrust_rate, 1e4, "N/s")?;
+        for (i, j) in d.inertia.iter().enumerate() {
+            positive(&format!("dynamics.inertia[{i}]"), *j, 100.0, "kg m^2")?;
+        }
+        positive("dynamics.rate_gain", d.rate_gain, 1e3, "N m s/rad")?;
+        if !(1..=1000).contains(&d.validation_substeps) {
+            return Err(bad("dynamics.validation_substeps", d.validation_substeps, "an integer in [1, 1000]"));
+        }
 
         interval("domain.alpha", self.domain.alpha, 0.0, 10.0, false, "")?;
         let max_delay = CMD_BUF_LEN as f64 * d.sampling_time;
@@ -490,6 +570,40 @@ impl Config {
         }
         if tr.log_every_updates == 0 {
             return Err(bad("train.log_every_updates", 0, ">= 1"));
+        }
+
+        let l = &self.lqg;
+        positive("lqg.q_pos", l.q_pos, 1e9, "")?;
+        non_negative("lqg.q_vel", l.q_vel, 1e9, "")?;
+        non_negative("lqg.q_acc", l.q_acc, 1e9, "")?;
+        positive("lqg.r_jerk", l.r_jerk, 1e9, "")?;
+        positive("lqg.target_jerk_std", l.target_jerk_std, 1e4, "m/s^3")?;
+        positive("lqg.meas_std", l.meas_std, 10.0, "m")?;
+        non_negative("lqg.yaw_gain", l.yaw_gain, 1e3, "1/s")?;
+
+        let e = &self.eval;
+        if e.alphas.is_empty() || e.alphas.iter().any(|a| !(*a > 0.0 && *a <= 10.0)) {
+            return Err(bad("eval.alphas", format!("{:?}", e.alphas), "a non-empty list of values in (0, 10]"));
+        }
+        if e.delays.is_empty() || e.delays.iter().any(|d| !(*d >= 0.0 && *d <= max_delay)) {
+            return Err(bad("eval.delays", format!("{:?}", e.delays), format!("a non-empty list of values in [0, {max_delay}] s")));
+        }
+        if !(1..=100_000).contains(&e.runs) {
+            return Err(bad("eval.runs", e.runs, "in [1, 100000]"));
+        }
+        positive("eval.duration", e.duration, 1e5, "s")?;
+        let steps = e.duration / d.sampling_time;
+        if (steps - steps.round()).abs() > 1e-6 {
+            return Err(bad("eval.duration", e.duration, format!("a whole multiple of dynamics.sampling_time = {} s", d.sampling_time)));
+        }
+        for (name, v) in [("fixed", e.weights.fixed), ("sinusoid", e.weights.sinusoid), ("ramp", e.weights.ramp)] {
+            non_negative(&format!("eval.weights.{name}"), v, 1e6, "")?;
+        }
+        if e.weights.fixed + e.weights.sinusoid + e.weights.ramp <= 0.0 {
+            return Err(bad("eval.weights", "all zero", "at least one weight > 0"));
+        }
+        if !(0.0..=1.0).contains(&e.stop_probability) {
+            return Err(bad("eval.stop_probability", e.stop_probability, "in [0, 1]"));
         }
         Ok(())
     }

@@ -7,9 +7,12 @@
 
 pub mod bench;
 pub mod config;
+pub mod control;
 pub mod env;
+pub mod eval;
 pub mod gpu;
 pub mod math;
+pub mod plot;
 pub mod nn;
 pub mod rng;
 pub mod rollout;

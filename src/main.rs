@@ -80,11 +80,103 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// Monte Carlo evaluation on the alpha x delay grid (paper Table II).
+    Eval {
+        /// Config file (TOML): its [eval] section is the grid.
+        #[arg(long, default_value = "configs/paper.toml")]
+        config: PathBuf,
+        /// Policy file to evaluate.
+        #[arg(long)]
+        policy: Option<PathBuf>,
+        /// Also (or only) evaluate the LQG baseline.
+        #[arg(long, value_enum)]
+        baseline: Option<BaselineKind>,
+        /// Runs per cell (overrides eval.runs).
+        #[arg(long)]
+        runs: Option<usize>,
+        /// Seconds per run (overrides eval.duration).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Grid gains, comma separated (overrides eval.alphas).
+        #[arg(long, value_delimiter = ',')]
+        alphas: Option<Vec<f64>>,
+        /// Grid delays in seconds, comma separated (overrides eval.delays).
+        #[arg(long, value_delimiter = ',')]
+        delays: Option<Vec<f64>>,
+        /// Output directory (table.md, results.csv, results.json, heat maps).
+        #[arg(long, default_value = "runs/eval")]
+        out: PathBuf,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Figures: one episode (3-D paths, error and distance), or a run's training curves.
+    Plot {
+        #[command(subcommand)]
+        what: PlotWhat,
+    },
     /// Throughput benchmarks.
     Bench {
         #[command(subcommand)]
         what: BenchWhat,
     },
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum BaselineKind {
+    /// Feedback linearisation + LQG.
+    Lqg,
+}
+
+#[derive(Subcommand)]
+enum PlotWhat {
+    /// One seeded evaluation episode for each controller given, overlaid.
+    Episode {
+        /// Config file (TOML).
+        #[arg(long, default_value = "configs/paper.toml")]
+        config: PathBuf,
+        /// Policy file.
+        #[arg(long)]
+        policy: Option<PathBuf>,
+        /// Include the LQG baseline.
+        #[arg(long, value_enum)]
+        baseline: Option<BaselineKind>,
+        /// Gain alpha.
+        #[arg(long, default_value_t = 1.0)]
+        alpha: f64,
+        /// Delay, s.
+        #[arg(long, default_value_t = 0.0)]
+        delay: f64,
+        /// Which run of the evaluation seed (its target trajectory).
+        #[arg(long, default_value_t = 0)]
+        run: usize,
+        /// Output directory.
+        #[arg(long, default_value = "runs/plots")]
+        out: PathBuf,
+    },
+    /// Return and tracking error against environment steps from a run's metrics.csv.
+    Training {
+        /// Run directory.
+        #[arg(long)]
+        run: PathBuf,
+        /// Output directory (default: the run directory).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+}
+
+fn controllers(c: &Config, policy: Option<&PathBuf>, baseline: Option<BaselineKind>) -> Result<Vec<mavtrack::eval::Controller>> {
+    use mavtrack::eval::Controller;
+    let mut v = Vec::new();
+    if let Some(p) = policy {
+        v.push(Controller::Policy(Box::new(mavtrack::sac::policy::Policy::load(p)?)));
+    }
+    if baseline.is_some() {
+        let sim = mavtrack::env::SimParams::from_config(c);
+        v.push(Controller::Lqg(mavtrack::control::LqgDesign::new(&c.lqg, &sim)?));
+    }
+    anyhow::ensure!(!v.is_empty(), "nothing to evaluate: give --policy FILE and/or --baseline lqg");
+    Ok(v)
 }
 
 #[derive(Subcommand)]
@@ -201,6 +293,58 @@ fn run(cli: Cli) -> Result<()> {
                 println!("last evaluation: return {:.2}, mean |e| {:.2} cm, {} collisions, {} lost", e.mean_return, 100.0 * e.mean_err, e.collisions, e.lost);
             }
             println!("peak RSS {:.0} MiB", mavtrack::train::peak_rss_mb());
+        }
+        Command::Eval { config, policy, baseline, runs, duration, alphas, delays, out, quiet } => {
+            let mut c = load(&config)?;
+            if let Some(r) = runs {
+                c.eval.runs = r;
+            }
+            if let Some(d) = duration {
+                c.eval.duration = d;
+            }
+            if let Some(a) = alphas {
+                c.eval.alphas = a;
+            }
+            if let Some(d) = delays {
+                c.eval.delays = d;
+            }
+            c.validate()?;
+            let ctrls = controllers(&c, policy.as_ref(), baseline)?;
+            let t0 = std::time::Instant::now();
+            let results = mavtrack::eval::run_grid(&c, &ctrls, !quiet)?;
+            let methods: Vec<&str> = ctrls.iter().map(|k| k.name()).collect();
+            let table = mavtrack::eval::report::write_all(&out, &results, &c.eval.alphas, &c.eval.delays, &methods)?;
+            for m in &methods {
+                mavtrack::plot::heatmap(&out.join(format!("heatmap_{m}")), &results, m, &c.eval.alphas, &c.eval.delays)?;
+            }
+            println!("{table}");
+            println!("{} cells x {} runs x {} s in {:.1} s -> {}", results.len(), c.eval.runs, c.eval.duration, t0.elapsed().as_secs_f64(), out.display());
+        }
+        Command::Plot { what: PlotWhat::Episode { config, policy, baseline, alpha, delay, run, out } } => {
+            let c = load(&config)?;
+            let ctrls = controllers(&c, policy.as_ref(), baseline)?;
+            let cell = mavtrack::eval::cell_config(&c, alpha, delay);
+            cell.validate()?;
+            std::fs::create_dir_all(&out)?;
+            let mut traces = Vec::new();
+            for k in &ctrls {
+                let (res, tr) = mavtrack::eval::run_cell(&cell, k, run + 1, Some(run))?;
+                let tr = tr.expect("a trace was requested");
+                let stem = out.join(format!("tracking_{}_a{alpha:.1}_d{:.0}ms", k.name(), delay * 1000.0));
+                mavtrack::plot::error_and_distance(&stem, &format!("{}: alpha {alpha:.1}, delay {:.0} ms", k.name(), delay * 1000.0), &tr, c.task.min_distance as f32)?;
+                println!("{}: mean |e| {:.2} cm over runs 0..={run}", k.name(), res.mean_cm);
+                traces.push((k.name(), tr));
+            }
+            let refs: Vec<(&str, &mavtrack::eval::Trace)> = traces.iter().map(|(n, t)| (*n, t)).collect();
+            let stem = out.join(format!("trajectory_a{alpha:.1}_d{:.0}ms", delay * 1000.0));
+            mavtrack::plot::trajectories_3d(&stem, &format!("alpha {alpha:.1}, delay {:.0} ms", delay * 1000.0), &refs)?;
+            println!("figures in {}", out.display());
+        }
+        Command::Plot { what: PlotWhat::Training { run, out } } => {
+            let out = out.unwrap_or_else(|| run.clone());
+            std::fs::create_dir_all(&out)?;
+            mavtrack::plot::training_curves(&out.join("training_curves"), &run.join("metrics.csv"))?;
+            println!("{}", out.join("training_curves.png").display());
         }
         Command::Bench { what: BenchWhat::Sac { config, seconds } } => {
             let c = load(&config)?;

@@ -120,6 +120,8 @@ impl InitSpec {
             ep_err_sum: 0.0,
             cmd_hist: [0.0; 4 * CMD_BUF_LEN],
             hist_head: 0,
+        w_s: [0.0; 3],
+        _pad: 0,
         };
         let ep = EpisodeParams {
             alpha: self.alpha as f32,

@@ -75,6 +75,55 @@ pub fn integrate_segment(sim: &SimParams, alpha: f32, s: &mut EnvState, cmd: Com
     }
 }
 
+/// Validation model, one segment: RK4 on (p, v, q, w_s) with the rate loop
+/// `J w_s' = k_w (w - w_s) - w_s x J w_s` and `q' = q (0, w_s) / 2`; the thrust follows its
+/// clipped ramp exactly.
+pub fn integrate_segment_validation(sim: &SimParams, alpha: f32, s: &mut EnvState, cmd: Command, dur: f32) {
+    if dur <= 0.0 {
+        return;
+    }
+    let w_cmd = [cmd[0], cmd[1], cmd[2]];
+    let lambda = cmd[3];
+    let j = [sim.inertia_x, sim.inertia_y, sim.inertia_z];
+    let inv_mass = 1.0 / (alpha * sim.nominal_mass);
+    let n = sim.validation_substeps;
+    let h = dur / n as f32;
+    // Derivative of (v, q, w_s) given the thrust; p' = v is handled in the update.
+    let deriv = |v: Vec3, q: Quat, w: Vec3, f: f32| -> (Vec3, Vec3, Quat, Vec3) {
+        let a = accel_inv_mass(sim, inv_mass, q, f);
+        let dq = quat_mul(q, [0.0, 0.5 * w[0], 0.5 * w[1], 0.5 * w[2]]);
+        let jw = [j[0] * w[0], j[1] * w[1], j[2] * w[2]];
+        let gyro = crate::math::cross(w, jw);
+        let dw = [
+            (sim.rate_gain * (w_cmd[0] - w[0]) - gyro[0]) / j[0],
+            (sim.rate_gain * (w_cmd[1] - w[1]) - gyro[1]) / j[1],
+            (sim.rate_gain * (w_cmd[2] - w[2]) - gyro[2]) / j[2],
+        ];
+        (v, a, dq, dw)
+    };
+    let qadd = |q: Quat, d: Quat, k: f32| [q[0] + k * d[0], q[1] + k * d[1], q[2] + k * d[2], q[3] + k * d[3]];
+    for _ in 0..n {
+        let f0 = s.thrust;
+        let f_mid = thrust_after(sim, f0, lambda, 0.5 * h);
+        let f1 = thrust_after(sim, f0, lambda, h);
+        let (p0, v0, q0, w0) = (s.p, s.v, s.q, s.w_s);
+        let (k1p, k1v, k1q, k1w) = deriv(v0, q0, w0, f0);
+        let (k2p, k2v, k2q, k2w) = deriv(add(v0, scale(k1v, 0.5 * h)), qadd(q0, k1q, 0.5 * h), add(w0, scale(k1w, 0.5 * h)), f_mid);
+        let (k3p, k3v, k3q, k3w) = deriv(add(v0, scale(k2v, 0.5 * h)), qadd(q0, k2q, 0.5 * h), add(w0, scale(k2w, 0.5 * h)), f_mid);
+        let (k4p, k4v, k4q, k4w) = deriv(add(v0, scale(k3v, h)), qadd(q0, k3q, h), add(w0, scale(k3w, h)), f1);
+        let comb3 = |a: Vec3, b: Vec3, c: Vec3, d: Vec3| scale(add(add(a, scale(b, 2.0)), add(scale(c, 2.0), d)), h / 6.0);
+        s.p = add(p0, comb3(k1p, k2p, k3p, k4p));
+        s.v = add(v0, comb3(k1v, k2v, k3v, k4v));
+        s.w_s = add(w0, comb3(k1w, k2w, k3w, k4w));
+        let mut q = q0;
+        for i in 0..4 {
+            q[i] += h / 6.0 * (k1q[i] + 2.0 * k2q[i] + 2.0 * k3q[i] + k4q[i]);
+        }
+        s.q = quat_normalize(q);
+        s.thrust = f1;
+    }
+}
+
 /// The command issued `j` steps ago: `j = 0` is the current one.
 #[inline]
 fn command_at(s: &EnvState, cmd: Command, j: u32) -> Command {
@@ -104,7 +153,17 @@ pub fn delay_split(sim: &SimParams, delay: f32) -> (u32, f32) {
 /// the body rate acting at the end of the step.
 pub fn advance(sim: &SimParams, ep: &EpisodeParams, state: &EnvState, cmd: Command) -> (EnvState, Vec3) {
     let mut s = *state;
-    let active = if sim.model == 0 {
+    let active = if sim.model == 2 {
+        // Validation model: the same delay split, each segment through the rate loop.
+        let (n, first_dur) = delay_split(sim, ep.delay);
+        integrate_segment_validation(sim, ep.alpha, &mut s, command_at(state, cmd, n), first_dur);
+        let rest = sim.ts - first_dur;
+        if n > 0 && rest > 0.0 {
+            integrate_segment_validation(sim, ep.alpha, &mut s, command_at(state, cmd, n - 1), rest);
+        }
+        // The body actually turns at w_s: that is the rate in y'.
+        [s.w_s[0], s.w_s[1], s.w_s[2], 0.0]
+    } else if sim.model == 0 {
         let (n, first_dur) = delay_split(sim, ep.delay);
         let first = command_at(state, cmd, n);
         integrate_segment(sim, ep.alpha, &mut s, first, first_dur, false);

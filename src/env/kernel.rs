@@ -55,6 +55,8 @@ pub fn reset_env(sim: &SimParams, env: u32, episode: u32) -> (EnvState, EpisodeP
         ep_err_sum: 0.0,
         cmd_hist: [0.0; 16],
         hist_head: 0,
+        w_s: [0.0; 3],
+        _pad: 0,
     };
 
     let d = uniforms(k, Stream::Domain, 0);

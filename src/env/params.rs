@@ -29,7 +29,7 @@ pub struct SimParams {
     pub max_body_rate: f32,
     /// Thrust-rate saturation, N/s.
     pub max_thrust_rate: f32,
-    /// 0: paper model, 1: authors' model (see [`ModelVariant`]).
+    /// 0: paper model, 1: authors' model, 2: validation model (see [`ModelVariant`]).
     pub model: u32,
     /// Set point y_r, m.
     pub set_point_x: f32,
@@ -103,10 +103,18 @@ pub struct SimParams {
     pub stop_duration: f32,
     /// Run seed.
     pub seed: u32,
+    /// Validation model: inertia J, kg m^2.
+    pub inertia_x: f32,
+    /// Validation model: inertia J, kg m^2.
+    pub inertia_y: f32,
+    /// Validation model: inertia J, kg m^2.
+    pub inertia_z: f32,
+    /// Validation model: rate-loop gain k_w.
+    pub rate_gain: f32,
+    /// Validation model: RK4 sub-steps per segment.
+    pub validation_substeps: u32,
     /// Padding to a multiple of 16 bytes (scalars: WGSL uniform arrays need a 16-byte stride).
     pub _pad0: u32,
-    /// Padding.
-    pub _pad1: u32,
 }
 
 /// Trajectory family codes stored in [`crate::env::EpisodeParams::family`].
@@ -138,6 +146,7 @@ impl SimParams {
             model: match c.dynamics.model {
                 ModelVariant::Paper => 0,
                 ModelVariant::Authors => 1,
+                ModelVariant::Validation => 2,
             },
             set_point_x: f(c.task.set_point[0]),
             set_point_y: f(c.task.set_point[1]),
@@ -175,8 +184,12 @@ impl SimParams {
             stop_probability: f(c.target.stop_probability),
             stop_duration: f(c.target.stop_duration),
             seed: c.seed,
+            inertia_x: f(c.dynamics.inertia[0]),
+            inertia_y: f(c.dynamics.inertia[1]),
+            inertia_z: f(c.dynamics.inertia[2]),
+            rate_gain: f(c.dynamics.rate_gain),
+            validation_substeps: c.dynamics.validation_substeps,
             _pad0: 0,
-            _pad1: 0,
         }
     }
 

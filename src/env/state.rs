@@ -33,6 +33,10 @@ pub struct EnvState {
     pub cmd_hist: [f32; 4 * CMD_BUF_LEN],
     /// Slot of the oldest entry in this environment's observation-history ring.
     pub hist_head: u32,
+    /// Actual body rate w_s of the validation model, rad/s (zero in the other models).
+    pub w_s: [f32; 3],
+    /// Padding to 144 bytes.
+    pub _pad: u32,
 }
 
 /// What is drawn once per episode: the domain randomisation and the target trajectory.
@@ -116,6 +120,6 @@ impl StepInfo {
     }
 }
 
-const _: () = assert!(std::mem::size_of::<EnvState>() == 128);
+const _: () = assert!(std::mem::size_of::<EnvState>() == 144);
 const _: () = assert!(std::mem::size_of::<EpisodeParams>() == 80);
 const _: () = assert!(std::mem::size_of::<StepInfo>() == 48);

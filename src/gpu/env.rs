@@ -61,6 +61,9 @@ impl GpuEnv {
     /// device's limits cannot hold the batch.
     pub fn new(ctx: GpuContext, config: &Config, num_envs: usize, max_k: usize) -> Result<Self> {
         anyhow::ensure!(num_envs >= 1, "num_envs = 0: must be at least 1");
+        if config.dynamics.model == crate::config::ModelVariant::Validation {
+            bail!("dynamics.model = \"validation\" runs on the CPU reference only: use --backend cpu (evaluation always does)");
+        }
         let sim = SimParams::from_config(config);
         let h = sim.actor_obs_dim();
         let n = num_envs as u64;

@@ -32,6 +32,8 @@ pub fn hover_state(sim: &SimParams) -> EnvState {
         ep_err_sum: 0.0,
         cmd_hist: [0.0; 4 * CMD_BUF_LEN],
         hist_head: 0,
+        w_s: [0.0; 3],
+        _pad: 0,
     }
 }
 

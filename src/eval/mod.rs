@@ -1,0 +1,206 @@
+//! Monte Carlo evaluation (paper section IV-B, Table II): controllers run on a grid of
+//! alpha x delay, `runs` runs per cell, on the validation model with measurement noise, on
+//! sinusoid and ramp targets. Every cell and controller sees the same trajectories: run `r`
+//! of every cell is environment `r` of episode 0 of the evaluation seed.
+//!
+//! Metric: mean and standard deviation of the tracking error |e| (noise-free), in cm, over
+//! all steps of all runs of a cell. Runs are not cut at a collision; collisions (|y| < y_m
+//! at some step), losses (|y| > lost distance at some step) and divergences (a non-finite
+//! state or |y| > 1000 m, after which the run stops) are counted per cell.
+
+pub mod report;
+
+use crate::config::Config;
+use crate::control::{Lqg, LqgDesign};
+use crate::env::kernel::{env_reset, key, step_env};
+use crate::env::observe::{noisy_error, observe, push_history, unroll_history, CRITIC_OBS_DIM};
+use crate::env::{EnvState, EpisodeParams, SimParams};
+use crate::math::{norm, Vec3};
+use crate::sac::policy::Policy;
+use anyhow::Result;
+use rayon::prelude::*;
+use serde::Serialize;
+
+/// A controller under evaluation.
+#[derive(Clone, Debug)]
+pub enum Controller {
+    /// A trained policy (deterministic actions).
+    Policy(Box<Policy>),
+    /// The LQG baseline.
+    Lqg(LqgDesign),
+}
+
+impl Controller {
+    /// Short name for tables.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Controller::Policy(_) => "RL",
+            Controller::Lqg(_) => "LQ",
+        }
+    }
+}
+
+/// What one cell measured.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct CellResult {
+    /// Controller name.
+    pub method: String,
+    /// Gain alpha.
+    pub alpha: f64,
+    /// Delay, s.
+    pub delay: f64,
+    /// Mean |e| over all steps of all runs, cm.
+    pub mean_cm: f64,
+    /// Standard deviation of |e| over the same steps, cm.
+    pub std_cm: f64,
+    /// Runs.
+    pub runs: usize,
+    /// Steps counted.
+    pub steps: u64,
+    /// Runs with a collision.
+    pub collisions: usize,
+    /// Runs that lost the target.
+    pub lost: usize,
+    /// Runs that diverged.
+    pub diverged: usize,
+}
+
+/// One recorded run, for plots.
+#[derive(Clone, Debug, Default)]
+pub struct Trace {
+    /// Time, s.
+    pub t: Vec<f32>,
+    /// Tracker position, m.
+    pub p: Vec<Vec3>,
+    /// Target position, m.
+    pub target: Vec<Vec3>,
+    /// |e|, m.
+    pub err: Vec<f32>,
+    /// |y|, m.
+    pub dist: Vec<f32>,
+}
+
+/// The config of one cell: the evaluation model, families and stop setting, alpha and the
+/// delay fixed.
+pub fn cell_config(base: &Config, alpha: f64, delay: f64) -> Config {
+    let mut c = base.clone();
+    c.dynamics.model = base.eval.model;
+    c.domain.alpha = [alpha, alpha];
+    c.domain.delay = [delay, delay];
+    c.target.weights = base.eval.weights.clone();
+    c.target.stop_probability = base.eval.stop_probability;
+    c.task.episode_duration = base.eval.duration;
+    c.seed = base.eval.seed;
+    c
+}
+
+/// Run `runs` runs of one cell; with `trace = Some(r)`, record run `r`.
+pub fn run_cell(cfg: &Config, controller: &Controller, runs: usize, trace: Option<usize>) -> Result<(CellResult, Option<Trace>)> {
+    let sim = SimParams::from_config(cfg);
+    let h = sim.actor_obs_dim();
+    let steps = cfg.max_episode_steps();
+    let mut states = vec![<EnvState as bytemuck::Zeroable>::zeroed(); runs];
+    let mut eps = vec![<EpisodeParams as bytemuck::Zeroable>::zeroed(); runs];
+    let mut hist = vec![0.0f32; runs * h];
+    let mut obs = vec![0.0f32; runs * h];
+    let mut critic = vec![0.0f32; CRITIC_OBS_DIM];
+    for r in 0..runs {
+        env_reset(&sim, r as u32, 0, &mut states[r], &mut eps[r], &mut hist[r * h..(r + 1) * h], &mut obs[r * h..(r + 1) * h], &mut critic);
+    }
+    let mut newest: Vec<Vec3> = (0..runs).map(|r| [obs[r * h + h - 3], obs[r * h + h - 2], obs[r * h + h - 1]]).collect();
+    let mut policy = match controller {
+        Controller::Policy(p) => {
+            p.check_compatible(&sim)?;
+            Some(p.clone())
+        }
+        Controller::Lqg(_) => None,
+    };
+    let mut lqgs: Vec<Lqg> = match controller {
+        Controller::Lqg(d) => (0..runs).map(|_| Lqg::new(d.clone())).collect(),
+        Controller::Policy(_) => Vec::new(),
+    };
+    let (mut collided, mut lost, mut diverged) = (vec![false; runs], vec![false; runs], vec![false; runs]);
+    let (mut sum, mut sum_sq, mut count) = (0.0f64, 0.0f64, 0u64);
+    let mut actions = vec![0.0f32; runs * 4];
+    let mut tr = trace.map(|_| Trace::default());
+    for _ in 0..steps {
+        match &mut policy {
+            Some(p) => p.act(&obs, &mut actions),
+            None => {
+                for r in 0..runs {
+                    let a = lqgs[r].act(&sim, newest[r], states[r].q, states[r].thrust);
+                    actions[r * 4..r * 4 + 4].copy_from_slice(&a);
+                }
+            }
+        }
+        for r in 0..runs {
+            if diverged[r] {
+                continue;
+            }
+            let a: [f32; 4] = std::array::from_fn(|j| actions[r * 4 + j]);
+            let a = if a.iter().all(|x| x.is_finite()) { a } else { [0.0; 4] };
+            let (next, w) = step_env(&sim, &states[r], &eps[r], a);
+            let o = observe(&sim, &eps[r], &next, w);
+            let d = norm(o.y);
+            if !d.is_finite() || d > 1000.0 || !next.p.iter().chain(&next.v).all(|x| x.is_finite()) {
+                diverged[r] = true;
+                continue;
+            }
+            states[r] = next;
+            let e = norm(o.e) as f64;
+            sum += e;
+            sum_sq += e * e;
+            count += 1;
+            collided[r] |= d < sim.min_distance;
+            lost[r] |= d > sim.lost_distance;
+            let ne = noisy_error(&sim, key(&sim, r as u32, 0, states[r].step), o.e);
+            newest[r] = ne;
+            let s = &mut states[r];
+            s.hist_head = push_history(&mut hist[r * h..(r + 1) * h], s.hist_head, ne);
+            unroll_history(&hist[r * h..(r + 1) * h], s.hist_head, &mut obs[r * h..(r + 1) * h]);
+            if let (Some(t), Some(tr_r)) = (tr.as_mut(), trace) {
+                if tr_r == r {
+                    let time = s.step as f32 * sim.ts;
+                    t.t.push(time);
+                    t.p.push(s.p);
+                    t.target.push(crate::env::target::target_at(&eps[r], time).p);
+                    t.err.push(e as f32);
+                    t.dist.push(d);
+                }
+            }
+        }
+    }
+    let mean = sum / count.max(1) as f64;
+    let var = (sum_sq / count.max(1) as f64 - mean * mean).max(0.0);
+    let res = CellResult {
+        method: controller.name().into(),
+        alpha: cfg.domain.alpha[0],
+        delay: cfg.domain.delay[0],
+        mean_cm: 100.0 * mean,
+        std_cm: 100.0 * var.sqrt(),
+        runs,
+        steps: count,
+        collisions: collided.iter().filter(|&&c| c).count(),
+        lost: lost.iter().filter(|&&c| c).count(),
+        diverged: diverged.iter().filter(|&&c| c).count(),
+    };
+    Ok((res, tr))
+}
+
+/// Every cell of the grid for every controller, in parallel over cells, with a progress bar.
+pub fn run_grid(base: &Config, controllers: &[Controller], progress: bool) -> Result<Vec<CellResult>> {
+    let e = &base.eval;
+    let cells: Vec<(usize, f64, f64)> = (0..controllers.len()).flat_map(|m| e.delays.iter().flat_map(move |&d| e.alphas.iter().map(move |&a| (m, a, d)))).collect();
+    let bar = crate::bench::progress_bar(cells.len() as u64, "cells", progress);
+    let out: Result<Vec<CellResult>> = cells
+        .par_iter()
+        .map(|&(m, a, d)| {
+            let r = run_cell(&cell_config(base, a, d), &controllers[m], e.runs, None).map(|x| x.0);
+            bar.inc(1);
+            r
+        })
+        .collect();
+    bar.finish_and_clear();
+    out
+}
+

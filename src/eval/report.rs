@@ -1,0 +1,65 @@
+//! Evaluation output: the Table II layout in markdown (rows delay x method, columns alpha x
+//! (mu, sigma), the better mean per cell in bold), CSV and JSON with every number.
+
+use super::CellResult;
+use anyhow::Result;
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// The definition printed with every table.
+pub const METRIC: &str = "mu, sigma: mean and standard deviation of the tracking error |e| in cm over all steps of all runs of a cell \
+(validation model, measurement noise on, sinusoid and ramp targets); runs are not cut at collisions. \
+coll/lost/div: runs with a collision (|y| < y_m), a lost target, a divergence. Bold: the smaller mean of the cell.";
+
+fn find<'a>(rs: &'a [CellResult], m: &str, a: f64, d: f64) -> Option<&'a CellResult> {
+    rs.iter().find(|r| r.method == m && (r.alpha - a).abs() < 1e-9 && (r.delay - d).abs() < 1e-9)
+}
+
+/// The table as markdown; `methods` in row order, grid from the results.
+pub fn markdown(rs: &[CellResult], alphas: &[f64], delays: &[f64], methods: &[&str]) -> String {
+    let mut s = String::new();
+    let _ = write!(s, "| delay | method |");
+    for a in alphas {
+        let _ = write!(s, " a={a:.1} mu | sigma |");
+    }
+    s.push_str(" coll/lost/div |\n|---|---|");
+    for _ in alphas {
+        s.push_str("---:|---:|");
+    }
+    s.push_str("---|\n");
+    for &d in delays {
+        for &m in methods {
+            let _ = write!(s, "| {:.0} ms | {m} |", d * 1000.0);
+            let (mut c, mut l, mut v) = (0, 0, 0);
+            for &a in alphas {
+                match find(rs, m, a, d) {
+                    Some(r) => {
+                        let best = methods.iter().filter_map(|o| find(rs, o, a, d)).all(|o| r.mean_cm <= o.mean_cm);
+                        let mu = if best && methods.len() > 1 { format!("**{:.1}**", r.mean_cm) } else { format!("{:.1}", r.mean_cm) };
+                        let _ = write!(s, " {mu} | {:.1} |", r.std_cm);
+                        c += r.collisions;
+                        l += r.lost;
+                        v += r.diverged;
+                    }
+                    None => s.push_str(" - | - |"),
+                }
+            }
+            let _ = writeln!(s, " {c}/{l}/{v} |");
+        }
+    }
+    s
+}
+
+/// Write `results.csv`, `results.json` and `table.md` into `dir`.
+pub fn write_all(dir: &Path, rs: &[CellResult], alphas: &[f64], delays: &[f64], methods: &[&str]) -> Result<String> {
+    std::fs::create_dir_all(dir)?;
+    let mut w = csv::Writer::from_path(dir.join("results.csv"))?;
+    for r in rs {
+        w.serialize(r)?;
+    }
+    w.flush()?;
+    std::fs::write(dir.join("results.json"), serde_json::to_string_pretty(rs)?)?;
+    let table = format!("{}\n\n{METRIC}\n", markdown(rs, alphas, delays, methods));
+    std::fs::write(dir.join("table.md"), &table)?;
+    Ok(table)
+}
