@@ -545,7 +545,7 @@ fn reset_env(i: u32, episode: u32) -> Env {
     let d = uniforms(i, episode, 0u, STREAM_DOMAIN, 0u);
     var ep: Episode;
     ep.alpha = lerp(sim.alpha_min, sim.alpha_max, d.x);
-    if (sim.model == 0u) {
+    if (sim.model != 1u) {
         ep.delay = lerp(sim.delay_min, sim.delay_max, d.y);
     } else {
         let lo = ceil(sim.delay_min / sim.ts);

@@ -379,7 +379,7 @@ impl Default for Config {
                 checkpoint_every_updates: 10_000,
                 log_every_updates: 1_000,
             },
-            lqg: LqgConfig { q_pos: 1.0, q_vel: 0.1, q_acc: 0.001, r_jerk: 0.03, target_jerk_std: 5.0, meas_std: 0.003, yaw_gain: 2.0 },
+            lqg: LqgConfig { q_pos: 1.0, q_vel: 0.1, q_acc: 0.001, r_jerk: 0.3, target_jerk_std: 20.0, meas_std: 0.003, yaw_gain: 2.0 },
             eval: EvalConfig {
                 alphas: vec![0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3, 1.4],
                 delays: vec![0.0, 0.01, 0.02, 0.03, 0.04, 0.05],

@@ -59,6 +59,22 @@ fn validation_model_hovers_and_approaches_the_training_model_for_a_stiff_rate_lo
     assert!(max_diff(&c.q, &b.q) > 1e-2);
 }
 
+/// Regression: the validation model once drew whole-step delays like the authors' model,
+/// so every eval cell below 50 ms ran with no delay at all.
+#[test]
+fn evaluation_cells_get_exactly_their_continuous_delay() {
+    let c = Config::default();
+    for d in [0.0, 0.01, 0.02, 0.03, 0.04, 0.05] {
+        let cell = cell_config(&c, 0.8, d);
+        let sim = SimParams::from_config(&cell);
+        for env in 0..5 {
+            let (_, ep) = mavtrack::env::kernel::reset_env(&sim, env, 0);
+            assert!((ep.delay as f64 - d).abs() < 1e-7, "cell delay {d}: drew {}", ep.delay);
+            assert!((ep.alpha as f64 - 0.8).abs() < 1e-7);
+        }
+    }
+}
+
 #[test]
 fn lqg_closed_loop_is_stable_at_nominal_parameters() {
     let c = Config::default();

@@ -61,7 +61,7 @@ pub fn reset_env(sim: &SimParams, env: u32, episode: u32) -> (EnvState, EpisodeP
 
     let d = uniforms(k, Stream::Domain, 0);
     let alpha = lerp(sim.alpha_min, sim.alpha_max, d[0]);
-    let delay = if sim.model == 0 {
+    let delay = if sim.model != 1 {
         lerp(sim.delay_min, sim.delay_max, d[1])
     } else {
         // Authors' model: a whole number of steps, uniform over those in the range.
