@@ -408,6 +408,30 @@ impl Config {
         Ok(cfg)
     }
 
+    /// Parse a config written by an older version (a checkpoint's): keys it lacks take their
+    /// default values and are listed in the second return value; unknown keys are still refused.
+    pub fn from_toml_str_filling_defaults(text: &str) -> Result<(Self, Vec<String>), ConfigError> {
+        fn fill(dst: &mut toml::Table, defaults: &toml::Table, path: &str, filled: &mut Vec<String>) {
+            for (k, v) in defaults {
+                match (dst.get_mut(k), v) {
+                    (Some(toml::Value::Table(d)), toml::Value::Table(dv)) => fill(d, dv, &format!("{path}{k}."), filled),
+                    (Some(_), _) => {}
+                    (None, _) => {
+                        dst.insert(k.clone(), v.clone());
+                        filled.push(format!("{path}{k}"));
+                    }
+                }
+            }
+        }
+        let mut table: toml::Table = toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
+        let defaults: toml::Table = toml::Table::try_from(Config::default()).map_err(|e| ConfigError::Parse(e.to_string()))?;
+        let mut filled = Vec::new();
+        fill(&mut table, &defaults, "", &mut filled);
+        let cfg: Config = table.try_into().map_err(|e: toml::de::Error| ConfigError::Parse(e.to_string()))?;
+        cfg.validate()?;
+        Ok((cfg, filled))
+    }
+
     /// Read, parse and validate a TOML file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let text = std::fs::read_to_string(path)

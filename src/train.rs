@@ -162,6 +162,21 @@ fn truncate_metrics(path: &Path, updates: u64) -> Result<()> {
     crate::sac::checkpoint::atomic_write(path, kept.as_bytes())
 }
 
+/// `n` records of `T` from a checkpoint. Fields of the GPU-shared structs are only ever
+/// appended, so a record written by an older version (shorter) is zero-extended.
+fn pod_records<T: bytemuck::Pod>(bytes: &[u8], n: usize) -> Result<Vec<T>> {
+    let size = std::mem::size_of::<T>();
+    anyhow::ensure!(n > 0 && bytes.len() % n == 0, "checkpoint record array of {} bytes does not split into {n} records", bytes.len());
+    let old = bytes.len() / n;
+    anyhow::ensure!(old <= size, "checkpoint records of {old} bytes are longer than this version's {size}: written by a newer version?");
+    let mut out = vec![T::zeroed(); n];
+    let dst: &mut [u8] = bytemuck::cast_slice_mut(&mut out);
+    for (d, s) in dst.chunks_exact_mut(size).zip(bytes.chunks_exact(old)) {
+        d[..old].copy_from_slice(s);
+    }
+    Ok(out)
+}
+
 struct Run {
     config: Config,
     sim: SimParams,
@@ -215,15 +230,18 @@ impl Run {
     /// Load a checkpoint; the environments run where `current` says (backend, adapter).
     fn load(dir: &Path, current: &Config) -> Result<Self> {
         let t = LoadedTensors::read(&dir.join("model.safetensors"))?;
-        let mut config = Config::from_toml_str(t.meta.get("config").context("checkpoint has no config")?)?;
+        let (mut config, filled) = Config::from_toml_str_filling_defaults(t.meta.get("config").context("checkpoint has no config")?)?;
+        if !filled.is_empty() {
+            eprintln!("notice: the checkpoint's config predates {} (set to their defaults)", filled.join(", "));
+        }
         config.backend = current.backend;
         config.adapter.clone_from(&current.adapter);
         let mut run = Run::fresh(&config)?;
         load_sac(&t, &mut run.sac)?;
         run.p = serde_json::from_str(t.meta.get("progress").context("checkpoint has no progress")?)?;
         let n = config.train.num_envs;
-        let states: Vec<EnvState> = bytemuck::allocation::pod_collect_to_vec(t.bytes("env.states")?);
-        let episodes: Vec<EpisodeParams> = bytemuck::allocation::pod_collect_to_vec(t.bytes("env.episodes")?);
+        let states: Vec<EnvState> = pod_records(t.bytes("env.states")?, n)?;
+        let episodes: Vec<EpisodeParams> = pod_records(t.bytes("env.episodes")?, n)?;
         anyhow::ensure!(states.len() == n && episodes.len() == n, "checkpoint holds {} environments, config says {n}", states.len());
         let history = t.f32("env.history", &[n * run.sim.actor_obs_dim()])?;
         run.env.restore(&EnvSnapshot { seed: run.sim.seed, states, episodes, history })?;
@@ -446,4 +464,21 @@ fn save_latest(run: &mut Run, ckpt: &Path, out: &Path, a: &CounterRng, r: &Count
     run.p.rng_replay = None;
     run.p.rng_update = None;
     Policy::new(run.sac.actor.clone(), &run.sim, run.provenance()).save(&out.join("policy.safetensors"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::pod_records;
+
+    /// Regression: checkpoints written before `EnvState` grew from 128 to 144 bytes could not
+    /// be resumed.
+    #[test]
+    fn shorter_old_records_are_zero_extended() {
+        let old: Vec<u8> = (0..2 * 8).map(|i| i as u8 + 1).collect(); // two 8-byte records
+        let new: Vec<[u32; 4]> = pod_records(&old, 2).unwrap();
+        assert_eq!(new[0], [u32::from_le_bytes([1, 2, 3, 4]), u32::from_le_bytes([5, 6, 7, 8]), 0, 0]);
+        assert_eq!(new[1][2..], [0, 0]);
+        assert!(pod_records::<[u32; 1]>(&old, 2).is_err(), "longer records are refused");
+        assert!(pod_records::<[u32; 4]>(&old, 3).is_err());
+    }
 }

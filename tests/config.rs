@@ -92,3 +92,15 @@ fn the_cli_refuses_a_bad_config_with_the_field_name() {
     assert!(err.contains("dynamics.sampling_time = -0.05: must be in (0, 1] s"), "{err}");
     assert!(!err.contains("panicked"));
 }
+
+#[test]
+fn an_older_config_resumes_with_new_keys_at_their_defaults() {
+    let text = toml::to_string(&Config::default()).unwrap();
+    let old: String = text.lines().filter(|l| !l.starts_with("rate_gain") && !l.starts_with("backend")).collect::<Vec<_>>().join("\n");
+    assert!(Config::from_toml_str(&old).is_err(), "the strict parser refuses missing keys");
+    let (c, filled) = Config::from_toml_str_filling_defaults(&old).unwrap();
+    assert_eq!(c, Config::default());
+    assert_eq!(filled, vec!["backend".to_string(), "dynamics.rate_gain".to_string()]);
+    let typo = text.replace("k_v = ", "kv = ");
+    assert!(Config::from_toml_str_filling_defaults(&typo).is_err(), "unknown keys are still refused");
+}

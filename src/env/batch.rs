@@ -145,7 +145,9 @@ pub struct CpuEnv {
     /// Per-environment noisy error history rings, `[N, 3H]` (`EnvState::hist_head` is the
     /// oldest slot; the actor observation is the ring unrolled).
     pub history: Vec<f32>,
-    pool: rayon::ThreadPool,
+    /// Own pool for an explicit thread count; `None` shares rayon's global pool (so the
+    /// environments and the learner's threads do not compete for the same cores).
+    pool: Option<rayon::ThreadPool>,
 }
 
 /// Environments per rayon task: enough to amortise scheduling.
@@ -157,7 +159,10 @@ impl CpuEnv {
     pub fn new(config: &Config, num_envs: usize, threads: Option<usize>) -> anyhow::Result<Self> {
         anyhow::ensure!(num_envs >= 1, "num_envs = 0: must be at least 1");
         let sim = SimParams::from_config(config);
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.unwrap_or(0)).build()?;
+        let pool = match threads {
+            Some(t) => Some(rayon::ThreadPoolBuilder::new().num_threads(t).build()?),
+            None => None,
+        };
         let (s, e) = super::kernel::reset_env(&sim, 0, 0);
         Ok(CpuEnv {
             history: vec![0.0; num_envs * sim.actor_obs_dim()],
@@ -170,7 +175,14 @@ impl CpuEnv {
 
     /// Threads this batch steps on.
     pub fn threads(&self) -> usize {
-        self.pool.current_num_threads()
+        self.pool.as_ref().map_or_else(rayon::current_num_threads, |p| p.current_num_threads())
+    }
+
+    fn install<R: Send>(pool: &Option<rayon::ThreadPool>, f: impl FnOnce() -> R + Send) -> R {
+        match pool {
+            Some(p) => p.install(f),
+            None => f(),
+        }
     }
 
     fn check_out(&self, out: &StepOut) -> Result<(), EnvError> {
@@ -215,7 +227,7 @@ impl BatchedEnv for CpuEnv {
         let sim = self.sim;
         let h = sim.actor_obs_dim();
         let CpuEnv { states, episodes, history, pool, .. } = self;
-        pool.install(|| {
+        Self::install(pool, || {
             (states.par_iter_mut(), episodes.par_iter_mut(), history.par_chunks_mut(h), out.actor_obs.par_chunks_mut(h), out.critic_obs.par_chunks_mut(CRITIC_OBS_DIM))
                 .into_par_iter()
                 .with_min_len(CHUNK)
@@ -235,7 +247,7 @@ impl BatchedEnv for CpuEnv {
         let h = sim.actor_obs_dim();
         let CpuEnv { states, episodes, history, pool, .. } = self;
         let StepOut { actor_obs, critic_obs, final_actor_obs, final_critic_obs, info, .. } = out;
-        pool.install(|| {
+        Self::install(pool, || {
             (
                 states.par_iter_mut(),
                 episodes.par_iter_mut(),
