@@ -332,19 +332,18 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
     let mut rng_update = run.p.rng_update.take().context("checkpoint lacks rng_update")?;
     let mut last_eval = None;
 
-    let bar = crate::bench::progress_bar(1000, "permille", false);
+    // Position in permille of the budget; the message carries the rates and metrics.
     let bar = if opts.progress {
         let b = indicatif::ProgressBar::new(1000);
         b.set_style(indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:25}] {percent:>3}% ETA {eta} {msg}")?.progress_chars("=> "));
         b
     } else {
-        bar
+        indicatif::ProgressBar::hidden()
     };
     let session_start = Instant::now();
     let wall0 = run.p.wall_secs;
     let start_updates = run.p.updates;
     let mut window_t = Instant::now();
-    let mut stats = UpdateStats::default();
 
     loop {
         run.p.wall_secs = wall0 + session_start.elapsed().as_secs_f64();
@@ -395,7 +394,7 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
 
         for _ in 0..c.train.updates_per_step {
             run.replay.sample(c.sac.batch_size, &mut rng_replay, &mut idx, &mut batch);
-            stats = run.sac.update(&batch, &mut rng_update);
+            let stats: UpdateStats = run.sac.update(&batch, &mut rng_update);
             run.p.updates += 1;
             let w = &mut run.p.window;
             w.updates += 1;
@@ -451,7 +450,6 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
     run.p.wall_secs = wall0 + session_start.elapsed().as_secs_f64();
     run.p.window.secs += window_t.elapsed().as_secs_f64();
     save_latest(&mut run, &ckpt, &opts.out, &rng_act, &rng_replay, &rng_update)?;
-    let _ = stats;
     Ok(TrainSummary { progress: run.p.clone(), last_eval, out: opts.out.clone() })
 }
 

@@ -11,7 +11,7 @@
 mod common;
 use common::*;
 use mavtrack::config::Config;
-use mavtrack::env::{flags, BatchedEnv, CpuEnv, EnvState, EpisodeParams, StepOut};
+use mavtrack::env::{BatchedEnv, CpuEnv, EnvState, EpisodeParams, StepOut};
 use mavtrack::gpu::{GpuContext, GpuEnv};
 use mavtrack::rng::CounterRng;
 
@@ -233,7 +233,6 @@ fn auto_reset_keeps_episode_counters_and_draws_in_lockstep() {
     let egs: Vec<EpisodeParams> = same.iter().map(|&i| eg[i]).collect();
     let (r, _) = worst_rel(&episode_floats(&ec), &episode_floats(&egs));
     assert!(r <= TOL, "reset draws differ by {r}");
-    let _ = flags::TERMINATED;
 }
 
 #[test]
