@@ -42,7 +42,8 @@ pub fn heatmap(path_stem: &Path, rs: &[CellResult], method: &str, alphas: &[f64]
             .margin(12)
             .x_label_area_size(40)
             .y_label_area_size(60)
-            .build_cartesian_2d(0..alphas.len(), 0..delays.len())?;
+            // Cell (i, j) is centred on (i, j), so the tick labels sit in the middle of their rows and columns.
+            .build_cartesian_2d(-0.5f64..alphas.len() as f64 - 0.5, -0.5f64..delays.len() as f64 - 0.5)?;
         chart
             .configure_mesh()
             .disable_mesh()
@@ -50,16 +51,17 @@ pub fn heatmap(path_stem: &Path, rs: &[CellResult], method: &str, alphas: &[f64]
             .y_desc("delay [ms]")
             .x_labels(alphas.len())
             .y_labels(delays.len())
-            .x_label_formatter(&|i| alphas.get(*i).map_or(String::new(), |a| format!("{a:.1}")))
-            .y_label_formatter(&|i| delays.get(*i).map_or(String::new(), |d| format!("{:.0}", d * 1000.0)))
+            .x_label_formatter(&|x| if (x - x.round()).abs() < 1e-6 { alphas.get(x.round() as usize).map_or(String::new(), |a| format!("{a:.1}")) } else { String::new() })
+            .y_label_formatter(&|y| if (y - y.round()).abs() < 1e-6 { delays.get(y.round() as usize).map_or(String::new(), |d| format!("{:.0}", d * 1000.0)) } else { String::new() })
             .draw()?;
         for (i, a) in alphas.iter().enumerate() {
             for (j, d) in delays.iter().enumerate() {
                 if let Some(r) = cells.iter().find(|r| (r.alpha - a).abs() < 1e-9 && (r.delay - d).abs() < 1e-9) {
                     let t = (r.mean_cm.max(1.0).ln() / max.max(1e-9)).clamp(0.0, 1.0);
                     let colour = HSLColor(0.66 * (1.0 - t), 0.8, 0.5);
-                    chart.draw_series(std::iter::once(Rectangle::new([(i, j), (i + 1, j + 1)], colour.filled())))?;
-                    chart.draw_series(std::iter::once(Text::new(format!("{:.1}", r.mean_cm), (i, j + 1), ("sans-serif", 16).into_font().color(&BLACK))))?;
+                    let (x, y) = (i as f64, j as f64);
+                    chart.draw_series(std::iter::once(Rectangle::new([(x - 0.5, y - 0.5), (x + 0.5, y + 0.5)], colour.filled())))?;
+                    chart.draw_series(std::iter::once(Text::new(format!("{:.1}", r.mean_cm), (x - 0.3, y + 0.1), ("sans-serif", 16).into_font().color(&BLACK))))?;
                 }
             }
         }
