@@ -210,6 +210,13 @@ enum BenchWhat {
     },
 }
 
+/// A CLI override: replace `slot` when the flag was given.
+fn set<T>(slot: &mut T, flag: Option<T>) {
+    if let Some(v) = flag {
+        *slot = v;
+    }
+}
+
 fn load(path: &PathBuf) -> Result<Config> {
     Ok(Config::load(path)?)
 }
@@ -249,24 +256,12 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Train { config, out, resume, seed, budget_minutes, budget_updates, budget_env_steps, backend, adapter, quiet } => {
             let mut c = load(&config)?;
-            if let Some(b) = backend {
-                c.backend = b;
-            }
-            if let Some(a) = adapter {
-                c.adapter = a;
-            }
-            if let Some(s) = seed {
-                c.seed = s;
-            }
-            if let Some(m) = budget_minutes {
-                c.train.budget_minutes = m;
-            }
-            if let Some(u) = budget_updates {
-                c.train.budget_updates = u;
-            }
-            if let Some(e) = budget_env_steps {
-                c.train.budget_env_steps = e;
-            }
+            set(&mut c.backend, backend);
+            set(&mut c.adapter, adapter);
+            set(&mut c.seed, seed);
+            set(&mut c.train.budget_minutes, budget_minutes);
+            set(&mut c.train.budget_updates, budget_updates);
+            set(&mut c.train.budget_env_steps, budget_env_steps);
             c.validate()?;
             let stem = config.file_stem().and_then(|s| s.to_str()).unwrap_or("run").to_string();
             let (dir, is_resume) = match resume {
@@ -296,18 +291,10 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Eval { config, policy, baseline, runs, duration, alphas, delays, out, quiet } => {
             let mut c = load(&config)?;
-            if let Some(r) = runs {
-                c.eval.runs = r;
-            }
-            if let Some(d) = duration {
-                c.eval.duration = d;
-            }
-            if let Some(a) = alphas {
-                c.eval.alphas = a;
-            }
-            if let Some(d) = delays {
-                c.eval.delays = d;
-            }
+            set(&mut c.eval.runs, runs);
+            set(&mut c.eval.duration, duration);
+            set(&mut c.eval.alphas, alphas);
+            set(&mut c.eval.delays, delays);
             c.validate()?;
             let ctrls = controllers(&c, policy.as_ref(), baseline)?;
             let t0 = std::time::Instant::now();
