@@ -393,6 +393,9 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
         }
 
         for _ in 0..c.train.updates_per_step {
+            if c.train.budget_updates > 0 && run.p.updates >= c.train.budget_updates {
+                break; // the update budget is exact, whatever updates_per_step
+            }
             run.replay.sample(c.sac.batch_size, &mut rng_replay, &mut idx, &mut batch);
             let stats: UpdateStats = run.sac.update(&batch, &mut rng_update);
             run.p.updates += 1;
