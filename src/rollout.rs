@@ -109,20 +109,7 @@ impl InitSpec {
         if !(t.stop_start >= 0.0 && t.stop_duration >= 0.0 && t.stop_start.is_finite() && t.stop_duration.is_finite()) {
             bail!("target.stop_start / stop_duration = {} / {}: must be finite and >= 0", t.stop_start, t.stop_duration);
         }
-        let state = EnvState {
-            p: finite3("p", self.p)?,
-            v: finite3("v", self.v)?,
-            q,
-            thrust: self.thrust as f32,
-            step: 0,
-            episode: 0,
-            ep_return: 0.0,
-            ep_err_sum: 0.0,
-            cmd_hist: [0.0; 4 * CMD_BUF_LEN],
-            hist_head: 0,
-        w_s: [0.0; 3],
-        _pad: 0,
-        };
+        let state = EnvState::start(finite3("p", self.p)?, finite3("v", self.v)?, q, self.thrust as f32, 0);
         let ep = EpisodeParams {
             alpha: self.alpha as f32,
             delay: self.delay as f32,

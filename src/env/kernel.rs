@@ -44,20 +44,7 @@ pub fn reset_env(sim: &SimParams, env: u32, episode: u32) -> (EnvState, EpisodeP
         sim.spawn_box * (2.0 * u[2] - 1.0),
     ];
     let q = quat_from_yaw(lerp(sim.yaw_min, sim.yaw_max, u[3]));
-    let state = EnvState {
-        p,
-        v: [0.0; 3],
-        q,
-        thrust: sim.initial_thrust,
-        step: 0,
-        episode,
-        ep_return: 0.0,
-        ep_err_sum: 0.0,
-        cmd_hist: [0.0; 16],
-        hist_head: 0,
-        w_s: [0.0; 3],
-        _pad: 0,
-    };
+    let state = EnvState::start(p, [0.0; 3], q, sim.initial_thrust, episode);
 
     let d = uniforms(k, Stream::Domain, 0);
     let alpha = lerp(sim.alpha_min, sim.alpha_max, d[0]);

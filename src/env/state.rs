@@ -39,6 +39,27 @@ pub struct EnvState {
     pub _pad: u32,
 }
 
+impl EnvState {
+    /// The start of an episode: position `p`, velocity `v`, attitude `q`, thrust `thrust`;
+    /// no past commands (they hold), empty counters and return.
+    pub fn start(p: [f32; 3], v: [f32; 3], q: [f32; 4], thrust: f32, episode: u32) -> Self {
+        EnvState {
+            p,
+            v,
+            q,
+            thrust,
+            step: 0,
+            episode,
+            ep_return: 0.0,
+            ep_err_sum: 0.0,
+            cmd_hist: [0.0; 4 * CMD_BUF_LEN],
+            hist_head: 0,
+            w_s: [0.0; 3],
+            _pad: 0,
+        }
+    }
+}
+
 /// What is drawn once per episode: the domain randomisation and the target trajectory.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]

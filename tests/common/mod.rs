@@ -1,7 +1,7 @@
 //! Helpers shared by the integration tests.
 #![allow(dead_code)]
 
-use mavtrack::config::{CMD_BUF_LEN, Config};
+use mavtrack::config::Config;
 use mavtrack::env::params::family;
 use mavtrack::env::{EnvState, EpisodeParams, SimParams};
 
@@ -21,20 +21,7 @@ pub fn easy_config() -> Config {
 
 /// Tracker at the origin in hover, identity attitude.
 pub fn hover_state(sim: &SimParams) -> EnvState {
-    EnvState {
-        p: [0.0; 3],
-        v: [0.0; 3],
-        q: [1.0, 0.0, 0.0, 0.0],
-        thrust: sim.gravity * sim.nominal_mass,
-        step: 0,
-        episode: 0,
-        ep_return: 0.0,
-        ep_err_sum: 0.0,
-        cmd_hist: [0.0; 4 * CMD_BUF_LEN],
-        hist_head: 0,
-        w_s: [0.0; 3],
-        _pad: 0,
-    }
+    EnvState::start([0.0; 3], [0.0; 3], [1.0, 0.0, 0.0, 0.0], sim.gravity * sim.nominal_mass, 0)
 }
 
 /// Fixed target at `p0`, the given alpha and delay.
