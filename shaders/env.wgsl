@@ -79,7 +79,7 @@ struct SimParams {
     inertia_z: f32,
     rate_gain: f32,
     validation_substeps: u32,
-    _pad0: u32,
+    lost_terminal: u32,
 }
 
 struct EnvState {
@@ -450,11 +450,14 @@ fn reward(obs: Observation, a: vec4<f32>, step: u32) -> RewardTerms {
     if (dist < sim.min_distance) {
         f = FLAG_COLLISION | FLAG_TERMINATED;
         r = -sim.collision_penalty;
-    } else if (dist > sim.lost_distance) {
+    } else if (dist > sim.lost_distance && sim.lost_terminal != 0u) {
         f = FLAG_LOST | FLAG_TERMINATED;
         r = -sim.lost_penalty;
     } else {
         r = r_e - sim.k_v * r_v - sim.k_u * r_u;
+        if (dist > sim.lost_distance) {
+            f = FLAG_LOST | FLAG_TRUNCATED;
+        }
     }
     if ((f & FLAG_TERMINATED) == 0u && step >= sim.max_steps) {
         f = f | FLAG_TRUNCATED;

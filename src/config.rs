@@ -102,6 +102,10 @@ pub struct TaskConfig {
     pub min_distance: f64,
     /// Lost-target distance, m (authors: 10): |y| > this ends the episode.
     pub lost_distance: f64,
+    /// Whether losing the target (|y| > lost_distance) is terminal (authors' code: -20 and
+    /// the end) or a truncation that bootstraps (ours: the paper's episodes end only at a
+    /// collision or the time limit, so the cut stands for an episode that goes on).
+    pub lost_terminal: bool,
     /// Observation history length H, steps (Table I: 15).
     pub history_len: u32,
     /// Measurement noise std sigma_w on the actor's errors, m (Table I: 0.003).
@@ -128,7 +132,8 @@ pub struct RewardConfig {
     pub k_u: f64,
     /// Collision penalty c (Table I: 10): reward -c when |y| < y_m.
     pub collision_penalty: f64,
-    /// Reward when the target is lost (|y| > lost distance); the paper is silent, we use c.
+    /// Reward when the target is lost (|y| > lost distance) and `task.lost_terminal`; the
+    /// paper is silent, we use c.
     pub lost_penalty: f64,
 }
 
@@ -185,7 +190,7 @@ pub struct SacConfig {
     pub gamma: f64,
     /// Polyak coefficient of the target critics (SB3: 0.005).
     pub tau: f64,
-    /// Target entropy of the automatic temperature (SB3: -dim(action) = -4).
+    /// Target entropy of the automatic temperature (SB3: -dim(action) = -4; ours: -8).
     pub target_entropy: f64,
     /// Initial temperature alpha (SB3 "auto": 1.0).
     pub initial_temperature: f64,
@@ -197,6 +202,9 @@ pub struct SacConfig {
     /// Scale of the actor's initial mean-output weights (1: PyTorch default). Small values
     /// start the policy near u = 0, which holds attitude and thrust.
     pub initial_mean_scale: f64,
+    /// Polyak coefficient of the deployed actor, a running average of the actor's weights
+    /// (ours, paper silent): 1 deploys the live actor; 0.001 averages ~1000 updates.
+    pub actor_average_tau: f64,
 }
 
 /// Training-loop settings the paper leaves open (issue 6 tunes them for this machine).
@@ -328,6 +336,7 @@ impl Default for Config {
                 set_point: [0.75, 0.0, 0.0],
                 min_distance: 0.4,
                 lost_distance: 10.0,
+                lost_terminal: false,
                 history_len: 15,
                 noise_std: 0.003,
                 spawn_std: 0.1,
@@ -360,11 +369,12 @@ impl Default for Config {
                 buffer_size: 1_000_000,
                 gamma: 0.99,
                 tau: 0.005,
-                target_entropy: -4.0,
+                target_entropy: -8.0,
                 initial_temperature: 1.0,
                 log_std_range: [-20.0, 2.0],
                 initial_log_std: 0.0,
                 initial_mean_scale: 1.0,
+                actor_average_tau: 0.001,
             },
             train: TrainConfig {
                 num_envs: 16,
@@ -374,7 +384,7 @@ impl Default for Config {
                 budget_updates: 0,
                 budget_minutes: 60.0,
                 eval_every_updates: 10_000,
-                eval_episodes: 16,
+                eval_episodes: 32,
                 eval_seed: 1_000_003,
                 checkpoint_every_updates: 10_000,
                 log_every_updates: 1_000,
@@ -400,6 +410,11 @@ pub const CMD_BUF_LEN: usize = 4;
 /// Largest history length H the kernel supports.
 pub const MAX_HISTORY: u32 = 256;
 
+/// Keys added after the first release whose default changed the behaviour: a config that
+/// lacks one was written when the behaviour was this value (TOML), so a resumed run goes on
+/// as it started.
+pub const LEGACY_VALUES: &[(&str, &str)] = &[("task.lost_terminal", "true"), ("sac.actor_average_tau", "1.0")];
+
 impl Config {
     /// Parse TOML text and validate it.
     pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
@@ -408,17 +423,24 @@ impl Config {
         Ok(cfg)
     }
 
-    /// Parse a config written by an older version (a checkpoint's): keys it lacks take their
-    /// default values and are listed in the second return value; unknown keys are still refused.
+    /// Parse a config written by an older version (a checkpoint's): keys it lacks take the
+    /// behaviour that version had ([`LEGACY_VALUES`]) or else their default values, and are
+    /// listed in the second return value; unknown keys are still refused.
     pub fn from_toml_str_filling_defaults(text: &str) -> Result<(Self, Vec<String>), ConfigError> {
         fn fill(dst: &mut toml::Table, defaults: &toml::Table, path: &str, filled: &mut Vec<String>) {
             for (k, v) in defaults {
+                let key = format!("{path}{k}");
                 match (dst.get_mut(k), v) {
-                    (Some(toml::Value::Table(d)), toml::Value::Table(dv)) => fill(d, dv, &format!("{path}{k}."), filled),
+                    (Some(toml::Value::Table(d)), toml::Value::Table(dv)) => fill(d, dv, &format!("{key}."), filled),
                     (Some(_), _) => {}
                     (None, _) => {
-                        dst.insert(k.clone(), v.clone());
-                        filled.push(format!("{path}{k}"));
+                        let legacy = LEGACY_VALUES.iter().find(|(p, _)| *p == key).map(|(_, t)| toml::from_str::<toml::Table>(&format!("v = {t}")));
+                        let value = match legacy {
+                            Some(Ok(mut t)) => t.remove("v").unwrap_or_else(|| v.clone()),
+                            _ => v.clone(),
+                        };
+                        dst.insert(k.clone(), value);
+                        filled.push(key);
                     }
                 }
             }
@@ -561,6 +583,7 @@ impl Config {
             return Err(bad("sac.gamma", a.gamma, "in [0, 1)"));
         }
         positive("sac.tau", a.tau, 1.0, "")?;
+        positive("sac.actor_average_tau", a.actor_average_tau, 1.0, "")?;
         if !(a.target_entropy.is_finite() && a.target_entropy.abs() <= 100.0) {
             return Err(bad("sac.target_entropy", a.target_entropy, "in [-100, 100]"));
         }

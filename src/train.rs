@@ -415,7 +415,7 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
                 if run.p.best_eval_return.is_none_or(|b| e.mean_return > b) {
                     run.p.best_eval_return = Some(e.mean_return);
                     run.save(&ckpt, "best", false)?;
-                    Policy::new(run.sac.actor.clone(), &run.sim, run.provenance()).save(&opts.out.join("policy_best.safetensors"))?;
+                    Policy::new(run.sac.actor_avg.clone(), &run.sim, run.provenance()).save(&opts.out.join("policy_best.safetensors"))?;
                 }
                 eval = Some(e);
                 last_eval = Some(e);
@@ -464,7 +464,7 @@ fn save_latest(run: &mut Run, ckpt: &Path, out: &Path, a: &CounterRng, r: &Count
     run.p.rng_act = None;
     run.p.rng_replay = None;
     run.p.rng_update = None;
-    Policy::new(run.sac.actor.clone(), &run.sim, run.provenance()).save(&out.join("policy.safetensors"))
+    Policy::new(run.sac.actor_avg.clone(), &run.sim, run.provenance()).save(&out.join("policy.safetensors"))
 }
 
 #[cfg(test)]

@@ -113,8 +113,9 @@ pub struct SimParams {
     pub rate_gain: f32,
     /// Validation model: RK4 sub-steps per segment.
     pub validation_substeps: u32,
-    /// Padding to a multiple of 16 bytes (scalars: WGSL uniform arrays need a 16-byte stride).
-    pub _pad0: u32,
+    /// 1: a lost target terminates the episode with -lost_penalty; 0: it truncates it
+    /// (bootstrapped, the shaped reward as usual), as if the episode went on.
+    pub lost_terminal: u32,
 }
 
 /// Trajectory family codes stored in [`crate::env::EpisodeParams::family`].
@@ -189,7 +190,7 @@ impl SimParams {
             inertia_z: f(c.dynamics.inertia[2]),
             rate_gain: f(c.dynamics.rate_gain),
             validation_substeps: c.dynamics.validation_substeps,
-            _pad0: 0,
+            lost_terminal: u32::from(c.task.lost_terminal),
         }
     }
 

@@ -39,10 +39,13 @@ pub fn reward(sim: &SimParams, obs: &Observation, a: [f32; 4], step: u32) -> Rew
     let reward = if dist < sim.min_distance {
         f |= flags::COLLISION | flags::TERMINATED;
         -sim.collision_penalty
-    } else if dist > sim.lost_distance {
+    } else if dist > sim.lost_distance && sim.lost_terminal != 0 {
         f |= flags::LOST | flags::TERMINATED;
         -sim.lost_penalty
     } else {
+        if dist > sim.lost_distance {
+            f |= flags::LOST | flags::TRUNCATED;
+        }
         r_e - sim.k_v * r_v - sim.k_u * r_u
     };
     if f & flags::TERMINATED == 0 && step >= sim.max_steps {

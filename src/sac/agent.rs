@@ -27,6 +27,8 @@ pub struct SacHyper {
     pub target_entropy: f32,
     /// Actor log-std clamp.
     pub log_std_range: [f32; 2],
+    /// Polyak coefficient of the deployed (averaged) actor; 1 deploys the live actor.
+    pub actor_avg_tau: f32,
 }
 
 /// What one update measured.
@@ -108,6 +110,9 @@ pub struct Sac {
     pub hyper: SacHyper,
     /// Actor A-DNN: o (3H) -> [mu (4), log_std (4)].
     pub actor: Mlp,
+    /// Polyak average of the actor's weights, pi_bar <- (1 - tau_pi) pi_bar + tau_pi pi after
+    /// every update: the deployed policy (evaluation, policy files). Exploration uses `actor`.
+    pub actor_avg: Mlp,
     /// Actor Adam state.
     pub actor_opt: Adam,
     /// Critic 1.
@@ -252,8 +257,10 @@ impl Sac {
                 tau: cfg.tau as f32,
                 target_entropy: cfg.target_entropy as f32,
                 log_std_range: [cfg.log_std_range[0] as f32, cfg.log_std_range[1] as f32],
+                actor_avg_tau: cfg.actor_average_tau as f32,
             },
             actor_opt: Adam::new(actor.params.len(), lr),
+            actor_avg: actor.clone(),
             actor,
             q1: Critic::new(q1, lr),
             q2: Critic::new(q2, lr),
@@ -275,19 +282,19 @@ impl Sac {
         actions.copy_from_slice(&ws.pi.a);
     }
 
-    /// Deterministic actions `tanh(mu)` (evaluation and deployment).
+    /// Deterministic actions `tanh(mu)` of the deployed (averaged) actor: evaluation.
     pub fn mean_actions(&mut self, obs: &[f32], actions: &mut [f32]) {
         let b = actions.len() / ACT;
-        let head = self.actor.forward(obs, b, &mut self.ws.actor);
+        let head = self.actor_avg.forward(obs, b, &mut self.ws.actor);
         squash::mean_action(head, actions);
     }
 
     /// One SAC update from a minibatch.
     pub fn update(&mut self, batch: &Batch, rng: &mut CounterRng) -> UpdateStats {
         let b = batch.len;
-        let SacHyper { gamma, tau, target_entropy, log_std_range } = self.hyper;
+        let SacHyper { gamma, tau, target_entropy, log_std_range, actor_avg_tau } = self.hyper;
         let alpha = self.log_alpha.exp();
-        let Sac { actor, actor_opt, q1, q2, log_alpha, alpha_opt, ws, .. } = self;
+        let Sac { actor, actor_avg, actor_opt, q1, q2, log_alpha, alpha_opt, ws, .. } = self;
 
         // 1. Soft Q target, no gradients:
         //    y = r + gamma (1 - terminated) (min_k Q'_k(o_c', u') - alpha log pi(u' | o')), u' ~ pi(. | o')
@@ -324,9 +331,10 @@ impl Sac {
         alpha_opt.step(&mut la, &[d_log_alpha]);
         *log_alpha = la[0];
 
-        // 5. Polyak averaging of the target critics.
+        // 5. Polyak averaging of the target critics, and of the deployed actor.
         q1.target.polyak_from(&q1.net, tau);
         q2.target.polyak_from(&q2.net, tau);
+        actor_avg.polyak_from(actor, actor_avg_tau);
 
         self.updates += 1;
         UpdateStats { q1_loss, q2_loss, q_mean, actor_loss, alpha, log_pi: mean_log_pi }

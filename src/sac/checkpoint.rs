@@ -109,6 +109,12 @@ impl LoadedTensors {
     }
 
     /// Parameters of an MLP of the given sizes.
+    /// Whether the file holds a tensor of this name.
+    pub fn has(&self, name: &str) -> bool {
+        self.tensors.contains_key(name)
+    }
+
+    /// The MLP of layer sizes `sizes` stored under `prefix`.
     pub fn mlp(&self, prefix: &str, sizes: &[usize]) -> Result<Mlp> {
         let mut params = Vec::new();
         for l in 0..sizes.len() - 1 {
@@ -135,6 +141,7 @@ fn load_adam(t: &LoadedTensors, prefix: &str, n: usize, lr: f32, steps: u64) -> 
 /// Everything of a [`Sac`] as tensors; the Adam step counts go in the returned metadata.
 pub fn sac_tensors(sac: &Sac, t: &mut Tensors) -> HashMap<String, String> {
     t.add_mlp("actor", &sac.actor);
+    t.add_mlp("actor_avg", &sac.actor_avg);
     add_adam(t, "actor", &sac.actor_opt);
     for (name, c) in [("q1", &sac.q1), ("q2", &sac.q2)] {
         t.add_mlp(name, &c.net);
@@ -156,6 +163,8 @@ pub fn load_sac(t: &LoadedTensors, sac: &mut Sac) -> Result<()> {
     let get = |k: &str| steps[k].as_u64().with_context(|| format!("sac_steps.{k} missing"));
     let lr = sac.actor_opt.lr;
     sac.actor = t.mlp("actor", &sac.actor.sizes.clone())?;
+    // Checkpoints from before the averaged actor existed deploy the live actor.
+    sac.actor_avg = if t.has("actor_avg.l0.weight") { t.mlp("actor_avg", &sac.actor.sizes.clone())? } else { sac.actor.clone() };
     sac.actor_opt = load_adam(t, "actor", sac.actor.params.len(), lr, get("actor")?)?;
     for (name, c) in [("q1", &mut sac.q1), ("q2", &mut sac.q2)] {
         let sizes = c.net.sizes.clone();
