@@ -102,9 +102,8 @@ pub struct TaskConfig {
     pub min_distance: f64,
     /// Lost-target distance, m (authors: 10): |y| > this ends the episode.
     pub lost_distance: f64,
-    /// Whether losing the target (|y| > lost_distance) is terminal (authors' code: -20 and
-    /// the end) or a truncation that bootstraps (ours: the paper's episodes end only at a
-    /// collision or the time limit, so the cut stands for an episode that goes on).
+    /// Whether losing the target (|y| > lost_distance) is terminal with -lost_penalty
+    /// (authors' code, the default) or a truncation that bootstraps from the lost state.
     pub lost_terminal: bool,
     /// Observation history length H, steps (Table I: 15).
     pub history_len: u32,
@@ -133,7 +132,7 @@ pub struct RewardConfig {
     /// Collision penalty c (Table I: 10): reward -c when |y| < y_m.
     pub collision_penalty: f64,
     /// Reward when the target is lost (|y| > lost distance) and `task.lost_terminal`; the
-    /// paper is silent, we use c.
+    /// paper is silent, the authors' code gives 40 on this reward scale.
     pub lost_penalty: f64,
 }
 
@@ -336,7 +335,7 @@ impl Default for Config {
                 set_point: [0.75, 0.0, 0.0],
                 min_distance: 0.4,
                 lost_distance: 10.0,
-                lost_terminal: false,
+                lost_terminal: true,
                 history_len: 15,
                 noise_std: 0.003,
                 spawn_std: 0.1,
@@ -349,7 +348,7 @@ impl Default for Config {
                 k_v: 0.4,
                 k_u: 0.4,
                 collision_penalty: 10.0,
-                lost_penalty: 10.0,
+                lost_penalty: 40.0,
             },
             target: TargetConfig {
                 weights: FamilyWeights { fixed: 0.0, sinusoid: 1.0, ramp: 0.0 },
@@ -413,7 +412,7 @@ pub const MAX_HISTORY: u32 = 256;
 /// Keys added after the first release whose default changed the behaviour: a config that
 /// lacks one was written when the behaviour was this value (TOML), so a resumed run goes on
 /// as it started.
-pub const LEGACY_VALUES: &[(&str, &str)] = &[("task.lost_terminal", "true"), ("sac.actor_average_tau", "1.0")];
+pub const LEGACY_VALUES: &[(&str, &str)] = &[("sac.actor_average_tau", "1.0")];
 
 impl Config {
     /// Parse TOML text and validate it.

@@ -300,7 +300,7 @@ fn run(cli: Cli) -> Result<()> {
             let t0 = std::time::Instant::now();
             let results = mavtrack::eval::run_grid(&c, &ctrls, !quiet)?;
             let methods: Vec<&str> = ctrls.iter().map(|k| k.name()).collect();
-            let table = mavtrack::eval::report::write_all(&out, &results, &c.eval.alphas, &c.eval.delays, &methods)?;
+            let table = mavtrack::eval::report::write_all(&out, &c, &results, &methods)?;
             for m in &methods {
                 mavtrack::plot::heatmap(&out.join(format!("heatmap_{m}")), &results, m, &c.eval.alphas, &c.eval.delays)?;
             }

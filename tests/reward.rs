@@ -59,20 +59,20 @@ fn collision_gives_minus_c_and_terminates() {
 }
 
 #[test]
-fn losing_the_target_truncates_by_default_and_terminates_when_configured() {
+fn losing_the_target_terminates_by_default_and_truncates_when_configured() {
     let mut sim = sim();
     let ep = fixed_episode([10.5, 0.0, 0.0], 1.0, 0.0);
     let obs = observe(&sim, &ep, &hover_state(&sim), [0.0; 3]);
-    // Default: a truncation with the shaped reward (r_e = 0 this far out, no motion, no effort).
+    // Default (authors' rule): terminal with -lost_penalty.
+    let r = reward(&sim, &obs, [0.0; 4], 3);
+    assert_eq!(r.reward, -40.0);
+    assert_eq!(r.flags, flags::TERMINATED | flags::LOST);
+    // Off: a truncation with the shaped reward (r_e = 0 this far out).
+    sim.lost_terminal = 0;
     let r = reward(&sim, &obs, [0.0; 4], 3);
     assert_eq!(r.flags, flags::TRUNCATED | flags::LOST);
     assert_eq!(r.reward, r.r_e - 0.4 * r.r_v - 0.4 * r.r_u);
     assert!(r.reward > -1.0);
-    // The authors' rule: terminal with -lost_penalty.
-    sim.lost_terminal = 1;
-    let r = reward(&sim, &obs, [0.0; 4], 3);
-    assert_eq!(r.reward, -10.0);
-    assert_eq!(r.flags, flags::TERMINATED | flags::LOST);
 }
 
 #[test]

@@ -16,7 +16,7 @@
 //! Start: hover at rest, `f = f0`, yaw in the configured range; the target spawns at
 //! `p(0) + R(0) y_r + w_s`, redrawn until `y_m < |y(0)| < lost distance`.
 //! End: terminated on collision (|y| < y_m); truncated at the time limit; a lost target
-//! (|y| > lost distance) truncates, or terminates when `lost_terminal`.
+//! (|y| > lost distance) terminates, or truncates when `lost_terminal` is off.
 
 use super::dynamics::{action_to_command, advance};
 use super::observe::{fill_history, noisy_error, observe, push_history, unroll_history, Observation, CRITIC_OBS_DIM};

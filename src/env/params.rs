@@ -114,7 +114,7 @@ pub struct SimParams {
     /// Validation model: RK4 sub-steps per segment.
     pub validation_substeps: u32,
     /// 1: a lost target terminates the episode with -lost_penalty; 0: it truncates it
-    /// (bootstrapped, the shaped reward as usual), as if the episode went on.
+    /// (bootstrapped, the shaped reward as usual).
     pub lost_terminal: u32,
 }
 

@@ -2,14 +2,26 @@
 //! (mu, sigma), the better mean per cell in bold), CSV and JSON with every number.
 
 use super::CellResult;
+use crate::config::Config;
 use anyhow::Result;
 use std::fmt::Write as _;
 use std::path::Path;
 
-/// The definition printed with every table.
-pub const METRIC: &str = "mu, sigma: mean and standard deviation of the tracking error |e| in cm over all steps of all runs of a cell \
-(validation model, measurement noise on, sinusoid and ramp targets); runs are not cut at collisions. \
-coll/lost/div: runs with a collision (|y| < y_m), a lost target, a divergence. Bold: the smaller mean of the cell.";
+/// The definition printed with every table, naming the evaluation's model, noise and targets.
+pub fn metric_note(c: &Config) -> String {
+    let w = &c.eval.weights;
+    let families: Vec<&str> = [(w.fixed, "fixed"), (w.sinusoid, "sinusoid"), (w.ramp, "ramp")].iter().filter(|(x, _)| *x > 0.0).map(|(_, n)| *n).collect();
+    format!(
+        "mu, sigma: mean and standard deviation of the tracking error |e| in cm over all steps of all runs of a cell \
+({runs} runs x {dur} s; {model} model, measurement noise std {noise} m, {fam} targets); runs are not cut at collisions. \
+coll/lost/div: runs with a collision (|y| < y_m), a lost target, a divergence. Bold: the smaller mean of the cell.",
+        runs = c.eval.runs,
+        dur = c.eval.duration,
+        model = format!("{:?}", c.eval.model).to_lowercase(),
+        noise = c.task.noise_std,
+        fam = families.join(" and "),
+    )
+}
 
 fn find<'a>(rs: &'a [CellResult], m: &str, a: f64, d: f64) -> Option<&'a CellResult> {
     rs.iter().find(|r| r.method == m && (r.alpha - a).abs() < 1e-9 && (r.delay - d).abs() < 1e-9)
@@ -51,7 +63,8 @@ pub fn markdown(rs: &[CellResult], alphas: &[f64], delays: &[f64], methods: &[&s
 }
 
 /// Write `results.csv`, `results.json` and `table.md` into `dir`.
-pub fn write_all(dir: &Path, rs: &[CellResult], alphas: &[f64], delays: &[f64], methods: &[&str]) -> Result<String> {
+pub fn write_all(dir: &Path, c: &Config, rs: &[CellResult], methods: &[&str]) -> Result<String> {
+    let (alphas, delays) = (&c.eval.alphas, &c.eval.delays);
     std::fs::create_dir_all(dir)?;
     let mut w = csv::Writer::from_path(dir.join("results.csv"))?;
     for r in rs {
@@ -59,7 +72,7 @@ pub fn write_all(dir: &Path, rs: &[CellResult], alphas: &[f64], delays: &[f64], 
     }
     w.flush()?;
     std::fs::write(dir.join("results.json"), serde_json::to_string_pretty(rs)?)?;
-    let table = format!("{}\n\n{METRIC}\n", markdown(rs, alphas, delays, methods));
+    let table = format!("{}\n\n{}\n", markdown(rs, alphas, delays, methods), metric_note(c));
     std::fs::write(dir.join("table.md"), &table)?;
     Ok(table)
 }
