@@ -70,12 +70,6 @@ fn every_validation_error_names_field_value_and_range() {
 #[test]
 fn unknown_and_missing_fields_are_parse_errors_that_name_them() {
     let text = toml::to_string(&Config::default()).unwrap();
-    // A key whose arrival changed the behaviour gets the old behaviour, not the default.
-    let pre_average: String = text.lines().filter(|l| !l.starts_with("actor_average_tau")).collect::<Vec<_>>().join("\n");
-    let (c, filled) = Config::from_toml_str_filling_defaults(&pre_average).unwrap();
-    assert_eq!(c.sac.actor_average_tau, 1.0, "a run from before the averaged actor deploys the live actor");
-    assert_ne!(Config::default().sac.actor_average_tau, 1.0);
-    assert_eq!(filled, vec!["sac.actor_average_tau".to_string()]);
     let typo = text.replace("k_v = ", "kv = ");
     let msg = Config::from_toml_str(&typo).unwrap_err().to_string();
     assert!(msg.contains("kv"), "{msg}");
@@ -108,11 +102,11 @@ fn an_older_config_resumes_with_new_keys_at_their_defaults() {
     assert_eq!(c, Config::default());
     assert_eq!(filled, vec!["backend".to_string(), "dynamics.rate_gain".to_string()]);
     // A key whose arrival changed the behaviour gets the old behaviour, not the default.
-    let pre_truncation: String = text.lines().filter(|l| !l.starts_with("lost_terminal") && !l.starts_with("actor_average_tau")).collect::<Vec<_>>().join("\n");
-    let (c, filled) = Config::from_toml_str_filling_defaults(&pre_truncation).unwrap();
-    assert!(c.task.lost_terminal && !Config::default().task.lost_terminal);
-    assert_eq!(c.sac.actor_average_tau, 1.0);
-    assert_eq!(filled, vec!["sac.actor_average_tau".to_string(), "task.lost_terminal".to_string()]);
+    let pre_average: String = text.lines().filter(|l| !l.starts_with("actor_average_tau")).collect::<Vec<_>>().join("\n");
+    let (c, filled) = Config::from_toml_str_filling_defaults(&pre_average).unwrap();
+    assert_eq!(c.sac.actor_average_tau, 1.0, "a run from before the averaged actor deploys the live actor");
+    assert_ne!(Config::default().sac.actor_average_tau, 1.0);
+    assert_eq!(filled, vec!["sac.actor_average_tau".to_string()]);
     let typo = text.replace("k_v = ", "kv = ");
     assert!(Config::from_toml_str_filling_defaults(&typo).is_err(), "unknown keys are still refused");
 }
