@@ -132,7 +132,7 @@ pub struct RewardConfig {
     /// Collision penalty c (Table I: 10): reward -c when |y| < y_m.
     pub collision_penalty: f64,
     /// Reward when the target is lost (|y| > lost distance) and `task.lost_terminal`; the
-    /// paper is silent, the authors' code gives 40 on this reward scale.
+    /// paper is silent, we use c (an exit no cheaper than a collision).
     pub lost_penalty: f64,
 }
 
@@ -189,7 +189,7 @@ pub struct SacConfig {
     pub gamma: f64,
     /// Polyak coefficient of the target critics (SB3: 0.005).
     pub tau: f64,
-    /// Target entropy of the automatic temperature (SB3: -dim(action) = -4; ours: -8).
+    /// Target entropy of the automatic temperature, on tanh's range (SB3: -dim(action) = -4).
     pub target_entropy: f64,
     /// Initial temperature alpha (SB3 "auto": 1.0).
     pub initial_temperature: f64,
@@ -204,6 +204,10 @@ pub struct SacConfig {
     /// Polyak coefficient of the deployed actor, a running average of the actor's weights
     /// (ours, paper silent): 1 deploys the live actor; 0.001 averages ~1000 updates.
     pub actor_average_tau: f64,
+    /// Action scale per channel [w_x, w_y, w_z, lambda]: the policy's action is s tanh(u), a
+    /// fraction s of the saturation range (Table I's limits stay the environment's). 1: the
+    /// paper's tanh onto the full range.
+    pub action_scale: [f64; 4],
 }
 
 /// Training-loop settings the paper leaves open (issue 6 tunes them for this machine).
@@ -348,7 +352,7 @@ impl Default for Config {
                 k_v: 0.4,
                 k_u: 0.4,
                 collision_penalty: 10.0,
-                lost_penalty: 40.0,
+                lost_penalty: 10.0,
             },
             target: TargetConfig {
                 weights: FamilyWeights { fixed: 0.0, sinusoid: 1.0, ramp: 0.0 },
@@ -368,12 +372,13 @@ impl Default for Config {
                 buffer_size: 1_000_000,
                 gamma: 0.99,
                 tau: 0.005,
-                target_entropy: -8.0,
+                target_entropy: -4.0,
                 initial_temperature: 1.0,
                 log_std_range: [-20.0, 2.0],
                 initial_log_std: 0.0,
                 initial_mean_scale: 1.0,
                 actor_average_tau: 0.001,
+                action_scale: [0.25, 0.25, 0.25, 0.5],
             },
             train: TrainConfig {
                 num_envs: 16,
@@ -412,7 +417,7 @@ pub const MAX_HISTORY: u32 = 256;
 /// Keys added after the first release whose default changed the behaviour: a config that
 /// lacks one was written when the behaviour was this value (TOML), so a resumed run goes on
 /// as it started.
-pub const LEGACY_VALUES: &[(&str, &str)] = &[("sac.actor_average_tau", "1.0")];
+pub const LEGACY_VALUES: &[(&str, &str)] = &[("sac.actor_average_tau", "1.0"), ("sac.action_scale", "[1.0, 1.0, 1.0, 1.0]")];
 
 impl Config {
     /// Parse TOML text and validate it.
@@ -583,6 +588,9 @@ impl Config {
         }
         positive("sac.tau", a.tau, 1.0, "")?;
         positive("sac.actor_average_tau", a.actor_average_tau, 1.0, "")?;
+        for x in a.action_scale {
+            positive("sac.action_scale", x, 1.0, "(a fraction of the saturation range)")?;
+        }
         if !(a.target_entropy.is_finite() && a.target_entropy.abs() <= 100.0) {
             return Err(bad("sac.target_entropy", a.target_entropy, "in [-100, 100]"));
         }

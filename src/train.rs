@@ -10,7 +10,7 @@ use crate::config::Config;
 use crate::env::{BatchedEnv, CpuEnv, EnvSnapshot, EnvState, EpisodeParams, SimParams, StepOut, ACT_DIM, CRITIC_OBS_DIM};
 use crate::rng::CounterRng;
 use crate::sac::checkpoint::{checkpoint_dir, commit_checkpoint, load_sac, read_replay, sac_tensors, write_replay, LoadedTensors, Tensors};
-use crate::sac::policy::Policy;
+use crate::sac::policy::{scale_actions, Policy};
 use crate::sac::{Batch, ReplayBuffer, Sac, UpdateStats};
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
@@ -251,6 +251,11 @@ impl Run {
         Ok(run)
     }
 
+    /// The deployed policy: the averaged actor with the run's action scale.
+    fn policy(&self) -> Policy {
+        Policy::new(self.sac.actor_avg.clone(), &self.sim, self.config.sac.action_scale.map(|x| x as f32), self.provenance())
+    }
+
     fn provenance(&self) -> HashMap<String, String> {
         HashMap::from([
             ("seed".into(), self.config.seed.to_string()),
@@ -322,7 +327,10 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
 
     let n = c.train.num_envs;
     let (h, cd) = (run.sim.actor_obs_dim(), CRITIC_OBS_DIM);
+    // Actions in policy units (tanh's range: replay, critics) and in environment units.
     let mut actions = vec![0.0f32; n * ACT_DIM];
+    let mut env_actions = vec![0.0f32; n * ACT_DIM];
+    let action_scale = c.sac.action_scale.map(|x| x as f32);
     let mut prev_obs = vec![0.0f32; n * h];
     let mut prev_critic = vec![0.0f32; n * cd];
     let mut batch = Batch::default();
@@ -362,7 +370,9 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
         }
         prev_obs.copy_from_slice(&run.out.actor_obs);
         prev_critic.copy_from_slice(&run.out.critic_obs);
-        run.env.step(&actions, &mut run.out)?;
+        env_actions.copy_from_slice(&actions);
+        scale_actions(&mut env_actions, action_scale);
+        run.env.step(&env_actions, &mut run.out)?;
         for i in 0..n {
             let inf = run.out.info[i];
             run.replay.push(
@@ -411,11 +421,14 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
             let mut eval = None;
             if c.train.eval_every_updates > 0 && u % c.train.eval_every_updates == 0 {
                 let sac = &mut run.sac;
-                let e = evaluate(&c, c.train.eval_episodes, c.train.eval_seed, |o, a| sac.mean_actions(o, a))?;
+                let e = evaluate(&c, c.train.eval_episodes, c.train.eval_seed, |o, a| {
+                    sac.mean_actions(o, a);
+                    scale_actions(a, action_scale)
+                })?;
                 if run.p.best_eval_return.is_none_or(|b| e.mean_return > b) {
                     run.p.best_eval_return = Some(e.mean_return);
                     run.save(&ckpt, "best", false)?;
-                    Policy::new(run.sac.actor_avg.clone(), &run.sim, run.provenance()).save(&opts.out.join("policy_best.safetensors"))?;
+                    run.policy().save(&opts.out.join("policy_best.safetensors"))?;
                 }
                 eval = Some(e);
                 last_eval = Some(e);
@@ -464,7 +477,7 @@ fn save_latest(run: &mut Run, ckpt: &Path, out: &Path, a: &CounterRng, r: &Count
     run.p.rng_act = None;
     run.p.rng_replay = None;
     run.p.rng_update = None;
-    Policy::new(run.sac.actor_avg.clone(), &run.sim, run.provenance()).save(&out.join("policy.safetensors"))
+    run.policy().save(&out.join("policy.safetensors"))
 }
 
 #[cfg(test)]

@@ -11,7 +11,7 @@
 mod common;
 use common::*;
 use mavtrack::config::Config;
-use mavtrack::env::{BatchedEnv, CpuEnv, EnvState, EpisodeParams, StepOut};
+use mavtrack::env::{flags, BatchedEnv, CpuEnv, EnvState, EpisodeParams, StepOut};
 use mavtrack::gpu::{GpuContext, GpuEnv};
 use mavtrack::rng::CounterRng;
 
@@ -112,8 +112,18 @@ fn same_seed_gives_the_same_reset_draws() {
 
 #[test]
 fn one_step_from_identical_states_agrees() {
+    one_step_agrees(&Config::default());
+}
+
+#[test]
+fn one_step_agrees_with_lost_as_a_truncation() {
+    let mut c = Config::default();
+    c.task.lost_terminal = false;
+    one_step_agrees(&c);
+}
+
+fn one_step_agrees(c: &Config) {
     let Some(ctx) = context() else { return };
-    let c = Config::default();
     let n = 2048;
     let mut cpu = CpuEnv::new(&c, n, None).unwrap();
     let mut oc = StepOut::new(n, cpu.sim());
@@ -122,7 +132,7 @@ fn one_step_from_identical_states_agrees() {
     let mut gpu = GpuEnv::new(ctx, &c, n, 1).unwrap();
     let mut og = StepOut::new(n, gpu.sim());
     gpu.reset(3, &mut og).unwrap(); // same seed as the CPU batch
-    let mut worst = 0.0f32;
+    let (mut worst, mut lost) = (0.0f32, 0usize);
     // Many random states: snapshot after 0, 7, 30, 120 random steps, then one step each.
     let mut taken = 0;
     for target in [0usize, 7, 30, 120] {
@@ -141,6 +151,8 @@ fn one_step_from_identical_states_agrees() {
         cpu2.step(&a, &mut oc2).unwrap();
         gpu.step(&a, &mut og).unwrap();
         let mut near = 0;
+        let lost_flag = if c.task.lost_terminal { flags::TERMINATED } else { flags::TRUNCATED };
+        lost += oc2.info.iter().filter(|inf| inf.flags & flags::LOST != 0 && inf.flags & lost_flag != 0).count();
         for i in 0..n {
             let (fc, fg) = (oc2.info[i].flags, og.info[i].flags);
             if fc != fg {
@@ -160,7 +172,8 @@ fn one_step_from_identical_states_agrees() {
         check_out(&oc2, &og, TOL, &format!("step after {target}"));
         worst = worst.max(r);
     }
-    eprintln!("one step: worst state relative difference {worst:.2e}");
+    assert!(lost > 0, "no step lost the target: the lost rule went untested");
+    eprintln!("one step: worst state relative difference {worst:.2e}, {lost} lost-target steps");
 }
 
 #[test]

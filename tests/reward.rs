@@ -65,7 +65,7 @@ fn losing_the_target_terminates_by_default_and_truncates_when_configured() {
     let obs = observe(&sim, &ep, &hover_state(&sim), [0.0; 3]);
     // Default (authors' rule): terminal with -lost_penalty.
     let r = reward(&sim, &obs, [0.0; 4], 3);
-    assert_eq!(r.reward, -40.0);
+    assert_eq!(r.reward, -10.0);
     assert_eq!(r.flags, flags::TERMINATED | flags::LOST);
     // Off: a truncation with the shaped reward (r_e = 0 this far out).
     sim.lost_terminal = 0;

@@ -106,7 +106,9 @@ fn policy_file_round_trips_and_checks_the_contract() {
     let obs = vec![0.1f32; 2 * 45];
     let mut a1 = vec![0.0; 8];
     p.act(&obs, &mut a1);
-    assert!(a1.iter().all(|a| a.abs() <= 1.0));
+    let s = c.sac.action_scale;
+    assert_eq!(p.meta.action_scale, s.map(|x| x as f32), "the action scale travels in the policy file");
+    assert!(a1.iter().zip(s.iter().cycle()).all(|(a, s)| a.abs() <= *s as f32));
     assert_eq!(&a1[..4], &a1[4..], "deterministic and row-independent");
     let mut other = c.clone();
     other.task.history_len = 10;
@@ -123,7 +125,7 @@ fn stop_flag() -> AtomicBool {
 }
 
 /// SAC learns to hold a fixed target at the set point (alpha 1, no delay, no noise, spawn
-/// noise 0.3 m, gentler actuators: 1 rad/s and 5 N/s full scale): far below what hovering in
+/// noise 0.3 m, action scale 1/4: 1 rad/s and 5 N/s): far below what hovering in
 /// place (0.50 m) or random actions (2.9 m) reach. About 20 s of training.
 #[test]
 fn sac_learns_the_easy_setting() {
@@ -131,8 +133,7 @@ fn sac_learns_the_easy_setting() {
     c.backend = mavtrack::gpu::Backend::Cpu; // tests never depend on a GPU
     c.domain.alpha = [1.0, 1.0];
     c.domain.delay = [0.0, 0.0];
-    c.dynamics.max_body_rate = 1.0;
-    c.dynamics.max_thrust_rate = 5.0;
+    c.sac.action_scale = [0.25; 4];
     c.task.noise_std = 0.0;
     c.task.spawn_std = 0.3;
     c.task.episode_duration = 5.0;
@@ -179,6 +180,7 @@ fn sac_solves_a_bandit() {
     c.sac.actor_hidden = vec![64, 64];
     c.sac.critic_hidden = vec![64, 64];
     let mut rng = mavtrack::rng::CounterRng::new(0, 0);
+    c.sac.actor_average_tau = 1.0; // deploy the live actor: this checks the update itself
     let mut sac = Sac::new(&c.sac, 45, &mut rng);
     let mut rb = ReplayBuffer::new(10_000, 45, 9);
     let target = [0.5f32, -0.3, 0.1, 0.7];
@@ -199,4 +201,40 @@ fn sac_solves_a_bandit() {
     for (x, t) in m.iter().zip(&target) {
         assert!((x - t).abs() < 0.1, "mean action {m:?} vs optimum {target:?}");
     }
+}
+
+/// The deployed actor is the Polyak average of the live one: after each update
+/// pi_bar <- (1 - tau) pi_bar + tau pi, and mean actions come from pi_bar.
+#[test]
+fn deployed_actor_is_the_polyak_average_of_the_live_actor() {
+    use mavtrack::sac::{Batch, ReplayBuffer, Sac};
+    let mut c = Config::default();
+    c.sac.actor_hidden = vec![16];
+    c.sac.critic_hidden = vec![16];
+    c.sac.actor_average_tau = 0.25;
+    let mut rng = mavtrack::rng::CounterRng::new(4, 0);
+    let mut sac = Sac::new(&c.sac, 45, &mut rng);
+    let mut rb = ReplayBuffer::new(64, 45, 9);
+    let (mut obs, mut a) = (vec![0.0f32; 48], vec![0.0f32; 4]);
+    for _ in 0..64 {
+        rng.fill_normal(&mut obs);
+        sac.sample_actions(&obs[..45], &mut rng, &mut a);
+        rb.push(&obs[..45], &obs[..9], &a, 1.0, false, false, &obs[3..48], &obs[..9]);
+    }
+    let (mut b, mut idx) = (Batch::default(), Vec::new());
+    let mut expected = sac.actor_avg.params.clone();
+    for _ in 0..3 {
+        rb.sample(32, &mut rng, &mut idx, &mut b);
+        sac.update(&b, &mut rng);
+        expected.iter_mut().zip(&sac.actor.params).for_each(|(e, p)| *e += 0.25 * (p - *e));
+    }
+    assert_ne!(sac.actor.params, sac.actor_avg.params);
+    let worst = expected.iter().zip(&sac.actor_avg.params).map(|(e, p)| (e - p).abs()).fold(0.0f32, f32::max);
+    assert!(worst < 1e-6, "averaged actor off by {worst}");
+    let (mut m_avg, mut m_live) = (vec![0.0; 4], vec![0.0; 4]);
+    sac.mean_actions(&obs[..45], &mut m_avg);
+    let avg = std::mem::replace(&mut sac.actor_avg, sac.actor.clone());
+    sac.mean_actions(&obs[..45], &mut m_live);
+    sac.actor_avg = avg;
+    assert_ne!(m_avg, m_live, "mean actions come from the averaged actor");
 }

@@ -31,6 +31,9 @@ pub struct PolicyMeta {
     pub max_body_rate: f32,
     /// Thrust-rate scale of an action of 1, N/s.
     pub max_thrust_rate: f32,
+    /// The policy's output is `action_scale * tanh(mu)` (files from before it: 1).
+    #[serde(default = "unit_scale")]
+    pub action_scale: [f32; ACT],
     /// Actor layer sizes.
     pub actor_sizes: Vec<usize>,
     /// Crate version that wrote the file.
@@ -39,7 +42,19 @@ pub struct PolicyMeta {
     pub provenance: HashMap<String, String>,
 }
 
-/// A deterministic policy: `u = tanh(mu(o))`.
+fn unit_scale() -> [f32; ACT] {
+    [1.0; ACT]
+}
+
+/// Policy units (tanh's range [-1, 1]) to environment units (fractions of the saturation):
+/// `a_j = s_j t_j`. The critics and the replay buffer work in policy units.
+pub fn scale_actions(actions: &mut [f32], scale: [f32; ACT]) {
+    for row in actions.chunks_exact_mut(ACT) {
+        row.iter_mut().zip(scale).for_each(|(a, s)| *a *= s);
+    }
+}
+
+/// A deterministic policy: `u = s tanh(mu(o))`.
 #[derive(Clone, Debug)]
 pub struct Policy {
     /// The actor network.
@@ -50,8 +65,8 @@ pub struct Policy {
 }
 
 impl Policy {
-    /// Wrap an actor trained on `sim`.
-    pub fn new(actor: Mlp, sim: &SimParams, provenance: HashMap<String, String>) -> Self {
+    /// Wrap an actor trained on `sim` with action scale `action_scale`.
+    pub fn new(actor: Mlp, sim: &SimParams, action_scale: [f32; ACT], provenance: HashMap<String, String>) -> Self {
         let meta = PolicyMeta {
             obs_layout: OBS_LAYOUT.into(),
             action_layout: ACTION_LAYOUT.into(),
@@ -59,6 +74,7 @@ impl Policy {
             set_point: sim.set_point(),
             max_body_rate: sim.max_body_rate,
             max_thrust_rate: sim.max_thrust_rate,
+            action_scale,
             actor_sizes: actor.sizes.clone(),
             crate_version: env!("CARGO_PKG_VERSION").into(),
             provenance,
@@ -114,5 +130,6 @@ impl Policy {
         let b = actions.len() / ACT;
         let head = self.actor.forward(obs, b, &mut self.ws);
         mean_action(head, actions);
+        scale_actions(actions, self.meta.action_scale);
     }
 }
