@@ -319,6 +319,7 @@ fn run(cli: Cli) -> Result<()> {
                 let tr = tr.expect("a trace was requested");
                 let stem = out.join(format!("tracking_{}_a{alpha:.1}_d{:.0}ms", k.name(), delay * 1000.0));
                 mavtrack::plot::error_and_distance(&stem, &format!("{}: alpha {alpha:.1}, delay {:.0} ms", k.name(), delay * 1000.0), &tr, c.task.min_distance as f32)?;
+                tr.write_csv(&std::path::PathBuf::from(format!("{}.csv", stem.display())))?;
                 println!("{}: mean |e| {:.2} cm over runs 0..={run}", k.name(), res.mean_cm);
                 traces.push((k.name(), tr));
             }

@@ -64,6 +64,9 @@ pub struct Progress {
     pub window: Window,
     /// Crate version that wrote the checkpoint.
     pub crate_version: String,
+    /// One line per training session of this run: commit, starting update, command line.
+    #[serde(default)]
+    pub sessions: Vec<String>,
 }
 
 /// Running sums between two metrics rows.
@@ -263,7 +266,22 @@ impl Run {
             ("updates".into(), self.p.updates.to_string()),
             ("wall_minutes".into(), format!("{:.2}", self.p.wall_secs / 60.0)),
             ("config".into(), toml::to_string(&self.config).unwrap_or_default()),
+            ("commit".into(), source_commit()),
+            ("sessions".into(), self.p.sessions.join("\n")),
         ])
+    }
+}
+
+/// The source commit of the working directory (`git rev-parse`, "+dirty" with uncommitted
+/// changes to tracked files), or "unknown" outside a git checkout.
+pub fn source_commit() -> String {
+    let git = |args: &[&str]| std::process::Command::new("git").args(args).output().ok().filter(|o| o.status.success()).map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string());
+    match git(&["rev-parse", "--short=12", "HEAD"]) {
+        Some(c) => {
+            let dirty = git(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|s| !s.is_empty());
+            if dirty { format!("{c}+dirty") } else { c }
+        }
+        None => "unknown".into(),
     }
 }
 
@@ -348,6 +366,8 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
     } else {
         indicatif::ProgressBar::hidden()
     };
+    let argv: Vec<String> = std::env::args().collect();
+    run.p.sessions.push(format!("commit {} from update {}: {}", source_commit(), run.p.updates, argv.join(" ")));
     let session_start = Instant::now();
     let wall0 = run.p.wall_secs;
     let start_updates = run.p.updates;

@@ -18,6 +18,7 @@ fn shipped_policy_fits_the_paper_config() {
     let c = Config::default();
     shipped().check_compatible(&mavtrack::env::SimParams::from_config(&c)).unwrap();
     assert_eq!(shipped().meta.actor_sizes, vec![45, 256, 256, 256, 8]);
+    assert_eq!(shipped().meta.action_scale, c.sac.action_scale.map(|x| x as f32), "trained with the config's action scale");
 }
 
 #[test]
@@ -34,7 +35,9 @@ fn shipped_policy_tracks_within_its_documented_error() {
     }
 }
 
-/// (alpha, delay, bound in cm) for 4 runs of 40 s. docs/RESULTS.md (20 runs) has 18.2 cm at
-/// the nominal cell and 18.4 cm at (1.1, 10 ms); these 4 runs measured 18.3 and 18.5 cm.
-/// The bounds leave 20% margin; a broken contract sends the error to metres.
-const BOUNDS: [(f64, f64, f64); 2] = [(1.0, 0.0, 22.0), (1.1, 0.01, 22.0)];
+/// (alpha, delay, bound in cm) for 4 runs of 40 s: the nominal cell and the alpha = 1.4
+/// corner without delay. docs/RESULTS.md (20 runs) has 408 cm at the nominal cell (one of 20
+/// runs diverges; the median run 9.7 cm) and 13.7 cm at (1.4, 0); these 4 runs measured
+/// 10.1 and 15.3 cm. The bounds leave about 30% margin; a broken contract sends the error
+/// to metres, and the previous policy (18 cm at the nominal cell) fails the first bound.
+const BOUNDS: [(f64, f64, f64); 2] = [(1.0, 0.0, 13.0), (1.4, 0.0, 20.0)];

@@ -88,6 +88,13 @@ fn a_stopped_and_resumed_run_equals_an_uninterrupted_one() {
     assert_eq!(s2.progress.updates, 300);
     assert_eq!(actor_params(&straight), actor_params(&staged), "resumed run must equal the straight run");
     assert_eq!(metrics_without_timing(&straight), metrics_without_timing(&staged));
+    // The policy file names every session that produced it: commit, start, command line.
+    let prov = Policy::load(&staged.join("policy.safetensors")).unwrap().meta.provenance;
+    let sessions: Vec<&str> = prov["sessions"].lines().collect();
+    assert_eq!(sessions.len(), 2, "{sessions:?}");
+    assert!(sessions[0].starts_with("commit ") && sessions[0].contains("from update 0: "), "{}", sessions[0]);
+    assert!(sessions[1].contains("from update 130: "), "{}", sessions[1]);
+    assert!(!prov["commit"].is_empty());
     // Best checkpoint and policy exist; a fresh train into a used directory is refused.
     assert!(staged.join("policy_best.safetensors").exists());
     assert!(staged.join("ckpt/best.json").exists());

@@ -161,6 +161,14 @@ fn tiny_grid_is_deterministic_and_the_table_marks_the_smaller_mean() {
     let (_, t1) = run_cell(&cell, &lqg, 1, Some(0)).unwrap();
     let (_, t2) = run_cell(&cell, &Controller::Lqg(LqgDesign::new(&slow, &sim).unwrap()), 1, Some(0)).unwrap();
     assert_eq!(t1.unwrap().target, t2.unwrap().target);
+    // The median of per-run means: one run's own mean; for three runs, the middle one.
+    let (one, _) = run_cell(&cell, &lqg, 1, None).unwrap();
+    assert!((one.median_run_cm - one.mean_cm).abs() < 1e-9);
+    let means: Vec<f64> = (0..3).map(|r| run_cell(&cell, &lqg, 3, Some(r)).unwrap().1.unwrap().err.iter().map(|&e| e as f64).sum::<f64>() / 80.0 * 100.0).collect();
+    let (three, _) = run_cell(&cell, &lqg, 3, None).unwrap();
+    let mut sorted = means.clone();
+    sorted.sort_by(f64::total_cmp);
+    assert!((three.median_run_cm - sorted[1]).abs() < 1e-3, "{} vs {means:?}", three.median_run_cm);
 }
 
 #[test]
@@ -178,10 +186,20 @@ fn eval_and_plot_commands_write_tables_and_valid_pngs() {
     assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
     let table = std::fs::read_to_string(out.join("table.md")).unwrap();
     assert!(table.contains("| 20 ms | LQ |") && table.contains("mean and standard deviation"));
+    assert!(table.contains("2 runs x 2 s; validation model") && table.contains("sinusoid and ramp targets"), "{table}");
     let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
     assert_eq!(json.as_array().unwrap().len(), 4);
     let st = std::process::Command::new(bin).current_dir(dir).args(["plot", "episode", "--baseline", "lqg", "--alpha", "1.0", "--delay", "0.0", "--out"]).arg(&out).output().unwrap();
     assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    // The episode's trace as CSV: header, one row per step of the 40 s run, e consistent with |e|.
+    let trace = std::fs::read_to_string(out.join("tracking_LQ_a1.0_d0ms.csv")).unwrap();
+    let rows: Vec<Vec<f64>> = trace.lines().skip(1).map(|l| l.split(',').map(|x| x.parse().unwrap()).collect()).collect();
+    assert!(trace.starts_with("t,p_x,p_y,p_z,target_x,target_y,target_z,e_x,e_y,e_z,e_norm,dist,u_wx"));
+    assert_eq!(rows.len(), 800);
+    for r in &rows {
+        assert!(((r[7] * r[7] + r[8] * r[8] + r[9] * r[9]).sqrt() - r[10]).abs() < 1e-5);
+        assert!(r[12..16].iter().all(|u| u.abs() <= 1.0));
+    }
     for f in ["heatmap_LQ.png", "trajectory_a1.0_d0ms.png", "tracking_LQ_a1.0_d0ms.png"] {
         let bytes = std::fs::read(out.join(f)).unwrap();
         assert!(bytes.len() > 1000 && bytes.starts_with(b"\x89PNG\r\n\x1a\n"), "{f} is not a PNG");

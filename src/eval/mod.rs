@@ -63,6 +63,9 @@ pub struct CellResult {
     pub lost: usize,
     /// Runs that diverged.
     pub diverged: usize,
+    /// Median over runs of each run's mean |e|, cm: what a typical run sees (one diverging run
+    /// dominates `mean_cm`, as in the paper's metric, but moves this by at most one rank).
+    pub median_run_cm: f64,
 }
 
 /// One recorded run, for plots.
@@ -76,8 +79,31 @@ pub struct Trace {
     pub target: Vec<Vec3>,
     /// |e|, m.
     pub err: Vec<f32>,
+    /// e = y - y_r in the body frame, noise-free, m.
+    pub e: Vec<Vec3>,
+    /// The action applied, normalised to the saturation range.
+    pub u: Vec<[f32; 4]>,
     /// |y|, m.
     pub dist: Vec<f32>,
+}
+
+impl Trace {
+    /// Write the trace as CSV: t, tracker p, target p, e, |e|, |y|, u.
+    pub fn write_csv(&self, path: &std::path::Path) -> Result<()> {
+        let mut w = csv::Writer::from_path(path)?;
+        w.write_record(["t", "p_x", "p_y", "p_z", "target_x", "target_y", "target_z", "e_x", "e_y", "e_z", "e_norm", "dist", "u_wx", "u_wy", "u_wz", "u_lambda"])?;
+        for k in 0..self.t.len() {
+            let mut row = vec![self.t[k]];
+            row.extend(self.p[k]);
+            row.extend(self.target[k]);
+            row.extend(self.e[k]);
+            row.extend([self.err[k], self.dist[k]]);
+            row.extend(self.u[k]);
+            w.write_record(row.iter().map(|x| x.to_string()))?;
+        }
+        w.flush()?;
+        Ok(())
+    }
 }
 
 /// The config of one cell: the evaluation model, families and stop setting, alpha and the
@@ -121,6 +147,7 @@ pub fn run_cell(cfg: &Config, controller: &Controller, runs: usize, trace: Optio
     };
     let (mut collided, mut lost, mut diverged) = (vec![false; runs], vec![false; runs], vec![false; runs]);
     let (mut sum, mut sum_sq, mut count) = (0.0f64, 0.0f64, 0u64);
+    let (mut run_sum, mut run_count) = (vec![0.0f64; runs], vec![0u64; runs]);
     let mut actions = vec![0.0f32; runs * 4];
     let mut tr = trace.map(|_| Trace::default());
     for _ in 0..steps {
@@ -151,6 +178,8 @@ pub fn run_cell(cfg: &Config, controller: &Controller, runs: usize, trace: Optio
             sum += e;
             sum_sq += e * e;
             count += 1;
+            run_sum[r] += e;
+            run_count[r] += 1;
             collided[r] |= d < sim.min_distance;
             lost[r] |= d > sim.lost_distance;
             let ne = noisy_error(&sim, key(&sim, r as u32, 0, states[r].step), o.e);
@@ -165,12 +194,22 @@ pub fn run_cell(cfg: &Config, controller: &Controller, runs: usize, trace: Optio
                     t.p.push(s.p);
                     t.target.push(crate::env::target::target_at(&eps[r], time).p);
                     t.err.push(e as f32);
+                    t.e.push(o.e);
+                    t.u.push(a.map(|x| x.clamp(-1.0, 1.0))); // the environment saturates to [-1, 1]
                     t.dist.push(d);
                 }
             }
         }
     }
     let mean = sum / count.max(1) as f64;
+    // A run stopped by divergence ends at |y| > 1000 m: its mean is large, which is its rank.
+    let mut run_means: Vec<f64> = run_sum.iter().zip(&run_count).map(|(s, &n)| if n > 0 { s / n as f64 } else { f64::INFINITY }).collect();
+    run_means.sort_by(f64::total_cmp);
+    let median = match runs {
+        0 => f64::NAN,
+        n if n % 2 == 1 => run_means[n / 2],
+        n => 0.5 * (run_means[n / 2 - 1] + run_means[n / 2]),
+    };
     let var = (sum_sq / count.max(1) as f64 - mean * mean).max(0.0);
     let res = CellResult {
         method: controller.name().into(),
@@ -183,6 +222,7 @@ pub fn run_cell(cfg: &Config, controller: &Controller, runs: usize, trace: Optio
         collisions: collided.iter().filter(|&&c| c).count(),
         lost: lost.iter().filter(|&&c| c).count(),
         diverged: diverged.iter().filter(|&&c| c).count(),
+        median_run_cm: 100.0 * median,
     };
     Ok((res, tr))
 }
