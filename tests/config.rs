@@ -56,6 +56,9 @@ fn every_validation_error_names_field_value_and_range() {
     expect_err(|c| c.reward.k_u = -0.4, "reward.k_u");
     expect_err(|c| c.reward.collision_penalty = -10.0, "reward.collision_penalty");
     expect_err(|c| c.reward.lost_penalty = -10.0, "reward.lost_penalty");
+    expect_err(|c| c.sac.action_scale = [0.25, 0.0, 0.25, 0.5], "sac.action_scale");
+    expect_err(|c| c.sac.action_scale = [0.25, 0.25, 1.5, 0.5], "sac.action_scale");
+    expect_err(|c| c.sac.actor_average_tau = 0.0, "sac.actor_average_tau");
     expect_err(|c| c.target.weights.ramp = -1.0, "target.weights.ramp");
     expect_err(|c| c.target.weights.sinusoid = 0.0, "target.weights");
     expect_err(|c| c.target.amplitude_xy = [30.0, 1.0], "target.amplitude_xy");
