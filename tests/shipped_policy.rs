@@ -35,9 +35,9 @@ fn shipped_policy_tracks_within_its_documented_error() {
     }
 }
 
-/// (alpha, delay, bound in cm) for 4 runs of 40 s: the nominal cell and the alpha = 1.4
-/// corner without delay. docs/RESULTS.md (20 runs) has 408 cm at the nominal cell (one of 20
-/// runs diverges; the median run 9.7 cm) and 13.7 cm at (1.4, 0); these 4 runs measured
-/// 10.1 and 15.3 cm. The bounds leave about 30% margin; a broken contract sends the error
-/// to metres, and the previous policy (18 cm at the nominal cell) fails the first bound.
-const BOUNDS: [(f64, f64, f64); 2] = [(1.0, 0.0, 13.0), (1.4, 0.0, 20.0)];
+/// (alpha, delay, bound in cm) for 4 runs of 40 s: the nominal cell and the 50 ms corner of
+/// the alpha = 1.0 column. docs/RESULTS.md (20 runs) has 3.9 and 5.8 cm there, no run
+/// diverging; these 4 runs measured 4.0 and 5.0 cm. The bounds leave about 40% margin; a
+/// broken contract sends the error to metres, and the 52-minute policy (10 cm at the
+/// nominal cell) fails the first bound.
+const BOUNDS: [(f64, f64, f64); 2] = [(1.0, 0.0, 5.5), (1.0, 0.05, 7.0)];
