@@ -415,9 +415,15 @@ pub const CMD_BUF_LEN: usize = 4;
 pub const MAX_HISTORY: u32 = 256;
 
 /// Keys added after the first release whose default changed the behaviour: a config that
-/// lacks one was written when the behaviour was this value (TOML), so a resumed run goes on
-/// as it started.
-pub const LEGACY_VALUES: &[(&str, &str)] = &[("sac.actor_average_tau", "1.0"), ("sac.action_scale", "[1.0, 1.0, 1.0, 1.0]")];
+/// lacks one was written when the behaviour was this value, so a resumed run goes on as it
+/// started. `None`: the key's default is the old behaviour.
+fn legacy_value(key: &str) -> Option<toml::Value> {
+    match key {
+        "sac.actor_average_tau" => Some(toml::Value::Float(1.0)), // deploy the live actor
+        "sac.action_scale" => Some(toml::Value::Array(vec![toml::Value::Float(1.0); 4])), // tanh onto the full range
+        _ => None,
+    }
+}
 
 impl Config {
     /// Parse TOML text and validate it.
@@ -428,7 +434,7 @@ impl Config {
     }
 
     /// Parse a config written by an older version (a checkpoint's): keys it lacks take the
-    /// behaviour that version had ([`LEGACY_VALUES`]) or else their default values, and are
+    /// behaviour that version had (`legacy_value`) or else their default values, and are
     /// listed in the second return value; unknown keys are still refused.
     pub fn from_toml_str_filling_defaults(text: &str) -> Result<(Self, Vec<String>), ConfigError> {
         fn fill(dst: &mut toml::Table, defaults: &toml::Table, path: &str, filled: &mut Vec<String>) {
@@ -438,12 +444,7 @@ impl Config {
                     (Some(toml::Value::Table(d)), toml::Value::Table(dv)) => fill(d, dv, &format!("{key}."), filled),
                     (Some(_), _) => {}
                     (None, _) => {
-                        let legacy = LEGACY_VALUES.iter().find(|(p, _)| *p == key).map(|(_, t)| toml::from_str::<toml::Table>(&format!("v = {t}")));
-                        let value = match legacy {
-                            Some(Ok(mut t)) => t.remove("v").unwrap_or_else(|| v.clone()),
-                            _ => v.clone(),
-                        };
-                        dst.insert(k.clone(), value);
+                        dst.insert(k.clone(), legacy_value(&key).unwrap_or_else(|| v.clone()));
                         filled.push(key);
                     }
                 }

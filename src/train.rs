@@ -273,16 +273,22 @@ impl Run {
 }
 
 /// The source commit of the working directory (`git rev-parse`, "+dirty" with uncommitted
-/// changes to tracked files), or "unknown" outside a git checkout.
+/// changes to tracked files), or "unknown" outside a git checkout. Asked of git once per
+/// process: every checkpoint's provenance reuses it.
 pub fn source_commit() -> String {
-    let git = |args: &[&str]| std::process::Command::new("git").args(args).output().ok().filter(|o| o.status.success()).map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string());
-    match git(&["rev-parse", "--short=12", "HEAD"]) {
-        Some(c) => {
-            let dirty = git(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|s| !s.is_empty());
-            if dirty { format!("{c}+dirty") } else { c }
-        }
-        None => "unknown".into(),
-    }
+    static COMMIT: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    COMMIT
+        .get_or_init(|| {
+            let git = |args: &[&str]| std::process::Command::new("git").args(args).output().ok().filter(|o| o.status.success()).map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string());
+            match git(&["rev-parse", "--short=12", "HEAD"]) {
+                Some(c) => {
+                    let dirty = git(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|s| !s.is_empty());
+                    if dirty { format!("{c}+dirty") } else { c }
+                }
+                None => "unknown".into(),
+            }
+        })
+        .clone()
 }
 
 /// Summary of a finished session.
@@ -440,15 +446,13 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
 
             let mut eval = None;
             if c.train.eval_every_updates > 0 && u % c.train.eval_every_updates == 0 {
-                let sac = &mut run.sac;
-                let e = evaluate(&c, c.train.eval_episodes, c.train.eval_seed, |o, a| {
-                    sac.mean_actions(o, a);
-                    scale_actions(a, action_scale)
-                })?;
+                // Evaluate the policy exactly as it would be shipped.
+                let mut deployed = run.policy();
+                let e = evaluate(&c, c.train.eval_episodes, c.train.eval_seed, |o, a| deployed.act(o, a))?;
                 if run.p.best_eval_return.is_none_or(|b| e.mean_return > b) {
                     run.p.best_eval_return = Some(e.mean_return);
                     run.save(&ckpt, "best", false)?;
-                    run.policy().save(&opts.out.join("policy_best.safetensors"))?;
+                    deployed.save(&opts.out.join("policy_best.safetensors"))?;
                 }
                 eval = Some(e);
                 last_eval = Some(e);

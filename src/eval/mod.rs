@@ -146,7 +146,8 @@ pub fn run_cell(cfg: &Config, controller: &Controller, runs: usize, trace: Optio
         Controller::Policy(_) => Vec::new(),
     };
     let (mut collided, mut lost, mut diverged) = (vec![false; runs], vec![false; runs], vec![false; runs]);
-    let (mut sum, mut sum_sq, mut count) = (0.0f64, 0.0f64, 0u64);
+    // Per-run sums of |e| and step counts; the cell's totals are their sums.
+    let mut sum_sq = 0.0f64;
     let (mut run_sum, mut run_count) = (vec![0.0f64; runs], vec![0u64; runs]);
     let mut actions = vec![0.0f32; runs * 4];
     let mut tr = trace.map(|_| Trace::default());
@@ -175,9 +176,7 @@ pub fn run_cell(cfg: &Config, controller: &Controller, runs: usize, trace: Optio
             }
             states[r] = next;
             let e = norm(o.e) as f64;
-            sum += e;
             sum_sq += e * e;
-            count += 1;
             run_sum[r] += e;
             run_count[r] += 1;
             collided[r] |= d < sim.min_distance;
@@ -201,6 +200,7 @@ pub fn run_cell(cfg: &Config, controller: &Controller, runs: usize, trace: Optio
             }
         }
     }
+    let (sum, count) = (run_sum.iter().sum::<f64>(), run_count.iter().sum::<u64>());
     let mean = sum / count.max(1) as f64;
     // A run stopped by divergence ends at |y| > 1000 m: its mean is large, which is its rank.
     let mut run_means: Vec<f64> = run_sum.iter().zip(&run_count).map(|(s, &n)| if n > 0 { s / n as f64 } else { f64::INFINITY }).collect();

@@ -108,7 +108,6 @@ impl LoadedTensors {
         Ok(&self.tensors.get(&key).with_context(|| format!("{}: tensor {name} missing", self.path.display()))?.1)
     }
 
-    /// Parameters of an MLP of the given sizes.
     /// Whether the file holds a tensor of this name.
     pub fn has(&self, name: &str) -> bool {
         self.tensors.contains_key(name)
