@@ -80,6 +80,10 @@ struct SimParams {
     rate_gain: f32,
     validation_substeps: u32,
     lost_terminal: u32,
+    initial_thrust_spread: f32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 struct EnvState {
@@ -534,7 +538,8 @@ fn reset_env(i: u32, episode: u32) -> Env {
     let u = uniforms(i, episode, 0u, STREAM_TRACKER_INIT, 0u);
     let p = vec3<f32>(sim.spawn_box * (2.0 * u.x - 1.0), sim.spawn_box * (2.0 * u.y - 1.0), sim.spawn_box * (2.0 * u.z - 1.0));
     let q = quat_from_yaw(lerp(sim.yaw_min, sim.yaw_max, u.w));
-    env.phys = Phys(p, vec3<f32>(0.0), q, sim.initial_thrust);
+    let f0 = sim.initial_thrust * (1.0 + sim.initial_thrust_spread * (2.0 * uniforms(i, episode, 0u, STREAM_TRACKER_INIT, 1u).x - 1.0));
+    env.phys = Phys(p, vec3<f32>(0.0), q, f0);
     env.step = 0u;
     env.episode = episode;
     env.ep_return = 0.0;

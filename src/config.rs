@@ -115,6 +115,9 @@ pub struct TaskConfig {
     pub spawn_box: f64,
     /// Tracker start yaw range, rad (authors: [0, 0], R(0) = I).
     pub initial_yaw: [f64; 2],
+    /// Training starts with thrust f0 = initial_thrust * (1 + s u), u ~ U(-1, 1) per episode
+    /// (ours; authors: s = 0, f0 = 9.8 N). The evaluation always starts at s = 0.
+    pub initial_thrust_spread: f64,
     /// Time limit, s (Table I: 40): a truncation, not a termination.
     pub episode_duration: f64,
 }
@@ -345,6 +348,7 @@ impl Default for Config {
                 spawn_std: 0.1,
                 spawn_box: 2.0,
                 initial_yaw: [0.0, 0.0],
+                initial_thrust_spread: 0.4,
                 episode_duration: 40.0,
             },
             reward: RewardConfig {
@@ -421,6 +425,7 @@ fn legacy_value(key: &str) -> Option<toml::Value> {
     match key {
         "sac.actor_average_tau" => Some(toml::Value::Float(1.0)), // deploy the live actor
         "sac.action_scale" => Some(toml::Value::Array(vec![toml::Value::Float(1.0); 4])), // tanh onto the full range
+        "task.initial_thrust_spread" => Some(toml::Value::Float(0.0)), // every episode starts at f0
         _ => None,
     }
 }
@@ -533,6 +538,18 @@ impl Config {
         non_negative("task.spawn_std", t.spawn_std, 10.0, "m")?;
         non_negative("task.spawn_box", t.spawn_box, 1e4, "m")?;
         interval("task.initial_yaw", t.initial_yaw, -std::f64::consts::PI, std::f64::consts::PI, true, " rad")?;
+        let s = t.initial_thrust_spread;
+        let (f_lo, f_hi) = (d.initial_thrust * (1.0 - s), d.initial_thrust * (1.0 + s));
+        if !(s >= 0.0 && s < 1.0 && f_lo >= d.thrust_min && f_hi <= d.thrust_max) {
+            return Err(bad(
+                "task.initial_thrust_spread",
+                s,
+                format!(
+                    "in [0, 1) with initial_thrust * (1 +- s) inside [thrust_min, thrust_max] = [{}, {}] N (here [{f_lo}, {f_hi}] N)",
+                    d.thrust_min, d.thrust_max
+                ),
+            ));
+        }
         positive("task.episode_duration", t.episode_duration, 1e5, "s")?;
         let steps = t.episode_duration / d.sampling_time;
         if (steps - steps.round()).abs() > 1e-6 || steps.round() < 1.0 {

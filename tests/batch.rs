@@ -44,6 +44,7 @@ fn reset_draws_stay_inside_their_ranges() {
     let sim = SimParams::from_config(&c);
     let mut counts = [0usize; 3];
     let (mut amin, mut amax) = (f32::MAX, f32::MIN);
+    let (mut fmin, mut fmax) = (f32::MAX, f32::MIN);
     for env in 0..3000u32 {
         let (s, ep) = reset_env(&sim, env, env % 7);
         assert!(ep.alpha >= 0.6 && ep.alpha <= 1.4, "alpha {}", ep.alpha);
@@ -52,7 +53,9 @@ fn reset_draws_stay_inside_their_ranges() {
         amax = amax.max(ep.alpha);
         assert!(s.p.iter().all(|x| x.abs() <= 2.0));
         assert_eq!(s.v, [0.0; 3]);
-        assert_eq!(s.thrust, 9.8);
+        assert!((9.8 * 0.6 - 1e-4..=9.8 * 1.4 + 1e-4).contains(&s.thrust), "start thrust {}", s.thrust);
+        fmin = fmin.min(s.thrust);
+        fmax = fmax.max(s.thrust);
         let yaw = 2.0 * s.q[3].atan2(s.q[0]);
         assert!((-0.5..=0.5).contains(&yaw), "yaw {yaw}");
         let y = rotate_inv(s.q, sub(ep.target_p0, s.p));
@@ -84,6 +87,11 @@ fn reset_draws_stay_inside_their_ranges() {
     // Each family appears about a third of the time, and alpha spans its range.
     assert!(counts.iter().all(|&n| n > 850 && n < 1150), "{counts:?}");
     assert!(amin < 0.61 && amax > 1.39);
+    assert!(fmin < 9.8 * 0.61 && fmax > 9.8 * 1.39, "start thrust spans its range: [{fmin}, {fmax}]");
+    // Without the spread (the evaluation's setting) every episode starts at exactly f0.
+    c.task.initial_thrust_spread = 0.0;
+    let sim = SimParams::from_config(&c);
+    assert!((0..500u32).all(|env| reset_env(&sim, env, env % 3).0.thrust == 9.8));
 }
 
 #[test]

@@ -144,6 +144,7 @@ fn sac_learns_the_easy_setting() {
     c.task.noise_std = 0.0;
     c.task.spawn_std = 0.3;
     c.task.episode_duration = 5.0;
+    c.task.initial_thrust_spread = 0.0; // starts in hover
     c.target.weights.fixed = 1.0;
     c.target.weights.sinusoid = 0.0;
     c.target.stop_probability = 0.0;

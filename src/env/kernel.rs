@@ -35,7 +35,7 @@ pub fn key(sim: &SimParams, env: u32, episode: u32, step: u32) -> RngKey {
     RngKey { seed: sim.seed, env, episode, step }
 }
 
-/// Draw a fresh episode: tracker at rest in hover, domain parameters, target trajectory.
+/// Draw a fresh episode: tracker at rest, its start thrust, domain parameters, target trajectory.
 pub fn reset_env(sim: &SimParams, env: u32, episode: u32) -> (EnvState, EpisodeParams) {
     let k = key(sim, env, episode, 0);
     let u = uniforms(k, Stream::TrackerInit, 0);
@@ -45,7 +45,8 @@ pub fn reset_env(sim: &SimParams, env: u32, episode: u32) -> (EnvState, EpisodeP
         sim.spawn_box * (2.0 * u[2] - 1.0),
     ];
     let q = quat_from_yaw(lerp(sim.yaw_min, sim.yaw_max, u[3]));
-    let state = EnvState::start(p, [0.0; 3], q, sim.initial_thrust, episode);
+    let f0 = sim.initial_thrust * (1.0 + sim.initial_thrust_spread * (2.0 * uniforms(k, Stream::TrackerInit, 1)[0] - 1.0));
+    let state = EnvState::start(p, [0.0; 3], q, f0, episode);
 
     let d = uniforms(k, Stream::Domain, 0);
     let alpha = lerp(sim.alpha_min, sim.alpha_max, d[0]);

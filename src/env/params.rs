@@ -116,6 +116,14 @@ pub struct SimParams {
     /// 1: a lost target terminates the episode with -lost_penalty; 0: it truncates it
     /// (bootstrapped, the shaped reward as usual).
     pub lost_terminal: u32,
+    /// Relative spread s of the thrust at reset: f0 = initial_thrust (1 + s u), u ~ U(-1, 1).
+    pub initial_thrust_spread: f32,
+    /// Padding to a multiple of 16 bytes.
+    pub _pad0: u32,
+    /// Padding.
+    pub _pad1: u32,
+    /// Padding.
+    pub _pad2: u32,
 }
 
 /// Trajectory family codes stored in [`crate::env::EpisodeParams::family`].
@@ -191,6 +199,10 @@ impl SimParams {
             rate_gain: f(c.dynamics.rate_gain),
             validation_substeps: c.dynamics.validation_substeps,
             lost_terminal: u32::from(c.task.lost_terminal),
+            initial_thrust_spread: f(c.task.initial_thrust_spread),
+            _pad0: 0,
+            _pad1: 0,
+            _pad2: 0,
         }
     }
 

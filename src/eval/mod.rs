@@ -107,7 +107,7 @@ impl Trace {
 }
 
 /// The config of one cell: the evaluation model, families and stop setting, alpha and the
-/// delay fixed.
+/// delay fixed, the start thrust not randomised.
 pub fn cell_config(base: &Config, alpha: f64, delay: f64) -> Config {
     let mut c = base.clone();
     c.dynamics.model = base.eval.model;
@@ -116,6 +116,7 @@ pub fn cell_config(base: &Config, alpha: f64, delay: f64) -> Config {
     c.target.weights = base.eval.weights.clone();
     c.target.stop_probability = base.eval.stop_probability;
     c.task.episode_duration = base.eval.duration;
+    c.task.initial_thrust_spread = 0.0; // every run starts at f0 = dynamics.initial_thrust (authors' code)
     c.seed = base.eval.seed;
     c
 }
