@@ -348,7 +348,7 @@ impl Default for Config {
                 spawn_std: 0.1,
                 spawn_box: 2.0,
                 initial_yaw: [0.0, 0.0],
-                initial_thrust_spread: 0.4,
+                initial_thrust_spread: 0.0,
                 episode_duration: 40.0,
             },
             reward: RewardConfig {
@@ -382,7 +382,7 @@ impl Default for Config {
                 initial_log_std: 0.0,
                 initial_mean_scale: 1.0,
                 actor_average_tau: 0.001,
-                action_scale: [0.25, 0.25, 0.25, 0.5],
+                action_scale: [0.25, 0.25, 0.25, 1.0],
             },
             train: TrainConfig {
                 num_envs: 16,

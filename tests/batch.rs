@@ -41,6 +41,7 @@ fn reset_draws_stay_inside_their_ranges() {
     c.target.weights.fixed = 1.0;
     c.target.weights.ramp = 1.0;
     c.task.initial_yaw = [-0.5, 0.5];
+    c.task.initial_thrust_spread = 0.4;
     let sim = SimParams::from_config(&c);
     let mut counts = [0usize; 3];
     let (mut amin, mut amax) = (f32::MAX, f32::MIN);
