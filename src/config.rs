@@ -47,6 +47,16 @@ pub enum ModelVariant {
     Validation,
 }
 
+/// The thrust an evaluation run starts with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum StartThrust {
+    /// `dynamics.initial_thrust` in every cell (authors' code: 9.8 N, hover only at alpha 1).
+    Fixed,
+    /// Hover for the cell's mass, alpha m0 g: a diagnostic that removes the start transient.
+    Hover,
+}
+
 /// Rigid-body model and actuator limits (paper eqs. 1-3).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -281,6 +291,8 @@ pub struct EvalConfig {
     pub stop_probability: f64,
     /// Transition model of the evaluation (paper: the validation model).
     pub model: ModelVariant,
+    /// Start thrust of every run (paper silent; authors' code: `fixed`, 9.8 N).
+    pub start_thrust: StartThrust,
 }
 
 /// The whole configuration.
@@ -407,6 +419,7 @@ impl Default for Config {
                 weights: FamilyWeights { fixed: 0.0, sinusoid: 1.0, ramp: 1.0 },
                 stop_probability: 0.0,
                 model: ModelVariant::Validation,
+                start_thrust: StartThrust::Fixed,
             },
         }
     }
@@ -425,7 +438,6 @@ fn legacy_value(key: &str) -> Option<toml::Value> {
     match key {
         "sac.actor_average_tau" => Some(toml::Value::Float(1.0)), // deploy the live actor
         "sac.action_scale" => Some(toml::Value::Array(vec![toml::Value::Float(1.0); 4])), // tanh onto the full range
-        "task.initial_thrust_spread" => Some(toml::Value::Float(0.0)), // every episode starts at f0
         _ => None,
     }
 }
@@ -676,6 +688,19 @@ impl Config {
         }
         if !(0.0..=1.0).contains(&e.stop_probability) {
             return Err(bad("eval.stop_probability", e.stop_probability, "in [0, 1]"));
+        }
+        if e.start_thrust == StartThrust::Hover {
+            let hover = |a: f64| a * d.nominal_mass * d.gravity;
+            if let Some(a) = e.alphas.iter().find(|a| !(hover(**a) >= d.thrust_min && hover(**a) <= d.thrust_max)) {
+                return Err(bad(
+                    "eval.alphas",
+                    a,
+                    format!(
+                        "with eval.start_thrust = \"hover\": alpha m0 g inside [thrust_min, thrust_max] = [{}, {}] N",
+                        d.thrust_min, d.thrust_max
+                    ),
+                ));
+            }
         }
         Ok(())
     }

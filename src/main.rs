@@ -103,6 +103,17 @@ enum Command {
         /// Grid delays in seconds, comma separated (overrides eval.delays).
         #[arg(long, value_delimiter = ',')]
         delays: Option<Vec<f64>>,
+        /// Start thrust of every run (overrides eval.start_thrust).
+        #[arg(long, value_enum)]
+        start_thrust: Option<mavtrack::config::StartThrust>,
+        /// Seed of the runs' draws (overrides eval.seed).
+        #[arg(long)]
+        seed: Option<u32>,
+        /// Evaluate on the training distribution instead of the test set: the training model
+        /// (dynamics.model), the training families and target stops ([target]). With another
+        /// --seed, a validation set for choosing between policies without the test grid.
+        #[arg(long)]
+        training_distribution: bool,
         /// Output directory (table.md, results.csv, results.json, heat maps).
         #[arg(long, default_value = "runs/eval")]
         out: PathBuf,
@@ -150,6 +161,9 @@ enum PlotWhat {
         /// Which run of the evaluation seed (its target trajectory).
         #[arg(long, default_value_t = 0)]
         run: usize,
+        /// Start thrust (overrides eval.start_thrust).
+        #[arg(long, value_enum)]
+        start_thrust: Option<mavtrack::config::StartThrust>,
         /// Output directory.
         #[arg(long, default_value = "runs/plots")]
         out: PathBuf,
@@ -289,8 +303,15 @@ fn run(cli: Cli) -> Result<()> {
             }
             println!("peak RSS {:.0} MiB", mavtrack::train::peak_rss_mb());
         }
-        Command::Eval { config, policy, baseline, runs, duration, alphas, delays, out, quiet } => {
+        Command::Eval { config, policy, baseline, runs, duration, alphas, delays, start_thrust, seed, training_distribution, out, quiet } => {
             let mut c = load(&config)?;
+            set(&mut c.eval.start_thrust, start_thrust);
+            set(&mut c.eval.seed, seed);
+            if training_distribution {
+                c.eval.model = c.dynamics.model;
+                c.eval.weights = c.target.weights.clone();
+                c.eval.stop_probability = c.target.stop_probability;
+            }
             set(&mut c.eval.runs, runs);
             set(&mut c.eval.duration, duration);
             set(&mut c.eval.alphas, alphas);
@@ -307,8 +328,9 @@ fn run(cli: Cli) -> Result<()> {
             println!("{table}");
             println!("{} cells x {} runs x {} s in {:.1} s -> {}", results.len(), c.eval.runs, c.eval.duration, t0.elapsed().as_secs_f64(), out.display());
         }
-        Command::Plot { what: PlotWhat::Episode { config, policy, baseline, alpha, delay, run, out } } => {
-            let c = load(&config)?;
+        Command::Plot { what: PlotWhat::Episode { config, policy, baseline, alpha, delay, run, start_thrust, out } } => {
+            let mut c = load(&config)?;
+            set(&mut c.eval.start_thrust, start_thrust);
             let ctrls = controllers(&c, policy.as_ref(), baseline)?;
             let cell = mavtrack::eval::cell_config(&c, alpha, delay);
             cell.validate()?;

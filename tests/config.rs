@@ -51,7 +51,13 @@ fn every_validation_error_names_field_value_and_range() {
     expect_err(|c| c.task.initial_yaw = [1.0, 0.0], "task.initial_yaw");
     expect_err(|c| c.task.initial_thrust_spread = 1.0, "task.initial_thrust_spread");
     expect_err(|c| c.task.initial_thrust_spread = -0.1, "task.initial_thrust_spread");
-    expect_err(|c| c.dynamics.initial_thrust = 15.0, "task.initial_thrust_spread"); // 15 (1 + 0.4) > thrust_max
+    expect_err(
+        |c| {
+            c.task.initial_thrust_spread = 0.4;
+            c.dynamics.initial_thrust = 15.0; // 15 (1 + 0.4) N > thrust_max
+        },
+        "task.initial_thrust_spread",
+    );
     expect_err(|c| c.task.episode_duration = 0.0, "task.episode_duration");
     expect_err(|c| c.task.episode_duration = 40.01, "task.episode_duration"); // not whole steps
     expect_err(|c| c.reward.beta = 0.0, "reward.beta");
@@ -113,9 +119,6 @@ fn an_older_config_resumes_with_new_keys_at_their_defaults() {
     assert_eq!(c.sac.actor_average_tau, 1.0, "a run from before the averaged actor deploys the live actor");
     assert_ne!(Config::default().sac.actor_average_tau, 1.0);
     assert_eq!(filled, vec!["sac.actor_average_tau".to_string()]);
-    let pre_spread: String = text.lines().filter(|l| !l.starts_with("initial_thrust_spread")).collect::<Vec<_>>().join("\n");
-    let (c, _) = Config::from_toml_str_filling_defaults(&pre_spread).unwrap();
-    assert_eq!(c.task.initial_thrust_spread, 0.0, "a run from before the spread starts every episode at f0");
     let typo = text.replace("k_v = ", "kv = ");
     assert!(Config::from_toml_str_filling_defaults(&typo).is_err(), "unknown keys are still refused");
 }

@@ -35,9 +35,9 @@ fn shipped_policy_tracks_within_its_documented_error() {
     }
 }
 
-/// (alpha, delay, bound in cm) for 4 runs of 40 s: the nominal cell and the 50 ms corner of
-/// the alpha = 1.0 column. docs/RESULTS.md (20 runs) has 3.9 and 5.8 cm there, no run
-/// diverging; these 4 runs measured 4.0 and 5.0 cm. The bounds leave about 40% margin; a
-/// broken contract sends the error to metres, and the 52-minute policy (10 cm at the
-/// nominal cell) fails the first bound.
-const BOUNDS: [(f64, f64, f64); 2] = [(1.0, 0.0, 5.5), (1.0, 0.05, 7.0)];
+/// (alpha, delay, bound in cm) for 4 runs of 40 s: the nominal cell and the light corner at
+/// no delay. docs/RESULTS.md (20 runs) has 11.0 and 12.2 cm there, no run diverging; these 4
+/// runs measured 11.1 and 12.5 cm. The bounds leave about 25% margin; a broken contract sends
+/// the error to metres, and the previous policy (run D, `paper_runD_80min.safetensors`: 3 of
+/// these 4 runs at alpha 0.6 diverge) fails the second bound.
+const BOUNDS: [(f64, f64, f64); 2] = [(1.0, 0.0, 14.0), (0.6, 0.0, 16.0)];

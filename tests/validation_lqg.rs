@@ -2,7 +2,7 @@
 
 mod common;
 use common::*;
-use mavtrack::config::{Config, ModelVariant};
+use mavtrack::config::{Config, ModelVariant, StartThrust};
 use mavtrack::control::LqgDesign;
 use mavtrack::env::kernel::step_env;
 use mavtrack::env::SimParams;
@@ -73,6 +73,28 @@ fn evaluation_cells_get_exactly_their_continuous_delay() {
             assert!((ep.alpha as f64 - 0.8).abs() < 1e-7);
         }
     }
+}
+
+/// Evaluation runs never get the training start-thrust spread: they start at 9.8 N in every
+/// cell (`fixed`, the authors' start) or in hover for the cell's mass (`hover`).
+#[test]
+fn evaluation_runs_start_at_the_fixed_or_the_hover_thrust() {
+    let mut c = Config::default();
+    c.task.initial_thrust_spread = 0.4; // a training spread does not reach the evaluation
+    for alpha in [0.6, 1.0, 1.4] {
+        for (start, want) in [(StartThrust::Fixed, 9.8), (StartThrust::Hover, alpha * 9.8)] {
+            c.eval.start_thrust = start;
+            let sim = SimParams::from_config(&cell_config(&c, alpha, 0.0));
+            for env in 0..20 {
+                let (s, _) = mavtrack::env::kernel::reset_env(&sim, env, 0);
+                assert!((s.thrust as f64 - want).abs() < 1e-5, "{start:?} at alpha {alpha}: {}", s.thrust);
+            }
+        }
+    }
+    // Hover for a cell outside the thrust range is refused, naming the field.
+    c.eval.alphas = vec![1.0, 2.5];
+    let e = c.validate().unwrap_err().to_string();
+    assert!(e.contains("eval.alphas") && e.contains("2.5") && e.contains("hover"), "{e}");
 }
 
 #[test]
@@ -186,7 +208,18 @@ fn eval_and_plot_commands_write_tables_and_valid_pngs() {
     assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
     let table = std::fs::read_to_string(out.join("table.md")).unwrap();
     assert!(table.contains("| 20 ms | LQ |") && table.contains("mean and standard deviation"));
-    assert!(table.contains("2 runs x 2 s; validation model") && table.contains("sinusoid and ramp targets"), "{table}");
+    assert!(table.contains("2 runs x 2 s, seed 2023; validation model") && table.contains("sinusoid and ramp targets, start thrust 9.8 N"), "{table}");
+    // The training distribution under another seed: a validation set that is not the test grid.
+    let st = std::process::Command::new(bin)
+        .current_dir(dir)
+        .args(["eval", "--baseline", "lqg", "--runs", "2", "--duration", "2", "--alphas", "1.0", "--delays", "0", "--quiet"])
+        .args(["--training-distribution", "--seed", "7", "--out"])
+        .arg(out.join("train_dist"))
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let t = std::fs::read_to_string(out.join("train_dist/table.md")).unwrap();
+    assert!(t.contains("seed 7; paper model") && t.contains("sinusoid targets (a stop with probability 1)"), "{t}");
     let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
     assert_eq!(json.as_array().unwrap().len(), 4);
     let st = std::process::Command::new(bin).current_dir(dir).args(["plot", "episode", "--baseline", "lqg", "--alpha", "1.0", "--delay", "0.0", "--out"]).arg(&out).output().unwrap();

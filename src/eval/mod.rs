@@ -10,7 +10,7 @@
 
 pub mod report;
 
-use crate::config::Config;
+use crate::config::{Config, StartThrust};
 use crate::control::{Lqg, LqgDesign};
 use crate::env::kernel::{env_reset, key, step_env};
 use crate::env::observe::{noisy_error, observe, push_history, unroll_history, CRITIC_OBS_DIM};
@@ -107,7 +107,7 @@ impl Trace {
 }
 
 /// The config of one cell: the evaluation model, families and stop setting, alpha and the
-/// delay fixed, the start thrust not randomised.
+/// delay fixed, the start thrust `eval.start_thrust` (never randomised).
 pub fn cell_config(base: &Config, alpha: f64, delay: f64) -> Config {
     let mut c = base.clone();
     c.dynamics.model = base.eval.model;
@@ -116,7 +116,10 @@ pub fn cell_config(base: &Config, alpha: f64, delay: f64) -> Config {
     c.target.weights = base.eval.weights.clone();
     c.target.stop_probability = base.eval.stop_probability;
     c.task.episode_duration = base.eval.duration;
-    c.task.initial_thrust_spread = 0.0; // every run starts at f0 = dynamics.initial_thrust (authors' code)
+    c.task.initial_thrust_spread = 0.0;
+    if base.eval.start_thrust == StartThrust::Hover {
+        c.dynamics.initial_thrust = alpha * base.dynamics.nominal_mass * base.dynamics.gravity;
+    }
     c.seed = base.eval.seed;
     c
 }

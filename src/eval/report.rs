@@ -2,7 +2,7 @@
 //! (mu, sigma), the better mean per cell in bold), CSV and JSON with every number.
 
 use super::CellResult;
-use crate::config::Config;
+use crate::config::{Config, StartThrust};
 use anyhow::Result;
 use std::fmt::Write as _;
 use std::path::Path;
@@ -13,13 +13,19 @@ pub fn metric_note(c: &Config) -> String {
     let families: Vec<&str> = [(w.fixed, "fixed"), (w.sinusoid, "sinusoid"), (w.ramp, "ramp")].iter().filter(|(x, _)| *x > 0.0).map(|(_, n)| *n).collect();
     format!(
         "mu, sigma: mean and standard deviation of the tracking error |e| in cm over all steps of all runs of a cell \
-({runs} runs x {dur} s; {model} model, measurement noise std {noise} m, {fam} targets); runs are not cut at collisions. \
+({runs} runs x {dur} s, seed {seed}; {model} model, measurement noise std {noise} m, {fam} targets{stops}, start thrust {start}); runs are not cut at collisions. \
 coll/lost/div: runs with a collision (|y| < y_m), a lost target, a divergence. Bold: the smaller mean of the cell.",
         runs = c.eval.runs,
         dur = c.eval.duration,
         model = format!("{:?}", c.eval.model).to_lowercase(),
         noise = c.task.noise_std,
+        seed = c.eval.seed,
         fam = families.join(" and "),
+        stops = if c.eval.stop_probability > 0.0 { format!(" (a stop with probability {})", c.eval.stop_probability) } else { String::new() },
+        start = match c.eval.start_thrust {
+            StartThrust::Fixed => format!("{} N", c.dynamics.initial_thrust),
+            StartThrust::Hover => "alpha m0 g (hover)".to_string(),
+        },
     )
 }
 
