@@ -92,6 +92,13 @@ pub struct DynamicsConfig {
     pub validation_substeps: u32,
 }
 
+impl DynamicsConfig {
+    /// The thrust that holds a vehicle of mass alpha m0 in hover, N.
+    pub fn hover_thrust(&self, alpha: f64) -> f64 {
+        alpha * self.nominal_mass * self.gravity
+    }
+}
+
 /// Domain randomisation, drawn uniformly once per episode.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -443,6 +450,14 @@ fn legacy_value(key: &str) -> Option<toml::Value> {
 }
 
 impl Config {
+    /// Point the evaluation at the training distribution: the training model, families and
+    /// target stops (the grid, runs, seed and start thrust stay the evaluation's).
+    pub fn evaluate_on_training_distribution(&mut self) {
+        self.eval.model = self.dynamics.model;
+        self.eval.weights = self.target.weights.clone();
+        self.eval.stop_probability = self.target.stop_probability;
+    }
+
     /// Parse TOML text and validate it.
     pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
         let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
@@ -690,8 +705,7 @@ impl Config {
             return Err(bad("eval.stop_probability", e.stop_probability, "in [0, 1]"));
         }
         if e.start_thrust == StartThrust::Hover {
-            let hover = |a: f64| a * d.nominal_mass * d.gravity;
-            if let Some(a) = e.alphas.iter().find(|a| !(hover(**a) >= d.thrust_min && hover(**a) <= d.thrust_max)) {
+            if let Some(a) = e.alphas.iter().find(|a| !(d.hover_thrust(**a) >= d.thrust_min && d.hover_thrust(**a) <= d.thrust_max)) {
                 return Err(bad(
                     "eval.alphas",
                     a,

@@ -308,9 +308,7 @@ fn run(cli: Cli) -> Result<()> {
             set(&mut c.eval.start_thrust, start_thrust);
             set(&mut c.eval.seed, seed);
             if training_distribution {
-                c.eval.model = c.dynamics.model;
-                c.eval.weights = c.target.weights.clone();
-                c.eval.stop_probability = c.target.stop_probability;
+                c.evaluate_on_training_distribution();
             }
             set(&mut c.eval.runs, runs);
             set(&mut c.eval.duration, duration);

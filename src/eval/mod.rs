@@ -118,7 +118,7 @@ pub fn cell_config(base: &Config, alpha: f64, delay: f64) -> Config {
     c.task.episode_duration = base.eval.duration;
     c.task.initial_thrust_spread = 0.0;
     if base.eval.start_thrust == StartThrust::Hover {
-        c.dynamics.initial_thrust = alpha * base.dynamics.nominal_mass * base.dynamics.gravity;
+        c.dynamics.initial_thrust = base.dynamics.hover_thrust(alpha);
     }
     c.seed = base.eval.seed;
     c
