@@ -228,6 +228,12 @@ pub struct SacConfig {
     /// fraction s of the saturation range (Table I's limits stay the environment's). 1: the
     /// paper's tanh onto the full range.
     pub action_scale: [f64; 4],
+    /// Anchor the actor's mean at the set point (ours, paper silent): after every update the
+    /// mean head's output bias is shifted so that a zero error history gives exactly u = 0,
+    /// the equilibrium of a rate-commanded vehicle at the set point (zero body rates, thrust
+    /// held) whatever its mass and delay. false: a free bias, which the policy can learn as
+    /// a steady offset.
+    pub anchor_mean: bool,
 }
 
 /// Training-loop settings the paper leaves open (issue 6 tunes them for this machine).
@@ -402,6 +408,7 @@ impl Default for Config {
                 initial_mean_scale: 1.0,
                 actor_average_tau: 0.001,
                 action_scale: [0.25, 0.25, 0.25, 1.0],
+                anchor_mean: true,
             },
             train: TrainConfig {
                 num_envs: 16,
@@ -445,6 +452,7 @@ fn legacy_value(key: &str) -> Option<toml::Value> {
     match key {
         "sac.actor_average_tau" => Some(toml::Value::Float(1.0)), // deploy the live actor
         "sac.action_scale" => Some(toml::Value::Array(vec![toml::Value::Float(1.0); 4])), // tanh onto the full range
+        "sac.anchor_mean" => Some(toml::Value::Boolean(false)), // a free mean bias
         _ => None,
     }
 }

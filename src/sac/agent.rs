@@ -29,6 +29,8 @@ pub struct SacHyper {
     pub log_std_range: [f32; 2],
     /// Polyak coefficient of the deployed (averaged) actor; 1 deploys the live actor.
     pub actor_avg_tau: f32,
+    /// Keep both actors' mean at zero for a zero observation (`sac.anchor_mean`).
+    pub anchor_mean: bool,
 }
 
 /// What one update measured.
@@ -169,6 +171,13 @@ fn backward_halves(net: &Mlp, ws: &mut [Activations; 2], d_out: &[f32], grads: &
     grad.extend(g0.iter().zip(g1.iter()).map(|(a, b)| a + b));
 }
 
+/// Project `actor` onto the anchored set: its mean is zero for the all-zero observation (a zero
+/// error history), so at the set point it holds body rates at zero and the thrust constant.
+fn anchor_mean(actor: &mut Mlp, ws: &mut Activations) {
+    let zero_history = vec![0.0; actor.input_dim()];
+    actor.anchor_output(&zero_history, 0..ACT, ws);
+}
+
 /// `[o_c, u]` rows for the critics.
 fn critic_input(critic_obs: &[f32], actions: &[f32], out: &mut Vec<f32>) {
     out.clear();
@@ -248,6 +257,9 @@ impl Sac {
             actor.params[b + j] *= cfg.initial_mean_scale as f32;
             actor.params[b + ACT + j] = cfg.initial_log_std as f32;
         }
+        if cfg.anchor_mean {
+            anchor_mean(&mut actor, &mut Activations::default());
+        }
         let q1 = Mlp::new(&critic_sizes, &mut uniform);
         let q2 = Mlp::new(&critic_sizes, &mut uniform);
         let lr = cfg.learning_rate as f32;
@@ -258,6 +270,7 @@ impl Sac {
                 target_entropy: cfg.target_entropy as f32,
                 log_std_range: [cfg.log_std_range[0] as f32, cfg.log_std_range[1] as f32],
                 actor_avg_tau: cfg.actor_average_tau as f32,
+                anchor_mean: cfg.anchor_mean,
             },
             actor_opt: Adam::new(actor.params.len(), lr),
             actor_avg: actor.clone(),
@@ -292,7 +305,7 @@ impl Sac {
     /// One SAC update from a minibatch.
     pub fn update(&mut self, batch: &Batch, rng: &mut CounterRng) -> UpdateStats {
         let b = batch.len;
-        let SacHyper { gamma, tau, target_entropy, log_std_range, actor_avg_tau } = self.hyper;
+        let SacHyper { gamma, tau, target_entropy, log_std_range, actor_avg_tau, anchor_mean: anchored } = self.hyper;
         let alpha = self.log_alpha.exp();
         let Sac { actor, actor_avg, actor_opt, q1, q2, log_alpha, alpha_opt, ws, .. } = self;
 
@@ -323,6 +336,10 @@ impl Sac {
         rng.fill_normal(&mut ws.eps);
         let actor_loss = actor_loss_grad(actor, q1, q2, ws, &batch.obs, &batch.critic_obs, alpha, log_std_range);
         actor_opt.step(&mut actor.params, &ws.actor_grad);
+        if anchored {
+            // Projected gradient step: back onto mu(0) = 0 (`sac.anchor_mean`).
+            anchor_mean(actor, &mut ws.actor);
+        }
 
         // 4. Temperature: L_alpha = -log(alpha) mean(log pi + target_entropy).
         let mean_log_pi = ws.pi.log_pi.iter().sum::<f32>() / b as f32;
@@ -335,6 +352,9 @@ impl Sac {
         q1.target.polyak_from(&q1.net, tau);
         q2.target.polyak_from(&q2.net, tau);
         actor_avg.polyak_from(actor, actor_avg_tau);
+        if anchored {
+            anchor_mean(actor_avg, &mut ws.actor);
+        }
 
         self.updates += 1;
         UpdateStats { q1_loss, q2_loss, q_mean, actor_loss, alpha, log_pi: mean_log_pi }
