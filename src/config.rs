@@ -234,6 +234,17 @@ pub struct SacConfig {
     /// held) whatever its mass and delay. false: a free bias, which the policy can learn as
     /// a steady offset.
     pub anchor_mean: bool,
+    /// Temporal smoothness weight lambda_T (ours, paper silent; CAPS, Mysore et al. 2021):
+    /// the actor loss gains lambda_T mean |tanh mu(o) - tanh mu(o')|^2 over consecutive
+    /// observations. 0: off.
+    pub smooth_temporal: f64,
+    /// Spatial smoothness weight lambda_S (CAPS): lambda_S mean |tanh mu(o) - tanh mu(o~)|^2
+    /// with o~ = o + N(0, sigma_S^2) per history entry. 0: off.
+    pub smooth_spatial: f64,
+    /// sigma_S, m: the observation perturbation of the spatial term.
+    pub smooth_spatial_std: f64,
+    /// Rows of each minibatch the two smoothness terms use (the first ones; at most the batch).
+    pub smooth_rows: usize,
 }
 
 /// Training-loop settings the paper leaves open (issue 6 tunes them for this machine).
@@ -408,7 +419,11 @@ impl Default for Config {
                 initial_mean_scale: 1.0,
                 actor_average_tau: 0.001,
                 action_scale: [0.25, 0.25, 0.25, 1.0],
-                anchor_mean: true,
+                anchor_mean: false,
+                smooth_temporal: 1.0,
+                smooth_spatial: 1.0,
+                smooth_spatial_std: 0.01,
+                smooth_rows: 64,
             },
             train: TrainConfig {
                 num_envs: 16,
@@ -452,7 +467,7 @@ fn legacy_value(key: &str) -> Option<toml::Value> {
     match key {
         "sac.actor_average_tau" => Some(toml::Value::Float(1.0)), // deploy the live actor
         "sac.action_scale" => Some(toml::Value::Array(vec![toml::Value::Float(1.0); 4])), // tanh onto the full range
-        "sac.anchor_mean" => Some(toml::Value::Boolean(false)), // a free mean bias
+        "sac.smooth_temporal" | "sac.smooth_spatial" => Some(toml::Value::Float(0.0)), // no smoothness terms
         _ => None,
     }
 }
@@ -641,6 +656,12 @@ impl Config {
         }
         positive("sac.tau", a.tau, 1.0, "")?;
         positive("sac.actor_average_tau", a.actor_average_tau, 1.0, "")?;
+        non_negative("sac.smooth_temporal", a.smooth_temporal, 1e3, "")?;
+        non_negative("sac.smooth_spatial", a.smooth_spatial, 1e3, "")?;
+        positive("sac.smooth_spatial_std", a.smooth_spatial_std, 10.0, "m")?;
+        if !(1..=a.batch_size).contains(&a.smooth_rows) {
+            return Err(bad("sac.smooth_rows", a.smooth_rows, format!("in [1, batch_size = {}]", a.batch_size)));
+        }
         for x in a.action_scale {
             positive("sac.action_scale", x, 1.0, "(a fraction of the saturation range)")?;
         }

@@ -81,6 +81,8 @@ pub struct Window {
     updates: u64,
     q_loss: f64,
     actor_loss: f64,
+    #[serde(default)]
+    smooth_loss: f64,
     alpha: f64,
     log_pi: f64,
     q_mean: f64,
@@ -136,7 +138,7 @@ pub fn evaluate(config: &Config, episodes: usize, seed: u32, mut act: impl FnMut
     Ok(res)
 }
 
-const METRICS_HEADER: &str = "env_steps,updates,episodes,wall_s,env_steps_per_s,updates_per_s,ep_return,ep_mean_err,ep_len,collisions,lost,q_loss,actor_loss,alpha,log_pi,q_mean,eval_return,eval_err,eval_collisions,peak_rss_mb";
+const METRICS_HEADER: &str = "env_steps,updates,episodes,wall_s,env_steps_per_s,updates_per_s,ep_return,ep_mean_err,ep_len,collisions,lost,q_loss,actor_loss,alpha,log_pi,q_mean,eval_return,eval_err,eval_collisions,peak_rss_mb,smooth_loss";
 
 /// Peak resident set size of this process, MiB (Linux; 0 elsewhere).
 pub fn peak_rss_mb() -> f64 {
@@ -154,11 +156,17 @@ fn truncate_metrics(path: &Path, updates: u64) -> Result<()> {
         return Ok(());
     }
     let text = std::fs::read_to_string(path)?;
-    let mut kept = String::new();
-    for (i, line) in text.lines().enumerate() {
-        let keep = i == 0 || line.split(',').nth(1).and_then(|u| u.parse::<u64>().ok()).is_some_and(|u| u <= updates);
-        if keep {
+    // A file from a version with fewer columns (they are only ever appended) gets the
+    // current header and NaN in the new columns of its old rows.
+    let old_cols = text.lines().next().map_or(0, |h| h.split(',').count());
+    let new_cols = METRICS_HEADER.split(',').count();
+    anyhow::ensure!(old_cols <= new_cols, "{}: {old_cols} columns, more than this version's {new_cols}", path.display());
+    let pad = ",NaN".repeat(new_cols - old_cols);
+    let mut kept = format!("{METRICS_HEADER}\n");
+    for line in text.lines().skip(1) {
+        if line.split(',').nth(1).and_then(|u| u.parse::<u64>().ok()).is_some_and(|u| u <= updates) {
             kept.push_str(line);
+            kept.push_str(&pad);
             kept.push('\n');
         }
     }
@@ -439,6 +447,7 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
             w.updates += 1;
             w.q_loss += 0.5 * (stats.q1_loss + stats.q2_loss) as f64;
             w.actor_loss += stats.actor_loss as f64;
+            w.smooth_loss += stats.smooth_loss as f64;
             w.alpha += stats.alpha as f64;
             w.log_pi += stats.log_pi as f64;
             w.q_mean += stats.q_mean as f64;
@@ -465,11 +474,11 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
                 let (er, ee, ec) = eval.map_or((f64::NAN, f64::NAN, f64::NAN), |e| (e.mean_return, e.mean_err, e.collisions as f64));
                 writeln!(
                     metrics,
-                    "{},{},{},{:.1},{:.1},{:.2},{:.4},{:.5},{:.1},{},{},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.5},{},{:.0}",
+                    "{},{},{},{:.1},{:.1},{:.2},{:.4},{:.5},{:.1},{},{},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.5},{},{:.0},{:.5}",
                     run.p.env_steps, u, run.p.episodes, run.p.wall_secs, w.env_steps as f64 / secs, w.updates as f64 / secs,
                     per(w.ep_return, w.episodes), per(w.ep_err, w.episodes), per(w.ep_len, w.episodes), w.collisions, w.lost,
                     per(w.q_loss, w.updates), per(w.actor_loss, w.updates), per(w.alpha, w.updates), per(w.log_pi, w.updates), per(w.q_mean, w.updates),
-                    er, ee, ec, peak_rss_mb()
+                    er, ee, ec, peak_rss_mb(), per(w.smooth_loss, w.updates)
                 )?;
                 metrics.flush()?;
                 bar.set_message(format!(

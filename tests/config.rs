@@ -119,6 +119,11 @@ fn an_older_config_resumes_with_new_keys_at_their_defaults() {
     assert_eq!(c.sac.actor_average_tau, 1.0, "a run from before the averaged actor deploys the live actor");
     assert_ne!(Config::default().sac.actor_average_tau, 1.0);
     assert_eq!(filled, vec!["sac.actor_average_tau".to_string()]);
+    let pre_smooth: String = text.lines().filter(|l| !l.starts_with("smooth_temporal") && !l.starts_with("smooth_spatial =")).collect::<Vec<_>>().join("\n");
+    let (c, filled) = Config::from_toml_str_filling_defaults(&pre_smooth).unwrap();
+    assert_eq!((c.sac.smooth_temporal, c.sac.smooth_spatial), (0.0, 0.0), "a run from before the smoothness terms goes on without them");
+    assert!(Config::default().sac.smooth_temporal > 0.0 && Config::default().sac.smooth_spatial > 0.0);
+    assert_eq!(filled.len(), 2);
     let typo = text.replace("k_v = ", "kv = ");
     assert!(Config::from_toml_str_filling_defaults(&typo).is_err(), "unknown keys are still refused");
 }

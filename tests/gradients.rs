@@ -198,7 +198,7 @@ fn full_actor_loss_gradient_matches_finite_differences() {
     let obs = rng_vec(&mut rng, b * obs_dim, 0.3);
     let critic_obs = rng_vec(&mut rng, b * 9, 0.5);
     let eps = rng_vec(&mut rng, b * 4, 1.0);
-    let (_, grad) = sac.actor_loss_and_grad(&obs, &critic_obs, &eps);
+    let (_, grad) = sac.actor_loss_and_grad(&obs, &critic_obs, &eps, &[]);
     let n = sac.actor.params.len();
     // Small enough not to cross ReLU kinks or a min(Q1, Q2) switch (1e-2 does, for one param).
     let h = 1e-3f32;
@@ -206,9 +206,9 @@ fn full_actor_loss_gradient_matches_finite_differences() {
     for k in (0..n).step_by(n / 40) {
         let orig = sac.actor.params[k];
         sac.actor.params[k] = orig + h;
-        let (lp, _) = sac.actor_loss_and_grad(&obs, &critic_obs, &eps);
+        let (lp, _) = sac.actor_loss_and_grad(&obs, &critic_obs, &eps, &[]);
         sac.actor.params[k] = orig - h;
-        let (lm, _) = sac.actor_loss_and_grad(&obs, &critic_obs, &eps);
+        let (lm, _) = sac.actor_loss_and_grad(&obs, &critic_obs, &eps, &[]);
         sac.actor.params[k] = orig;
         let fd = (lp - lm) / (2.0 * h);
         assert!(close(grad[k], fd, 5e-2, 2e-3), "actor param {k}: analytic {} vs FD {fd}", grad[k]);
@@ -217,4 +217,36 @@ fn full_actor_loss_gradient_matches_finite_differences() {
     assert!(rel_err.len() >= 40);
     // The gradient is not trivially zero.
     assert!(grad.iter().map(|g| g.abs()).sum::<f32>() > 1e-3);
+}
+
+/// The CAPS smoothness terms (`sac.smooth_*`) are part of the actor loss and of its gradient.
+#[test]
+fn actor_loss_gradient_with_smoothness_matches_finite_differences() {
+    let mut c = Config::default();
+    c.sac.actor_hidden = vec![24, 24];
+    c.sac.critic_hidden = vec![24, 24];
+    (c.sac.smooth_temporal, c.sac.smooth_spatial) = (0.7, 1.3);
+    let (obs_dim, b, n) = (45, 8, 3);
+    let mut sac = Sac::new(&c.sac, obs_dim, &mut CounterRng::new(5, 1));
+    let mut rng = CounterRng::new(5, 2);
+    let obs = rng_vec(&mut rng, b * obs_dim, 0.3);
+    let critic_obs = rng_vec(&mut rng, b * 9, 0.5);
+    let eps = rng_vec(&mut rng, b * 4, 1.0);
+    let smooth_in = rng_vec(&mut rng, 2 * n * obs_dim, 0.3);
+    let (with, grad) = sac.actor_loss_and_grad(&obs, &critic_obs, &eps, &smooth_in);
+    let (without, grad0) = sac.actor_loss_and_grad(&obs, &critic_obs, &eps, &[]);
+    assert!(with > without, "the terms add a positive loss: {with} vs {without}");
+    assert_ne!(grad, grad0);
+    let n_params = sac.actor.params.len();
+    let h = 1e-3f32;
+    for k in (0..n_params).step_by(n_params / 40) {
+        let orig = sac.actor.params[k];
+        sac.actor.params[k] = orig + h;
+        let (lp, _) = sac.actor_loss_and_grad(&obs, &critic_obs, &eps, &smooth_in);
+        sac.actor.params[k] = orig - h;
+        let (lm, _) = sac.actor_loss_and_grad(&obs, &critic_obs, &eps, &smooth_in);
+        sac.actor.params[k] = orig;
+        let fd = (lp - lm) / (2.0 * h);
+        assert!(close(grad[k], fd, 5e-2, 2e-3), "actor param {k}: analytic {} vs FD {fd}", grad[k]);
+    }
 }

@@ -127,6 +127,50 @@ fn policy_file_round_trips_and_checks_the_contract() {
     assert!(Policy::load(&out.join("metrics.csv")).is_err());
 }
 
+/// `sac.anchor_mean`: after every update both the live and the deployed actor give u = 0 for a
+/// zero error history and still act on other histories; without it the mean there drifts.
+#[test]
+fn anchored_actor_holds_the_equilibrium_at_a_zero_history() {
+    use mavtrack::sac::{Batch, ReplayBuffer, Sac};
+    let run = |anchor: bool| {
+        let mut c = Config::default();
+        c.sac.actor_hidden = vec![32, 32];
+        c.sac.critic_hidden = vec![32];
+        c.sac.actor_average_tau = 0.1;
+        c.sac.anchor_mean = anchor;
+        let mut rng = mavtrack::rng::CounterRng::new(9, 0);
+        let mut sac = Sac::new(&c.sac, 45, &mut rng);
+        let mut rb = ReplayBuffer::new(256, 45, 9);
+        let (mut obs, mut a) = (vec![0.0f32; 48], vec![0.0f32; 4]);
+        for _ in 0..256 {
+            rng.fill_normal(&mut obs);
+            sac.sample_actions(&obs[..45], &mut rng, &mut a);
+            // Rewarded for a constant action away from 0: pulls the free bias off zero.
+            let r = -a.iter().map(|x| (x - 0.5) * (x - 0.5)).sum::<f32>();
+            rb.push(&obs[..45], &obs[..9], &a, r, true, false, &obs[3..48], &obs[..9]);
+        }
+        let (mut b, mut idx) = (Batch::default(), Vec::new());
+        let (zero, mut m0, mut m1) = (vec![0.0f32; 45], vec![0.0f32; 4], vec![0.0f32; 4]);
+        for _ in 0..50 {
+            rb.sample(64, &mut rng, &mut idx, &mut b);
+            sac.update(&b, &mut rng);
+            sac.mean_actions(&zero, &mut m0);
+            let avg = std::mem::replace(&mut sac.actor_avg, sac.actor.clone());
+            sac.mean_actions(&zero, &mut m1); // the live actor
+            sac.actor_avg = avg;
+            if anchor {
+                assert!(m0.iter().chain(&m1).all(|x| x.abs() < 1e-5), "deployed {m0:?}, live {m1:?} at a zero history");
+            }
+        }
+        sac.mean_actions(&obs[..45], &mut m1);
+        (m0, m1)
+    };
+    let (_, anchored_elsewhere) = run(true);
+    assert!(anchored_elsewhere.iter().any(|x| x.abs() > 1e-3), "the anchored actor still acts on a non-zero history");
+    let (free_at_zero, _) = run(false);
+    assert!(free_at_zero.iter().any(|x| x.abs() > 1e-3), "without the anchor the mean at a zero history is free: {free_at_zero:?}");
+}
+
 fn stop_flag() -> AtomicBool {
     AtomicBool::new(false)
 }
@@ -189,6 +233,7 @@ fn sac_solves_a_bandit() {
     c.sac.critic_hidden = vec![64, 64];
     let mut rng = mavtrack::rng::CounterRng::new(0, 0);
     c.sac.actor_average_tau = 1.0; // deploy the live actor: this checks the update itself
+    c.sac.anchor_mean = false; // and the unconstrained update
     let mut sac = Sac::new(&c.sac, 45, &mut rng);
     let mut rb = ReplayBuffer::new(10_000, 45, 9);
     let target = [0.5f32, -0.3, 0.1, 0.7];
@@ -220,6 +265,7 @@ fn deployed_actor_is_the_polyak_average_of_the_live_actor() {
     c.sac.actor_hidden = vec![16];
     c.sac.critic_hidden = vec![16];
     c.sac.actor_average_tau = 0.25;
+    c.sac.anchor_mean = false; // the plain average (the anchored one is tested below)
     let mut rng = mavtrack::rng::CounterRng::new(4, 0);
     let mut sac = Sac::new(&c.sac, 45, &mut rng);
     let mut rb = ReplayBuffer::new(64, 45, 9);

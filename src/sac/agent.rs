@@ -31,6 +31,31 @@ pub struct SacHyper {
     pub actor_avg_tau: f32,
     /// Keep both actors' mean at zero for a zero observation (`sac.anchor_mean`).
     pub anchor_mean: bool,
+    /// Smoothness weights lambda_T, lambda_S and the perturbation sigma_S (`sac.smooth_*`).
+    pub smooth: Smoothness,
+}
+
+/// The CAPS smoothness terms of the actor loss (Mysore et al. 2021), on the deterministic
+/// action tanh(mu) of the first `rows` rows of each minibatch:
+/// `L_T = lambda_T mean |tanh mu(o) - tanh mu(o_next)|^2` (consecutive observations) and
+/// `L_S = lambda_S mean |tanh mu(o) - tanh mu(o + sigma_S n)|^2`, n ~ N(0, I).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Smoothness {
+    /// lambda_T.
+    pub temporal: f32,
+    /// lambda_S.
+    pub spatial: f32,
+    /// sigma_S, m.
+    pub spatial_std: f32,
+    /// Rows per minibatch.
+    pub rows: usize,
+}
+
+impl Smoothness {
+    /// Whether either term is on.
+    pub fn is_on(&self) -> bool {
+        self.temporal > 0.0 || self.spatial > 0.0
+    }
 }
 
 /// What one update measured.
@@ -42,8 +67,10 @@ pub struct UpdateStats {
     pub q2_loss: f32,
     /// Mean Q1(o_c, u) of the batch.
     pub q_mean: f32,
-    /// Actor loss mean(alpha log pi - min Q).
+    /// Actor loss mean(alpha log pi - min Q) + L_T + L_S.
     pub actor_loss: f32,
+    /// Its smoothness part L_T + L_S (0 when off).
+    pub smooth_loss: f32,
     /// Temperature alpha used in this update.
     pub alpha: f32,
     /// Mean log pi of the fresh actions (minus the entropy estimate).
@@ -139,6 +166,8 @@ struct Workspace {
     eps: Vec<f32>,
     pi: Squashed,
     critic_in: Vec<f32>,
+    actor_in: Vec<f32>,
+    smooth_in: Vec<f32>,
     next_q_value: Vec<f32>,
     use_q1: Vec<bool>,
     use_q2: Vec<bool>,
@@ -187,13 +216,41 @@ fn critic_input(critic_obs: &[f32], actions: &[f32], out: &mut Vec<f32>) {
     }
 }
 
-/// The actor loss for noise `ws.eps`, and its gradient in `ws.actor_grad`. Gradients flow
-/// into the critics' action inputs only; the critics' weights are not differentiated.
+/// Add `lambda mean_k |tanh mu(x_k) - tanh mu(y_k)|^2` over the head rows `x` paired with the
+/// rows `y..` into `d_head` (its gradient); returns the term.
+fn smoothness_term(head: &[f32], d_head: &mut [f32], x: std::ops::Range<usize>, y: usize, lambda: f32) -> f32 {
+    let n = x.len() as f32;
+    let mut loss = 0.0;
+    for (k, i) in x.enumerate() {
+        for j in 0..ACT {
+            let (p, q) = (i * 2 * ACT + j, (y + k) * 2 * ACT + j);
+            let (ta, tb) = (head[p].tanh(), head[q].tanh());
+            let d = ta - tb;
+            loss += lambda * d * d / n;
+            let g = 2.0 * lambda * d / n;
+            d_head[p] += g * (1.0 - ta * ta);
+            d_head[q] -= g * (1.0 - tb * tb);
+        }
+    }
+    loss
+}
+
+/// The actor loss for noise `ws.eps` and its gradient in `ws.actor_grad`; returns
+/// `(L_pi, L_T + L_S)`, L_pi including the smoothness terms. Gradients flow into the critics'
+/// action inputs only; the critics' weights are not differentiated. `smooth_in` holds the
+/// rows paired with the first `n` observations, `[o_next (n rows); o_perturbed (n rows)]`,
+/// empty when smoothness is off.
 #[allow(clippy::too_many_arguments)]
-fn actor_loss_grad(actor: &Mlp, q1: &mut Critic, q2: &mut Critic, ws: &mut Workspace, obs: &[f32], critic_obs: &[f32], alpha: f32, log_std_range: [f32; 2]) -> f32 {
+fn actor_loss_grad(actor: &Mlp, q1: &mut Critic, q2: &mut Critic, ws: &mut Workspace, obs: &[f32], critic_obs: &[f32], smooth_in: &[f32], sm: Smoothness, alpha: f32, log_std_range: [f32; 2]) -> (f32, f32) {
     let b = ws.eps.len() / ACT;
-    forward_halves(actor, obs, b, &mut ws.actor_halves, &mut ws.head);
-    squash::sample(&ws.head, &ws.eps, log_std_range, &mut ws.pi);
+    let n = smooth_in.len() / (2 * actor.input_dim());
+    // One forward pass over [o (B rows); o_next (n); o_perturbed (n)].
+    ws.actor_in.clear();
+    ws.actor_in.extend_from_slice(obs);
+    ws.actor_in.extend_from_slice(smooth_in);
+    let rows = b + 2 * n;
+    forward_halves(actor, &ws.actor_in, rows, &mut ws.actor_halves, &mut ws.head);
+    squash::sample(&ws.head[..b * 2 * ACT], &ws.eps, log_std_range, &mut ws.pi);
     critic_input(critic_obs, &ws.pi.a, &mut ws.critic_in);
     let pi_in = &ws.critic_in;
     let (q1_pi, q2_pi) = rayon::join(|| q1.net.forward(pi_in, b, &mut q1.ws).to_vec(), || q2.net.forward(pi_in, b, &mut q2.ws).to_vec());
@@ -220,20 +277,28 @@ fn actor_loss_grad(actor: &Mlp, q1: &mut Critic, q2: &mut Critic, ws: &mut Works
     // dL/dlog pi = alpha / B.
     ws.d_log_pi.clear();
     ws.d_log_pi.resize(b, alpha / b as f32);
-    ws.d_head.resize(b * 2 * ACT, 0.0);
-    squash::backward(&ws.pi, &ws.d_a, &ws.d_log_pi, &mut ws.d_head);
+    ws.d_head.clear();
+    ws.d_head.resize(rows * 2 * ACT, 0.0);
+    squash::backward(&ws.pi, &ws.d_a, &ws.d_log_pi, &mut ws.d_head[..b * 2 * ACT]);
+    // CAPS terms on the deterministic actions: o against o_next (L_T), against o_perturbed (L_S).
+    let mut smooth_loss = 0.0;
+    if n > 0 {
+        smooth_loss += smoothness_term(&ws.head, &mut ws.d_head, 0..n, b, sm.temporal);
+        smooth_loss += smoothness_term(&ws.head, &mut ws.d_head, 0..n, b + n, sm.spatial);
+    }
     backward_halves(actor, &mut ws.actor_halves, &ws.d_head, &mut ws.actor_grads, &mut ws.actor_grad);
-    actor_loss
+    (actor_loss + smooth_loss, smooth_loss)
 }
 
 impl Sac {
     /// The actor loss at fixed noise `eps` (`[B, 4]`) and its gradient with respect to the
     /// actor's parameters, without changing anything (gradient tests).
-    pub fn actor_loss_and_grad(&mut self, obs: &[f32], critic_obs: &[f32], eps: &[f32]) -> (f32, Vec<f32>) {
+    /// `smooth_in` is `[o_next; o_perturbed]` for the first rows of `obs` (empty: no smoothness terms).
+    pub fn actor_loss_and_grad(&mut self, obs: &[f32], critic_obs: &[f32], eps: &[f32], smooth_in: &[f32]) -> (f32, Vec<f32>) {
         self.ws.eps.clear();
         self.ws.eps.extend_from_slice(eps);
         let alpha = self.log_alpha.exp();
-        let loss = actor_loss_grad(&self.actor, &mut self.q1, &mut self.q2, &mut self.ws, obs, critic_obs, alpha, self.hyper.log_std_range);
+        let (loss, _) = actor_loss_grad(&self.actor, &mut self.q1, &mut self.q2, &mut self.ws, obs, critic_obs, smooth_in, self.hyper.smooth, alpha, self.hyper.log_std_range);
         (loss, self.ws.actor_grad.clone())
     }
 
@@ -271,6 +336,12 @@ impl Sac {
                 log_std_range: [cfg.log_std_range[0] as f32, cfg.log_std_range[1] as f32],
                 actor_avg_tau: cfg.actor_average_tau as f32,
                 anchor_mean: cfg.anchor_mean,
+                smooth: Smoothness {
+                    temporal: cfg.smooth_temporal as f32,
+                    spatial: cfg.smooth_spatial as f32,
+                    spatial_std: cfg.smooth_spatial_std as f32,
+                    rows: cfg.smooth_rows,
+                },
             },
             actor_opt: Adam::new(actor.params.len(), lr),
             actor_avg: actor.clone(),
@@ -305,7 +376,7 @@ impl Sac {
     /// One SAC update from a minibatch.
     pub fn update(&mut self, batch: &Batch, rng: &mut CounterRng) -> UpdateStats {
         let b = batch.len;
-        let SacHyper { gamma, tau, target_entropy, log_std_range, actor_avg_tau, anchor_mean: anchored } = self.hyper;
+        let SacHyper { gamma, tau, target_entropy, log_std_range, actor_avg_tau, anchor_mean: anchored, smooth } = self.hyper;
         let alpha = self.log_alpha.exp();
         let Sac { actor, actor_avg, actor_opt, q1, q2, log_alpha, alpha_opt, ws, .. } = self;
 
@@ -332,9 +403,22 @@ impl Sac {
         let (input, y) = (&ws.critic_in, &ws.next_q_value);
         let ((q1_loss, q_mean), (q2_loss, _)) = rayon::join(|| q1.td_step(input, y), || q2.td_step(input, y));
 
-        // 3. Actor loss L_pi = mean (alpha log pi(u|o) - min_k Q_k(o_c, u)), u = tanh(mu + sigma eps).
+        // 3. Actor loss L_pi = mean (alpha log pi(u|o) - min_k Q_k(o_c, u)), u = tanh(mu + sigma eps),
+        //    + L_T + L_S on the first n rows: o_next from the batch, o_perturbed = o + sigma_S n.
         rng.fill_normal(&mut ws.eps);
-        let actor_loss = actor_loss_grad(actor, q1, q2, ws, &batch.obs, &batch.critic_obs, alpha, log_std_range);
+        let mut smooth_in = std::mem::take(&mut ws.smooth_in);
+        smooth_in.clear();
+        if smooth.is_on() {
+            let d = actor.input_dim() * smooth.rows.min(b);
+            smooth_in.extend_from_slice(&batch.next_obs[..d]);
+            smooth_in.resize(2 * d, 0.0);
+            rng.fill_normal(&mut smooth_in[d..]);
+            for (x, o) in smooth_in[d..].iter_mut().zip(&batch.obs[..d]) {
+                *x = o + smooth.spatial_std * *x;
+            }
+        }
+        let (actor_loss, smooth_loss) = actor_loss_grad(actor, q1, q2, ws, &batch.obs, &batch.critic_obs, &smooth_in, smooth, alpha, log_std_range);
+        ws.smooth_in = smooth_in;
         actor_opt.step(&mut actor.params, &ws.actor_grad);
         if anchored {
             // Projected gradient step: back onto mu(0) = 0 (`sac.anchor_mean`).
@@ -357,6 +441,6 @@ impl Sac {
         }
 
         self.updates += 1;
-        UpdateStats { q1_loss, q2_loss, q_mean, actor_loss, alpha, log_pi: mean_log_pi }
+        UpdateStats { q1_loss, q2_loss, q_mean, actor_loss, smooth_loss, alpha, log_pi: mean_log_pi }
     }
 }
