@@ -68,6 +68,9 @@ fn every_validation_error_names_field_value_and_range() {
     expect_err(|c| c.sac.action_scale = [0.25, 0.0, 0.25, 0.5], "sac.action_scale");
     expect_err(|c| c.sac.action_scale = [0.25, 0.25, 1.5, 0.5], "sac.action_scale");
     expect_err(|c| c.sac.actor_average_tau = 0.0, "sac.actor_average_tau");
+    expect_err(|c| c.sac.smooth_temporal = -1.0, "sac.smooth_temporal");
+    expect_err(|c| c.sac.smooth_spatial_std = 0.0, "sac.smooth_spatial_std");
+    expect_err(|c| c.sac.smooth_rows = 257, "sac.smooth_rows = 257: must be in [1, batch_size = 256]");
     expect_err(|c| c.target.weights.ramp = -1.0, "target.weights.ramp");
     expect_err(|c| c.target.weights.sinusoid = 0.0, "target.weights");
     expect_err(|c| c.target.amplitude_xy = [30.0, 1.0], "target.amplitude_xy");

@@ -289,6 +289,7 @@ fn training_runs_on_the_wgpu_backend_and_resumes() {
     c.sac.actor_hidden = vec![16];
     c.sac.critic_hidden = vec![16];
     c.sac.batch_size = 32;
+    c.sac.smooth_rows = 16; // at most the batch (validated)
     c.sac.buffer_size = 2_000;
     c.train.num_envs = 8;
     c.train.warmup_steps = 64;
