@@ -1,16 +1,20 @@
-//! The shipped policy (`policies/paper.safetensors`) still loads, fits the environment's
-//! observation/action contract, and tracks as well as docs/RESULTS.md says: a small seeded
-//! evaluation of the nominal cell and one corner, against bounds set from the full table
-//! with margin. A broken policy file, or a change that breaks the env-policy contract
+//! The shipped policy (`policies/paper.safetensors`) and the kept alternative
+//! (`policies/paper_runH_54min.safetensors`) still load, fit the environment's
+//! observation/action contract, and track as well as docs/RESULTS.md says: a small seeded
+//! evaluation of a few cells, against bounds set from the full table with margin. A broken policy file, or a change that breaks the env-policy contract
 //! (observation layout, action scaling, dynamics), fails here.
 
 use mavtrack::config::Config;
 use mavtrack::eval::{cell_config, run_cell, Controller};
 use mavtrack::sac::policy::Policy;
 
+fn load(file: &str) -> Policy {
+    let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("policies").join(file);
+    Policy::load(&p).unwrap_or_else(|e| panic!("policies/{file} must load: {e:#}"))
+}
+
 fn shipped() -> Policy {
-    let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("policies/paper.safetensors");
-    Policy::load(&p).expect("policies/paper.safetensors must load")
+    load("paper.safetensors")
 }
 
 #[test]
@@ -21,18 +25,32 @@ fn shipped_policy_fits_the_paper_config() {
     assert_eq!(shipped().meta.action_scale, c.sac.action_scale.map(|x| x as f32), "trained with the config's action scale");
 }
 
-#[test]
-fn shipped_policy_tracks_within_its_documented_error() {
+/// 4 seeded runs of 40 s in each cell of `bounds`: no run diverges and the mean is below the bound.
+fn tracks_within(policy: Policy, bounds: &[(f64, f64, f64)]) {
     let mut c = Config::default();
     c.eval.runs = 4;
     c.eval.duration = 40.0;
-    let policy = Controller::Policy(Box::new(shipped()));
-    for (alpha, delay, bound_cm) in BOUNDS {
+    let policy = Controller::Policy(Box::new(policy));
+    for &(alpha, delay, bound_cm) in bounds {
         let (r, _) = run_cell(&cell_config(&c, alpha, delay), &policy, c.eval.runs, None).unwrap();
         eprintln!("alpha {alpha}, delay {delay}: {:.2} cm (bound {bound_cm})", r.mean_cm);
         assert!(r.mean_cm < bound_cm, "alpha {alpha}, delay {delay}: mean error {:.2} cm exceeds {bound_cm} cm", r.mean_cm);
         assert_eq!(r.diverged, 0);
     }
+}
+
+#[test]
+fn shipped_policy_tracks_within_its_documented_error() {
+    tracks_within(shipped(), &BOUNDS);
+}
+
+#[test]
+fn run_h_policy_fits_and_tracks_within_its_documented_error() {
+    let c = Config::default();
+    let p = load("paper_runH_54min.safetensors");
+    p.check_compatible(&mavtrack::env::SimParams::from_config(&c)).unwrap();
+    assert_eq!(p.meta.action_scale, c.sac.action_scale.map(|x| x as f32));
+    tracks_within(p, &BOUNDS_RUN_H);
 }
 
 /// (alpha, delay, bound in cm) for 4 runs of 40 s: the nominal cell and the light corner at
@@ -41,3 +59,7 @@ fn shipped_policy_tracks_within_its_documented_error() {
 /// the error to metres, and the previous policy (run D, `paper_runD_80min.safetensors`: 3 of
 /// these 4 runs at alpha 0.6 diverge) fails the second bound.
 const BOUNDS: [(f64, f64, f64); 2] = [(1.0, 0.0, 14.0), (0.6, 0.0, 16.0)];
+
+/// Run H's policy (20 runs: 3.6 cm nominal, 4.4 cm at (0.8, 30 ms)); these 4 runs measured
+/// 4.19 and 4.80 cm. About 30% margin; run F's policy (11 cm) fails both.
+const BOUNDS_RUN_H: [(f64, f64, f64); 2] = [(1.0, 0.0, 5.5), (0.8, 0.03, 6.2)];
