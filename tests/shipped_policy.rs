@@ -53,12 +53,11 @@ fn run_h_policy_fits_and_tracks_within_its_documented_error() {
     tracks_within(p, &BOUNDS_RUN_H);
 }
 
-/// (alpha, delay, bound in cm) for 4 runs of 40 s: the nominal cell and the light corner at
-/// no delay. docs/RESULTS.md (20 runs) has 11.0 and 12.2 cm there, no run diverging; these 4
-/// runs measured 11.1 and 12.5 cm. The bounds leave about 25% margin; a broken contract sends
-/// the error to metres, and the previous policy (run D, `paper_runD_80min.safetensors`: 3 of
-/// these 4 runs at alpha 0.6 diverge) fails the second bound.
-const BOUNDS: [(f64, f64, f64); 2] = [(1.0, 0.0, 14.0), (0.6, 0.0, 16.0)];
+/// (alpha, delay, bound in cm) for 4 runs of 40 s: the nominal cell, the light corner at no
+/// delay and (0.8, 50 ms). docs/RESULTS.md (20 runs) has 5.3, 532 (one diverging run; median
+/// 8.9) and 7.3 cm there; these 4 runs measured 5.57, 9.76 and 9.10 cm. About 25% margin; a
+/// broken contract sends the error to metres, and run F's policy (11 cm) fails the first bound.
+const BOUNDS: [(f64, f64, f64); 3] = [(1.0, 0.0, 7.0), (0.6, 0.0, 12.5), (0.8, 0.05, 11.5)];
 
 /// Run H's policy (20 runs: 3.6 cm nominal, 4.4 cm at (0.8, 30 ms)); these 4 runs measured
 /// 4.19 and 4.80 cm. About 30% margin; run F's policy (11 cm) fails both.
