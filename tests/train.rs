@@ -131,7 +131,7 @@ fn policy_file_round_trips_and_checks_the_contract() {
 /// zero error history and still act on other histories; without it the mean there drifts.
 #[test]
 fn anchored_actor_holds_the_equilibrium_at_a_zero_history() {
-    use mavtrack::sac::{Batch, ReplayBuffer, Sac};
+    use mavtrack::sac::{Batch, Sac};
     let run = |anchor: bool| {
         let mut c = Config::default();
         c.sac.actor_hidden = vec![32, 32];
@@ -140,15 +140,8 @@ fn anchored_actor_holds_the_equilibrium_at_a_zero_history() {
         c.sac.anchor_mean = anchor;
         let mut rng = mavtrack::rng::CounterRng::new(9, 0);
         let mut sac = Sac::new(&c.sac, 45, &mut rng);
-        let mut rb = ReplayBuffer::new(256, 45, 9);
-        let (mut obs, mut a) = (vec![0.0f32; 48], vec![0.0f32; 4]);
-        for _ in 0..256 {
-            rng.fill_normal(&mut obs);
-            sac.sample_actions(&obs[..45], &mut rng, &mut a);
-            // Rewarded for a constant action away from 0: pulls the free bias off zero.
-            let r = -a.iter().map(|x| (x - 0.5) * (x - 0.5)).sum::<f32>();
-            rb.push(&obs[..45], &obs[..9], &a, r, true, false, &obs[3..48], &obs[..9]);
-        }
+        // Rewarded for a constant action away from 0: pulls the free bias off zero.
+        let (rb, obs) = random_replay(&mut sac, &mut rng, 256, |a| -a.iter().map(|x| (x - 0.5) * (x - 0.5)).sum::<f32>(), true);
         let (mut b, mut idx) = (Batch::default(), Vec::new());
         let (zero, mut m0, mut m1) = (vec![0.0f32; 45], vec![0.0f32; 4], vec![0.0f32; 4]);
         for _ in 0..50 {
@@ -169,6 +162,20 @@ fn anchored_actor_holds_the_equilibrium_at_a_zero_history() {
     assert!(anchored_elsewhere.iter().any(|x| x.abs() > 1e-3), "the anchored actor still acts on a non-zero history");
     let (free_at_zero, _) = run(false);
     assert!(free_at_zero.iter().any(|x| x.abs() > 1e-3), "without the anchor the mean at a zero history is free: {free_at_zero:?}");
+}
+
+/// A replay buffer of `n` transitions with N(0, 1) observations (45 actor, 9 critic values),
+/// actions sampled from `sac` and reward `reward(action)`; returns it and the last observation
+/// row (48 values: the actor's next observation is its 3 to 48).
+fn random_replay(sac: &mut mavtrack::sac::Sac, rng: &mut mavtrack::rng::CounterRng, n: usize, reward: impl Fn(&[f32]) -> f32, terminated: bool) -> (mavtrack::sac::ReplayBuffer, Vec<f32>) {
+    let mut rb = mavtrack::sac::ReplayBuffer::new(n, 45, 9);
+    let (mut obs, mut a) = (vec![0.0f32; 48], vec![0.0f32; 4]);
+    for _ in 0..n {
+        rng.fill_normal(&mut obs);
+        sac.sample_actions(&obs[..45], rng, &mut a);
+        rb.push(&obs[..45], &obs[..9], &a, reward(&a), terminated, false, &obs[3..48], &obs[..9]);
+    }
+    (rb, obs)
 }
 
 fn stop_flag() -> AtomicBool {
@@ -260,7 +267,7 @@ fn sac_solves_a_bandit() {
 /// pi_bar <- (1 - tau) pi_bar + tau pi, and mean actions come from pi_bar.
 #[test]
 fn deployed_actor_is_the_polyak_average_of_the_live_actor() {
-    use mavtrack::sac::{Batch, ReplayBuffer, Sac};
+    use mavtrack::sac::{Batch, Sac};
     let mut c = Config::default();
     c.sac.actor_hidden = vec![16];
     c.sac.critic_hidden = vec![16];
@@ -268,13 +275,7 @@ fn deployed_actor_is_the_polyak_average_of_the_live_actor() {
     c.sac.anchor_mean = false; // the plain average (the anchored one is tested below)
     let mut rng = mavtrack::rng::CounterRng::new(4, 0);
     let mut sac = Sac::new(&c.sac, 45, &mut rng);
-    let mut rb = ReplayBuffer::new(64, 45, 9);
-    let (mut obs, mut a) = (vec![0.0f32; 48], vec![0.0f32; 4]);
-    for _ in 0..64 {
-        rng.fill_normal(&mut obs);
-        sac.sample_actions(&obs[..45], &mut rng, &mut a);
-        rb.push(&obs[..45], &obs[..9], &a, 1.0, false, false, &obs[3..48], &obs[..9]);
-    }
+    let (rb, obs) = random_replay(&mut sac, &mut rng, 64, |_| 1.0, false);
     let (mut b, mut idx) = (Batch::default(), Vec::new());
     let mut expected = sac.actor_avg.params.clone();
     for _ in 0..3 {
