@@ -8,6 +8,7 @@
 
 const CMD_BUF_LEN: u32 = 4u;
 const CRITIC_OBS_DIM: u32 = 9u;
+const COMMAND_OBS_DIM: u32 = 5u;
 const MAX_SPAWN_ATTEMPTS: u32 = 16u;
 const TAU: f32 = 6.28318530717958647692;
 
@@ -81,7 +82,7 @@ struct SimParams {
     validation_substeps: u32,
     lost_terminal: u32,
     initial_thrust_spread: f32,
-    _pad0: u32,
+    observe_command: u32,
     _pad1: u32,
     _pad2: u32,
 }
@@ -145,7 +146,7 @@ struct DispatchParams {
 @group(0) @binding(3) var<storage, read_write> episodes: array<EpisodeParams>;
 @group(0) @binding(4) var<storage, read_write> history: array<f32>;
 @group(0) @binding(5) var<storage, read> actions: array<f32>;
-// [actor_obs N*3H | critic_obs N*9 | final_actor_obs N*3H | final_critic_obs N*9]
+// [actor_obs N*A | critic_obs N*9 | final_actor_obs N*A | final_critic_obs N*9], A = actor_dim()
 @group(0) @binding(6) var<storage, read_write> obs_out: array<f32>;
 @group(0) @binding(7) var<storage, read_write> infos: array<StepInfo>;
 
@@ -649,6 +650,20 @@ fn unroll_history(i: u32, head: u32, base: u32) {
     }
 }
 
+// actor_observation: the unrolled history, then with observe_command the command state
+// (thrust over nominal hover, u(k-1) over the saturation).
+fn write_actor(i: u32, env: Env, base: u32) {
+    unroll_history(i, env.hist_head, base);
+    if (sim.observe_command != 0u) {
+        let b = base + 3u * sim.history_len;
+        obs_out[b] = env.phys.thrust / (sim.nominal_mass * sim.gravity) - 1.0;
+        obs_out[b + 1u] = env.c1.x / sim.max_body_rate;
+        obs_out[b + 2u] = env.c1.y / sim.max_body_rate;
+        obs_out[b + 3u] = env.c1.z / sim.max_body_rate;
+        obs_out[b + 4u] = env.c1.w / sim.max_thrust_rate;
+    }
+}
+
 fn write_critic(base: u32, obs: Observation) {
     obs_out[base] = obs.e.x;
     obs_out[base + 1u] = obs.e.y;
@@ -662,17 +677,20 @@ fn write_critic(base: u32, obs: Observation) {
 }
 
 // Offsets of the four regions of obs_out.
+fn actor_dim() -> u32 {
+    return 3u * sim.history_len + select(0u, COMMAND_OBS_DIM, sim.observe_command != 0u);
+}
 fn actor_base(i: u32) -> u32 {
-    return i * 3u * sim.history_len;
+    return i * actor_dim();
 }
 fn critic_base(i: u32) -> u32 {
-    return dp.num_envs * 3u * sim.history_len + i * CRITIC_OBS_DIM;
+    return dp.num_envs * actor_dim() + i * CRITIC_OBS_DIM;
 }
 fn final_actor_base(i: u32) -> u32 {
-    return dp.num_envs * (3u * sim.history_len + CRITIC_OBS_DIM) + i * 3u * sim.history_len;
+    return dp.num_envs * (actor_dim() + CRITIC_OBS_DIM) + i * actor_dim();
 }
 fn final_critic_base(i: u32) -> u32 {
-    return dp.num_envs * (6u * sim.history_len + CRITIC_OBS_DIM) + i * CRITIC_OBS_DIM;
+    return dp.num_envs * (2u * actor_dim() + CRITIC_OBS_DIM) + i * CRITIC_OBS_DIM;
 }
 
 // env_reset: a fresh episode with its history filled by the first noisy error, and the first
@@ -702,8 +720,8 @@ fn reset_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let r = env_reset(i, 0u);
     let obs = r.obs;
     store_env(i, r.env);
-    unroll_history(i, 0u, actor_base(i));
-    unroll_history(i, 0u, final_actor_base(i));
+    write_actor(i, r.env, actor_base(i));
+    write_actor(i, r.env, final_actor_base(i));
     write_critic(critic_base(i), obs);
     write_critic(final_critic_base(i), obs);
     infos[i] = StepInfo(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0u, 0u, 0.0, 0.0, array<u32, 2>(0u, 0u));
@@ -768,7 +786,7 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
             info.ep_return = env.ep_return;
             info.ep_mean_err = env.ep_err_sum / f32(env.step);
             if (dp.write_obs == 1u && k + 1u == dp.k_steps) {
-                unroll_history(i, env.hist_head, final_actor_base(i));
+                write_actor(i, env, final_actor_base(i));
                 write_critic(final_critic_base(i), obs);
             }
             let r = env_reset(i, env.episode + 1u);
@@ -779,11 +797,11 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     store_env(i, env);
     if (dp.write_obs == 1u) {
         if (done) {
-            unroll_history(i, env.hist_head, actor_base(i));
+            write_actor(i, env, actor_base(i));
             write_critic(critic_base(i), reset_obs);
         } else {
-            unroll_history(i, env.hist_head, final_actor_base(i));
-            unroll_history(i, env.hist_head, actor_base(i));
+            write_actor(i, env, final_actor_base(i));
+            write_actor(i, env, actor_base(i));
             write_critic(final_critic_base(i), last_obs);
             write_critic(critic_base(i), last_obs);
         }

@@ -124,6 +124,9 @@ pub struct TaskConfig {
     pub lost_terminal: bool,
     /// Observation history length H, steps (Table I: 15).
     pub history_len: u32,
+    /// Append the tracker's own command state to the actor observation: the thrust f and
+    /// the last command u(k-1) (ours; the paper's eq. 6 is the error history alone).
+    pub observe_command: bool,
     /// Measurement noise std sigma_w on the actor's errors, m (Table I: 0.003).
     pub noise_std: f64,
     /// Target spawn noise std sigma_s, m (Table I: 0.1).
@@ -380,6 +383,7 @@ impl Default for Config {
                 lost_distance: 10.0,
                 lost_terminal: true,
                 history_len: 15,
+                observe_command: false,
                 noise_std: 0.003,
                 spawn_std: 0.1,
                 spawn_box: 2.0,
@@ -468,6 +472,7 @@ fn legacy_value(key: &str) -> Option<toml::Value> {
         "sac.actor_average_tau" => Some(toml::Value::Float(1.0)), // deploy the live actor
         "sac.action_scale" => Some(toml::Value::Array(vec![toml::Value::Float(1.0); 4])), // tanh onto the full range
         "sac.smooth_temporal" | "sac.smooth_spatial" => Some(toml::Value::Float(0.0)), // no smoothness terms
+        "task.observe_command" => Some(toml::Value::Boolean(false)), // the error history alone
         _ => None,
     }
 }

@@ -206,7 +206,7 @@ impl Run {
         let mut out = StepOut::new(n, &sim);
         env.reset(config.seed, &mut out)?;
         let sac = Sac::new(&config.sac, sim.actor_obs_dim(), &mut CounterRng::new(config.seed, stream::INIT));
-        let replay = ReplayBuffer::new(config.sac.buffer_size, sim.actor_obs_dim(), CRITIC_OBS_DIM);
+        let replay = ReplayBuffer::new(config.sac.buffer_size, sim.actor_obs_dim(), sim.actor_obs_dim() - sim.history_dim(), CRITIC_OBS_DIM);
         let p = Progress {
             rng_act: Some(CounterRng::new(config.seed, stream::ACT)),
             rng_replay: Some(CounterRng::new(config.seed, stream::REPLAY)),
@@ -254,7 +254,7 @@ impl Run {
         let states: Vec<EnvState> = pod_records(t.bytes("env.states")?, n)?;
         let episodes: Vec<EpisodeParams> = pod_records(t.bytes("env.episodes")?, n)?;
         anyhow::ensure!(states.len() == n && episodes.len() == n, "checkpoint holds {} environments, config says {n}", states.len());
-        let history = t.f32("env.history", &[n * run.sim.actor_obs_dim()])?;
+        let history = t.f32("env.history", &[n * run.sim.history_dim()])?;
         run.env.restore(&EnvSnapshot { seed: run.sim.seed, states, episodes, history })?;
         run.out.actor_obs = t.f32("env.actor_obs", &[run.out.actor_obs.len()])?;
         run.out.critic_obs = t.f32("env.critic_obs", &[run.out.critic_obs.len()])?;

@@ -44,7 +44,7 @@ fn shared_structs_have_identical_layouts() {
             yaw_min, yaw_max, max_steps, beta, k_v, k_u, collision_penalty, lost_penalty, alpha_min, alpha_max, delay_min,
             delay_max, cdf_fixed, cdf_sinusoid, amp_xy_min, amp_xy_max, amp_z_min, amp_z_max, k_min, k_max, phase_min,
             phase_max, ramp_speed_min, ramp_speed_max, stop_probability, stop_duration, seed, inertia_x, inertia_y, inertia_z,
-            rate_gain, validation_substeps, lost_terminal, initial_thrust_spread, _pad0, _pad1, _pad2,
+            rate_gain, validation_substeps, lost_terminal, initial_thrust_spread, observe_command, _pad1, _pad2,
         ]
     );
     // Uniform buffers need a multiple of 16 bytes.
@@ -59,6 +59,7 @@ fn shared_constants_agree() {
     let want = [
         format!("const CMD_BUF_LEN: u32 = {}u;", mavtrack::config::CMD_BUF_LEN),
         format!("const CRITIC_OBS_DIM: u32 = {}u;", mavtrack::env::CRITIC_OBS_DIM),
+        format!("const COMMAND_OBS_DIM: u32 = {}u;", mavtrack::env::observe::COMMAND_OBS_DIM),
         format!("const MAX_SPAWN_ATTEMPTS: u32 = {}u;", mavtrack::env::kernel::MAX_SPAWN_ATTEMPTS),
         format!("const FLAG_TERMINATED: u32 = {}u;", mavtrack::env::flags::TERMINATED),
         format!("const FLAG_TRUNCATED: u32 = {}u;", mavtrack::env::flags::TRUNCATED),

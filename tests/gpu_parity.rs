@@ -122,6 +122,13 @@ fn one_step_agrees_with_lost_as_a_truncation() {
     one_step_agrees(&c);
 }
 
+#[test]
+fn one_step_agrees_with_the_command_state_observed() {
+    let mut c = Config::default();
+    c.task.observe_command = true;
+    one_step_agrees(&c);
+}
+
 fn one_step_agrees(c: &Config) {
     let Some(ctx) = context() else { return };
     let n = 2048;
@@ -251,7 +258,9 @@ fn auto_reset_keeps_episode_counters_and_draws_in_lockstep() {
 #[test]
 fn k_steps_per_submission_equals_k_single_steps() {
     let Some(ctx) = context() else { return };
-    let c = Config::default();
+    // With the command state in the actor observation: the K-step loop writes it too.
+    let mut c = Config::default();
+    c.task.observe_command = true;
     let n = 300;
     let mut a_env = GpuEnv::new(ctx, &c, n, 8).unwrap();
     let mut o = StepOut::new(n, a_env.sim());

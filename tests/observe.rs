@@ -1,5 +1,5 @@
-//! Observation history (eq. 6), critic observation (eq. 9), noise, and the final observation
-//! reported across an auto-reset.
+//! Observation history (eq. 6), the optional command state after it, critic observation
+//! (eq. 9), noise, and the final observation reported across an auto-reset.
 
 mod common;
 use common::*;
@@ -46,6 +46,48 @@ fn history_is_oldest_first_and_filled_at_reset() {
         }
         prev = out.actor_obs.clone();
     }
+}
+
+#[test]
+fn observed_command_state_is_the_thrust_and_the_last_applied_action() {
+    let mut base = Config::default();
+    base.domain.delay = [0.0, 0.0];
+    let mut c = base.clone();
+    c.task.observe_command = true;
+    let n = 3;
+    let mut env = CpuEnv::new(&c, n, Some(1)).unwrap();
+    let sim = *env.sim();
+    assert_eq!(sim.actor_obs_dim(), 45 + 5);
+    let mut out = StepOut::new(n, &sim);
+    env.reset(3, &mut out).unwrap();
+    let mut plain = CpuEnv::new(&base, n, Some(1)).unwrap();
+    let mut out_plain = StepOut::new(n, plain.sim());
+    plain.reset(3, &mut out_plain).unwrap();
+    for i in 0..n {
+        // At reset: the history of the plain layout, 9.8 N = hover at m0 (0), no command yet.
+        assert_eq!(&out.actor(i)[..45], out_plain.actor(i));
+        assert_eq!(&out.actor(i)[45..], &[0.0; 5]);
+    }
+    // Out-of-range actions are clamped before they act, and the observation says what acted.
+    let acts = [0.5f32, -0.25, 1.0, 0.8, -2.0, 0.0, 0.1, -0.6, 0.0, 0.3, 0.0, 3.0];
+    for k in 0..4 {
+        env.step(&acts, &mut out).unwrap();
+        plain.step(&acts, &mut out_plain).unwrap();
+        for i in 0..n {
+            assert!(!out.info[i].done());
+            let o = out.actor(i);
+            assert_eq!(&o[..45], out_plain.actor(i), "the history does not depend on the layout");
+            let applied: Vec<f32> = acts[4 * i..4 * i + 4].iter().map(|a| a.clamp(-1.0, 1.0)).collect();
+            for j in 0..4 {
+                assert!((o[46 + j] - applied[j]).abs() < 1e-6, "step {k} env {i}: u[{j}] {} vs {}", o[46 + j], applied[j]);
+            }
+            let f = env.states[i].thrust;
+            assert_eq!(o[45], f / 9.8 - 1.0);
+            assert_eq!(f, plain.states[i].thrust);
+        }
+    }
+    // Env 1 commands -0.6 of 20 N/s: after 4 steps of 50 ms the thrust is 2.4 N lower.
+    assert!((env.states[1].thrust - (9.8 - 2.4)).abs() < 1e-4, "{}", env.states[1].thrust);
 }
 
 #[test]

@@ -16,7 +16,7 @@ fn push_n(r: &mut ReplayBuffer, from: usize, n: usize) {
 
 #[test]
 fn ring_wraps_around_and_overwrites_the_oldest() {
-    let mut r = ReplayBuffer::new(5, 6, 9);
+    let mut r = ReplayBuffer::new(5, 6, 0, 9);
     push_n(&mut r, 0, 3);
     assert_eq!((r.len, r.head), (3, 3));
     push_n(&mut r, 3, 4); // 7 pushed into 5 slots
@@ -37,7 +37,7 @@ fn ring_wraps_around_and_overwrites_the_oldest() {
 
 #[test]
 fn sampling_is_uniform_over_the_stored_transitions() {
-    let mut r = ReplayBuffer::new(10, 6, 9);
+    let mut r = ReplayBuffer::new(10, 6, 0, 9);
     push_n(&mut r, 0, 10);
     let mut rng = CounterRng::new(5, 5);
     let (mut idx, mut b) = (Vec::new(), Batch::default());
@@ -53,12 +53,27 @@ fn sampling_is_uniform_over_the_stored_transitions() {
 
 #[test]
 fn stored_next_observation_equals_the_environments_final_observation() {
-    let c = Config::default();
+    next_observation_round_trips(false);
+}
+
+#[test]
+fn stored_next_observation_keeps_the_observed_command_state() {
+    next_observation_round_trips(true);
+}
+
+/// Every transition's reconstructed o' equals the environment's final observation, across
+/// auto-resets, with or without the command state after the history.
+fn next_observation_round_trips(observe_command: bool) {
+    let mut c = Config::default();
+    c.task.observe_command = observe_command;
     let n = 8;
     let mut env = CpuEnv::new(&c, n, Some(1)).unwrap();
-    let mut out = StepOut::new(n, env.sim());
+    let sim = *env.sim();
+    let (h, extra) = (sim.actor_obs_dim(), sim.actor_obs_dim() - sim.history_dim());
+    assert_eq!(extra, if observe_command { 5 } else { 0 });
+    let mut out = StepOut::new(n, &sim);
     env.reset(2, &mut out).unwrap();
-    let mut r = ReplayBuffer::new(10_000, 45, 9);
+    let mut r = ReplayBuffer::new(10_000, h, extra, 9);
     let mut rng = CounterRng::new(0, 0);
     let mut acts = vec![0.0f32; n * 4];
     let mut finals = Vec::new();
@@ -70,8 +85,8 @@ fn stored_next_observation_equals_the_environments_final_observation() {
         env.step(&acts, &mut out).unwrap();
         for i in 0..n {
             let inf = out.info[i];
-            r.push(prev.actor(i), prev.critic(i), &acts[i * 4..i * 4 + 4], inf.reward, inf.terminated(), inf.truncated(), &out.final_actor_obs[i * 45..(i + 1) * 45], &out.final_critic_obs[i * 9..(i + 1) * 9]);
-            finals.push((out.final_actor_obs[i * 45..(i + 1) * 45].to_vec(), inf.done()));
+            r.push(prev.actor(i), prev.critic(i), &acts[i * 4..i * 4 + 4], inf.reward, inf.terminated(), inf.truncated(), &out.final_actor_obs[i * h..(i + 1) * h], &out.final_critic_obs[i * 9..(i + 1) * 9]);
+            finals.push((out.final_actor_obs[i * h..(i + 1) * h].to_vec(), inf.done()));
         }
     }
     let all: Vec<usize> = (0..r.len).collect();
@@ -79,8 +94,20 @@ fn stored_next_observation_equals_the_environments_final_observation() {
     r.gather(&all, &mut b);
     let mut resets = 0;
     for (k, (f, done)) in finals.iter().enumerate() {
-        assert_eq!(&b.next_obs[k * 45..(k + 1) * 45], &f[..], "transition {k}");
+        assert_eq!(&b.next_obs[k * h..(k + 1) * h], &f[..], "transition {k}");
         resets += usize::from(*done);
     }
     assert!(resets > 0, "the check must cross auto-resets");
+    // The replay file keeps the extra values and reads back equal.
+    let path = std::env::temp_dir().join(format!("mavtrack_replay_{}_{observe_command}.bin", std::process::id()));
+    mavtrack::sac::checkpoint::write_replay(&path, &r).unwrap();
+    assert_eq!(mavtrack::sac::checkpoint::read_replay(&path).unwrap(), r);
+    if !observe_command {
+        // Version 1 files (checkpoints from before the command state) have no extra_dim field.
+        let v2 = std::fs::read(&path).unwrap();
+        let v1 = [&b"MAVRPL1\n"[..], &v2[8..24], &v2[32..]].concat();
+        std::fs::write(&path, v1).unwrap();
+        assert_eq!(mavtrack::sac::checkpoint::read_replay(&path).unwrap(), r);
+    }
+    std::fs::remove_file(&path).ok();
 }

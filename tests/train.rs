@@ -124,7 +124,41 @@ fn policy_file_round_trips_and_checks_the_contract() {
     let mut other = c.clone();
     other.dynamics.max_body_rate = 3.0;
     assert!(p.check_compatible(&mavtrack::env::SimParams::from_config(&other)).unwrap_err().to_string().contains("scaling"));
+    let mut other = c.clone();
+    other.task.observe_command = true;
+    let err = p.check_compatible(&mavtrack::env::SimParams::from_config(&other)).unwrap_err().to_string();
+    assert!(err.contains("task.observe_command = false"), "{err}");
     assert!(Policy::load(&out.join("metrics.csv")).is_err());
+}
+
+/// A policy trained with the command state observed says so in its file, reads 3 H + 5
+/// values, and the evaluation gives it that observation whatever the evaluation config's
+/// `task.observe_command` (the observation belongs to the controller, not the plant).
+#[test]
+fn a_policy_is_evaluated_with_the_observation_it_was_trained_with() {
+    use mavtrack::eval::{cell_config, run_cell, Controller};
+    use mavtrack::sac::policy::{OBS_LAYOUT, OBS_LAYOUT_COMMAND};
+    let mut c = tiny_config();
+    c.task.observe_command = true;
+    let out = dir("policy_command");
+    train(&c, &opts(&out, false, None), &stop_flag()).unwrap();
+    let with = Policy::load(&out.join("policy.safetensors")).unwrap();
+    assert_eq!(with.meta.obs_layout, OBS_LAYOUT_COMMAND);
+    assert_eq!(with.meta.actor_sizes[0], 45 + 5);
+    assert!(with.observes_command());
+    let plain_out = dir("policy_plain");
+    train(&tiny_config(), &opts(&plain_out, false, None), &stop_flag()).unwrap();
+    let plain = Policy::load(&plain_out.join("policy.safetensors")).unwrap();
+    assert_eq!(plain.meta.obs_layout, OBS_LAYOUT);
+    let mut e = Config::default();
+    e.eval.duration = 2.0;
+    for observe in [false, true] {
+        e.task.observe_command = observe;
+        for p in [&with, &plain] {
+            let (r, _) = run_cell(&cell_config(&e, 1.0, 0.0), &Controller::Policy(Box::new(p.clone())), 2, None).unwrap();
+            assert_eq!(r.steps, 2 * 40, "{}: both runs go the whole 2 s", p.meta.obs_layout);
+        }
+    }
 }
 
 /// `sac.anchor_mean`: after every update both the live and the deployed actor give u = 0 for a
@@ -168,7 +202,7 @@ fn anchored_actor_holds_the_equilibrium_at_a_zero_history() {
 /// actions sampled from `sac` and reward `reward(action)`; returns it and the last observation
 /// row (48 values: the actor's next observation is its 3 to 48).
 fn random_replay(sac: &mut mavtrack::sac::Sac, rng: &mut mavtrack::rng::CounterRng, n: usize, reward: impl Fn(&[f32]) -> f32, terminated: bool) -> (mavtrack::sac::ReplayBuffer, Vec<f32>) {
-    let mut rb = mavtrack::sac::ReplayBuffer::new(n, 45, 9);
+    let mut rb = mavtrack::sac::ReplayBuffer::new(n, 45, 0, 9);
     let (mut obs, mut a) = (vec![0.0f32; 48], vec![0.0f32; 4]);
     for _ in 0..n {
         rng.fill_normal(&mut obs);
@@ -242,7 +276,7 @@ fn sac_solves_a_bandit() {
     c.sac.actor_average_tau = 1.0; // deploy the live actor: this checks the update itself
     c.sac.anchor_mean = false; // and the unconstrained update
     let mut sac = Sac::new(&c.sac, 45, &mut rng);
-    let mut rb = ReplayBuffer::new(10_000, 45, 9);
+    let mut rb = ReplayBuffer::new(10_000, 45, 0, 9);
     let target = [0.5f32, -0.3, 0.1, 0.7];
     let (mut obs, mut a) = (vec![0.0f32; 48], vec![0.0f32; 4]);
     let (mut b, mut idx) = (Batch::default(), Vec::new());

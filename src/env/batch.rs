@@ -165,7 +165,7 @@ impl CpuEnv {
         };
         let (s, e) = super::kernel::reset_env(&sim, 0, 0);
         Ok(CpuEnv {
-            history: vec![0.0; num_envs * sim.actor_obs_dim()],
+            history: vec![0.0; num_envs * sim.history_dim()],
             states: vec![s; num_envs],
             episodes: vec![e; num_envs],
             sim,
@@ -225,10 +225,10 @@ impl BatchedEnv for CpuEnv {
         self.check_out(out)?;
         self.sim.seed = seed;
         let sim = self.sim;
-        let h = sim.actor_obs_dim();
+        let (hd, h) = (sim.history_dim(), sim.actor_obs_dim());
         let CpuEnv { states, episodes, history, pool, .. } = self;
         Self::install(pool, || {
-            (states.par_iter_mut(), episodes.par_iter_mut(), history.par_chunks_mut(h), out.actor_obs.par_chunks_mut(h), out.critic_obs.par_chunks_mut(CRITIC_OBS_DIM))
+            (states.par_iter_mut(), episodes.par_iter_mut(), history.par_chunks_mut(hd), out.actor_obs.par_chunks_mut(h), out.critic_obs.par_chunks_mut(CRITIC_OBS_DIM))
                 .into_par_iter()
                 .with_min_len(CHUNK)
                 .enumerate()
@@ -244,14 +244,14 @@ impl BatchedEnv for CpuEnv {
         self.check_out(out)?;
         check_actions(self.num_envs(), actions)?;
         let sim = self.sim;
-        let h = sim.actor_obs_dim();
+        let (hd, h) = (sim.history_dim(), sim.actor_obs_dim());
         let CpuEnv { states, episodes, history, pool, .. } = self;
         let StepOut { actor_obs, critic_obs, final_actor_obs, final_critic_obs, info, .. } = out;
         Self::install(pool, || {
             (
                 states.par_iter_mut(),
                 episodes.par_iter_mut(),
-                history.par_chunks_mut(h),
+                history.par_chunks_mut(hd),
                 actions.par_chunks(ACT_DIM),
                 actor_obs.par_chunks_mut(h),
                 critic_obs.par_chunks_mut(CRITIC_OBS_DIM),

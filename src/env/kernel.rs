@@ -5,6 +5,8 @@
 //! | index | actor observation (3 H values)                   |
 //! |-------|--------------------------------------------------|
 //! | 3 j .. 3 j + 3 | e + w of step k - H + 1 + j (oldest first) |
+//! | 3 H            | f / (m0 g) - 1 (only with `observe_command`) |
+//! | 3 H + 1 .. + 5 | u(k - 1) / saturation (only with `observe_command`) |
 //!
 //! | index | critic observation (9 values, noise-free)  |
 //! |-------|--------------------------------------------|
@@ -19,7 +21,7 @@
 //! (|y| > lost distance) terminates, or truncates when `lost_terminal` is off.
 
 use super::dynamics::{action_to_command, advance};
-use super::observe::{fill_history, noisy_error, observe, push_history, unroll_history, Observation, CRITIC_OBS_DIM};
+use super::observe::{actor_observation, fill_history, noisy_error, observe, push_history, Observation, CRITIC_OBS_DIM};
 use super::params::{family, SimParams};
 use super::reward::reward;
 use crate::rng::{lerp, normals, uniforms, RngKey, Stream};
@@ -126,11 +128,11 @@ pub fn step_env(sim: &SimParams, state: &EnvState, ep: &EpisodeParams, action: [
 
 /// Where one environment writes its part of a batched step.
 pub struct EnvOut<'a> {
-    /// Actor observation after any auto-reset (3 H).
+    /// Actor observation after any auto-reset (`SimParams::actor_obs_dim`).
     pub actor_obs: &'a mut [f32],
     /// Critic observation after any auto-reset (9).
     pub critic_obs: &'a mut [f32],
-    /// Actor observation reached by this step, before any reset (3 H): the s' of the transition.
+    /// Actor observation reached by this step, before any reset: the s' of the transition.
     pub final_actor_obs: &'a mut [f32],
     /// Critic observation reached by this step, before any reset (9).
     pub final_critic_obs: &'a mut [f32],
@@ -139,7 +141,7 @@ pub struct EnvOut<'a> {
 }
 
 /// Reset one environment into `episode` and write its first observation into `hist` (the
-/// ring), `actor_obs` and `critic_obs`.
+/// ring, 3 H), `actor_obs` and `critic_obs`.
 #[allow(clippy::too_many_arguments)]
 pub fn env_reset(sim: &SimParams, env: u32, episode: u32, state: &mut EnvState, ep: &mut EpisodeParams, hist: &mut [f32], actor_obs: &mut [f32], critic_obs: &mut [f32]) {
     let (s, p) = reset_env(sim, env, episode);
@@ -147,7 +149,7 @@ pub fn env_reset(sim: &SimParams, env: u32, episode: u32, state: &mut EnvState, 
     *ep = p;
     let obs = observe(sim, ep, state, [0.0; 3]);
     state.hist_head = fill_history(hist, noisy_error(sim, key(sim, env, episode, 0), obs.e));
-    unroll_history(hist, state.hist_head, actor_obs);
+    actor_observation(sim, hist, state, actor_obs);
     critic_obs.copy_from_slice(&obs.critic);
 }
 
@@ -165,7 +167,7 @@ pub fn env_step(sim: &SimParams, env: u32, state: &mut EnvState, ep: &mut Episod
     state.ep_return += terms.reward;
     state.ep_err_sum += err;
 
-    unroll_history(hist, state.hist_head, out.final_actor_obs);
+    actor_observation(sim, hist, state, out.final_actor_obs);
     out.final_critic_obs.copy_from_slice(&obs.critic);
     let mut info = StepInfo {
         reward: terms.reward,

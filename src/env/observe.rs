@@ -1,6 +1,7 @@
 //! Observations, derived from the state and never stored: the output y (eq. 4), the error e
 //! (eq. 5), its noisy version for the actor history (eq. 6), the critic's privileged
-//! observation (eq. 9) and the analytic output rate y' used by the reward.
+//! observation (eq. 9) and the analytic output rate y' used by the reward. With
+//! `observe_command` the actor observation also carries the tracker's own command state.
 
 use super::dynamics::acceleration;
 use super::params::SimParams;
@@ -11,6 +12,8 @@ use crate::math::{cross, rotate_inv, scale, sub, Vec3};
 
 /// Width of the critic observation o_c.
 pub const CRITIC_OBS_DIM: usize = 9;
+/// Command-state values appended to the actor observation with `observe_command`.
+pub const COMMAND_OBS_DIM: usize = 5;
 
 /// Everything derived from one state.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -77,4 +80,30 @@ pub fn unroll_history(hist: &[f32], head: u32, out: &mut [f32]) {
     let head = head as usize;
     out[..3 * (h - head)].copy_from_slice(&hist[3 * head..]);
     out[3 * (h - head)..].copy_from_slice(&hist[..3 * head]);
+}
+
+/// The command state the tracker knows without sensing: its thrust as a fraction over the
+/// nominal hover thrust, `f / (m0 g) - 1`, and the last command u(k-1) as a fraction of the
+/// saturation (the action the environment applied, in [-1, 1]^4).
+#[inline]
+pub fn command_features(sim: &SimParams, s: &EnvState) -> [f32; COMMAND_OBS_DIM] {
+    let c = &s.cmd_hist;
+    [
+        s.thrust / (sim.nominal_mass * sim.gravity) - 1.0,
+        c[0] / sim.max_body_rate,
+        c[1] / sim.max_body_rate,
+        c[2] / sim.max_body_rate,
+        c[3] / sim.max_thrust_rate,
+    ]
+}
+
+/// Write the actor observation of state `s` into `out`: the history ring `hist` unrolled
+/// oldest first, then (with `observe_command`) [`command_features`].
+#[inline]
+pub fn actor_observation(sim: &SimParams, hist: &[f32], s: &EnvState, out: &mut [f32]) {
+    let h = hist.len();
+    unroll_history(hist, s.hist_head, &mut out[..h]);
+    if sim.observe_command != 0 {
+        out[h..].copy_from_slice(&command_features(sim, s));
+    }
 }

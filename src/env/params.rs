@@ -1,6 +1,7 @@
 //! `SimParams`: the constants every environment of a batch shares (one uniform buffer on the
 //! GPU), derived once from the validated [`Config`].
 
+use super::observe::COMMAND_OBS_DIM;
 use crate::config::{Config, ModelVariant};
 use bytemuck::{Pod, Zeroable};
 
@@ -118,9 +119,10 @@ pub struct SimParams {
     pub lost_terminal: u32,
     /// Relative spread s of the thrust at reset: f0 = initial_thrust (1 + s u), u ~ U(-1, 1).
     pub initial_thrust_spread: f32,
+    /// 1: the actor observation ends with [`COMMAND_OBS_DIM`] command-state values
+    /// (thrust, last command; `task.observe_command`), 0: the error history alone.
+    pub observe_command: u32,
     /// Padding to a multiple of 16 bytes.
-    pub _pad0: u32,
-    /// Padding.
     pub _pad1: u32,
     /// Padding.
     pub _pad2: u32,
@@ -200,7 +202,7 @@ impl SimParams {
             validation_substeps: c.dynamics.validation_substeps,
             lost_terminal: u32::from(c.task.lost_terminal),
             initial_thrust_spread: f(c.task.initial_thrust_spread),
-            _pad0: 0,
+            observe_command: u32::from(c.task.observe_command),
             _pad1: 0,
             _pad2: 0,
         }
@@ -211,8 +213,13 @@ impl SimParams {
         [self.set_point_x, self.set_point_y, self.set_point_z]
     }
 
-    /// Actor observation width, 3 H.
-    pub fn actor_obs_dim(&self) -> usize {
+    /// Width of the error-history ring, 3 H.
+    pub fn history_dim(&self) -> usize {
         3 * self.history_len as usize
+    }
+
+    /// Actor observation width: 3 H, plus [`COMMAND_OBS_DIM`] with `observe_command`.
+    pub fn actor_obs_dim(&self) -> usize {
+        self.history_dim() + if self.observe_command != 0 { COMMAND_OBS_DIM } else { 0 }
     }
 }

@@ -13,7 +13,7 @@ pub mod report;
 use crate::config::{Config, StartThrust};
 use crate::control::{Lqg, LqgDesign};
 use crate::env::kernel::{env_reset, key, step_env};
-use crate::env::observe::{noisy_error, observe, push_history, unroll_history, CRITIC_OBS_DIM};
+use crate::env::observe::{actor_observation, noisy_error, observe, push_history, CRITIC_OBS_DIM};
 use crate::env::{EnvState, EpisodeParams, SimParams};
 use crate::math::{norm, Vec3};
 use crate::sac::policy::Policy;
@@ -126,18 +126,23 @@ pub fn cell_config(base: &Config, alpha: f64, delay: f64) -> Config {
 
 /// Run `runs` runs of one cell; with `trace = Some(r)`, record run `r`.
 pub fn run_cell(cfg: &Config, controller: &Controller, runs: usize, trace: Option<usize>) -> Result<(CellResult, Option<Trace>)> {
-    let sim = SimParams::from_config(cfg);
-    let h = sim.actor_obs_dim();
+    let mut sim = SimParams::from_config(cfg);
+    if let Controller::Policy(p) = controller {
+        // What the actor reads is the controller's sensor set, not the plant: a policy gets
+        // the observation layout it was trained with, whatever `task.observe_command` says.
+        sim.observe_command = u32::from(p.observes_command());
+    }
+    let (hd, h) = (sim.history_dim(), sim.actor_obs_dim());
     let steps = cfg.max_episode_steps();
     let mut states = vec![<EnvState as bytemuck::Zeroable>::zeroed(); runs];
     let mut eps = vec![<EpisodeParams as bytemuck::Zeroable>::zeroed(); runs];
-    let mut hist = vec![0.0f32; runs * h];
+    let mut hist = vec![0.0f32; runs * hd];
     let mut obs = vec![0.0f32; runs * h];
     let mut critic = vec![0.0f32; CRITIC_OBS_DIM];
     for r in 0..runs {
-        env_reset(&sim, r as u32, 0, &mut states[r], &mut eps[r], &mut hist[r * h..(r + 1) * h], &mut obs[r * h..(r + 1) * h], &mut critic);
+        env_reset(&sim, r as u32, 0, &mut states[r], &mut eps[r], &mut hist[r * hd..(r + 1) * hd], &mut obs[r * h..(r + 1) * h], &mut critic);
     }
-    let mut newest: Vec<Vec3> = (0..runs).map(|r| [obs[r * h + h - 3], obs[r * h + h - 2], obs[r * h + h - 1]]).collect();
+    let mut newest: Vec<Vec3> = (0..runs).map(|r| [obs[r * h + hd - 3], obs[r * h + hd - 2], obs[r * h + hd - 1]]).collect();
     let mut policy = match controller {
         Controller::Policy(p) => {
             p.check_compatible(&sim)?;
@@ -188,8 +193,8 @@ pub fn run_cell(cfg: &Config, controller: &Controller, runs: usize, trace: Optio
             let ne = noisy_error(&sim, key(&sim, r as u32, 0, states[r].step), o.e);
             newest[r] = ne;
             let s = &mut states[r];
-            s.hist_head = push_history(&mut hist[r * h..(r + 1) * h], s.hist_head, ne);
-            unroll_history(&hist[r * h..(r + 1) * h], s.hist_head, &mut obs[r * h..(r + 1) * h]);
+            s.hist_head = push_history(&mut hist[r * hd..(r + 1) * hd], s.hist_head, ne);
+            actor_observation(&sim, &hist[r * hd..(r + 1) * hd], s, &mut obs[r * h..(r + 1) * h]);
             if let (Some(t), Some(tr_r)) = (tr.as_mut(), trace) {
                 if tr_r == r {
                     let time = s.step as f32 * sim.ts;

@@ -65,13 +65,13 @@ impl GpuEnv {
             bail!("dynamics.model = \"validation\" runs on the CPU reference only: use --backend cpu (evaluation always does)");
         }
         let sim = SimParams::from_config(config);
-        let h = sim.actor_obs_dim();
+        let (hd, h) = (sim.history_dim(), sim.actor_obs_dim());
         let n = num_envs as u64;
         let limits = ctx.device.limits();
         let sizes = [
             ("environment states", n * std::mem::size_of::<EnvState>() as u64),
             ("episode parameters", n * std::mem::size_of::<EpisodeParams>() as u64),
-            ("observation histories", n * h as u64 * 4),
+            ("observation histories", n * hd as u64 * 4),
             ("actions", n * (max_k.max(1) * ACT_DIM) as u64 * 4),
             ("observations", n * (2 * h + 2 * CRITIC_OBS_DIM) as u64 * 4),
             ("step infos", n * std::mem::size_of::<StepInfo>() as u64),
@@ -272,7 +272,7 @@ impl GpuEnv {
         let sizes = [
             (self.num_envs * std::mem::size_of::<EnvState>()) as u64,
             (self.num_envs * std::mem::size_of::<EpisodeParams>()) as u64,
-            (self.num_envs * self.sim.actor_obs_dim() * 4) as u64,
+            (self.num_envs * self.sim.history_dim() * 4) as u64,
         ];
         let staging = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("state staging_buf"),
@@ -295,7 +295,7 @@ impl GpuEnv {
 
     /// Overwrite the environment state (tests: step from identical states; resume).
     pub fn write_state(&mut self, states: &[EnvState], episodes: &[EpisodeParams], history: &[f32]) -> Result<()> {
-        anyhow::ensure!(states.len() == self.num_envs && episodes.len() == self.num_envs && history.len() == self.num_envs * self.sim.actor_obs_dim(), "state arrays do not match the batch size");
+        anyhow::ensure!(states.len() == self.num_envs && episodes.len() == self.num_envs && history.len() == self.num_envs * self.sim.history_dim(), "state arrays do not match the batch size");
         self.ctx.queue.write_buffer(&self.state_buf, 0, bytemuck::cast_slice(states));
         self.ctx.queue.write_buffer(&self.episode_buf, 0, bytemuck::cast_slice(episodes));
         self.ctx.queue.write_buffer(&self.history_buf, 0, bytemuck::cast_slice(history));

@@ -177,16 +177,18 @@ pub fn load_sac(t: &LoadedTensors, sac: &mut Sac) -> Result<()> {
     Ok(())
 }
 
-const REPLAY_MAGIC: &[u8; 8] = b"MAVRPL1\n";
+/// Replay file tag. Version 1 (no extra values after the history) is still read.
+const REPLAY_MAGIC: &[u8; 8] = b"MAVRPL2\n";
+const REPLAY_MAGIC_V1: &[u8; 8] = b"MAVRPL1\n";
 
 /// Stream a replay buffer to `path` (atomically).
 pub fn write_replay(path: &Path, r: &ReplayBuffer) -> Result<()> {
     atomic_write_with(path, |w| {
         w.write_all(REPLAY_MAGIC)?;
-        for v in [r.capacity, r.obs_dim, r.critic_dim, r.len, r.head] {
+        for v in [r.capacity, r.obs_dim, r.extra_dim, r.critic_dim, r.len, r.head] {
             w.write_all(&(v as u64).to_le_bytes())?;
         }
-        for a in [&r.obs, &r.next_err, &r.critic_obs, &r.next_critic_obs, &r.actions, &r.rewards] {
+        for a in [&r.obs, &r.next_tail, &r.critic_obs, &r.next_critic_obs, &r.actions, &r.rewards] {
             w.write_all(bytemuck::cast_slice(a))?;
         }
         w.write_all(&r.flags)?;
@@ -199,17 +201,22 @@ pub fn read_replay(path: &Path) -> Result<ReplayBuffer> {
     let mut f = std::io::BufReader::new(std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?);
     let mut magic = [0u8; 8];
     f.read_exact(&mut magic)?;
-    if &magic != REPLAY_MAGIC {
+    let v1 = &magic == REPLAY_MAGIC_V1;
+    if !v1 && &magic != REPLAY_MAGIC {
         bail!("{}: not a mavtrack replay file", path.display());
     }
-    let mut head = [0usize; 5];
-    for h in head.iter_mut() {
+    let mut read_u64 = || -> Result<usize> {
         let mut b = [0u8; 8];
         f.read_exact(&mut b)?;
-        *h = u64::from_le_bytes(b) as usize;
+        Ok(u64::from_le_bytes(b) as usize)
+    };
+    let (capacity, obs_dim) = (read_u64()?, read_u64()?);
+    let extra_dim = if v1 { 0 } else { read_u64()? };
+    let (critic_dim, len, headpos) = (read_u64()?, read_u64()?, read_u64()?);
+    if obs_dim < extra_dim + 3 || (obs_dim - extra_dim) % 3 != 0 || capacity == 0 || len > capacity {
+        bail!("{}: corrupt replay header (capacity {capacity}, obs_dim {obs_dim}, extra_dim {extra_dim}, len {len})", path.display());
     }
-    let [capacity, obs_dim, critic_dim, len, headpos] = head;
-    let mut r = ReplayBuffer::new(capacity, obs_dim, critic_dim);
+    let mut r = ReplayBuffer::new(capacity, obs_dim, extra_dim, critic_dim);
     r.len = len;
     r.head = headpos;
     let mut read_f32 = |n: usize| -> Result<Vec<f32>> {
@@ -218,7 +225,7 @@ pub fn read_replay(path: &Path) -> Result<ReplayBuffer> {
         Ok(v)
     };
     r.obs = read_f32(len * obs_dim)?;
-    r.next_err = read_f32(len * 3)?;
+    r.next_tail = read_f32(len * (3 + extra_dim))?;
     r.critic_obs = read_f32(len * critic_dim)?;
     r.next_critic_obs = read_f32(len * critic_dim)?;
     r.actions = read_f32(len * 4)?;

@@ -13,13 +13,25 @@ use std::path::Path;
 
 /// Observation layout tag: the noisy error history e + w, oldest first, 3 values per step.
 pub const OBS_LAYOUT: &str = "noisy-error-history-oldest-first/v1";
+/// Observation layout tag with `task.observe_command`: [`OBS_LAYOUT`], then the thrust and the
+/// last command (`env::observe::command_features`).
+pub const OBS_LAYOUT_COMMAND: &str = "noisy-error-history-oldest-first+thrust+last-command/v1";
+
+/// The observation layout tag of environments built from `sim`.
+pub fn obs_layout(sim: &SimParams) -> &'static str {
+    if sim.observe_command != 0 {
+        OBS_LAYOUT_COMMAND
+    } else {
+        OBS_LAYOUT
+    }
+}
 /// Action layout tag: tanh(mu) in [-1, 1]^4, scaled to [w_x, w_y, w_z] rad/s and lambda N/s.
 pub const ACTION_LAYOUT: &str = "tanh-normalised-[wx,wy,wz,lambda]/v1";
 
 /// What a policy file says about itself.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PolicyMeta {
-    /// [`OBS_LAYOUT`] of the training environment.
+    /// [`OBS_LAYOUT`] or [`OBS_LAYOUT_COMMAND`]: the training environment's.
     pub obs_layout: String,
     /// [`ACTION_LAYOUT`] of the training environment.
     pub action_layout: String,
@@ -68,7 +80,7 @@ impl Policy {
     /// Wrap an actor trained on `sim` with action scale `action_scale`.
     pub fn new(actor: Mlp, sim: &SimParams, action_scale: [f32; ACT], provenance: HashMap<String, String>) -> Self {
         let meta = PolicyMeta {
-            obs_layout: OBS_LAYOUT.into(),
+            obs_layout: obs_layout(sim).into(),
             action_layout: ACTION_LAYOUT.into(),
             history_len: sim.history_len,
             set_point: sim.set_point(),
@@ -98,11 +110,22 @@ impl Policy {
         Ok(Policy { actor, meta, ws: Activations::default() })
     }
 
+    /// Whether the policy reads the command state after the history (`task.observe_command`).
+    pub fn observes_command(&self) -> bool {
+        self.meta.obs_layout == OBS_LAYOUT_COMMAND
+    }
+
     /// Refuse to run against an environment whose observation or action contract differs.
     pub fn check_compatible(&self, sim: &SimParams) -> Result<()> {
         let m = &self.meta;
-        if m.obs_layout != OBS_LAYOUT {
-            bail!("policy observation layout {:?} is not this build's {OBS_LAYOUT:?}", m.obs_layout);
+        if m.obs_layout != OBS_LAYOUT && m.obs_layout != OBS_LAYOUT_COMMAND {
+            bail!("policy observation layout {:?} is neither of this build's {OBS_LAYOUT:?}, {OBS_LAYOUT_COMMAND:?}", m.obs_layout);
+        }
+        if m.obs_layout != obs_layout(sim) {
+            bail!(
+                "policy was trained with task.observe_command = {} but the environment has {} (observation layout {:?})",
+                self.observes_command(), sim.observe_command != 0, m.obs_layout
+            );
         }
         if m.action_layout != ACTION_LAYOUT {
             bail!("policy action layout {:?} is not this build's {ACTION_LAYOUT:?}", m.action_layout);

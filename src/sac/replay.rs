@@ -1,9 +1,11 @@
 //! The replay buffer: a ring of transitions, sampled uniformly.
 //!
-//! The next actor observation is not stored: it is always the stored observation shifted by
-//! one history entry plus the newest noisy error (also across an auto-reset, because the
-//! environment reports the pre-reset final observation). That keeps a transition at
-//! 3H + 3 + 9 + 9 + 4 + 2 floats (288 bytes for H = 15) instead of 6H + 24.
+//! The next actor observation is not stored whole: its history part is always the stored
+//! history shifted by one entry plus the newest noisy error (also across an auto-reset,
+//! because the environment reports the pre-reset final observation), so only its newest
+//! error and the `extra_dim` values after the history (the command state, if observed) are
+//! kept. That keeps a transition at 3H + E + 3 + E + 9 + 9 + 4 + 2 floats (288 bytes for
+//! H = 15, E = 0) instead of 6H + 2E + 24.
 //! Terminations and truncations are stored apart: only terminations cut the bootstrap.
 
 use crate::rng::CounterRng;
@@ -13,7 +15,7 @@ use crate::rng::CounterRng;
 pub struct Batch {
     /// Rows.
     pub len: usize,
-    /// Actor observations o, `[B, 3H]`.
+    /// Actor observations o, `[B, 3H + E]`.
     pub obs: Vec<f32>,
     /// Critic observations o_c, `[B, 9]`.
     pub critic_obs: Vec<f32>,
@@ -23,7 +25,7 @@ pub struct Batch {
     pub rewards: Vec<f32>,
     /// 1 where the transition terminated (no bootstrap), `[B]`.
     pub terminated: Vec<f32>,
-    /// Next actor observations o', `[B, 3H]`.
+    /// Next actor observations o', `[B, 3H + E]`.
     pub next_obs: Vec<f32>,
     /// Next critic observations o_c', `[B, 9]`.
     pub next_critic_obs: Vec<f32>,
@@ -34,18 +36,21 @@ pub struct Batch {
 pub struct ReplayBuffer {
     /// Capacity, transitions.
     pub capacity: usize,
-    /// Actor observation width 3H.
+    /// Actor observation width 3H + E.
     pub obs_dim: usize,
+    /// Values E after the history, stored for both o and o' (0: the history alone).
+    pub extra_dim: usize,
     /// Critic observation width.
     pub critic_dim: usize,
     /// Transitions stored (<= capacity).
     pub len: usize,
     /// Next slot to write.
     pub head: usize,
-    /// `[cap, 3H]`.
+    /// `[cap, 3H + E]`.
     pub obs: Vec<f32>,
-    /// Newest noisy error of the next observation, `[cap, 3]`.
-    pub next_err: Vec<f32>,
+    /// The part of the next observation that is not o shifted: its newest noisy error and
+    /// its E extra values, `[cap, 3 + E]`.
+    pub next_tail: Vec<f32>,
     /// `[cap, 9]`.
     pub critic_obs: Vec<f32>,
     /// `[cap, 9]`.
@@ -59,17 +64,19 @@ pub struct ReplayBuffer {
 }
 
 impl ReplayBuffer {
-    /// An empty buffer. Memory is allocated lazily as it fills.
-    pub fn new(capacity: usize, obs_dim: usize, critic_dim: usize) -> Self {
-        assert!(capacity > 0 && obs_dim >= 3 && obs_dim % 3 == 0);
+    /// An empty buffer for observations of `obs_dim` values, the last `extra_dim` of them
+    /// after the history. Memory is allocated lazily as it fills.
+    pub fn new(capacity: usize, obs_dim: usize, extra_dim: usize, critic_dim: usize) -> Self {
+        assert!(capacity > 0 && obs_dim >= extra_dim + 3 && (obs_dim - extra_dim) % 3 == 0);
         ReplayBuffer {
             capacity,
             obs_dim,
+            extra_dim,
             critic_dim,
             len: 0,
             head: 0,
             obs: Vec::new(),
-            next_err: Vec::new(),
+            next_tail: Vec::new(),
             critic_obs: Vec::new(),
             next_critic_obs: Vec::new(),
             actions: Vec::new(),
@@ -80,19 +87,21 @@ impl ReplayBuffer {
 
     /// Bytes held by the stored data.
     pub fn bytes(&self) -> usize {
-        4 * (self.obs.len() + self.next_err.len() + self.critic_obs.len() + self.next_critic_obs.len() + self.actions.len() + self.rewards.len()) + self.flags.len()
+        4 * (self.obs.len() + self.next_tail.len() + self.critic_obs.len() + self.next_critic_obs.len() + self.actions.len() + self.rewards.len()) + self.flags.len()
     }
 
-    /// Store one transition. `next_obs` must be `obs` shifted by one entry plus a new one
-    /// (what the environment's `final_actor_obs` is); only its newest entry is kept.
+    /// Store one transition. The history of `next_obs` must be that of `obs` shifted by one
+    /// entry plus a new one (what the environment's `final_actor_obs` is); only its newest
+    /// entry and the extra values are kept.
     #[allow(clippy::too_many_arguments)]
     pub fn push(&mut self, obs: &[f32], critic_obs: &[f32], action: &[f32], reward: f32, terminated: bool, truncated: bool, next_obs: &[f32], next_critic_obs: &[f32]) {
-        debug_assert_eq!(&next_obs[..self.obs_dim - 3], &obs[3..], "next_obs must be obs shifted by one entry");
-        let (h, c) = (self.obs_dim, self.critic_dim);
+        let (h, c, t) = (self.obs_dim, self.critic_dim, self.tail_dim());
+        let hd = h - self.extra_dim;
+        debug_assert_eq!(&next_obs[..hd - 3], &obs[3..hd], "next_obs's history must be obs's shifted by one entry");
         let flags = u8::from(terminated) | (u8::from(truncated) << 1);
         if self.len < self.capacity && self.head == self.len {
             self.obs.extend_from_slice(obs);
-            self.next_err.extend_from_slice(&next_obs[h - 3..]);
+            self.next_tail.extend_from_slice(&next_obs[h - t..]);
             self.critic_obs.extend_from_slice(critic_obs);
             self.next_critic_obs.extend_from_slice(next_critic_obs);
             self.actions.extend_from_slice(action);
@@ -101,7 +110,7 @@ impl ReplayBuffer {
         } else {
             let i = self.head;
             self.obs[i * h..(i + 1) * h].copy_from_slice(obs);
-            self.next_err[i * 3..(i + 1) * 3].copy_from_slice(&next_obs[h - 3..]);
+            self.next_tail[i * t..(i + 1) * t].copy_from_slice(&next_obs[h - t..]);
             self.critic_obs[i * c..(i + 1) * c].copy_from_slice(critic_obs);
             self.next_critic_obs[i * c..(i + 1) * c].copy_from_slice(next_critic_obs);
             self.actions[i * 4..(i + 1) * 4].copy_from_slice(action);
@@ -112,9 +121,15 @@ impl ReplayBuffer {
         self.len = (self.len + 1).min(self.capacity);
     }
 
+    /// Width of the stored next-observation tail, 3 + E.
+    pub fn tail_dim(&self) -> usize {
+        3 + self.extra_dim
+    }
+
     /// Write rows `idx` into `out`.
     pub fn gather(&self, idx: &[usize], out: &mut Batch) {
-        let (h, c, b) = (self.obs_dim, self.critic_dim, idx.len());
+        let (h, c, t, b) = (self.obs_dim, self.critic_dim, self.tail_dim(), idx.len());
+        let hd = h - self.extra_dim;
         out.len = b;
         out.obs.resize(b * h, 0.0);
         out.next_obs.resize(b * h, 0.0);
@@ -126,8 +141,8 @@ impl ReplayBuffer {
         for (r, &i) in idx.iter().enumerate() {
             let o = &self.obs[i * h..(i + 1) * h];
             out.obs[r * h..(r + 1) * h].copy_from_slice(o);
-            out.next_obs[r * h..(r + 1) * h - 3].copy_from_slice(&o[3..]);
-            out.next_obs[(r + 1) * h - 3..(r + 1) * h].copy_from_slice(&self.next_err[i * 3..(i + 1) * 3]);
+            out.next_obs[r * h..r * h + hd - 3].copy_from_slice(&o[3..hd]);
+            out.next_obs[(r + 1) * h - t..(r + 1) * h].copy_from_slice(&self.next_tail[i * t..(i + 1) * t]);
             out.critic_obs[r * c..(r + 1) * c].copy_from_slice(&self.critic_obs[i * c..(i + 1) * c]);
             out.next_critic_obs[r * c..(r + 1) * c].copy_from_slice(&self.next_critic_obs[i * c..(i + 1) * c]);
             out.actions[r * 4..(r + 1) * 4].copy_from_slice(&self.actions[i * 4..(i + 1) * 4]);
