@@ -248,6 +248,9 @@ pub struct SacConfig {
     pub smooth_spatial_std: f64,
     /// Rows of each minibatch the two smoothness terms use (the first ones; at most the batch).
     pub smooth_rows: usize,
+    /// The critics also read the command state of the actor observation (f and u(k-1), exact
+    /// values): input `[o_c, f / (m0 g) - 1, u(k-1), u]` (ours). Needs `task.observe_command`.
+    pub critic_observes_command: bool,
 }
 
 /// Training-loop settings the paper leaves open (issue 6 tunes them for this machine).
@@ -428,6 +431,7 @@ impl Default for Config {
                 smooth_spatial: 5.0,
                 smooth_spatial_std: 0.01,
                 smooth_rows: 64,
+                critic_observes_command: false,
             },
             train: TrainConfig {
                 num_envs: 16,
@@ -666,6 +670,9 @@ impl Config {
         positive("sac.smooth_spatial_std", a.smooth_spatial_std, 10.0, "m")?;
         if !(1..=a.batch_size).contains(&a.smooth_rows) {
             return Err(bad("sac.smooth_rows", a.smooth_rows, format!("in [1, batch_size = {}]", a.batch_size)));
+        }
+        if a.critic_observes_command && !self.task.observe_command {
+            return Err(bad("sac.critic_observes_command", true, "false unless task.observe_command = true (the critics read the command state from the actor observation)"));
         }
         for x in a.action_scale {
             positive("sac.action_scale", x, 1.0, "(a fraction of the saturation range)")?;

@@ -187,13 +187,26 @@ fn squashed_gaussian_head_matches_finite_differences() {
 
 #[test]
 fn full_actor_loss_gradient_matches_finite_differences() {
+    full_actor_loss_gradient(false);
+}
+
+/// With `sac.critic_observes_command` the critics' input is `[o_c, command state, u]`: the
+/// actor's gradient must come through the action columns at their new place.
+#[test]
+fn actor_loss_gradient_with_the_critics_reading_the_command_state_matches_finite_differences() {
+    full_actor_loss_gradient(true);
+}
+
+fn full_actor_loss_gradient(critic_observes_command: bool) {
     let mut c = Config::default();
     c.sac.actor_hidden = vec![24, 24];
     c.sac.critic_hidden = vec![24, 24];
     c.sac.initial_temperature = 0.3;
-    let obs_dim = 45;
+    c.sac.critic_observes_command = critic_observes_command;
+    let obs_dim = if critic_observes_command { 45 + 5 } else { 45 };
     let b = 8;
     let mut sac = Sac::new(&c.sac, obs_dim, &mut CounterRng::new(4, 1));
+    assert_eq!(sac.q1.net.input_dim(), obs_dim - 45 + 9 + 4);
     let mut rng = CounterRng::new(4, 2);
     let obs = rng_vec(&mut rng, b * obs_dim, 0.3);
     let critic_obs = rng_vec(&mut rng, b * 9, 0.5);

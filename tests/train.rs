@@ -131,8 +131,8 @@ fn policy_file_round_trips_and_checks_the_contract() {
     assert!(Policy::load(&out.join("metrics.csv")).is_err());
 }
 
-/// A policy trained with the command state observed says so in its file, reads 3 H + 5
-/// values, and the evaluation gives it that observation whatever the evaluation config's
+/// A policy trained with the command state observed (by the critics too) says so in its
+/// file, reads 3 H + 5 values, and the evaluation gives it that observation whatever the evaluation config's
 /// `task.observe_command` (the observation belongs to the controller, not the plant).
 #[test]
 fn a_policy_is_evaluated_with_the_observation_it_was_trained_with() {
@@ -140,6 +140,7 @@ fn a_policy_is_evaluated_with_the_observation_it_was_trained_with() {
     use mavtrack::sac::policy::{OBS_LAYOUT, OBS_LAYOUT_COMMAND};
     let mut c = tiny_config();
     c.task.observe_command = true;
+    c.sac.critic_observes_command = true; // and the critics read it too: the update runs with it
     let out = dir("policy_command");
     train(&c, &opts(&out, false, None), &stop_flag()).unwrap();
     let with = Policy::load(&out.join("policy.safetensors")).unwrap();

@@ -1,5 +1,6 @@
 //! Asymmetric Soft Actor-Critic (paper section III-C): the actor sees the noisy error
-//! history o (eq. 6), the twin critics see the privileged o_c (eq. 9) and the action.
+//! history o (eq. 6), the twin critics see the privileged o_c (eq. 9) and the action; with
+//! `sac.critic_observes_command` the critics also read the command state at the end of o.
 //!
 //! [`Sac::update`] is the whole algorithm, top to bottom, in the order of CleanRL's
 //! `sac_continuous_action.py`: soft Q target, twin-Q loss, actor loss, temperature, Polyak.
@@ -9,12 +10,10 @@
 use super::replay::Batch;
 use super::squash::{self, Squashed, ACT};
 use crate::config::SacConfig;
+use crate::env::observe::COMMAND_OBS_DIM;
 use crate::env::CRITIC_OBS_DIM;
 use crate::nn::{Activations, Adam, Mlp};
 use crate::rng::CounterRng;
-
-/// Width of a critic input: o_c (9) then u (4).
-pub const CRITIC_IN: usize = CRITIC_OBS_DIM + ACT;
 
 /// The hyperparameters the update uses, as `f32`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -33,6 +32,9 @@ pub struct SacHyper {
     pub anchor_mean: bool,
     /// Smoothness weights lambda_T, lambda_S and the perturbation sigma_S (`sac.smooth_*`).
     pub smooth: Smoothness,
+    /// Values at the end of each actor observation the critics also read (the command
+    /// state with `sac.critic_observes_command`, else 0).
+    pub critic_extra: usize,
 }
 
 /// The CAPS smoothness terms of the actor loss (Mysore et al. 2021), on the deterministic
@@ -126,7 +128,7 @@ impl Critic {
     fn input_grad(&mut self, use_row: &[bool], scale: f32) -> &[f32] {
         self.d_out.clear();
         self.d_out.extend(use_row.iter().map(|&u| if u { scale } else { 0.0 }));
-        self.d_in.resize(use_row.len() * CRITIC_IN, 0.0);
+        self.d_in.resize(use_row.len() * self.net.input_dim(), 0.0);
         self.net.backward(&mut self.ws, &self.d_out, None, Some(&mut self.d_in));
         &self.d_in
     }
@@ -207,11 +209,14 @@ fn anchor_mean(actor: &mut Mlp, ws: &mut Activations) {
     actor.anchor_output(&zero_history, 0..ACT, ws);
 }
 
-/// `[o_c, u]` rows for the critics.
-fn critic_input(critic_obs: &[f32], actions: &[f32], out: &mut Vec<f32>) {
+/// `[o_c, last `extra` values of o, u]` rows for the critics.
+fn critic_input(critic_obs: &[f32], obs: &[f32], extra: usize, actions: &[f32], out: &mut Vec<f32>) {
     out.clear();
-    for (oc, a) in critic_obs.chunks_exact(CRITIC_OBS_DIM).zip(actions.chunks_exact(ACT)) {
+    let b = actions.len() / ACT;
+    let d = obs.len() / b;
+    for (i, (oc, a)) in critic_obs.chunks_exact(CRITIC_OBS_DIM).zip(actions.chunks_exact(ACT)).enumerate() {
         out.extend_from_slice(oc);
+        out.extend_from_slice(&obs[(i + 1) * d - extra..(i + 1) * d]);
         out.extend_from_slice(a);
     }
 }
@@ -241,7 +246,8 @@ fn smoothness_term(head: &[f32], d_head: &mut [f32], x: std::ops::Range<usize>, 
 /// rows paired with the first `n` observations, `[o_next (n rows); o_perturbed (n rows)]`,
 /// empty when smoothness is off.
 #[allow(clippy::too_many_arguments)]
-fn actor_loss_grad(actor: &Mlp, q1: &mut Critic, q2: &mut Critic, ws: &mut Workspace, obs: &[f32], critic_obs: &[f32], smooth_in: &[f32], sm: Smoothness, alpha: f32, log_std_range: [f32; 2]) -> (f32, f32) {
+fn actor_loss_grad(actor: &Mlp, q1: &mut Critic, q2: &mut Critic, ws: &mut Workspace, obs: &[f32], critic_obs: &[f32], smooth_in: &[f32], hyper: &SacHyper, alpha: f32) -> (f32, f32) {
+    let (sm, log_std_range) = (hyper.smooth, hyper.log_std_range);
     let b = ws.eps.len() / ACT;
     let n = smooth_in.len() / (2 * actor.input_dim());
     // One forward pass over [o (B rows); o_next (n); o_perturbed (n)].
@@ -251,7 +257,7 @@ fn actor_loss_grad(actor: &Mlp, q1: &mut Critic, q2: &mut Critic, ws: &mut Works
     let rows = b + 2 * n;
     forward_halves(actor, &ws.actor_in, rows, &mut ws.actor_halves, &mut ws.head);
     squash::sample(&ws.head[..b * 2 * ACT], &ws.eps, log_std_range, &mut ws.pi);
-    critic_input(critic_obs, &ws.pi.a, &mut ws.critic_in);
+    critic_input(critic_obs, obs, hyper.critic_extra, &ws.pi.a, &mut ws.critic_in);
     let pi_in = &ws.critic_in;
     let (q1_pi, q2_pi) = rayon::join(|| q1.net.forward(pi_in, b, &mut q1.ws).to_vec(), || q2.net.forward(pi_in, b, &mut q2.ws).to_vec());
     ws.use_q1.clear();
@@ -268,9 +274,10 @@ fn actor_loss_grad(actor: &Mlp, q1: &mut Critic, q2: &mut Critic, ws: &mut Works
     let (use_q1, use_q2) = (&ws.use_q1, &ws.use_q2);
     let (dq1, dq2) = rayon::join(|| q1.input_grad(use_q1, scale).to_vec(), || q2.input_grad(use_q2, scale).to_vec());
     ws.d_a.clear();
+    let critic_in = q1.net.input_dim();
     for i in 0..b {
         for j in 0..ACT {
-            let k = i * CRITIC_IN + CRITIC_OBS_DIM + j;
+            let k = (i + 1) * critic_in - ACT + j;
             ws.d_a.push(dq1[k] + dq2[k]);
         }
     }
@@ -298,7 +305,7 @@ impl Sac {
         self.ws.eps.clear();
         self.ws.eps.extend_from_slice(eps);
         let alpha = self.log_alpha.exp();
-        let (loss, _) = actor_loss_grad(&self.actor, &mut self.q1, &mut self.q2, &mut self.ws, obs, critic_obs, smooth_in, self.hyper.smooth, alpha, self.hyper.log_std_range);
+        let (loss, _) = actor_loss_grad(&self.actor, &mut self.q1, &mut self.q2, &mut self.ws, obs, critic_obs, smooth_in, &self.hyper, alpha);
         (loss, self.ws.actor_grad.clone())
     }
 
@@ -306,7 +313,9 @@ impl Sac {
     pub fn new(cfg: &SacConfig, obs_dim: usize, rng: &mut CounterRng) -> Self {
         let mut uniform = || rng.uniform();
         let actor_sizes: Vec<usize> = std::iter::once(obs_dim).chain(cfg.actor_hidden.iter().copied()).chain([2 * ACT]).collect();
-        let critic_sizes: Vec<usize> = std::iter::once(CRITIC_IN).chain(cfg.critic_hidden.iter().copied()).chain([1]).collect();
+        let critic_extra = if cfg.critic_observes_command { COMMAND_OBS_DIM } else { 0 };
+        assert!(obs_dim >= critic_extra + 3, "the actor observation ({obs_dim}) must hold the critics' {critic_extra} extra values");
+        let critic_sizes: Vec<usize> = std::iter::once(CRITIC_OBS_DIM + critic_extra + ACT).chain(cfg.critic_hidden.iter().copied()).chain([1]).collect();
         let mut actor = Mlp::new(&actor_sizes, &mut uniform);
         // Output layer: mean weights scaled, log-std weights zero and bias = initial log-std.
         let last = actor.num_layers() - 1;
@@ -342,6 +351,7 @@ impl Sac {
                     spatial_std: cfg.smooth_spatial_std as f32,
                     rows: cfg.smooth_rows,
                 },
+                critic_extra,
             },
             actor_opt: Adam::new(actor.params.len(), lr),
             actor_avg: actor.clone(),
@@ -376,7 +386,8 @@ impl Sac {
     /// One SAC update from a minibatch.
     pub fn update(&mut self, batch: &Batch, rng: &mut CounterRng) -> UpdateStats {
         let b = batch.len;
-        let SacHyper { gamma, tau, target_entropy, log_std_range, actor_avg_tau, anchor_mean: anchored, smooth } = self.hyper;
+        let hyper = self.hyper;
+        let SacHyper { gamma, tau, target_entropy, log_std_range, actor_avg_tau, anchor_mean: anchored, smooth, critic_extra } = hyper;
         let alpha = self.log_alpha.exp();
         let Sac { actor, actor_avg, actor_opt, q1, q2, log_alpha, alpha_opt, ws, .. } = self;
 
@@ -386,7 +397,7 @@ impl Sac {
         rng.fill_normal(&mut ws.eps);
         forward_halves(actor, &batch.next_obs, b, &mut ws.actor_halves, &mut ws.head);
         squash::sample(&ws.head, &ws.eps, log_std_range, &mut ws.pi);
-        critic_input(&batch.next_critic_obs, &ws.pi.a, &mut ws.critic_in);
+        critic_input(&batch.next_critic_obs, &batch.next_obs, critic_extra, &ws.pi.a, &mut ws.critic_in);
         let next_in = &ws.critic_in;
         let (q1_next_target, q2_next_target) = rayon::join(
             || q1.target.forward(next_in, b, &mut q1.ws_target).to_vec(),
@@ -399,7 +410,7 @@ impl Sac {
         }
 
         // 2. Twin-Q loss L_Q = mean (Q_k(o_c, u) - y)^2 for k = 1, 2, one Adam step each, in parallel.
-        critic_input(&batch.critic_obs, &batch.actions, &mut ws.critic_in);
+        critic_input(&batch.critic_obs, &batch.obs, critic_extra, &batch.actions, &mut ws.critic_in);
         let (input, y) = (&ws.critic_in, &ws.next_q_value);
         let ((q1_loss, q_mean), (q2_loss, _)) = rayon::join(|| q1.td_step(input, y), || q2.td_step(input, y));
 
@@ -417,7 +428,7 @@ impl Sac {
                 *x = o + smooth.spatial_std * *x;
             }
         }
-        let (actor_loss, smooth_loss) = actor_loss_grad(actor, q1, q2, ws, &batch.obs, &batch.critic_obs, &smooth_in, smooth, alpha, log_std_range);
+        let (actor_loss, smooth_loss) = actor_loss_grad(actor, q1, q2, ws, &batch.obs, &batch.critic_obs, &smooth_in, &hyper, alpha);
         ws.smooth_in = smooth_in;
         actor_opt.step(&mut actor.params, &ws.actor_grad);
         if anchored {
