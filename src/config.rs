@@ -125,7 +125,8 @@ pub struct TaskConfig {
     /// Observation history length H, steps (Table I: 15).
     pub history_len: u32,
     /// Append the tracker's own command state to the actor observation: the thrust f and
-    /// the last command u(k-1) (ours; the paper's eq. 6 is the error history alone).
+    /// the last command u(k-1) (ours, the default; false: the paper's eq. 6, the error
+    /// history alone).
     pub observe_command: bool,
     /// Measurement noise std sigma_w on the actor's errors, m (Table I: 0.003).
     pub noise_std: f64,
@@ -386,7 +387,7 @@ impl Default for Config {
                 lost_distance: 10.0,
                 lost_terminal: true,
                 history_len: 15,
-                observe_command: false,
+                observe_command: true,
                 noise_std: 0.003,
                 spawn_std: 0.1,
                 spawn_box: 2.0,

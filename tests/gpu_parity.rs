@@ -123,9 +123,9 @@ fn one_step_agrees_with_lost_as_a_truncation() {
 }
 
 #[test]
-fn one_step_agrees_with_the_command_state_observed() {
+fn one_step_agrees_with_the_papers_observation_layout() {
     let mut c = Config::default();
-    c.task.observe_command = true;
+    c.task.observe_command = false;
     one_step_agrees(&c);
 }
 
@@ -258,9 +258,9 @@ fn auto_reset_keeps_episode_counters_and_draws_in_lockstep() {
 #[test]
 fn k_steps_per_submission_equals_k_single_steps() {
     let Some(ctx) = context() else { return };
-    // With the command state in the actor observation: the K-step loop writes it too.
-    let mut c = Config::default();
-    c.task.observe_command = true;
+    // With the command state in the actor observation (the default): the K-step loop writes it too.
+    let c = Config::default();
+    assert!(c.task.observe_command);
     let n = 300;
     let mut a_env = GpuEnv::new(ctx, &c, n, 8).unwrap();
     let mut o = StepOut::new(n, a_env.sim());

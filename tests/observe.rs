@@ -10,7 +10,9 @@ use mavtrack::env::{BatchedEnv, CpuEnv, StepOut};
 
 #[test]
 fn history_is_oldest_first_and_filled_at_reset() {
-    let c = Config::default();
+    let mut c = Config::default();
+    c.task.observe_command = false; // eq. 6 alone: the observation is the history
+
     let mut env = CpuEnv::new(&c, 4, Some(1)).unwrap();
     let mut out = StepOut::new(4, env.sim());
     env.reset(3, &mut out).unwrap();
@@ -52,6 +54,7 @@ fn history_is_oldest_first_and_filled_at_reset() {
 fn observed_command_state_is_the_thrust_and_the_last_applied_action() {
     let mut base = Config::default();
     base.domain.delay = [0.0, 0.0];
+    base.task.observe_command = false; // the paper's layout, to compare the history part against
     let mut c = base.clone();
     c.task.observe_command = true;
     let n = 3;
@@ -114,6 +117,7 @@ fn final_observation_is_reported_separately_across_auto_reset() {
     let mut c = easy_config();
     c.task.episode_duration = 0.5; // 10 steps
     c.task.noise_std = 0.003;
+    c.task.observe_command = false; // eq. 6 alone: the observation is the history
     let mut env = CpuEnv::new(&c, 2, Some(1)).unwrap();
     let mut out = StepOut::new(2, env.sim());
     env.reset(1, &mut out).unwrap();

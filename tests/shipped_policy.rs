@@ -1,5 +1,6 @@
-//! The shipped policy (`policies/paper.safetensors`) and the kept alternative
-//! (`policies/paper_runH_54min.safetensors`) still load, fit the environment's
+//! The shipped policy (`policies/paper.safetensors`, run J) and the kept alternatives
+//! (`policies/paper_runI_60min.safetensors`, `paper_runH_54min.safetensors`, both with the
+//! paper's history-only observation) still load, fit the environment's
 //! observation/action contract, and track as well as docs/RESULTS.md says: a small seeded
 //! evaluation of a few cells, against bounds set from the full table with margin. A broken policy file, or a change that breaks the env-policy contract
 //! (observation layout, action scaling, dynamics), fails here.
@@ -21,7 +22,8 @@ fn shipped() -> Policy {
 fn shipped_policy_fits_the_paper_config() {
     let c = Config::default();
     shipped().check_compatible(&mavtrack::env::SimParams::from_config(&c)).unwrap();
-    assert_eq!(shipped().meta.actor_sizes, vec![45, 256, 256, 256, 8]);
+    assert_eq!(shipped().meta.actor_sizes, vec![45 + 5, 256, 256, 256, 8]);
+    assert!(shipped().observes_command(), "trained with task.observe_command, the default");
     assert_eq!(shipped().meta.action_scale, c.sac.action_scale.map(|x| x as f32), "trained with the config's action scale");
 }
 
@@ -44,20 +46,37 @@ fn shipped_policy_tracks_within_its_documented_error() {
     tracks_within(shipped(), &BOUNDS);
 }
 
-#[test]
-fn run_h_policy_fits_and_tracks_within_its_documented_error() {
-    let c = Config::default();
-    let p = load("paper_runH_54min.safetensors");
+/// A kept policy of the paper's observation layout (error history only) fits the paper
+/// config with `task.observe_command = false` and tracks within `bounds`.
+fn kept_history_only_policy(file: &str, bounds: &[(f64, f64, f64)]) {
+    let mut c = Config::default();
+    c.task.observe_command = false;
+    let p = load(file);
+    assert!(!p.observes_command());
     p.check_compatible(&mavtrack::env::SimParams::from_config(&c)).unwrap();
     assert_eq!(p.meta.action_scale, c.sac.action_scale.map(|x| x as f32));
-    tracks_within(p, &BOUNDS_RUN_H);
+    tracks_within(p, bounds);
+}
+
+#[test]
+fn run_i_policy_fits_and_tracks_within_its_documented_error() {
+    kept_history_only_policy("paper_runI_60min.safetensors", &BOUNDS_RUN_I);
+}
+
+#[test]
+fn run_h_policy_fits_and_tracks_within_its_documented_error() {
+    kept_history_only_policy("paper_runH_54min.safetensors", &BOUNDS_RUN_H);
 }
 
 /// (alpha, delay, bound in cm) for 4 runs of 40 s: the nominal cell, the light corner at no
-/// delay and (0.8, 50 ms). docs/RESULTS.md (20 runs) has 5.3, 532 (one diverging run; median
-/// 8.9) and 7.3 cm there; these 4 runs measured 5.57, 9.76 and 9.10 cm. About 25% margin; a
-/// broken contract sends the error to metres, and run F's policy (11 cm) fails the first bound.
-const BOUNDS: [(f64, f64, f64); 3] = [(1.0, 0.0, 7.0), (0.6, 0.0, 12.5), (0.8, 0.05, 11.5)];
+/// delay and (0.8, 50 ms). docs/RESULTS.md (20 runs) has 6.1, 12.4 and 6.6 cm there; these 4
+/// runs measured 6.61, 13.19 and 7.32 cm. About 25% margin; a broken contract sends the error to metres.
+const BOUNDS: [(f64, f64, f64); 3] = [(1.0, 0.0, 8.3), (0.6, 0.0, 16.5), (0.8, 0.05, 9.2)];
+
+/// Run I's policy at the same cells (20 runs: 5.3, 532 with one diverging run, median 8.9, and
+/// 7.3 cm); these 4 runs measured 5.57, 9.76 and 9.10 cm. About 25% margin; run F's policy
+/// (11 cm) fails the first bound.
+const BOUNDS_RUN_I: [(f64, f64, f64); 3] = [(1.0, 0.0, 7.0), (0.6, 0.0, 12.5), (0.8, 0.05, 11.5)];
 
 /// Run H's policy (20 runs: 3.6 cm nominal, 4.4 cm at (0.8, 30 ms)); these 4 runs measured
 /// 4.19 and 4.80 cm. About 30% margin; run F's policy (11 cm) fails both.

@@ -110,7 +110,7 @@ fn policy_file_round_trips_and_checks_the_contract() {
     let mut p = Policy::load(&out.join("policy.safetensors")).unwrap();
     let sim = mavtrack::env::SimParams::from_config(&c);
     p.check_compatible(&sim).unwrap();
-    let obs = vec![0.1f32; 2 * 45];
+    let obs = vec![0.1f32; 2 * sim.actor_obs_dim()];
     let mut a1 = vec![0.0; 8];
     p.act(&obs, &mut a1);
     let s = c.sac.action_scale;
@@ -125,9 +125,9 @@ fn policy_file_round_trips_and_checks_the_contract() {
     other.dynamics.max_body_rate = 3.0;
     assert!(p.check_compatible(&mavtrack::env::SimParams::from_config(&other)).unwrap_err().to_string().contains("scaling"));
     let mut other = c.clone();
-    other.task.observe_command = true;
+    other.task.observe_command = false;
     let err = p.check_compatible(&mavtrack::env::SimParams::from_config(&other)).unwrap_err().to_string();
-    assert!(err.contains("task.observe_command = false"), "{err}");
+    assert!(err.contains("task.observe_command = true"), "{err}");
     assert!(Policy::load(&out.join("metrics.csv")).is_err());
 }
 
@@ -139,7 +139,7 @@ fn a_policy_is_evaluated_with_the_observation_it_was_trained_with() {
     use mavtrack::eval::{cell_config, run_cell, Controller};
     use mavtrack::sac::policy::{OBS_LAYOUT, OBS_LAYOUT_COMMAND};
     let mut c = tiny_config();
-    c.task.observe_command = true;
+    assert!(c.task.observe_command, "the default");
     c.sac.critic_observes_command = true; // and the critics read it too: the update runs with it
     let out = dir("policy_command");
     train(&c, &opts(&out, false, None), &stop_flag()).unwrap();
@@ -148,7 +148,9 @@ fn a_policy_is_evaluated_with_the_observation_it_was_trained_with() {
     assert_eq!(with.meta.actor_sizes[0], 45 + 5);
     assert!(with.observes_command());
     let plain_out = dir("policy_plain");
-    train(&tiny_config(), &opts(&plain_out, false, None), &stop_flag()).unwrap();
+    let mut paper_layout = tiny_config();
+    paper_layout.task.observe_command = false;
+    train(&paper_layout, &opts(&plain_out, false, None), &stop_flag()).unwrap();
     let plain = Policy::load(&plain_out.join("policy.safetensors")).unwrap();
     assert_eq!(plain.meta.obs_layout, OBS_LAYOUT);
     let mut e = Config::default();
