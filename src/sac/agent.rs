@@ -1,6 +1,7 @@
 //! Asymmetric Soft Actor-Critic (paper section III-C): the actor sees the noisy error
-//! history o (eq. 6), the twin critics see the privileged o_c (eq. 9) and the action; with
-//! `sac.critic_observes_command` the critics also read the command state at the end of o.
+//! history (eq. 6), followed by its command state with `task.observe_command`: together o;
+//! the twin critics see the privileged o_c (eq. 9) and the action, and with
+//! `sac.critic_observes_command` also the command state at the end of o.
 //!
 //! [`Sac::update`] is the whole algorithm, top to bottom, in the order of CleanRL's
 //! `sac_continuous_action.py`: soft Q target, twin-Q loss, actor loss, temperature, Polyak.
@@ -209,7 +210,7 @@ fn anchor_mean(actor: &mut Mlp, ws: &mut Activations) {
     actor.anchor_output(&zero_history, 0..ACT, ws);
 }
 
-/// `[o_c, last `extra` values of o, u]` rows for the critics.
+/// Rows `[o_c, o[d - extra..d], u]` for the critics (`d`: the width of a row of `obs`).
 fn critic_input(critic_obs: &[f32], obs: &[f32], extra: usize, actions: &[f32], out: &mut Vec<f32>) {
     out.clear();
     let b = actions.len() / ACT;
