@@ -17,6 +17,16 @@ struct Cli {
 enum Command {
     /// List the wgpu adapters, their limits, and which one each backend would use.
     Info,
+    /// A policy's action at equilibrium (zero error history, no last command) for the hover
+    /// thrust of each alpha of the config's grid: what it holds a steady offset against.
+    Probe {
+        /// Policy file.
+        #[arg(long)]
+        policy: PathBuf,
+        /// Config file (TOML): its eval.alphas, m0 and g.
+        #[arg(long, default_value = "configs/paper.toml")]
+        config: PathBuf,
+    },
     /// Validate a config and print it fully resolved.
     Config {
         /// Config file (TOML).
@@ -247,6 +257,19 @@ fn run(cli: Cli) -> Result<()> {
         Command::Info => {
             println!("mavtrack {} ({} CPU threads)", env!("CARGO_PKG_VERSION"), rayon::current_num_threads());
             print!("{}", mavtrack::gpu::info_text());
+        }
+        Command::Probe { policy, config } => {
+            let c = load(&config)?;
+            let mut p = mavtrack::sac::policy::Policy::load(&policy)?;
+            let sim = mavtrack::env::SimParams::from_config(&c);
+            println!("equilibrium action of {} (observation layout {}):", policy.display(), p.meta.obs_layout);
+            println!("| alpha | hover thrust (N) | w_x (rad/s) | w_y (rad/s) | w_z (rad/s) | lambda (N/s) |");
+            println!("|---:|---:|---:|---:|---:|---:|");
+            for &alpha in &c.eval.alphas {
+                let f = c.dynamics.hover_thrust(alpha);
+                let u = p.equilibrium_action(&sim, f as f32);
+                println!("| {alpha:.2} | {f:.2} | {:.3} | {:.3} | {:.3} | {:.2} |", u[0], u[1], u[2], u[3]);
+            }
         }
         Command::Config { config } => {
             let c = load(&config)?;

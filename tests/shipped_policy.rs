@@ -27,6 +27,26 @@ fn shipped_policy_fits_the_paper_config() {
     assert_eq!(shipped().meta.action_scale, c.sac.action_scale.map(|x| x as f32), "trained with the config's action scale");
 }
 
+/// The equilibrium action (zero error history, no last command) depends on the thrust for
+/// the shipped policy, which reads it, and not for run I's, which does not; `act` and
+/// `equilibrium_action` agree on the observation they build.
+#[test]
+fn equilibrium_action_reads_the_thrust_only_when_the_policy_observes_it() {
+    let c = Config::default();
+    let sim = mavtrack::env::SimParams::from_config(&c);
+    let (light, heavy) = (c.dynamics.hover_thrust(0.6) as f32, c.dynamics.hover_thrust(1.4) as f32);
+    let mut j = shipped();
+    assert_ne!(j.equilibrium_action(&sim, light), j.equilibrium_action(&sim, heavy));
+    let mut obs = vec![0.0f32; 50];
+    obs[45] = light / 9.8 - 1.0;
+    let mut a = [0.0f32; 4];
+    j.act(&obs, &mut a);
+    let u = j.equilibrium_action(&sim, light);
+    assert!((u[3] - a[3] * 20.0).abs() < 1e-5 && (u[0] - a[0] * 4.0).abs() < 1e-6);
+    let mut i = load("paper_runI_60min.safetensors");
+    assert_eq!(i.equilibrium_action(&sim, light), i.equilibrium_action(&sim, heavy));
+}
+
 /// 4 seeded runs of 40 s in each cell of `bounds`: no run diverges and the mean is below the bound.
 fn tracks_within(policy: Policy, bounds: &[(f64, f64, f64)]) {
     let mut c = Config::default();
