@@ -243,7 +243,11 @@ impl Run {
         let t = LoadedTensors::read(&dir.join("model.safetensors"))?;
         let (mut config, filled) = Config::from_toml_str_filling_defaults(t.meta.get("config").context("checkpoint has no config")?)?;
         if !filled.is_empty() {
-            eprintln!("notice: the checkpoint's config predates {} (set to their defaults)", filled.join(", "));
+            // Each filled key with the value it got: the old behaviour where that differs from the default.
+            let table = toml::Table::try_from(&config)?;
+            let value = |key: &str| key.split('.').try_fold(toml::Value::Table(table.clone()), |v, k| v.get(k).cloned()).map_or_else(String::new, |v| v.to_string());
+            let list: Vec<String> = filled.iter().map(|k| format!("{k} = {}", value(k))).collect();
+            eprintln!("notice: the checkpoint's config predates {} (the behaviour of its version, else the default)", list.join(", "));
         }
         config.backend = current.backend;
         config.adapter.clone_from(&current.adapter);

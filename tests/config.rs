@@ -128,6 +128,10 @@ fn an_older_config_resumes_with_new_keys_at_their_defaults() {
     assert_eq!((c.sac.smooth_temporal, c.sac.smooth_spatial), (0.0, 0.0), "a run from before the smoothness terms goes on without them");
     assert!(Config::default().sac.smooth_temporal > 0.0 && Config::default().sac.smooth_spatial > 0.0);
     assert_eq!(filled.len(), 2);
+    let pre_command: String = text.lines().filter(|l| !l.starts_with("observe_command")).collect::<Vec<_>>().join("\n");
+    let (c, filled) = Config::from_toml_str_filling_defaults(&pre_command).unwrap();
+    assert!(!c.task.observe_command && Config::default().task.observe_command, "a run from before the command state goes on without it");
+    assert_eq!(filled, vec!["task.observe_command".to_string()]);
     let typo = text.replace("k_v = ", "kv = ");
     assert!(Config::from_toml_str_filling_defaults(&typo).is_err(), "unknown keys are still refused");
 }
