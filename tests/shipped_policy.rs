@@ -1,6 +1,6 @@
 //! The shipped policy (`policies/paper.safetensors`, run J) and the kept alternatives
-//! (`policies/paper_runI_60min.safetensors`, `paper_runH_54min.safetensors`, both with the
-//! paper's history-only observation) still load, fit the environment's
+//! (`policies/paper_runK_54min.safetensors`; `paper_runI_60min.safetensors` and
+//! `paper_runH_54min.safetensors`, both with the paper's history-only observation) still load, fit the environment's
 //! observation/action contract, and track as well as docs/RESULTS.md says: a small seeded
 //! evaluation of a few cells, against bounds set from the full table with margin. A broken policy file, or a change that breaks the env-policy contract
 //! (observation layout, action scaling, dynamics), fails here.
@@ -88,6 +88,16 @@ fn run_h_policy_fits_and_tracks_within_its_documented_error() {
     kept_history_only_policy("paper_runH_54min.safetensors", &BOUNDS_RUN_H);
 }
 
+#[test]
+fn run_k_policy_fits_and_tracks_within_its_documented_error() {
+    let c = Config::default();
+    let p = load("paper_runK_54min.safetensors");
+    assert!(p.observes_command());
+    assert_eq!(p.meta.actor_sizes, vec![45 + 5, 256, 256, 256, 8]);
+    p.check_compatible(&mavtrack::env::SimParams::from_config(&c)).unwrap();
+    tracks_within(p, &BOUNDS_RUN_K);
+}
+
 /// (alpha, delay, bound in cm) for 4 runs of 40 s: the nominal cell, the light corner at no
 /// delay and (0.8, 50 ms). docs/RESULTS.md (20 runs) has 6.1, 12.4 and 6.6 cm there; these 4
 /// runs measured 6.61, 13.19 and 7.32 cm. About 25% margin; a broken contract sends the error to metres.
@@ -101,3 +111,8 @@ const BOUNDS_RUN_I: [(f64, f64, f64); 3] = [(1.0, 0.0, 7.0), (0.6, 0.0, 12.5), (
 /// Run H's policy (20 runs: 3.6 cm nominal, 4.4 cm at (0.8, 30 ms)); these 4 runs measured
 /// 4.19 and 4.80 cm. About 30% margin; run F's policy (11 cm) fails both.
 const BOUNDS_RUN_H: [(f64, f64, f64); 2] = [(1.0, 0.0, 5.5), (0.8, 0.03, 6.2)];
+
+/// Run K's best policy (20 runs: 3.1 cm nominal, 3.6 cm at (0.9, 0 ms)); these 4 runs measured
+/// 4.49 and 5.16 cm. About 30% margin; run J's policy (6.61 cm on the same 4 nominal runs)
+/// fails the first bound.
+const BOUNDS_RUN_K: [(f64, f64, f64); 2] = [(1.0, 0.0, 5.8), (0.9, 0.0, 6.7)];
