@@ -140,7 +140,7 @@ pub fn sac_updates_per_sec(config: &Config, threads: usize, min_time: Duration) 
     let sim = crate::env::SimParams::from_config(config);
     let h = sim.actor_obs_dim();
     let mut rng = CounterRng::new(config.seed, 99);
-    let mut replay = ReplayBuffer::new(10_000, h, h - sim.history_dim(), crate::env::CRITIC_OBS_DIM);
+    let mut replay = ReplayBuffer::new(10_000, h, sim.command_obs_dim(), crate::env::CRITIC_OBS_DIM);
     let mut obs = vec![0.0f32; h + 3];
     let mut rest = vec![0.0f32; 9 + 9 + 4];
     for _ in 0..10_000 {

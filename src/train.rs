@@ -206,7 +206,7 @@ impl Run {
         let mut out = StepOut::new(n, &sim);
         env.reset(config.seed, &mut out)?;
         let sac = Sac::new(&config.sac, sim.actor_obs_dim(), &mut CounterRng::new(config.seed, stream::INIT));
-        let replay = ReplayBuffer::new(config.sac.buffer_size, sim.actor_obs_dim(), sim.actor_obs_dim() - sim.history_dim(), CRITIC_OBS_DIM);
+        let replay = ReplayBuffer::new(config.sac.buffer_size, sim.actor_obs_dim(), sim.command_obs_dim(), CRITIC_OBS_DIM);
         let p = Progress {
             rng_act: Some(CounterRng::new(config.seed, stream::ACT)),
             rng_replay: Some(CounterRng::new(config.seed, stream::REPLAY)),
@@ -244,8 +244,8 @@ impl Run {
         let (mut config, filled) = Config::from_toml_str_filling_defaults(t.meta.get("config").context("checkpoint has no config")?)?;
         if !filled.is_empty() {
             // Each filled key with the value it got: the old behaviour where that differs from the default.
-            let table = toml::Table::try_from(&config)?;
-            let value = |key: &str| key.split('.').try_fold(toml::Value::Table(table.clone()), |v, k| v.get(k).cloned()).map_or_else(String::new, |v| v.to_string());
+            let root = toml::Value::try_from(&config)?;
+            let value = |key: &str| key.split('.').try_fold(&root, |v, k| v.get(k)).map_or_else(String::new, |v| v.to_string());
             let list: Vec<String> = filled.iter().map(|k| format!("{k} = {}", value(k))).collect();
             eprintln!("notice: the checkpoint's config predates {} (the behaviour of its version, else the default)", list.join(", "));
         }

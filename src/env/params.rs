@@ -218,8 +218,18 @@ impl SimParams {
         3 * self.history_len as usize
     }
 
-    /// Actor observation width: 3 H, plus [`COMMAND_OBS_DIM`] with `observe_command`.
+    /// Values after the history in the actor observation: [`COMMAND_OBS_DIM`] with
+    /// `observe_command`, else 0.
+    pub fn command_obs_dim(&self) -> usize {
+        if self.observe_command != 0 {
+            COMMAND_OBS_DIM
+        } else {
+            0
+        }
+    }
+
+    /// Actor observation width: 3 H, then the command state.
     pub fn actor_obs_dim(&self) -> usize {
-        self.history_dim() + if self.observe_command != 0 { COMMAND_OBS_DIM } else { 0 }
+        self.history_dim() + self.command_obs_dim()
     }
 }

@@ -4,6 +4,8 @@
 
 use super::checkpoint::{LoadedTensors, Tensors};
 use super::squash::{mean_action, ACT};
+use crate::env::dynamics::action_to_command;
+use crate::env::observe::{command_features, COMMAND_OBS_DIM};
 use crate::env::SimParams;
 use crate::nn::{Activations, Mlp};
 use anyhow::{bail, Context, Result};
@@ -153,15 +155,15 @@ impl Policy {
     /// thrust `thrust` N (hover is alpha m0 g). A rate-commanded vehicle in equilibrium needs
     /// zero in every channel; what the policy outputs instead is what it holds an error against.
     pub fn equilibrium_action(&mut self, sim: &SimParams, thrust: f32) -> [f32; ACT] {
-        let history = 3 * self.meta.history_len as usize;
         let mut obs = vec![0.0f32; self.actor.input_dim()];
         if self.observes_command() {
             let s = crate::env::EnvState::start([0.0; 3], [0.0; 3], [1.0, 0.0, 0.0, 0.0], thrust, 0);
-            obs[history..].copy_from_slice(&crate::env::observe::command_features(sim, &s));
+            let start = obs.len() - COMMAND_OBS_DIM;
+            obs[start..].copy_from_slice(&command_features(sim, &s));
         }
         let mut a = [0.0f32; ACT];
         self.act(&obs, &mut a);
-        [a[0] * sim.max_body_rate, a[1] * sim.max_body_rate, a[2] * sim.max_body_rate, a[3] * sim.max_thrust_rate]
+        action_to_command(sim, a)
     }
 
     /// Deterministic actions for a batch of actor observations.
