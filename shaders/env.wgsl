@@ -83,7 +83,7 @@ struct SimParams {
     lost_terminal: u32,
     initial_thrust_spread: f32,
     observe_command: u32,
-    _pad1: u32,
+    thrust_washout_gain: f32,
     _pad2: u32,
 }
 
@@ -100,7 +100,7 @@ struct EnvState {
     hist_head: u32,
     // The validation model's body rate (CPU only; carried through unchanged here).
     w_s: array<f32, 3>,
-    _pad: u32,
+    thrust_lp: f32,
 }
 
 struct EpisodeParams {
@@ -484,6 +484,8 @@ struct Env {
     c3: vec4<f32>,
     c4: vec4<f32>,
     hist_head: u32,
+    // The observed thrust's low-pass filter (f_lp), N.
+    thrust_lp: f32,
     ep: Episode,
 }
 
@@ -511,6 +513,7 @@ fn load_env(i: u32) -> Env {
     env.c3 = vec4<f32>(s.cmd_hist[8], s.cmd_hist[9], s.cmd_hist[10], s.cmd_hist[11]);
     env.c4 = vec4<f32>(s.cmd_hist[12], s.cmd_hist[13], s.cmd_hist[14], s.cmd_hist[15]);
     env.hist_head = s.hist_head;
+    env.thrust_lp = s.thrust_lp;
     env.ep = load_episode(i);
     return env;
 }
@@ -529,7 +532,7 @@ fn store_env(i: u32, env: Env) {
         env.c3.x, env.c3.y, env.c3.z, env.c3.w, env.c4.x, env.c4.y, env.c4.z, env.c4.w);
     s.hist_head = env.hist_head;
     s.w_s = array<f32, 3>(0.0, 0.0, 0.0);
-    s._pad = 0u;
+    s.thrust_lp = env.thrust_lp;
     states[i] = s;
     store_episode(i, env.ep);
 }
@@ -550,6 +553,7 @@ fn reset_env(i: u32, episode: u32) -> Env {
     env.c3 = vec4<f32>(0.0);
     env.c4 = vec4<f32>(0.0);
     env.hist_head = 0u;
+    env.thrust_lp = f0;
 
     let d = uniforms(i, episode, 0u, STREAM_DOMAIN, 0u);
     var ep: Episode;
@@ -651,12 +655,13 @@ fn unroll_history(i: u32, head: u32, base: u32) {
 }
 
 // actor_observation: the unrolled history, then with observe_command the command state
-// (thrust over nominal hover, u(k-1) over the saturation).
+// (thrust over nominal hover, or over its low-pass with a washout; u(k-1) over the saturation).
 fn write_actor(i: u32, env: Env, base: u32) {
     unroll_history(i, env.hist_head, base);
     if (sim.observe_command != 0u) {
         let b = base + 3u * sim.history_len;
-        obs_out[b] = env.phys.thrust / (sim.nominal_mass * sim.gravity) - 1.0;
+        let hover = sim.nominal_mass * sim.gravity;
+        obs_out[b] = select(env.phys.thrust / hover - 1.0, (env.phys.thrust - env.thrust_lp) / hover, sim.thrust_washout_gain > 0.0);
         obs_out[b + 1u] = env.c1.x / sim.max_body_rate;
         obs_out[b + 2u] = env.c1.y / sim.max_body_rate;
         obs_out[b + 3u] = env.c1.z / sim.max_body_rate;
@@ -765,6 +770,7 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
             env.phys.thrust = thrust_after(prev_phys.thrust, c.w, sim.ts);
             acting = c;
         }
+        env.thrust_lp += sim.thrust_washout_gain * (env.phys.thrust - env.thrust_lp);
         env.c4 = env.c3;
         env.c3 = env.c2;
         env.c2 = env.c1;

@@ -128,6 +128,10 @@ pub struct TaskConfig {
     /// the last command u(k-1) (ours, the default; false: the paper's eq. 6, the error
     /// history alone).
     pub observe_command: bool,
+    /// With `observe_command`: 0 observes the thrust as `f / (m0 g) - 1`; tau > 0 observes it
+    /// relative to its own low-pass filter with time constant tau s, `(f - f_lp) / (m0 g)`, a
+    /// washout that is zero in every steady state whatever the mass (ours).
+    pub thrust_washout: f64,
     /// Measurement noise std sigma_w on the actor's errors, m (Table I: 0.003).
     pub noise_std: f64,
     /// Target spawn noise std sigma_s, m (Table I: 0.1).
@@ -388,6 +392,7 @@ impl Default for Config {
                 lost_terminal: true,
                 history_len: 15,
                 observe_command: true,
+                thrust_washout: 0.0,
                 noise_std: 0.003,
                 spawn_std: 0.1,
                 spawn_box: 2.0,
@@ -593,6 +598,10 @@ impl Config {
         }
         if !(1..=MAX_HISTORY).contains(&t.history_len) {
             return Err(bad("task.history_len", t.history_len, format!("an integer in [1, {MAX_HISTORY}]")));
+        }
+        non_negative("task.thrust_washout", t.thrust_washout, 1e3, "s")?;
+        if t.thrust_washout > 0.0 && !t.observe_command {
+            return Err(bad("task.thrust_washout", t.thrust_washout, "0 unless task.observe_command = true (it filters the observed thrust)"));
         }
         non_negative("task.noise_std", t.noise_std, 10.0, "m")?;
         non_negative("task.spawn_std", t.spawn_std, 10.0, "m")?;

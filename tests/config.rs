@@ -71,6 +71,8 @@ fn every_validation_error_names_field_value_and_range() {
     expect_err(|c| c.sac.smooth_temporal = -1.0, "sac.smooth_temporal");
     expect_err(|c| c.sac.smooth_spatial_std = 0.0, "sac.smooth_spatial_std");
     expect_err(|c| c.sac.smooth_rows = 257, "sac.smooth_rows = 257: must be in [1, batch_size = 256]");
+    expect_err(|c| c.task.thrust_washout = -1.0, "task.thrust_washout = -1: must be in [0, 1000] s");
+    expect_err(|c| (c.task.observe_command, c.task.thrust_washout) = (false, 2.0), "task.thrust_washout = 2: must be 0 unless task.observe_command = true");
     expect_err(|c| (c.task.observe_command, c.sac.critic_observes_command) = (false, true), "sac.critic_observes_command = true: must be false unless task.observe_command = true");
     expect_err(|c| c.target.weights.ramp = -1.0, "target.weights.ramp");
     expect_err(|c| c.target.weights.sinusoid = 0.0, "target.weights");

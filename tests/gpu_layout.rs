@@ -31,7 +31,7 @@ macro_rules! check_layout {
 
 #[test]
 fn shared_structs_have_identical_layouts() {
-    check_layout!(EnvState, "EnvState", [p, v, q, thrust, step, episode, ep_return, ep_err_sum, cmd_hist, hist_head, w_s, _pad]);
+    check_layout!(EnvState, "EnvState", [p, v, q, thrust, step, episode, ep_return, ep_err_sum, cmd_hist, hist_head, w_s, thrust_lp]);
     check_layout!(EpisodeParams, "EpisodeParams", [alpha, delay, family, stop_start, stop_duration, target_p0, amplitude, frequency, phase, ramp_velocity]);
     check_layout!(StepInfo, "StepInfo", [reward, r_e, r_v, r_u, track_err, dist, flags, ep_len, ep_return, ep_mean_err, _pad]);
     check_layout!(DispatchParams, "DispatchParams", [num_envs, k_steps, row_width, write_obs]);
@@ -44,7 +44,7 @@ fn shared_structs_have_identical_layouts() {
             yaw_min, yaw_max, max_steps, beta, k_v, k_u, collision_penalty, lost_penalty, alpha_min, alpha_max, delay_min,
             delay_max, cdf_fixed, cdf_sinusoid, amp_xy_min, amp_xy_max, amp_z_min, amp_z_max, k_min, k_max, phase_min,
             phase_max, ramp_speed_min, ramp_speed_max, stop_probability, stop_duration, seed, inertia_x, inertia_y, inertia_z,
-            rate_gain, validation_substeps, lost_terminal, initial_thrust_spread, observe_command, _pad1, _pad2,
+            rate_gain, validation_substeps, lost_terminal, initial_thrust_spread, observe_command, thrust_washout_gain, _pad2,
         ]
     );
     // Uniform buffers need a multiple of 16 bytes.

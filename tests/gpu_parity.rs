@@ -129,6 +129,13 @@ fn one_step_agrees_with_the_papers_observation_layout() {
     one_step_agrees(&c);
 }
 
+#[test]
+fn one_step_agrees_with_a_thrust_washout() {
+    let mut c = Config::default();
+    c.task.thrust_washout = 2.0;
+    one_step_agrees(&c);
+}
+
 fn one_step_agrees(c: &Config) {
     let Some(ctx) = context() else { return };
     let n = 2048;

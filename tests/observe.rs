@@ -93,6 +93,47 @@ fn observed_command_state_is_the_thrust_and_the_last_applied_action() {
     assert!((env.states[1].thrust - (9.8 - 2.4)).abs() < 1e-4, "{}", env.states[1].thrust);
 }
 
+/// With `task.thrust_washout = tau` the thrust feature is `(f - f_lp) / (m0 g)`: zero at the
+/// start, and once the thrust stops changing it decays by exp(-t_s / tau) per step, to zero
+/// whatever the thrust settled at (the mass-dependent hover no longer shows).
+#[test]
+fn washed_out_thrust_decays_to_zero_at_any_constant_thrust() {
+    let mut c = Config::default();
+    c.domain.delay = [0.0, 0.0];
+    c.task.thrust_washout = 2.0;
+    let n = 2;
+    let mut env = CpuEnv::new(&c, n, Some(1)).unwrap();
+    let sim = *env.sim();
+    let decay = (-0.05f32 / 2.0).exp();
+    assert!((1.0 - sim.thrust_washout_gain - decay).abs() < 1e-6);
+    let mut out = StepOut::new(n, &sim);
+    env.reset(3, &mut out).unwrap();
+    assert!((0..n).all(|i| out.actor(i)[45] == 0.0), "the filter starts at the start thrust");
+    // Env 0 lowers the thrust at 4 N/s, env 1 raises it at 4 N/s, for 6 steps; then both hold.
+    let ramp = [0.0, 0.0, 0.0, -0.2, 0.0, 0.0, 0.0, 0.2];
+    let hold = [0.0f32; 8];
+    let mut f_lp = [9.8f32; 2];
+    let mut prev = [0.0f32; 2];
+    for k in 0..30 {
+        env.step(if k < 6 { &ramp } else { &hold }, &mut out).unwrap();
+        for i in 0..n {
+            assert!(!out.info[i].done(), "step {k} env {i}: the episode must go on");
+            let f = env.states[i].thrust;
+            f_lp[i] += sim.thrust_washout_gain * (f - f_lp[i]);
+            let x = out.actor(i)[45];
+            assert!((x - (f - f_lp[i]) / 9.8).abs() < 1e-6, "step {k} env {i}: {x}");
+            if k >= 7 {
+                assert!((x - decay * prev[i]).abs() < 1e-5 * (1.0 + prev[i].abs()), "step {k} env {i}: {x} after {}", prev[i]);
+            }
+            prev[i] = x;
+        }
+    }
+    assert!((env.states[0].thrust - 8.6).abs() < 1e-3 && (env.states[1].thrust - 11.0).abs() < 1e-3);
+    // 24 steps of hold after the 1.2 N ramp: at most exp(-24 t_s / tau) of it (less, as the
+    // filter moved during the ramp).
+    assert!(prev[0] < 0.0 && prev[1] > 0.0 && prev.iter().all(|x| x.abs() < decay.powi(24) * 1.2 / 9.8), "{prev:?}");
+}
+
 #[test]
 fn measurement_noise_has_the_configured_std() {
     let c = Config::default();

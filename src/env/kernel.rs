@@ -5,7 +5,7 @@
 //! | index | actor observation (3 H values)                   |
 //! |-------|--------------------------------------------------|
 //! | 3 j .. 3 j + 3 | e + w of step k - H + 1 + j (oldest first) |
-//! | 3 H            | f / (m0 g) - 1 (only with `observe_command`) |
+//! | 3 H            | f / (m0 g) - 1, or (f - f_lp) / (m0 g) with `thrust_washout` (only with `observe_command`) |
 //! | 3 H + 1 .. + 5 | u(k - 1) / saturation (only with `observe_command`) |
 //!
 //! | index | critic observation (9 values, noise-free)  |
@@ -120,10 +120,13 @@ pub fn reset_env(sim: &SimParams, env: u32, episode: u32) -> (EnvState, EpisodeP
 }
 
 /// Advance one environment by one step under a finite normalised action. Pure: returns the
-/// next state and the body rate acting at its end (for y').
+/// next state and the body rate acting at its end (for y'). The observed thrust's low-pass
+/// filter moves once per step towards the new thrust.
 #[inline]
 pub fn step_env(sim: &SimParams, state: &EnvState, ep: &EpisodeParams, action: [f32; 4]) -> (EnvState, Vec3) {
-    advance(sim, ep, state, action_to_command(sim, action))
+    let (mut next, w) = advance(sim, ep, state, action_to_command(sim, action));
+    next.thrust_lp = state.thrust_lp + sim.thrust_washout_gain * (next.thrust - state.thrust_lp);
+    (next, w)
 }
 
 /// Where one environment writes its part of a batched step.

@@ -83,13 +83,16 @@ pub fn unroll_history(hist: &[f32], head: u32, out: &mut [f32]) {
 }
 
 /// The command state the tracker knows without sensing: its thrust as a fraction over the
-/// nominal hover thrust, `f / (m0 g) - 1`, and the last command u(k-1) as a fraction of the
-/// saturation (the action the environment applied, in [-1, 1]^4).
+/// nominal hover thrust, `f / (m0 g) - 1` (with a thrust washout: over its own low-pass,
+/// `(f - f_lp) / (m0 g)`), and the last command u(k-1) as a fraction of the saturation (the
+/// action the environment applied, in [-1, 1]^4).
 #[inline]
 pub fn command_features(sim: &SimParams, s: &EnvState) -> [f32; COMMAND_OBS_DIM] {
     let c = &s.cmd_hist;
+    let hover = sim.nominal_mass * sim.gravity;
+    let thrust = if sim.thrust_washout_gain > 0.0 { (s.thrust - s.thrust_lp) / hover } else { s.thrust / hover - 1.0 };
     [
-        s.thrust / (sim.nominal_mass * sim.gravity) - 1.0,
+        thrust,
         c[0] / sim.max_body_rate,
         c[1] / sim.max_body_rate,
         c[2] / sim.max_body_rate,

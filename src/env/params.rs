@@ -122,10 +122,22 @@ pub struct SimParams {
     /// 1: the actor observation ends with [`COMMAND_OBS_DIM`] command-state values
     /// (thrust, last command; `task.observe_command`), 0: the error history alone.
     pub observe_command: u32,
-    /// Padding to a multiple of 16 bytes.
-    pub _pad1: u32,
+    /// Gain g of the observed thrust's low-pass filter, f_lp <- f_lp + g (f - f_lp) once per
+    /// step: `1 - exp(-t_s / tau)` for `task.thrust_washout = tau`; 0: the thrust is observed
+    /// as it is (no washout).
+    pub thrust_washout_gain: f32,
     /// Padding.
     pub _pad2: u32,
+}
+
+/// The per-step gain of a first-order low-pass filter with time constant `tau` s sampled
+/// every `ts` s (exact for a constant input over the step); 0 for `tau = 0` (no filter).
+pub fn washout_gain(tau: f64, ts: f64) -> f32 {
+    if tau > 0.0 {
+        (1.0 - (-ts / tau).exp()) as f32
+    } else {
+        0.0
+    }
 }
 
 /// Trajectory family codes stored in [`crate::env::EpisodeParams::family`].
@@ -203,7 +215,7 @@ impl SimParams {
             lost_terminal: u32::from(c.task.lost_terminal),
             initial_thrust_spread: f(c.task.initial_thrust_spread),
             observe_command: u32::from(c.task.observe_command),
-            _pad1: 0,
+            thrust_washout_gain: washout_gain(c.task.thrust_washout, c.dynamics.sampling_time),
             _pad2: 0,
         }
     }

@@ -35,13 +35,14 @@ pub struct EnvState {
     pub hist_head: u32,
     /// Actual body rate w_s of the validation model, rad/s (zero in the other models).
     pub w_s: [f32; 3],
-    /// Padding to 144 bytes.
-    pub _pad: u32,
+    /// The thrust low-passed for the observation's washout (`SimParams::thrust_washout_gain`),
+    /// N; equal to the thrust at the start of an episode.
+    pub thrust_lp: f32,
 }
 
 impl EnvState {
     /// The start of an episode: position `p`, velocity `v`, attitude `q`, thrust `thrust`;
-    /// no past commands (they hold), empty counters and return.
+    /// no past commands (they hold), empty counters and return, the thrust filter at `thrust`.
     pub fn start(p: [f32; 3], v: [f32; 3], q: [f32; 4], thrust: f32, episode: u32) -> Self {
         EnvState {
             p,
@@ -55,7 +56,7 @@ impl EnvState {
             cmd_hist: [0.0; 4 * CMD_BUF_LEN],
             hist_head: 0,
             w_s: [0.0; 3],
-            _pad: 0,
+            thrust_lp: thrust,
         }
     }
 }

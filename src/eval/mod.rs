@@ -129,8 +129,9 @@ pub fn run_cell(cfg: &Config, controller: &Controller, runs: usize, trace: Optio
     let mut sim = SimParams::from_config(cfg);
     if let Controller::Policy(p) = controller {
         // What the actor reads is the controller's sensor set, not the plant: a policy gets
-        // the observation layout it was trained with, whatever `task.observe_command` says.
-        sim.observe_command = u32::from(p.observes_command());
+        // the observation layout it was trained with, whatever `task.observe_command` and
+        // `task.thrust_washout` say.
+        p.fit_sensors(&mut sim);
     }
     let (hd, h) = (sim.history_dim(), sim.actor_obs_dim());
     let steps = cfg.max_episode_steps();

@@ -18,13 +18,27 @@ pub const OBS_LAYOUT: &str = "noisy-error-history-oldest-first/v1";
 /// Observation layout tag with `task.observe_command`: [`OBS_LAYOUT`], then the thrust and the
 /// last command (`env::observe::command_features`).
 pub const OBS_LAYOUT_COMMAND: &str = "noisy-error-history-oldest-first+thrust+last-command/v1";
+/// Observation layout tag with `task.observe_command` and `task.thrust_washout`: as
+/// [`OBS_LAYOUT_COMMAND`], the thrust relative to its low-pass filter
+/// ([`PolicyMeta::thrust_washout_gain`]).
+pub const OBS_LAYOUT_COMMAND_WASHOUT: &str = "noisy-error-history-oldest-first+thrust-washout+last-command/v1";
 
 /// The observation layout tag of environments built from `sim`.
 pub fn obs_layout(sim: &SimParams) -> &'static str {
-    if sim.observe_command != 0 {
-        OBS_LAYOUT_COMMAND
+    match (sim.observe_command != 0, sim.thrust_washout_gain > 0.0) {
+        (false, _) => OBS_LAYOUT,
+        (true, false) => OBS_LAYOUT_COMMAND,
+        (true, true) => OBS_LAYOUT_COMMAND_WASHOUT,
+    }
+}
+
+/// The time constant tau, s, of a low-pass gain `g` per step of `ts` s (inverts
+/// `env::params::washout_gain`); 0 for no filter.
+fn washout_tau(g: f32, ts: f32) -> f64 {
+    if g > 0.0 {
+        -f64::from(ts) / (1.0 - f64::from(g)).ln()
     } else {
-        OBS_LAYOUT
+        0.0
     }
 }
 /// Action layout tag: tanh(mu) in [-1, 1]^4, scaled to [w_x, w_y, w_z] rad/s and lambda N/s.
@@ -33,8 +47,13 @@ pub const ACTION_LAYOUT: &str = "tanh-normalised-[wx,wy,wz,lambda]/v1";
 /// What a policy file says about itself.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PolicyMeta {
-    /// [`OBS_LAYOUT`] or [`OBS_LAYOUT_COMMAND`]: the training environment's.
+    /// [`OBS_LAYOUT`], [`OBS_LAYOUT_COMMAND`] or [`OBS_LAYOUT_COMMAND_WASHOUT`]: the training
+    /// environment's.
     pub obs_layout: String,
+    /// The observed thrust's low-pass gain per step (`SimParams::thrust_washout_gain`; 0, and
+    /// absent in files from before it: no washout).
+    #[serde(default)]
+    pub thrust_washout_gain: f32,
     /// [`ACTION_LAYOUT`] of the training environment.
     pub action_layout: String,
     /// History length H.
@@ -83,6 +102,7 @@ impl Policy {
     pub fn new(actor: Mlp, sim: &SimParams, action_scale: [f32; ACT], provenance: HashMap<String, String>) -> Self {
         let meta = PolicyMeta {
             obs_layout: obs_layout(sim).into(),
+            thrust_washout_gain: sim.thrust_washout_gain,
             action_layout: ACTION_LAYOUT.into(),
             history_len: sim.history_len,
             set_point: sim.set_point(),
@@ -114,14 +134,30 @@ impl Policy {
 
     /// Whether the policy reads the command state after the history (`task.observe_command`).
     pub fn observes_command(&self) -> bool {
-        self.meta.obs_layout == OBS_LAYOUT_COMMAND
+        self.meta.obs_layout == OBS_LAYOUT_COMMAND || self.meta.obs_layout == OBS_LAYOUT_COMMAND_WASHOUT
+    }
+
+    /// Give `sim` the sensor set this policy was trained with: whether the actor observes its
+    /// command state, and the thrust washout. The plant's parameters stay as they are.
+    pub fn fit_sensors(&self, sim: &mut SimParams) {
+        sim.observe_command = u32::from(self.observes_command());
+        sim.thrust_washout_gain = self.meta.thrust_washout_gain;
     }
 
     /// Refuse to run against an environment whose observation or action contract differs.
     pub fn check_compatible(&self, sim: &SimParams) -> Result<()> {
         let m = &self.meta;
-        if m.obs_layout != OBS_LAYOUT && m.obs_layout != OBS_LAYOUT_COMMAND {
-            bail!("policy observation layout {:?} is neither of this build's {OBS_LAYOUT:?}, {OBS_LAYOUT_COMMAND:?}", m.obs_layout);
+        if ![OBS_LAYOUT, OBS_LAYOUT_COMMAND, OBS_LAYOUT_COMMAND_WASHOUT].contains(&m.obs_layout.as_str()) {
+            bail!(
+                "policy observation layout {:?} is none of this build's {OBS_LAYOUT:?}, {OBS_LAYOUT_COMMAND:?}, {OBS_LAYOUT_COMMAND_WASHOUT:?}",
+                m.obs_layout
+            );
+        }
+        if m.thrust_washout_gain != sim.thrust_washout_gain {
+            bail!(
+                "policy was trained with task.thrust_washout = {:.4} s but the environment has {:.4} s (observation layout {:?})",
+                washout_tau(m.thrust_washout_gain, sim.ts), washout_tau(sim.thrust_washout_gain, sim.ts), m.obs_layout
+            );
         }
         if m.obs_layout != obs_layout(sim) {
             bail!(
@@ -152,7 +188,7 @@ impl Policy {
 
     /// The action at an equilibrium, in rad/s and N/s: an all-zero error history (the target
     /// held at the set point, noise-free), no last command, and with the command state the
-    /// thrust `thrust` N (hover is alpha m0 g). A rate-commanded vehicle in equilibrium needs
+    /// thrust `thrust` N (hover is alpha m0 g), its low-pass filter settled there. A rate-commanded vehicle in equilibrium needs
     /// zero in every channel; what the policy outputs instead is what it holds an error against.
     pub fn equilibrium_action(&mut self, sim: &SimParams, thrust: f32) -> [f32; ACT] {
         let mut obs = vec![0.0f32; self.actor.input_dim()];
