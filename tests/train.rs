@@ -164,6 +164,60 @@ fn a_policy_is_evaluated_with_the_observation_it_was_trained_with() {
     }
 }
 
+/// A policy trained with a thrust washout carries the filter's gain in its file, is refused by an
+/// environment with another (or none) naming `task.thrust_washout`, and is evaluated with its own
+/// filter whatever the evaluation config says; older files read as no washout.
+#[test]
+fn a_thrust_washout_travels_with_the_policy_and_is_checked() {
+    use mavtrack::env::SimParams;
+    use mavtrack::eval::{cell_config, run_cell, Controller};
+    use mavtrack::nn::Mlp;
+    use mavtrack::sac::policy::{OBS_LAYOUT_COMMAND, OBS_LAYOUT_COMMAND_WASHOUT};
+    let mut c = Config::default();
+    c.task.thrust_washout = 2.0;
+    let sim = SimParams::from_config(&c);
+    let mut x = 0.37f32;
+    let mut uniform = || {
+        x = (x * 9301.0 + 0.49297).fract();
+        x
+    };
+    let actor = Mlp::new(&[sim.actor_obs_dim(), 16, 8], &mut uniform);
+    let p = Policy::new(actor.clone(), &sim, [0.25, 0.25, 0.25, 1.0], Default::default());
+    let out = dir("washout");
+    std::fs::create_dir_all(&out).unwrap();
+    p.save(&out.join("p.safetensors")).unwrap();
+    let loaded = Policy::load(&out.join("p.safetensors")).unwrap();
+    assert_eq!(loaded.meta.obs_layout, OBS_LAYOUT_COMMAND_WASHOUT);
+    assert_eq!(loaded.meta.thrust_washout_gain, sim.thrust_washout_gain);
+    assert!(loaded.observes_command() && sim.thrust_washout_gain > 0.0);
+    loaded.check_compatible(&sim).unwrap();
+    for tau in [0.0, 1.0] {
+        let mut other = c.clone();
+        other.task.thrust_washout = tau;
+        let err = loaded.check_compatible(&SimParams::from_config(&other)).unwrap_err().to_string();
+        assert!(err.contains(&format!("task.thrust_washout = 2.0000 s but the environment has {tau:.4} s")), "{err}");
+    }
+    // The same actor without the washout has the plain command layout and refuses a washout.
+    let plain = Policy::new(actor, &SimParams::from_config(&Config::default()), [0.25, 0.25, 0.25, 1.0], Default::default());
+    assert_eq!((plain.meta.obs_layout.as_str(), plain.meta.thrust_washout_gain), (OBS_LAYOUT_COMMAND, 0.0));
+    assert!(plain.check_compatible(&sim).unwrap_err().to_string().contains("task.thrust_washout = 0.0000 s"));
+    // The evaluation gives each policy its own filter: both run under either config.
+    let mut e = Config::default();
+    e.eval.duration = 1.0;
+    for tau in [0.0, 3.0] {
+        e.task.thrust_washout = tau;
+        for q in [&loaded, &plain] {
+            let (r, _) = run_cell(&cell_config(&e, 1.0, 0.0), &Controller::Policy(Box::new(q.clone())), 2, None).unwrap();
+            assert_eq!(r.steps, 2 * 20, "{}: both runs go the whole 1 s", q.meta.obs_layout);
+        }
+    }
+    // A file from before the field: no washout.
+    let mut meta: serde_json::Value = serde_json::to_value(&plain.meta).unwrap();
+    meta.as_object_mut().unwrap().remove("thrust_washout_gain");
+    let old: mavtrack::sac::policy::PolicyMeta = serde_json::from_value(meta).unwrap();
+    assert_eq!(old.thrust_washout_gain, 0.0);
+}
+
 /// `sac.anchor_mean`: after every update both the live and the deployed actor give u = 0 for a
 /// zero error history and still act on other histories; without it the mean there drifts.
 #[test]
