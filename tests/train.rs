@@ -201,6 +201,13 @@ fn a_thrust_washout_travels_with_the_policy_and_is_checked() {
     let plain = Policy::new(actor, &SimParams::from_config(&Config::default()), [0.25, 0.25, 0.25, 1.0], Default::default());
     assert_eq!((plain.meta.obs_layout.as_str(), plain.meta.thrust_washout_gain), (OBS_LAYOUT_COMMAND, 0.0));
     assert!(plain.check_compatible(&sim).unwrap_err().to_string().contains("task.thrust_washout = 0.0000 s"));
+    // In equilibrium the filter has settled: the washed-out policy sees the same at every
+    // hover thrust, through its own sensors even when handed a config without the washout.
+    let plain_sim = SimParams::from_config(&Config::default());
+    let mut q = loaded.clone();
+    assert_eq!(q.equilibrium_action(&plain_sim, 5.88), q.equilibrium_action(&plain_sim, 13.72));
+    let mut q = plain.clone();
+    assert_ne!(q.equilibrium_action(&sim, 5.88), q.equilibrium_action(&sim, 13.72));
     // The evaluation gives each policy its own filter: both run under either config.
     let mut e = Config::default();
     e.eval.duration = 1.0;

@@ -188,14 +188,17 @@ impl Policy {
 
     /// The action at an equilibrium, in rad/s and N/s: an all-zero error history (the target
     /// held at the set point, noise-free), no last command, and with the command state the
-    /// thrust `thrust` N (hover is alpha m0 g), its low-pass filter settled there. A rate-commanded vehicle in equilibrium needs
+    /// thrust `thrust` N (hover is alpha m0 g), its low-pass filter settled there, read through
+    /// the policy's own sensors ([`Self::fit_sensors`]) whatever `sim`'s. A rate-commanded vehicle in equilibrium needs
     /// zero in every channel; what the policy outputs instead is what it holds an error against.
     pub fn equilibrium_action(&mut self, sim: &SimParams, thrust: f32) -> [f32; ACT] {
+        let mut sensors = *sim;
+        self.fit_sensors(&mut sensors);
         let mut obs = vec![0.0f32; self.actor.input_dim()];
         if self.observes_command() {
             let s = crate::env::EnvState::start([0.0; 3], [0.0; 3], [1.0, 0.0, 0.0, 0.0], thrust, 0);
             let start = obs.len() - COMMAND_OBS_DIM;
-            obs[start..].copy_from_slice(&command_features(sim, &s));
+            obs[start..].copy_from_slice(&command_features(&sensors, &s));
         }
         let mut a = [0.0f32; ACT];
         self.act(&obs, &mut a);
