@@ -27,6 +27,21 @@ enum Command {
         #[arg(long, default_value = "configs/paper.toml")]
         config: PathBuf,
     },
+    /// Write a trimmed copy of a policy: its action at the equilibrium observation (zero error
+    /// history, no last command, thrust settled) is subtracted from every action, so a still
+    /// target at the set point is an equilibrium. For policies trained with
+    /// task.observe_command = false or task.thrust_washout > 0.
+    Trim {
+        /// Policy file to trim.
+        #[arg(long)]
+        policy: PathBuf,
+        /// Where to write the trimmed policy.
+        #[arg(long)]
+        out: PathBuf,
+        /// Config file (TOML): its m0, g and the action saturation.
+        #[arg(long, default_value = "configs/paper.toml")]
+        config: PathBuf,
+    },
     /// Validate a config and print it fully resolved.
     Config {
         /// Config file (TOML).
@@ -257,6 +272,23 @@ fn run(cli: Cli) -> Result<()> {
         Command::Info => {
             println!("mavtrack {} ({} CPU threads)", env!("CARGO_PKG_VERSION"), rayon::current_num_threads());
             print!("{}", mavtrack::gpu::info_text());
+        }
+        Command::Trim { policy, out, config } => {
+            let c = load(&config)?;
+            let mut sim = mavtrack::env::SimParams::from_config(&c);
+            let p = mavtrack::sac::policy::Policy::load(&policy)?;
+            p.fit_sensors(&mut sim);
+            p.check_compatible(&sim)?;
+            let mut t = p.trimmed(&sim)?;
+            t.meta.provenance.insert("trimmed_from".into(), policy.display().to_string());
+            t.save(&out)?;
+            let mut untrimmed = t.clone();
+            untrimmed.meta.action_trim = [0.0; 4];
+            let u = untrimmed.equilibrium_action(&sim, (c.dynamics.nominal_mass * c.dynamics.gravity) as f32);
+            println!(
+                "trim (the untrimmed action at equilibrium): w = [{:.4}, {:.4}, {:.4}] rad/s, lambda = {:.3} N/s; wrote {}",
+                u[0], u[1], u[2], u[3], out.display()
+            );
         }
         Command::Probe { policy, config } => {
             let c = load(&config)?;

@@ -164,6 +164,59 @@ fn a_policy_is_evaluated_with_the_observation_it_was_trained_with() {
     }
 }
 
+/// An untrained actor with `inputs` inputs, 16 and 8 (the head) units, deterministic weights.
+fn random_actor(inputs: usize) -> mavtrack::nn::Mlp {
+    let mut x = 0.37f32;
+    let mut uniform = || {
+        x = (x * 9301.0 + 0.49297).fract();
+        x
+    };
+    mavtrack::nn::Mlp::new(&[inputs, 16, 8], &mut uniform)
+}
+
+/// `Policy::trimmed` subtracts the untrimmed action at the equilibrium observation from every
+/// action: the trimmed policy outputs zero there at every hover thrust, elsewhere exactly the
+/// untrimmed action less the trim; the trim travels in the file. A policy that observes the
+/// absolute thrust is refused (its equilibrium differs with the mass).
+#[test]
+fn a_trimmed_policy_is_zero_at_equilibrium_and_otherwise_unchanged() {
+    use mavtrack::env::SimParams;
+    let mut c = Config::default();
+    c.task.thrust_washout = 2.0;
+    let sim = SimParams::from_config(&c);
+    let mut p = Policy::new(random_actor(sim.actor_obs_dim()), &sim, [0.25, 0.25, 0.25, 1.0], Default::default());
+    let mut t = p.trimmed(&sim).unwrap();
+    let trim = t.meta.action_trim;
+    let mut at_eq = [0.0f32; 4];
+    p.act(&p.equilibrium_observation(&sim, 9.8), &mut at_eq);
+    assert_eq!(trim, at_eq);
+    assert!(trim.iter().all(|&x| x != 0.0), "an untrained actor is not zero at equilibrium: {trim:?}");
+    for f in [5.88, 9.8, 13.72] {
+        let u = t.equilibrium_action(&sim, f);
+        assert!(u.iter().all(|x| x.abs() < 1e-6), "thrust {f}: {u:?}");
+    }
+    let obs: Vec<f32> = (0..2 * sim.actor_obs_dim()).map(|i| ((i * 37 % 11) as f32 - 5.0) * 0.02).collect();
+    let (mut a, mut b) = ([0.0f32; 8], [0.0f32; 8]);
+    p.act(&obs, &mut a);
+    t.act(&obs, &mut b);
+    for j in 0..8 {
+        assert!((b[j] - (a[j] - trim[j % 4])).abs() < 1e-7, "action {j}: {} vs {} - {}", b[j], a[j], trim[j % 4]);
+    }
+    let out = dir("trim");
+    std::fs::create_dir_all(&out).unwrap();
+    t.save(&out.join("t.safetensors")).unwrap();
+    assert_eq!(Policy::load(&out.join("t.safetensors")).unwrap().meta.action_trim, trim);
+    assert_eq!(p.meta.action_trim, [0.0; 4], "trimming makes a copy");
+    // The paper's layout can be trimmed; the absolute thrust cannot.
+    let mut paper = Config::default();
+    paper.task.observe_command = false;
+    let ps = SimParams::from_config(&paper);
+    assert!(Policy::new(random_actor(ps.actor_obs_dim()), &ps, [1.0; 4], Default::default()).trimmed(&ps).is_ok());
+    let cs = SimParams::from_config(&Config::default());
+    let err = Policy::new(random_actor(cs.actor_obs_dim()), &cs, [1.0; 4], Default::default()).trimmed(&cs).unwrap_err().to_string();
+    assert!(err.contains("task.thrust_washout > 0"), "{err}");
+}
+
 /// A policy trained with a thrust washout carries the filter's gain in its file, is refused by an
 /// environment with another (or none) naming `task.thrust_washout`, and is evaluated with its own
 /// filter whatever the evaluation config says; older files read as no washout.
@@ -171,17 +224,11 @@ fn a_policy_is_evaluated_with_the_observation_it_was_trained_with() {
 fn a_thrust_washout_travels_with_the_policy_and_is_checked() {
     use mavtrack::env::SimParams;
     use mavtrack::eval::{cell_config, run_cell, Controller};
-    use mavtrack::nn::Mlp;
     use mavtrack::sac::policy::{OBS_LAYOUT_COMMAND, OBS_LAYOUT_COMMAND_WASHOUT};
     let mut c = Config::default();
     c.task.thrust_washout = 2.0;
     let sim = SimParams::from_config(&c);
-    let mut x = 0.37f32;
-    let mut uniform = || {
-        x = (x * 9301.0 + 0.49297).fract();
-        x
-    };
-    let actor = Mlp::new(&[sim.actor_obs_dim(), 16, 8], &mut uniform);
+    let actor = random_actor(sim.actor_obs_dim());
     let p = Policy::new(actor.clone(), &sim, [0.25, 0.25, 0.25, 1.0], Default::default());
     let out = dir("washout");
     std::fs::create_dir_all(&out).unwrap();

@@ -67,6 +67,10 @@ pub struct PolicyMeta {
     /// The policy's output is `action_scale * tanh(mu)` (files from before it: 1).
     #[serde(default = "unit_scale")]
     pub action_scale: [f32; ACT],
+    /// Subtracted from every scaled action: the trim that makes the equilibrium observation's
+    /// action zero ([`Policy::trimmed`]; zero, and absent in files from before it: untrimmed).
+    #[serde(default)]
+    pub action_trim: [f32; ACT],
     /// Actor layer sizes.
     pub actor_sizes: Vec<usize>,
     /// Crate version that wrote the file.
@@ -87,7 +91,7 @@ pub fn scale_actions(actions: &mut [f32], scale: [f32; ACT]) {
     }
 }
 
-/// A deterministic policy: `u = s tanh(mu(o))`.
+/// A deterministic policy: `u = s tanh(mu(o)) - trim`.
 #[derive(Clone, Debug)]
 pub struct Policy {
     /// The actor network.
@@ -109,6 +113,7 @@ impl Policy {
             max_body_rate: sim.max_body_rate,
             max_thrust_rate: sim.max_thrust_rate,
             action_scale,
+            action_trim: [0.0; ACT],
             actor_sizes: actor.sizes.clone(),
             crate_version: env!("CARGO_PKG_VERSION").into(),
             provenance,
@@ -186,12 +191,11 @@ impl Policy {
         Ok(())
     }
 
-    /// The action at an equilibrium, in rad/s and N/s: an all-zero error history (the target
-    /// held at the set point, noise-free), no last command, and with the command state the
-    /// thrust `thrust` N (hover is alpha m0 g), its low-pass filter settled there, read through
-    /// the policy's own sensors ([`Self::fit_sensors`]) whatever `sim`'s. A rate-commanded vehicle in equilibrium needs
-    /// zero in every channel; what the policy outputs instead is what it holds an error against.
-    pub fn equilibrium_action(&mut self, sim: &SimParams, thrust: f32) -> [f32; ACT] {
+    /// The observation of an equilibrium: an all-zero error history (the target held at the set
+    /// point, noise-free), no last command, and with the command state the thrust `thrust` N
+    /// (hover is alpha m0 g), its low-pass filter settled there, read through the policy's own
+    /// sensors ([`Self::fit_sensors`]) whatever `sim`'s.
+    pub fn equilibrium_observation(&self, sim: &SimParams, thrust: f32) -> Vec<f32> {
         let mut sensors = *sim;
         self.fit_sensors(&mut sensors);
         let mut obs = vec![0.0f32; self.actor.input_dim()];
@@ -200,9 +204,42 @@ impl Policy {
             let start = obs.len() - COMMAND_OBS_DIM;
             obs[start..].copy_from_slice(&command_features(&sensors, &s));
         }
+        obs
+    }
+
+    /// The action at the equilibrium observation (trim included), in rad/s and N/s. A
+    /// rate-commanded vehicle in equilibrium needs zero in every channel; what the policy
+    /// outputs instead is what it holds an error against.
+    pub fn equilibrium_action(&mut self, sim: &SimParams, thrust: f32) -> [f32; ACT] {
+        let obs = self.equilibrium_observation(sim, thrust);
         let mut a = [0.0f32; ACT];
         self.act(&obs, &mut a);
         action_to_command(sim, a)
+    }
+
+    /// This policy trimmed: `action_trim` is set to its untrimmed action at the equilibrium
+    /// observation, so that the trimmed policy outputs exactly zero there and, being an
+    /// equilibrium of the closed loop, holds a still target at zero error instead of at the
+    /// offset where its feedback cancels that action. The feedback (the derivative of the
+    /// action in the observation) is unchanged. Only for layouts whose equilibrium
+    /// observation is the same at every mass: the paper's and the washed-out thrust; with the
+    /// absolute thrust it is not, and one trim would suit one mass (a clear error).
+    pub fn trimmed(&self, sim: &SimParams) -> Result<Policy> {
+        if self.meta.obs_layout == OBS_LAYOUT_COMMAND {
+            bail!(
+                "a policy that observes its absolute thrust (layout {:?}) has a different equilibrium action at every mass; \
+                 only policies trained with task.observe_command = false or task.thrust_washout > 0 can be trimmed",
+                self.meta.obs_layout
+            );
+        }
+        let mut p = self.clone();
+        p.meta.action_trim = [0.0; ACT];
+        let obs = p.equilibrium_observation(sim, sim.nominal_mass * sim.gravity);
+        let mut trim = [0.0f32; ACT];
+        p.act(&obs, &mut trim);
+        p.meta.action_trim = trim;
+        p.meta.provenance.insert("action_trim".into(), format!("{trim:?}"));
+        Ok(p)
     }
 
     /// Deterministic actions for a batch of actor observations.
@@ -211,5 +248,9 @@ impl Policy {
         let head = self.actor.forward(obs, b, &mut self.ws);
         mean_action(head, actions);
         scale_actions(actions, self.meta.action_scale);
+        let trim = self.meta.action_trim;
+        for row in actions.chunks_exact_mut(ACT) {
+            row.iter_mut().zip(trim).for_each(|(a, t)| *a -= t);
+        }
     }
 }
