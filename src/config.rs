@@ -130,7 +130,8 @@ pub struct TaskConfig {
     pub observe_command: bool,
     /// With `observe_command`: 0 observes the thrust as `f / (m0 g) - 1`; tau > 0 observes it
     /// relative to its own low-pass filter with time constant tau s, `(f - f_lp) / (m0 g)`, a
-    /// washout that is zero in every steady state whatever the mass (ours).
+    /// washout that is zero in every steady state whatever the mass (ours, the default: 2 s).
+    /// Without `observe_command` there is no observed thrust and it has no effect.
     pub thrust_washout: f64,
     /// Measurement noise std sigma_w on the actor's errors, m (Table I: 0.003).
     pub noise_std: f64,
@@ -392,7 +393,7 @@ impl Default for Config {
                 lost_terminal: true,
                 history_len: 15,
                 observe_command: true,
-                thrust_washout: 0.0,
+                thrust_washout: 2.0,
                 noise_std: 0.003,
                 spawn_std: 0.1,
                 spawn_box: 2.0,
@@ -483,6 +484,7 @@ fn legacy_value(key: &str) -> Option<toml::Value> {
         "sac.action_scale" => Some(toml::Value::Array(vec![toml::Value::Float(1.0); 4])), // tanh onto the full range
         "sac.smooth_temporal" | "sac.smooth_spatial" => Some(toml::Value::Float(0.0)), // no smoothness terms
         "task.observe_command" => Some(toml::Value::Boolean(false)), // the error history alone
+        "task.thrust_washout" => Some(toml::Value::Float(0.0)), // the absolute thrust
         _ => None,
     }
 }
@@ -600,9 +602,6 @@ impl Config {
             return Err(bad("task.history_len", t.history_len, format!("an integer in [1, {MAX_HISTORY}]")));
         }
         non_negative("task.thrust_washout", t.thrust_washout, 1e3, "s")?;
-        if t.thrust_washout > 0.0 && !t.observe_command {
-            return Err(bad("task.thrust_washout", t.thrust_washout, "0 unless task.observe_command = true (it filters the observed thrust)"));
-        }
         non_negative("task.noise_std", t.noise_std, 10.0, "m")?;
         non_negative("task.spawn_std", t.spawn_std, 10.0, "m")?;
         non_negative("task.spawn_box", t.spawn_box, 1e4, "m")?;

@@ -72,7 +72,6 @@ fn every_validation_error_names_field_value_and_range() {
     expect_err(|c| c.sac.smooth_spatial_std = 0.0, "sac.smooth_spatial_std");
     expect_err(|c| c.sac.smooth_rows = 257, "sac.smooth_rows = 257: must be in [1, batch_size = 256]");
     expect_err(|c| c.task.thrust_washout = -1.0, "task.thrust_washout = -1: must be in [0, 1000] s");
-    expect_err(|c| (c.task.observe_command, c.task.thrust_washout) = (false, 2.0), "task.thrust_washout = 2: must be 0 unless task.observe_command = true");
     expect_err(|c| (c.task.observe_command, c.sac.critic_observes_command) = (false, true), "sac.critic_observes_command = true: must be false unless task.observe_command = true");
     expect_err(|c| c.target.weights.ramp = -1.0, "target.weights.ramp");
     expect_err(|c| c.target.weights.sinusoid = 0.0, "target.weights");
@@ -130,10 +129,15 @@ fn an_older_config_resumes_with_new_keys_at_their_defaults() {
     assert_eq!((c.sac.smooth_temporal, c.sac.smooth_spatial), (0.0, 0.0), "a run from before the smoothness terms goes on without them");
     assert!(Config::default().sac.smooth_temporal > 0.0 && Config::default().sac.smooth_spatial > 0.0);
     assert_eq!(filled.len(), 2);
-    let pre_command: String = text.lines().filter(|l| !l.starts_with("observe_command")).collect::<Vec<_>>().join("\n");
+    let pre_command: String = text.lines().filter(|l| !l.starts_with("observe_command") && !l.starts_with("thrust_washout")).collect::<Vec<_>>().join("\n");
     let (c, filled) = Config::from_toml_str_filling_defaults(&pre_command).unwrap();
     assert!(!c.task.observe_command && Config::default().task.observe_command, "a run from before the command state goes on without it");
-    assert_eq!(filled, vec!["task.observe_command".to_string()]);
+    assert_eq!(filled, vec!["task.observe_command".to_string(), "task.thrust_washout".to_string()]);
+    let pre_washout: String = text.lines().filter(|l| !l.starts_with("thrust_washout")).collect::<Vec<_>>().join("\n");
+    let (c, filled) = Config::from_toml_str_filling_defaults(&pre_washout).unwrap();
+    assert!(c.task.observe_command && c.task.thrust_washout == 0.0, "a run from before the washout (run J) goes on observing the absolute thrust");
+    assert!(Config::default().task.thrust_washout > 0.0);
+    assert_eq!(filled, vec!["task.thrust_washout".to_string()]);
     let typo = text.replace("k_v = ", "kv = ");
     assert!(Config::from_toml_str_filling_defaults(&typo).is_err(), "unknown keys are still refused");
 }

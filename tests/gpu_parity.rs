@@ -130,9 +130,10 @@ fn one_step_agrees_with_the_papers_observation_layout() {
 }
 
 #[test]
-fn one_step_agrees_with_a_thrust_washout() {
+fn one_step_agrees_with_the_absolute_thrust_observed() {
     let mut c = Config::default();
-    c.task.thrust_washout = 2.0;
+    assert!(c.task.thrust_washout > 0.0, "the default washes the thrust out");
+    c.task.thrust_washout = 0.0;
     one_step_agrees(&c);
 }
 

@@ -1,5 +1,6 @@
-//! The shipped policy (`policies/paper.safetensors`, run J) and the kept alternatives
-//! (`policies/paper_runK_54min.safetensors`; `paper_runI_60min.safetensors` and
+//! The shipped policy (`policies/paper.safetensors`, run L, trimmed) and the kept alternatives
+//! (`policies/paper_runJ_60min.safetensors` and `paper_runK_54min.safetensors`, which observe the
+//! absolute thrust; `paper_runI_60min.safetensors` and
 //! `paper_runH_54min.safetensors`, both with the paper's history-only observation) still load, fit the environment's
 //! observation/action contract, and track as well as docs/RESULTS.md says: a small seeded
 //! evaluation of a few cells, against bounds set from the full table with margin. A broken policy file, or a change that breaks the env-policy contract
@@ -24,18 +25,40 @@ fn shipped_policy_fits_the_paper_config() {
     shipped().check_compatible(&mavtrack::env::SimParams::from_config(&c)).unwrap();
     assert_eq!(shipped().meta.actor_sizes, vec![45 + 5, 256, 256, 256, 8]);
     assert!(shipped().observes_command(), "trained with task.observe_command, the default");
+    assert_eq!(shipped().meta.thrust_washout_gain, mavtrack::env::SimParams::from_config(&c).thrust_washout_gain, "and the default washout");
     assert_eq!(shipped().meta.action_scale, c.sac.action_scale.map(|x| x as f32), "trained with the config's action scale");
+    assert!(shipped().meta.action_trim.iter().any(|&t| t != 0.0), "shipped trimmed");
+}
+
+/// The shipped policy is trimmed: at the equilibrium observation it commands nothing, at every
+/// hover thrust (its washed-out thrust reads 0 in every hover); untrimmed it would command
+/// exactly the stored trim there.
+#[test]
+fn shipped_policy_is_at_rest_in_equilibrium_at_every_mass() {
+    let c = Config::default();
+    let sim = mavtrack::env::SimParams::from_config(&c);
+    let mut p = shipped();
+    for &alpha in &c.eval.alphas {
+        let u = p.equilibrium_action(&sim, c.dynamics.hover_thrust(alpha) as f32);
+        assert!(u.iter().all(|x| x.abs() < 1e-6), "alpha {alpha}: {u:?}");
+    }
+    let trim = p.meta.action_trim;
+    p.meta.action_trim = [0.0; 4];
+    let mut a = [0.0f32; 4];
+    p.act(&p.equilibrium_observation(&sim, 9.8), &mut a);
+    assert_eq!(a, trim);
 }
 
 /// The equilibrium action (zero error history, no last command) depends on the thrust for
-/// the shipped policy, which reads it, and not for run I's, which does not; `act` and
-/// `equilibrium_action` agree on the observation they build.
+/// run J's policy, which reads the absolute thrust, and not for run I's, which does not read
+/// it; `act` and `equilibrium_action` agree on the observation they build.
 #[test]
 fn equilibrium_action_reads_the_thrust_only_when_the_policy_observes_it() {
-    let c = Config::default();
+    let mut c = Config::default();
+    c.task.thrust_washout = 0.0; // run J's sensors (the probe fits them anyway)
     let sim = mavtrack::env::SimParams::from_config(&c);
     let (light, heavy) = (c.dynamics.hover_thrust(0.6) as f32, c.dynamics.hover_thrust(1.4) as f32);
-    let mut j = shipped();
+    let mut j = load("paper_runJ_60min.safetensors");
     assert_ne!(j.equilibrium_action(&sim, light), j.equilibrium_action(&sim, heavy));
     let mut obs = vec![0.0f32; 50];
     obs[45] = light / 9.8 - 1.0;
@@ -88,20 +111,37 @@ fn run_h_policy_fits_and_tracks_within_its_documented_error() {
     kept_history_only_policy("paper_runH_54min.safetensors", &BOUNDS_RUN_H);
 }
 
-#[test]
-fn run_k_policy_fits_and_tracks_within_its_documented_error() {
-    let c = Config::default();
-    let p = load("paper_runK_54min.safetensors");
-    assert!(p.observes_command());
+/// A kept policy that observes the absolute thrust fits the paper config with
+/// `task.thrust_washout = 0` and tracks within `bounds`.
+fn kept_absolute_thrust_policy(file: &str, bounds: &[(f64, f64, f64)]) {
+    let mut c = Config::default();
+    c.task.thrust_washout = 0.0;
+    let p = load(file);
+    assert!(p.observes_command() && p.meta.thrust_washout_gain == 0.0);
     assert_eq!(p.meta.actor_sizes, vec![45 + 5, 256, 256, 256, 8]);
     p.check_compatible(&mavtrack::env::SimParams::from_config(&c)).unwrap();
-    tracks_within(p, &BOUNDS_RUN_K);
+    tracks_within(p, bounds);
+}
+
+#[test]
+fn run_k_policy_fits_and_tracks_within_its_documented_error() {
+    kept_absolute_thrust_policy("paper_runK_54min.safetensors", &BOUNDS_RUN_K);
+}
+
+#[test]
+fn run_j_policy_fits_and_tracks_within_its_documented_error() {
+    kept_absolute_thrust_policy("paper_runJ_60min.safetensors", &BOUNDS_RUN_J);
 }
 
 /// (alpha, delay, bound in cm) for 4 runs of 40 s: the nominal cell, the light corner at no
-/// delay and (0.8, 50 ms). docs/RESULTS.md (20 runs) has 6.1, 12.4 and 6.6 cm there; these 4
-/// runs measured 6.61, 13.19 and 7.32 cm. About 25% margin; a broken contract sends the error to metres.
-const BOUNDS: [(f64, f64, f64); 3] = [(1.0, 0.0, 8.3), (0.6, 0.0, 16.5), (0.8, 0.05, 9.2)];
+/// delay and (0.8, 50 ms). docs/RESULTS.md (20 runs) has 2.8, 7.3 and 5.2 cm there; these 4
+/// runs (harder than the cell's average) measured 5.25, 8.76 and 7.11 cm. About 25% margin; run
+/// J's policy (6.61 and 13.19 cm) fails the first two; a broken contract sends the error to metres.
+const BOUNDS: [(f64, f64, f64); 3] = [(1.0, 0.0, 6.5), (0.6, 0.0, 11.0), (0.8, 0.05, 8.9)];
+
+/// Run J's policy (shipped before run L) at the same cells (20 runs: 6.1, 12.4 and 6.6 cm);
+/// these 4 runs measured 6.61, 13.19 and 7.32 cm. About 25% margin.
+const BOUNDS_RUN_J: [(f64, f64, f64); 3] = [(1.0, 0.0, 8.3), (0.6, 0.0, 16.5), (0.8, 0.05, 9.2)];
 
 /// Run I's policy at the same cells (20 runs: 5.3, 532 with one diverging run, median 8.9, and
 /// 7.3 cm); these 4 runs measured 5.57, 9.76 and 9.10 cm. About 25% margin; run F's policy

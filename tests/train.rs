@@ -137,14 +137,14 @@ fn policy_file_round_trips_and_checks_the_contract() {
 #[test]
 fn a_policy_is_evaluated_with_the_observation_it_was_trained_with() {
     use mavtrack::eval::{cell_config, run_cell, Controller};
-    use mavtrack::sac::policy::{OBS_LAYOUT, OBS_LAYOUT_COMMAND};
+    use mavtrack::sac::policy::{OBS_LAYOUT, OBS_LAYOUT_COMMAND_WASHOUT};
     let mut c = tiny_config();
     assert!(c.task.observe_command, "the default");
     c.sac.critic_observes_command = true; // and the critics read it too: the update runs with it
     let out = dir("policy_command");
     train(&c, &opts(&out, false, None), &stop_flag()).unwrap();
     let with = Policy::load(&out.join("policy.safetensors")).unwrap();
-    assert_eq!(with.meta.obs_layout, OBS_LAYOUT_COMMAND);
+    assert_eq!(with.meta.obs_layout, OBS_LAYOUT_COMMAND_WASHOUT, "the default: the thrust washed out");
     assert_eq!(with.meta.actor_sizes[0], 45 + 5);
     assert!(with.observes_command());
     let plain_out = dir("policy_plain");
@@ -181,8 +181,7 @@ fn random_actor(inputs: usize) -> mavtrack::nn::Mlp {
 #[test]
 fn a_trimmed_policy_is_zero_at_equilibrium_and_otherwise_unchanged() {
     use mavtrack::env::SimParams;
-    let mut c = Config::default();
-    c.task.thrust_washout = 2.0;
+    let c = Config::default(); // the thrust washed out
     let sim = SimParams::from_config(&c);
     let mut p = Policy::new(random_actor(sim.actor_obs_dim()), &sim, [0.25, 0.25, 0.25, 1.0], Default::default());
     let mut t = p.trimmed(&sim).unwrap();
@@ -212,7 +211,9 @@ fn a_trimmed_policy_is_zero_at_equilibrium_and_otherwise_unchanged() {
     paper.task.observe_command = false;
     let ps = SimParams::from_config(&paper);
     assert!(Policy::new(random_actor(ps.actor_obs_dim()), &ps, [1.0; 4], Default::default()).trimmed(&ps).is_ok());
-    let cs = SimParams::from_config(&Config::default());
+    let mut absolute = Config::default();
+    absolute.task.thrust_washout = 0.0;
+    let cs = SimParams::from_config(&absolute);
     let err = Policy::new(random_actor(cs.actor_obs_dim()), &cs, [1.0; 4], Default::default()).trimmed(&cs).unwrap_err().to_string();
     assert!(err.contains("task.thrust_washout > 0"), "{err}");
 }
@@ -225,8 +226,8 @@ fn a_thrust_washout_travels_with_the_policy_and_is_checked() {
     use mavtrack::env::SimParams;
     use mavtrack::eval::{cell_config, run_cell, Controller};
     use mavtrack::sac::policy::{OBS_LAYOUT_COMMAND, OBS_LAYOUT_COMMAND_WASHOUT};
-    let mut c = Config::default();
-    c.task.thrust_washout = 2.0;
+    let c = Config::default();
+    assert_eq!(c.task.thrust_washout, 2.0, "the default");
     let sim = SimParams::from_config(&c);
     let actor = random_actor(sim.actor_obs_dim());
     let p = Policy::new(actor.clone(), &sim, [0.25, 0.25, 0.25, 1.0], Default::default());
@@ -245,12 +246,14 @@ fn a_thrust_washout_travels_with_the_policy_and_is_checked() {
         assert!(err.contains(&format!("task.thrust_washout = 2.0000 s but the environment has {tau:.4} s")), "{err}");
     }
     // The same actor without the washout has the plain command layout and refuses a washout.
-    let plain = Policy::new(actor, &SimParams::from_config(&Config::default()), [0.25, 0.25, 0.25, 1.0], Default::default());
+    let mut absolute = Config::default();
+    absolute.task.thrust_washout = 0.0;
+    let plain_sim = SimParams::from_config(&absolute);
+    let plain = Policy::new(actor, &plain_sim, [0.25, 0.25, 0.25, 1.0], Default::default());
     assert_eq!((plain.meta.obs_layout.as_str(), plain.meta.thrust_washout_gain), (OBS_LAYOUT_COMMAND, 0.0));
     assert!(plain.check_compatible(&sim).unwrap_err().to_string().contains("task.thrust_washout = 0.0000 s"));
     // In equilibrium the filter has settled: the washed-out policy sees the same at every
     // hover thrust, through its own sensors even when handed a config without the washout.
-    let plain_sim = SimParams::from_config(&Config::default());
     let mut q = loaded.clone();
     assert_eq!(q.equilibrium_action(&plain_sim, 5.88), q.equilibrium_action(&plain_sim, 13.72));
     let mut q = plain.clone();

@@ -124,7 +124,7 @@ pub struct SimParams {
     pub observe_command: u32,
     /// Gain g of the observed thrust's low-pass filter, f_lp <- f_lp + g (f - f_lp) once per
     /// step: `1 - exp(-t_s / tau)` for `task.thrust_washout = tau`; 0: the thrust is observed
-    /// as it is (no washout).
+    /// as it is (no washout), or not at all (`observe_command` 0).
     pub thrust_washout_gain: f32,
     /// Padding.
     pub _pad2: u32,
@@ -215,7 +215,8 @@ impl SimParams {
             lost_terminal: u32::from(c.task.lost_terminal),
             initial_thrust_spread: f(c.task.initial_thrust_spread),
             observe_command: u32::from(c.task.observe_command),
-            thrust_washout_gain: washout_gain(c.task.thrust_washout, c.dynamics.sampling_time),
+            // No observed thrust, no filter: the paper's layout has the gain 0 whatever the key.
+            thrust_washout_gain: if c.task.observe_command { washout_gain(c.task.thrust_washout, c.dynamics.sampling_time) } else { 0.0 },
             _pad2: 0,
         }
     }

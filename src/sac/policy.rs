@@ -158,6 +158,12 @@ impl Policy {
                 m.obs_layout
             );
         }
+        if self.observes_command() != (sim.observe_command != 0) {
+            bail!(
+                "policy was trained with task.observe_command = {} but the environment has {} (observation layout {:?})",
+                self.observes_command(), sim.observe_command != 0, m.obs_layout
+            );
+        }
         if m.thrust_washout_gain != sim.thrust_washout_gain {
             bail!(
                 "policy was trained with task.thrust_washout = {:.4} s but the environment has {:.4} s (observation layout {:?})",
@@ -165,10 +171,7 @@ impl Policy {
             );
         }
         if m.obs_layout != obs_layout(sim) {
-            bail!(
-                "policy was trained with task.observe_command = {} but the environment has {} (observation layout {:?})",
-                self.observes_command(), sim.observe_command != 0, m.obs_layout
-            );
+            bail!("policy observation layout {:?} is not the environment's {:?}", m.obs_layout, obs_layout(sim));
         }
         if m.action_layout != ACTION_LAYOUT {
             bail!("policy action layout {:?} is not this build's {ACTION_LAYOUT:?}", m.action_layout);
