@@ -282,9 +282,7 @@ fn run(cli: Cli) -> Result<()> {
             let mut t = p.trimmed(&sim)?;
             t.meta.provenance.insert("trimmed_from".into(), policy.display().to_string());
             t.save(&out)?;
-            let mut untrimmed = t.clone();
-            untrimmed.meta.action_trim = [0.0; 4];
-            let u = untrimmed.equilibrium_action(&sim, (c.dynamics.nominal_mass * c.dynamics.gravity) as f32);
+            let u = mavtrack::env::dynamics::action_to_command(&sim, t.meta.action_trim);
             println!(
                 "trim (the untrimmed action at equilibrium): w = [{:.4}, {:.4}, {:.4}] rad/s, lambda = {:.3} N/s; wrote {}",
                 u[0], u[1], u[2], u[3], out.display()

@@ -1,5 +1,6 @@
 //! The shipped policy (`policies/paper.safetensors`, run L, trimmed) and the kept alternatives
-//! (`policies/paper_runJ_60min.safetensors` and `paper_runK_54min.safetensors`, which observe the
+//! (`policies/paper_runM_53min_trimmed.safetensors`, washed out and trimmed like it;
+//! `paper_runJ_60min.safetensors` and `paper_runK_54min.safetensors`, which observe the
 //! absolute thrust; `paper_runI_60min.safetensors` and
 //! `paper_runH_54min.safetensors`, both with the paper's history-only observation) still load, fit the environment's
 //! observation/action contract, and track as well as docs/RESULTS.md says: a small seeded
@@ -128,6 +129,17 @@ fn run_k_policy_fits_and_tracks_within_its_documented_error() {
     kept_absolute_thrust_policy("paper_runK_54min.safetensors", &BOUNDS_RUN_K);
 }
 
+/// Run M's best checkpoint, trimmed (the critics also read the command state): the washed-out
+/// layout, trimmed, and it tracks within its bounds, the worst corner included.
+#[test]
+fn run_m_policy_fits_and_tracks_within_its_documented_error() {
+    let c = Config::default();
+    let p = load("paper_runM_53min_trimmed.safetensors");
+    p.check_compatible(&mavtrack::env::SimParams::from_config(&c)).unwrap();
+    assert!(p.meta.action_trim.iter().any(|&t| t != 0.0));
+    tracks_within(p, &BOUNDS_RUN_M);
+}
+
 #[test]
 fn run_j_policy_fits_and_tracks_within_its_documented_error() {
     kept_absolute_thrust_policy("paper_runJ_60min.safetensors", &BOUNDS_RUN_J);
@@ -156,3 +168,8 @@ const BOUNDS_RUN_H: [(f64, f64, f64); 2] = [(1.0, 0.0, 5.5), (0.8, 0.03, 6.2)];
 /// 4.49 and 5.16 cm. About 30% margin; run J's policy (6.61 cm on the same 4 nominal runs)
 /// fails the first bound.
 const BOUNDS_RUN_K: [(f64, f64, f64); 2] = [(1.0, 0.0, 5.8), (0.9, 0.0, 6.7)];
+
+/// Run M's best policy, trimmed (20 runs: 2.6 cm nominal, 12.3 cm at the worst corner with no
+/// run diverging); these 4 runs measured 5.11 and 13.19 cm. About 25% margin; the shipped
+/// policy (run L) diverges in one of these 4 corner runs.
+const BOUNDS_RUN_M: [(f64, f64, f64); 2] = [(1.0, 0.0, 6.4), (0.6, 0.05, 16.5)];
