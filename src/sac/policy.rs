@@ -241,7 +241,6 @@ impl Policy {
         let mut trim = [0.0f32; ACT];
         p.act(&obs, &mut trim);
         p.meta.action_trim = trim;
-        p.meta.provenance.insert("action_trim".into(), format!("{trim:?}"));
         Ok(p)
     }
 
