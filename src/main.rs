@@ -275,10 +275,8 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Trim { policy, out, config } => {
             let c = load(&config)?;
-            let mut sim = mavtrack::env::SimParams::from_config(&c);
             let p = mavtrack::sac::policy::Policy::load(&policy)?;
-            p.fit_sensors(&mut sim);
-            p.check_compatible(&sim)?;
+            let sim = p.fitted_sim(&c)?;
             let mut t = p.trimmed(&sim)?;
             t.meta.provenance.insert("trimmed_from".into(), policy.display().to_string());
             t.save(&out)?;
@@ -291,7 +289,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Probe { policy, config } => {
             let c = load(&config)?;
             let mut p = mavtrack::sac::policy::Policy::load(&policy)?;
-            let sim = mavtrack::env::SimParams::from_config(&c);
+            let sim = p.fitted_sim(&c)?;
             println!("equilibrium action of {} (observation layout {}):", policy.display(), p.meta.obs_layout);
             println!("| alpha | hover thrust (N) | w_x (rad/s) | w_y (rad/s) | w_z (rad/s) | lambda (N/s) |");
             println!("|---:|---:|---:|---:|---:|---:|");

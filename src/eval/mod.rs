@@ -126,13 +126,13 @@ pub fn cell_config(base: &Config, alpha: f64, delay: f64) -> Config {
 
 /// Run `runs` runs of one cell; with `trace = Some(r)`, record run `r`.
 pub fn run_cell(cfg: &Config, controller: &Controller, runs: usize, trace: Option<usize>) -> Result<(CellResult, Option<Trace>)> {
-    let mut sim = SimParams::from_config(cfg);
-    if let Controller::Policy(p) = controller {
-        // What the actor reads is the controller's sensor set, not the plant: a policy gets
-        // the observation layout it was trained with, whatever `task.observe_command` and
-        // `task.thrust_washout` say.
-        p.fit_sensors(&mut sim);
-    }
+    // What the actor reads is the controller's sensor set, not the plant: a policy gets the
+    // observation layout it was trained with, whatever `task.observe_command` and
+    // `task.thrust_washout` say.
+    let sim = match controller {
+        Controller::Policy(p) => p.fitted_sim(cfg)?,
+        Controller::Lqg(_) => SimParams::from_config(cfg),
+    };
     let (hd, h) = (sim.history_dim(), sim.actor_obs_dim());
     let steps = cfg.max_episode_steps();
     let mut states = vec![<EnvState as bytemuck::Zeroable>::zeroed(); runs];
@@ -145,10 +145,7 @@ pub fn run_cell(cfg: &Config, controller: &Controller, runs: usize, trace: Optio
     }
     let mut newest: Vec<Vec3> = (0..runs).map(|r| [obs[r * h + hd - 3], obs[r * h + hd - 2], obs[r * h + hd - 1]]).collect();
     let mut policy = match controller {
-        Controller::Policy(p) => {
-            p.check_compatible(&sim)?;
-            Some(p.clone())
-        }
+        Controller::Policy(p) => Some(p.clone()),
         Controller::Lqg(_) => None,
     };
     let mut lqgs: Vec<Lqg> = match controller {

@@ -149,6 +149,16 @@ impl Policy {
         sim.thrust_washout_gain = self.meta.thrust_washout_gain;
     }
 
+    /// The environment parameters of `cfg` with this policy's sensors ([`Self::fit_sensors`]),
+    /// checked against its contract ([`Self::check_compatible`]): what every caller that runs
+    /// a policy on a config's plant starts from.
+    pub fn fitted_sim(&self, cfg: &crate::config::Config) -> Result<SimParams> {
+        let mut sim = SimParams::from_config(cfg);
+        self.fit_sensors(&mut sim);
+        self.check_compatible(&sim)?;
+        Ok(sim)
+    }
+
     /// Refuse to run against an environment whose observation or action contract differs.
     pub fn check_compatible(&self, sim: &SimParams) -> Result<()> {
         let m = &self.meta;
