@@ -42,6 +42,16 @@ enum Command {
         #[arg(long, default_value = "configs/paper.toml")]
         config: PathBuf,
     },
+    /// Write the policy a training checkpoint would have shipped (its averaged actor), e.g. to
+    /// evaluate a run's intermediate checkpoints.
+    Export {
+        /// A checkpoint directory (runs/X/ckpt/latest-N) or its model.safetensors.
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// Where to write the policy.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Validate a config and print it fully resolved.
     Config {
         /// Config file (TOML).
@@ -285,6 +295,13 @@ fn run(cli: Cli) -> Result<()> {
                 "trim (the untrimmed action at equilibrium): w = [{:.4}, {:.4}, {:.4}] rad/s, lambda = {:.3} N/s; wrote {}",
                 u[0], u[1], u[2], u[3], out.display()
             );
+        }
+        Command::Export { checkpoint, out } => {
+            let file = if checkpoint.is_dir() { checkpoint.join("model.safetensors") } else { checkpoint };
+            let p = mavtrack::train::export_policy(&file)?;
+            p.save(&out)?;
+            let get = |k: &str| p.meta.provenance.get(k).map_or("?", String::as_str);
+            println!("policy of {} ({} updates, {} min, commit {}); wrote {}", file.display(), get("updates"), get("wall_minutes"), get("commit"), out.display());
         }
         Command::Probe { policy, config } => {
             let c = load(&config)?;

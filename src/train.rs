@@ -241,14 +241,7 @@ impl Run {
     /// Load a checkpoint; the environments run where `current` says (backend, adapter).
     fn load(dir: &Path, current: &Config) -> Result<Self> {
         let t = LoadedTensors::read(&dir.join("model.safetensors"))?;
-        let (mut config, filled) = Config::from_toml_str_filling_defaults(t.meta.get("config").context("checkpoint has no config")?)?;
-        if !filled.is_empty() {
-            // Each filled key with the value it got: the old behaviour where that differs from the default.
-            let root = toml::Value::try_from(&config)?;
-            let value = |key: &str| key.split('.').try_fold(&root, |v, k| v.get(k)).map_or_else(String::new, |v| v.to_string());
-            let list: Vec<String> = filled.iter().map(|k| format!("{k} = {}", value(k))).collect();
-            eprintln!("notice: the checkpoint's config predates {} (the behaviour of its version, else the default)", list.join(", "));
-        }
+        let mut config = checkpoint_config(&t)?;
         config.backend = current.backend;
         config.adapter.clone_from(&current.adapter);
         let mut run = Run::fresh(&config)?;
@@ -268,20 +261,65 @@ impl Run {
 
     /// The deployed policy: the averaged actor with the run's action scale.
     fn policy(&self) -> Policy {
-        Policy::new(self.sac.actor_avg.clone(), &self.sim, self.config.sac.action_scale.map(|x| x as f32), self.provenance())
+        deployed_policy(&self.sac, &self.sim, &self.config, &self.p, source_commit())
     }
+}
 
-    fn provenance(&self) -> HashMap<String, String> {
-        HashMap::from([
-            ("seed".into(), self.config.seed.to_string()),
-            ("env_steps".into(), self.p.env_steps.to_string()),
-            ("updates".into(), self.p.updates.to_string()),
-            ("wall_minutes".into(), format!("{:.2}", self.p.wall_secs / 60.0)),
-            ("config".into(), toml::to_string(&self.config).unwrap_or_default()),
-            ("commit".into(), source_commit()),
-            ("sessions".into(), self.p.sessions.join("\n")),
-        ])
+/// The deployed policy of a learner: its averaged actor with the run's action scale, and
+/// where it came from (`commit`: the source it was trained with).
+fn deployed_policy(sac: &Sac, sim: &SimParams, config: &Config, p: &Progress, commit: String) -> Policy {
+    let provenance = HashMap::from([
+        ("seed".into(), config.seed.to_string()),
+        ("env_steps".into(), p.env_steps.to_string()),
+        ("updates".into(), p.updates.to_string()),
+        ("wall_minutes".into(), format!("{:.2}", p.wall_secs / 60.0)),
+        ("config".into(), toml::to_string(config).unwrap_or_default()),
+        ("commit".into(), commit),
+        ("sessions".into(), p.sessions.join("\n")),
+    ]);
+    Policy::new(sac.actor_avg.clone(), sim, config.sac.action_scale.map(|x| x as f32), provenance)
+}
+
+/// The config a checkpoint was trained with; keys its version predates get their old
+/// behaviour (else the default), said in a notice.
+fn checkpoint_config(t: &LoadedTensors) -> Result<Config> {
+    let (config, filled) = Config::from_toml_str_filling_defaults(t.meta.get("config").context("checkpoint has no config")?)?;
+    if !filled.is_empty() {
+        // Each filled key with the value it got: the old behaviour where that differs from the default.
+        let root = toml::Value::try_from(&config)?;
+        let value = |key: &str| key.split('.').try_fold(&root, |v, k| v.get(k)).map_or_else(String::new, |v| v.to_string());
+        let list: Vec<String> = filled.iter().map(|k| format!("{k} = {}", value(k))).collect();
+        eprintln!("notice: the checkpoint's config predates {} (the behaviour of its version, else the default)", list.join(", "));
     }
+    Ok(config)
+}
+
+/// The policy a checkpoint would have shipped: `mavtrack export`. `file` is a checkpoint's
+/// `model.safetensors` (a copy of one will do); neither environments nor the replay buffer are
+/// read. The provenance names the commit of the session that reached the checkpoint.
+pub fn export_policy(file: &Path) -> Result<Policy> {
+    let t = LoadedTensors::read(file)?;
+    let config = checkpoint_config(&t)?;
+    let sim = SimParams::from_config(&config);
+    let mut sac = Sac::new(&config.sac, sim.actor_obs_dim(), &mut CounterRng::new(config.seed, stream::INIT));
+    load_sac(&t, &mut sac)?;
+    let p: Progress = serde_json::from_str(t.meta.get("progress").context("checkpoint has no progress")?)?;
+    // Sessions read "commit <c> from update <u>: ..."; the last one that started at or before
+    // this checkpoint trained it.
+    let commit = p
+        .sessions
+        .iter()
+        .filter_map(|s| {
+            let rest = s.strip_prefix("commit ")?;
+            let (c, rest) = rest.split_once(" from update ")?;
+            let from: u64 = rest.split(':').next()?.parse().ok()?;
+            (from <= p.updates).then(|| c.to_string())
+        })
+        .last()
+        .unwrap_or_else(|| "unknown".into());
+    let mut policy = deployed_policy(&sac, &sim, &config, &p, commit);
+    policy.meta.provenance.insert("exported_from".into(), file.display().to_string());
+    Ok(policy)
 }
 
 /// The source commit of the working directory (`git rev-parse`, "+dirty" with uncommitted

@@ -95,6 +95,17 @@ fn a_stopped_and_resumed_run_equals_an_uninterrupted_one() {
     assert!(sessions[0].starts_with("commit ") && sessions[0].contains("from update 0: "), "{}", sessions[0]);
     assert!(sessions[1].contains("from update 130: "), "{}", sessions[1]);
     assert!(!prov["commit"].is_empty());
+    // `mavtrack export`: a checkpoint gives the policy the run shipped at that update.
+    for (kind, file) in [("latest", "policy.safetensors"), ("best", "policy_best.safetensors")] {
+        let ckpt = mavtrack::sac::checkpoint::checkpoint_dir(&staged.join("ckpt"), kind).unwrap().unwrap();
+        let exported = mavtrack::train::export_policy(&ckpt.join("model.safetensors")).unwrap();
+        let shipped = Policy::load(&staged.join(file)).unwrap();
+        assert_eq!(exported.actor.params, shipped.actor.params, "{kind}");
+        assert_eq!(exported.meta.obs_layout, shipped.meta.obs_layout);
+        assert_eq!(exported.meta.provenance["updates"], shipped.meta.provenance["updates"], "{kind}");
+        assert_eq!(exported.meta.provenance["commit"], prov["commit"], "the session that trained it");
+    }
+    assert!(mavtrack::train::export_policy(&staged.join("policy.safetensors")).unwrap_err().to_string().contains("checkpoint"));
     // Best checkpoint and policy exist; a fresh train into a used directory is refused.
     assert!(staged.join("policy_best.safetensors").exists());
     assert!(staged.join("ckpt/best.json").exists());
