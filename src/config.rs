@@ -103,7 +103,8 @@ impl DynamicsConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DomainConfig {
-    /// Range of the gain alpha, m = alpha m0 (Table I: [0.6, 1.4]).
+    /// Training range of the gain alpha, m = alpha m0 (authors' code: [0.4, 1.6]; Table I and
+    /// the test grid: [0.6, 1.4]).
     pub alpha: [f64; 2],
     /// Range of the control delay delta, s (Table I: [0, 0.05]).
     pub delay: [f64; 2],
@@ -385,7 +386,7 @@ impl Default for Config {
                 rate_gain: 0.163,
                 validation_substeps: 8,
             },
-            domain: DomainConfig { alpha: [0.6, 1.4], delay: [0.0, 0.05] },
+            domain: DomainConfig { alpha: [0.4, 1.6], delay: [0.0, 0.05] },
             task: TaskConfig {
                 set_point: [0.75, 0.0, 0.0],
                 min_distance: 0.4,

@@ -1,11 +1,13 @@
-//! The shipped policy (`policies/paper.safetensors`, run L, trimmed) and the kept alternatives
-//! (`policies/paper_runM_53min_trimmed.safetensors`, washed out and trimmed like it;
+//! The shipped policy (`policies/paper.safetensors`, run N at 300 k updates, trimmed) and the
+//! kept alternatives (`policies/paper_runL_60min_trimmed.safetensors` and
+//! `paper_runM_53min_trimmed.safetensors`, washed out and trimmed like it;
 //! `paper_runJ_60min.safetensors` and `paper_runK_54min.safetensors`, which observe the
-//! absolute thrust; `paper_runI_60min.safetensors` and
-//! `paper_runH_54min.safetensors`, both with the paper's history-only observation) still load, fit the environment's
+//! absolute thrust; `paper_runI_60min.safetensors` and `paper_runH_54min.safetensors`, both
+//! with the paper's history-only observation) still load, fit the environment's
 //! observation/action contract, and track as well as docs/RESULTS.md says: a small seeded
-//! evaluation of a few cells, against bounds set from the full table with margin. A broken policy file, or a change that breaks the env-policy contract
-//! (observation layout, action scaling, dynamics), fails here.
+//! evaluation of a few cells, against bounds set from the full table with margin. A broken
+//! policy file, or a change that breaks the env-policy contract (observation layout, action
+//! scaling, dynamics), fails here.
 
 use mavtrack::config::Config;
 use mavtrack::eval::{cell_config, run_cell, Controller};
@@ -129,15 +131,27 @@ fn run_k_policy_fits_and_tracks_within_its_documented_error() {
     kept_absolute_thrust_policy("paper_runK_54min.safetensors", &BOUNDS_RUN_K);
 }
 
-/// Run M's best checkpoint, trimmed (the critics also read the command state): the washed-out
-/// layout, trimmed, and it tracks within its bounds, the worst corner included.
-#[test]
-fn run_m_policy_fits_and_tracks_within_its_documented_error() {
+/// A kept policy of the shipped layout (washed-out thrust, trimmed) fits the paper config and
+/// tracks within `bounds`.
+fn kept_trimmed_policy(file: &str, bounds: &[(f64, f64, f64)]) {
     let c = Config::default();
-    let p = load("paper_runM_53min_trimmed.safetensors");
+    let p = load(file);
     p.check_compatible(&mavtrack::env::SimParams::from_config(&c)).unwrap();
     assert!(p.meta.action_trim.iter().any(|&t| t != 0.0));
-    tracks_within(p, &BOUNDS_RUN_M);
+    tracks_within(p, bounds);
+}
+
+/// Run M's best checkpoint, trimmed (the critics also read the command state), the worst
+/// corner included.
+#[test]
+fn run_m_policy_fits_and_tracks_within_its_documented_error() {
+    kept_trimmed_policy("paper_runM_53min_trimmed.safetensors", &BOUNDS_RUN_M);
+}
+
+/// Run L's final policy, trimmed (shipped before run N).
+#[test]
+fn run_l_policy_fits_and_tracks_within_its_documented_error() {
+    kept_trimmed_policy("paper_runL_60min_trimmed.safetensors", &BOUNDS_RUN_L);
 }
 
 #[test]
@@ -146,10 +160,16 @@ fn run_j_policy_fits_and_tracks_within_its_documented_error() {
 }
 
 /// (alpha, delay, bound in cm) for 4 runs of 40 s: the nominal cell, the light corner at no
-/// delay and (0.8, 50 ms). docs/RESULTS.md (20 runs) has 2.8, 7.3 and 5.2 cm there; these 4
-/// runs (harder than the cell's average) measured 5.25, 8.76 and 7.11 cm. About 25% margin; run
-/// J's policy (6.61 and 13.19 cm) fails the first two; a broken contract sends the error to metres.
-const BOUNDS: [(f64, f64, f64); 3] = [(1.0, 0.0, 6.5), (0.6, 0.0, 11.0), (0.8, 0.05, 8.9)];
+/// delay, (0.8, 50 ms) and the worst corner (0.6, 50 ms). docs/RESULTS.md (20 runs) has 2.9,
+/// 6.8, 5.1 and 7.4 cm there; these 4 runs (harder than the cells' average) measured 5.25,
+/// 8.46, 6.93 and 8.84 cm. About 25% margin; run L's policy (shipped before) diverges in one of
+/// these 4 corner runs, run J's (6.61 and 13.19 cm) fails the first two; a broken contract
+/// sends the error to metres.
+const BOUNDS: [(f64, f64, f64); 4] = [(1.0, 0.0, 6.5), (0.6, 0.0, 10.6), (0.8, 0.05, 8.7), (0.6, 0.05, 11.0)];
+
+/// Run L's final policy, trimmed, at the first three cells (20 runs: 2.8, 7.3 and 5.2 cm);
+/// these 4 runs measured 5.25, 8.76 and 7.11 cm. About 25% margin.
+const BOUNDS_RUN_L: [(f64, f64, f64); 3] = [(1.0, 0.0, 6.5), (0.6, 0.0, 11.0), (0.8, 0.05, 8.9)];
 
 /// Run J's policy (shipped before run L) at the same cells (20 runs: 6.1, 12.4 and 6.6 cm);
 /// these 4 runs measured 6.61, 13.19 and 7.32 cm. About 25% margin.
@@ -170,6 +190,6 @@ const BOUNDS_RUN_H: [(f64, f64, f64); 2] = [(1.0, 0.0, 5.5), (0.8, 0.03, 6.2)];
 const BOUNDS_RUN_K: [(f64, f64, f64); 2] = [(1.0, 0.0, 5.8), (0.9, 0.0, 6.7)];
 
 /// Run M's best policy, trimmed (20 runs: 2.6 cm nominal, 12.3 cm at the worst corner with no
-/// run diverging); these 4 runs measured 5.11 and 13.19 cm. About 25% margin; the shipped
-/// policy (run L) diverges in one of these 4 corner runs.
+/// run diverging); these 4 runs measured 5.11 and 13.19 cm. About 25% margin; run L's policy
+/// diverges in one of these 4 corner runs.
 const BOUNDS_RUN_M: [(f64, f64, f64); 2] = [(1.0, 0.0, 6.4), (0.6, 0.05, 16.5)];
