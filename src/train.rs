@@ -304,18 +304,11 @@ pub fn export_policy(file: &Path) -> Result<Policy> {
     let mut sac = Sac::new(&config.sac, sim.actor_obs_dim(), &mut CounterRng::new(config.seed, stream::INIT));
     load_sac(&t, &mut sac)?;
     let p: Progress = serde_json::from_str(t.meta.get("progress").context("checkpoint has no progress")?)?;
-    // Sessions read "commit <c> from update <u>: ..."; the last one that started at or before
-    // this checkpoint trained it.
+    // The last session (written by `train` as "commit <c> from update <u>: <argv>") reached it.
     let commit = p
         .sessions
-        .iter()
-        .filter_map(|s| {
-            let rest = s.strip_prefix("commit ")?;
-            let (c, rest) = rest.split_once(" from update ")?;
-            let from: u64 = rest.split(':').next()?.parse().ok()?;
-            (from <= p.updates).then(|| c.to_string())
-        })
         .last()
+        .and_then(|s| s.strip_prefix("commit ")?.split_once(' ').map(|(c, _)| c.to_string()))
         .unwrap_or_else(|| "unknown".into());
     let mut policy = deployed_policy(&sac, &sim, &config, &p, commit);
     policy.meta.provenance.insert("exported_from".into(), file.display().to_string());
