@@ -299,7 +299,7 @@ fn checkpoint_config(t: &LoadedTensors) -> Result<Config> {
 /// read. The provenance names the commit of the session that reached the checkpoint.
 pub fn export_policy(file: &Path) -> Result<Policy> {
     let t = LoadedTensors::read(file)?;
-    let config = checkpoint_config(&t)?;
+    let config = checkpoint_config(&t).with_context(|| format!("{} is not a training checkpoint (runs/X/ckpt/latest-N/model.safetensors)", file.display()))?;
     let sim = SimParams::from_config(&config);
     let mut sac = Sac::new(&config.sac, sim.actor_obs_dim(), &mut CounterRng::new(config.seed, stream::INIT));
     load_sac(&t, &mut sac)?;

@@ -105,7 +105,8 @@ fn a_stopped_and_resumed_run_equals_an_uninterrupted_one() {
         assert_eq!(exported.meta.provenance["updates"], shipped.meta.provenance["updates"], "{kind}");
         assert_eq!(exported.meta.provenance["commit"], prov["commit"], "the session that trained it");
     }
-    assert!(mavtrack::train::export_policy(&staged.join("policy.safetensors")).unwrap_err().to_string().contains("checkpoint"));
+    let err = format!("{:#}", mavtrack::train::export_policy(&staged.join("policy.safetensors")).unwrap_err());
+    assert!(err.contains("policy.safetensors is not a training checkpoint"), "{err}");
     // Best checkpoint and policy exist; a fresh train into a used directory is refused.
     assert!(staged.join("policy_best.safetensors").exists());
     assert!(staged.join("ckpt/best.json").exists());
