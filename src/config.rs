@@ -103,8 +103,7 @@ impl DynamicsConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DomainConfig {
-    /// Training range of the gain alpha, m = alpha m0 (authors' code: [0.4, 1.6]; Table I and
-    /// the test grid: [0.6, 1.4]).
+    /// Range of the gain alpha, m = alpha m0 (Table I: [0.6, 1.4]; authors' code: [0.4, 1.6]).
     pub alpha: [f64; 2],
     /// Range of the control delay delta, s (Table I: [0, 0.05]).
     pub delay: [f64; 2],
@@ -386,7 +385,7 @@ impl Default for Config {
                 rate_gain: 0.163,
                 validation_substeps: 8,
             },
-            domain: DomainConfig { alpha: [0.4, 1.6], delay: [0.0, 0.05] },
+            domain: DomainConfig { alpha: [0.6, 1.4], delay: [0.0, 0.05] },
             task: TaskConfig {
                 set_point: [0.75, 0.0, 0.0],
                 min_distance: 0.4,
@@ -400,7 +399,7 @@ impl Default for Config {
                 spawn_box: 2.0,
                 initial_yaw: [0.0, 0.0],
                 initial_thrust_spread: 0.0,
-                episode_duration: 40.0,
+                episode_duration: 20.0,
             },
             reward: RewardConfig {
                 beta: 1.0 / 3.0,
@@ -417,7 +416,7 @@ impl Default for Config {
                 phase: [0.0, std::f64::consts::TAU],
                 ramp_speed: [0.2, 1.2],
                 stop_probability: 1.0,
-                stop_duration: 10.0,
+                stop_duration: 5.0,
             },
             sac: SacConfig {
                 actor_hidden: vec![256, 256, 256],
@@ -439,7 +438,7 @@ impl Default for Config {
                 smooth_spatial: 5.0,
                 smooth_spatial_std: 0.01,
                 smooth_rows: 64,
-                critic_observes_command: false,
+                critic_observes_command: true,
             },
             train: TrainConfig {
                 num_envs: 16,
@@ -486,6 +485,7 @@ fn legacy_value(key: &str) -> Option<toml::Value> {
         "sac.smooth_temporal" | "sac.smooth_spatial" => Some(toml::Value::Float(0.0)), // no smoothness terms
         "task.observe_command" => Some(toml::Value::Boolean(false)), // the error history alone
         "task.thrust_washout" => Some(toml::Value::Float(0.0)), // the absolute thrust
+        "sac.critic_observes_command" => Some(toml::Value::Boolean(false)), // the paper's critic input
         _ => None,
     }
 }

@@ -64,7 +64,8 @@ fn reset_draws_stay_inside_their_ranges() {
         assert!(d > 0.4 && d < 10.0, "spawn distance {d}");
         assert!(norm(sub(y, [0.75, 0.0, 0.0])) < 0.1 * 6.0, "spawn noise is sigma_s = 0.1 m");
         counts[ep.family as usize] += 1;
-        assert!(ep.stop_duration == 10.0 && ep.stop_start >= 0.0 && ep.stop_start <= 30.0);
+        let (stop, horizon) = (c.target.stop_duration as f32, c.task.episode_duration as f32);
+        assert!(ep.stop_duration == stop && ep.stop_start >= 0.0 && ep.stop_start <= horizon - stop, "stop {} at {}", ep.stop_duration, ep.stop_start);
         match ep.family {
             family::SINUSOID => {
                 for i in 0..3 {

@@ -7,7 +7,8 @@ fn paper_toml_equals_the_defaults() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/paper.toml");
     let c = Config::load(&path).expect("paper.toml must load");
     assert_eq!(c, Config::default());
-    assert_eq!(c.max_episode_steps(), 800);
+    assert_eq!(c.max_episode_steps(), 400, "20 s training episodes (Table I: 40 s, 800 steps; the test runs keep 40 s)");
+    assert_eq!(c.eval.duration, 40.0);
     // And it round-trips through TOML.
     let text = toml::to_string(&c).unwrap();
     assert_eq!(Config::from_toml_str(&text).unwrap(), c);
@@ -129,10 +130,15 @@ fn an_older_config_resumes_with_new_keys_at_their_defaults() {
     assert_eq!((c.sac.smooth_temporal, c.sac.smooth_spatial), (0.0, 0.0), "a run from before the smoothness terms goes on without them");
     assert!(Config::default().sac.smooth_temporal > 0.0 && Config::default().sac.smooth_spatial > 0.0);
     assert_eq!(filled.len(), 2);
-    let pre_command: String = text.lines().filter(|l| !l.starts_with("observe_command") && !l.starts_with("thrust_washout")).collect::<Vec<_>>().join("\n");
+    let pre_command: String = text.lines().filter(|l| !l.starts_with("observe_command") && !l.starts_with("thrust_washout") && !l.starts_with("critic_observes_command")).collect::<Vec<_>>().join("\n");
     let (c, filled) = Config::from_toml_str_filling_defaults(&pre_command).unwrap();
     assert!(!c.task.observe_command && Config::default().task.observe_command, "a run from before the command state goes on without it");
-    assert_eq!(filled, vec!["task.observe_command".to_string(), "task.thrust_washout".to_string()]);
+    assert!(!c.sac.critic_observes_command && Config::default().sac.critic_observes_command, "and with the paper's critic input");
+    assert_eq!(filled, vec!["sac.critic_observes_command".to_string(), "task.observe_command".to_string(), "task.thrust_washout".to_string()]);
+    let pre_critic: String = text.lines().filter(|l| !l.starts_with("critic_observes_command")).collect::<Vec<_>>().join("\n");
+    let (c, filled) = Config::from_toml_str_filling_defaults(&pre_critic).unwrap();
+    assert!(c.task.observe_command && !c.sac.critic_observes_command, "a run from before the critic's command input (runs J, L) goes on without it");
+    assert_eq!(filled, vec!["sac.critic_observes_command".to_string()]);
     let pre_washout: String = text.lines().filter(|l| !l.starts_with("thrust_washout")).collect::<Vec<_>>().join("\n");
     let (c, filled) = Config::from_toml_str_filling_defaults(&pre_washout).unwrap();
     assert!(c.task.observe_command && c.task.thrust_washout == 0.0, "a run from before the washout (run J) goes on observing the absolute thrust");

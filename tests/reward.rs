@@ -82,17 +82,19 @@ fn time_limit_is_a_truncation_not_a_termination() {
     let mut out = StepOut::new(3, env.sim());
     env.reset(7, &mut out).unwrap();
     let zeros = vec![0.0; 12];
-    for k in 1..=800u32 {
+    let n = c.max_episode_steps();
+    assert_eq!(n, 400, "20 s at 50 ms");
+    for k in 1..=n {
         env.step(&zeros, &mut out).unwrap();
         for inf in &out.info {
-            if k < 800 {
+            if k < n {
                 assert!(!inf.done(), "ended early at step {k}");
                 assert_eq!(inf.reward, 1.0, "hovering at the set point earns full reward");
             } else {
-                assert!(inf.truncated(), "step 800 must truncate");
+                assert!(inf.truncated(), "the last step must truncate");
                 assert!(!inf.terminated(), "the time limit is not terminal");
-                assert_eq!(inf.ep_len, 800);
-                assert!((inf.ep_return - 800.0).abs() < 1e-2);
+                assert_eq!(inf.ep_len, n);
+                assert!((inf.ep_return - n as f32).abs() < 1e-2);
                 assert!(inf.ep_mean_err < 1e-6);
             }
         }

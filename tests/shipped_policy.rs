@@ -1,6 +1,7 @@
-//! The shipped policy (`policies/paper.safetensors`, run N at 300 k updates, trimmed) and the
-//! kept alternatives (`policies/paper_runL_60min_trimmed.safetensors` and
-//! `paper_runM_53min_trimmed.safetensors`, washed out and trimmed like it;
+//! The shipped policy (`policies/paper.safetensors`, run O at 250 k updates, trimmed) and the
+//! kept alternatives (`policies/paper_runN_57min_trimmed.safetensors`,
+//! `paper_runL_60min_trimmed.safetensors` and `paper_runM_53min_trimmed.safetensors`, washed
+//! out and trimmed like it;
 //! `paper_runJ_60min.safetensors` and `paper_runK_54min.safetensors`, which observe the
 //! absolute thrust; `paper_runI_60min.safetensors` and `paper_runH_54min.safetensors`, both
 //! with the paper's history-only observation) still load, fit the environment's
@@ -148,6 +149,12 @@ fn run_m_policy_fits_and_tracks_within_its_documented_error() {
     kept_trimmed_policy("paper_runM_53min_trimmed.safetensors", &BOUNDS_RUN_M);
 }
 
+/// Run N's policy at 300 k updates, trimmed (shipped before run O), the worst corner included.
+#[test]
+fn run_n_policy_fits_and_tracks_within_its_documented_error() {
+    kept_trimmed_policy("paper_runN_57min_trimmed.safetensors", &BOUNDS_RUN_N);
+}
+
 /// Run L's final policy, trimmed (shipped before run N).
 #[test]
 fn run_l_policy_fits_and_tracks_within_its_documented_error() {
@@ -160,12 +167,16 @@ fn run_j_policy_fits_and_tracks_within_its_documented_error() {
 }
 
 /// (alpha, delay, bound in cm) for 4 runs of 40 s: the nominal cell, the light corner at no
-/// delay, (0.8, 50 ms) and the worst corner (0.6, 50 ms). docs/RESULTS.md (20 runs) has 2.9,
-/// 6.8, 5.1 and 7.4 cm there; these 4 runs (harder than the cells' average) measured 5.25,
-/// 8.46, 6.93 and 8.84 cm. About 25% margin; run L's policy (shipped before) diverges in one of
-/// these 4 corner runs, run J's (6.61 and 13.19 cm) fails the first two; a broken contract
-/// sends the error to metres.
-const BOUNDS: [(f64, f64, f64); 4] = [(1.0, 0.0, 6.5), (0.6, 0.0, 10.6), (0.8, 0.05, 8.7), (0.6, 0.05, 11.0)];
+/// delay, (0.8, 50 ms) and the worst corner (0.6, 50 ms). docs/RESULTS.md (20 runs) has 2.8,
+/// 6.4, 5.3 and 8.1 cm there; these 4 runs (harder than the cells' average) measured 4.73,
+/// 7.45, 6.55 and 9.21 cm. About 25% margin; run L's policy (shipped before run N) diverges
+/// in one of these 4 corner runs, run J's (6.61 and 13.19 cm) fails the first two; a broken
+/// contract sends the error to metres.
+const BOUNDS: [(f64, f64, f64); 4] = [(1.0, 0.0, 5.9), (0.6, 0.0, 9.3), (0.8, 0.05, 8.2), (0.6, 0.05, 11.5)];
+
+/// Run N's policy at 300 k updates, trimmed, at the same cells (20 runs: 2.9, 6.8, 5.1 and 7.4
+/// cm); these 4 runs measured 5.25, 8.46, 6.93 and 8.84 cm. About 25% margin.
+const BOUNDS_RUN_N: [(f64, f64, f64); 4] = [(1.0, 0.0, 6.5), (0.6, 0.0, 10.6), (0.8, 0.05, 8.7), (0.6, 0.05, 11.0)];
 
 /// Run L's final policy, trimmed, at the first three cells (20 runs: 2.8, 7.3 and 5.2 cm);
 /// these 4 runs measured 5.25, 8.76 and 7.11 cm. About 25% margin.

@@ -152,7 +152,7 @@ fn a_policy_is_evaluated_with_the_observation_it_was_trained_with() {
     use mavtrack::sac::policy::{OBS_LAYOUT, OBS_LAYOUT_COMMAND_WASHOUT};
     let mut c = tiny_config();
     assert!(c.task.observe_command, "the default");
-    c.sac.critic_observes_command = true; // and the critics read it too: the update runs with it
+    assert!(c.sac.critic_observes_command, "the default: the critics read it too, and the update runs with it");
     let out = dir("policy_command");
     train(&c, &opts(&out, false, None), &stop_flag()).unwrap();
     let with = Policy::load(&out.join("policy.safetensors")).unwrap();
@@ -162,6 +162,7 @@ fn a_policy_is_evaluated_with_the_observation_it_was_trained_with() {
     let plain_out = dir("policy_plain");
     let mut paper_layout = tiny_config();
     paper_layout.task.observe_command = false;
+    paper_layout.sac.critic_observes_command = false;
     train(&paper_layout, &opts(&plain_out, false, None), &stop_flag()).unwrap();
     let plain = Policy::load(&plain_out.join("policy.safetensors")).unwrap();
     assert_eq!(plain.meta.obs_layout, OBS_LAYOUT);
