@@ -205,7 +205,7 @@ impl Run {
         let sim = *env.sim();
         let mut out = StepOut::new(n, &sim);
         env.reset(config.seed, &mut out)?;
-        let sac = Sac::new(&config.sac, sim.actor_obs_dim(), &mut CounterRng::new(config.seed, stream::INIT));
+        let sac = new_learner(config, &sim);
         let replay = ReplayBuffer::new(config.sac.buffer_size, sim.actor_obs_dim(), sim.command_obs_dim(), CRITIC_OBS_DIM);
         let p = Progress {
             rng_act: Some(CounterRng::new(config.seed, stream::ACT)),
@@ -241,12 +241,12 @@ impl Run {
     /// Load a checkpoint; the environments run where `current` says (backend, adapter).
     fn load(dir: &Path, current: &Config) -> Result<Self> {
         let t = LoadedTensors::read(&dir.join("model.safetensors"))?;
-        let mut config = checkpoint_config(&t)?;
+        let (mut config, progress) = checkpoint_meta(&t)?;
         config.backend = current.backend;
         config.adapter.clone_from(&current.adapter);
         let mut run = Run::fresh(&config)?;
         load_sac(&t, &mut run.sac)?;
-        run.p = serde_json::from_str(t.meta.get("progress").context("checkpoint has no progress")?)?;
+        run.p = progress;
         let n = config.train.num_envs;
         let states: Vec<EnvState> = pod_records(t.bytes("env.states")?, n)?;
         let episodes: Vec<EpisodeParams> = pod_records(t.bytes("env.episodes")?, n)?;
@@ -280,9 +280,25 @@ fn deployed_policy(sac: &Sac, sim: &SimParams, config: &Config, p: &Progress, co
     Policy::new(sac.actor_avg.clone(), sim, config.sac.action_scale.map(|x| x as f32), provenance)
 }
 
-/// The config a checkpoint was trained with; keys its version predates get their old
-/// behaviour (else the default), said in a notice.
-fn checkpoint_config(t: &LoadedTensors) -> Result<Config> {
+/// The learner of a fresh run: its initial weights are drawn from the run seed.
+fn new_learner(config: &Config, sim: &SimParams) -> Sac {
+    Sac::new(&config.sac, sim.actor_obs_dim(), &mut CounterRng::new(config.seed, stream::INIT))
+}
+
+/// One line of `Progress::sessions`: the commit a session ran, the update it started from, its
+/// command line. [`session_commit`] reads the commit back.
+fn session_line(commit: &str, from_update: u64, argv: &[String]) -> String {
+    format!("commit {commit} from update {from_update}: {}", argv.join(" "))
+}
+
+/// The commit of a [`session_line`].
+fn session_commit(line: &str) -> Option<&str> {
+    line.strip_prefix("commit ")?.split_once(' ').map(|(c, _)| c)
+}
+
+/// The config a checkpoint was trained with, and its progress; keys its version predates get
+/// their old behaviour (else the default), said in a notice.
+fn checkpoint_meta(t: &LoadedTensors) -> Result<(Config, Progress)> {
     let (config, filled) = Config::from_toml_str_filling_defaults(t.meta.get("config").context("checkpoint has no config")?)?;
     if !filled.is_empty() {
         // Each filled key with the value it got: the old behaviour where that differs from the default.
@@ -291,7 +307,8 @@ fn checkpoint_config(t: &LoadedTensors) -> Result<Config> {
         let list: Vec<String> = filled.iter().map(|k| format!("{k} = {}", value(k))).collect();
         eprintln!("notice: the checkpoint's config predates {} (the behaviour of its version, else the default)", list.join(", "));
     }
-    Ok(config)
+    let progress = serde_json::from_str(t.meta.get("progress").context("checkpoint has no progress")?)?;
+    Ok((config, progress))
 }
 
 /// The policy a checkpoint would have shipped: `mavtrack export`. `file` is a checkpoint's
@@ -299,17 +316,12 @@ fn checkpoint_config(t: &LoadedTensors) -> Result<Config> {
 /// read. The provenance names the commit of the session that reached the checkpoint.
 pub fn export_policy(file: &Path) -> Result<Policy> {
     let t = LoadedTensors::read(file)?;
-    let config = checkpoint_config(&t).with_context(|| format!("{} is not a training checkpoint (runs/X/ckpt/latest-N/model.safetensors)", file.display()))?;
+    let (config, p) = checkpoint_meta(&t).with_context(|| format!("{} is not a training checkpoint (runs/X/ckpt/latest-N/model.safetensors)", file.display()))?;
     let sim = SimParams::from_config(&config);
-    let mut sac = Sac::new(&config.sac, sim.actor_obs_dim(), &mut CounterRng::new(config.seed, stream::INIT));
+    let mut sac = new_learner(&config, &sim);
     load_sac(&t, &mut sac)?;
-    let p: Progress = serde_json::from_str(t.meta.get("progress").context("checkpoint has no progress")?)?;
-    // The last session (written by `train` as "commit <c> from update <u>: <argv>") reached it.
-    let commit = p
-        .sessions
-        .last()
-        .and_then(|s| s.strip_prefix("commit ")?.split_once(' ').map(|(c, _)| c.to_string()))
-        .unwrap_or_else(|| "unknown".into());
+    // The last session reached it.
+    let commit = p.sessions.last().and_then(|l| session_commit(l)).unwrap_or("unknown").to_string();
     let mut policy = deployed_policy(&sac, &sim, &config, &p, commit);
     policy.meta.provenance.insert("exported_from".into(), file.display().to_string());
     Ok(policy)
@@ -416,7 +428,7 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
         indicatif::ProgressBar::hidden()
     };
     let argv: Vec<String> = std::env::args().collect();
-    run.p.sessions.push(format!("commit {} from update {}: {}", source_commit(), run.p.updates, argv.join(" ")));
+    run.p.sessions.push(session_line(&source_commit(), run.p.updates, &argv));
     let session_start = Instant::now();
     let wall0 = run.p.wall_secs;
     let start_updates = run.p.updates;

@@ -93,16 +93,25 @@ fn shipped_policy_tracks_within_its_documented_error() {
     tracks_within(shipped(), &BOUNDS);
 }
 
+/// A kept policy fits the paper config with the sensors `sensors` sets, passes `layout`'s
+/// checks of its file, and tracks within `bounds`.
+fn kept_policy(file: &str, bounds: &[(f64, f64, f64)], sensors: impl FnOnce(&mut Config), layout: impl FnOnce(&Policy, &Config)) {
+    let mut c = Config::default();
+    sensors(&mut c);
+    let p = load(file);
+    layout(&p, &c);
+    p.check_compatible(&mavtrack::env::SimParams::from_config(&c)).unwrap();
+    tracks_within(p, bounds);
+}
+
 /// A kept policy of the paper's observation layout (error history only) fits the paper
 /// config with `task.observe_command = false` and tracks within `bounds`.
 fn kept_history_only_policy(file: &str, bounds: &[(f64, f64, f64)]) {
-    let mut c = Config::default();
-    c.task.observe_command = false;
-    let p = load(file);
-    assert!(!p.observes_command());
-    p.check_compatible(&mavtrack::env::SimParams::from_config(&c)).unwrap();
-    assert_eq!(p.meta.action_scale, c.sac.action_scale.map(|x| x as f32));
-    tracks_within(p, bounds);
+    let sensors = |c: &mut Config| c.task.observe_command = false;
+    kept_policy(file, bounds, sensors, |p, c| {
+        assert!(!p.observes_command());
+        assert_eq!(p.meta.action_scale, c.sac.action_scale.map(|x| x as f32));
+    });
 }
 
 #[test]
@@ -118,13 +127,11 @@ fn run_h_policy_fits_and_tracks_within_its_documented_error() {
 /// A kept policy that observes the absolute thrust fits the paper config with
 /// `task.thrust_washout = 0` and tracks within `bounds`.
 fn kept_absolute_thrust_policy(file: &str, bounds: &[(f64, f64, f64)]) {
-    let mut c = Config::default();
-    c.task.thrust_washout = 0.0;
-    let p = load(file);
-    assert!(p.observes_command() && p.meta.thrust_washout_gain == 0.0);
-    assert_eq!(p.meta.actor_sizes, vec![45 + 5, 256, 256, 256, 8]);
-    p.check_compatible(&mavtrack::env::SimParams::from_config(&c)).unwrap();
-    tracks_within(p, bounds);
+    let sensors = |c: &mut Config| c.task.thrust_washout = 0.0;
+    kept_policy(file, bounds, sensors, |p, _| {
+        assert!(p.observes_command() && p.meta.thrust_washout_gain == 0.0);
+        assert_eq!(p.meta.actor_sizes, vec![45 + 5, 256, 256, 256, 8]);
+    });
 }
 
 #[test]
@@ -135,11 +142,7 @@ fn run_k_policy_fits_and_tracks_within_its_documented_error() {
 /// A kept policy of the shipped layout (washed-out thrust, trimmed) fits the paper config and
 /// tracks within `bounds`.
 fn kept_trimmed_policy(file: &str, bounds: &[(f64, f64, f64)]) {
-    let c = Config::default();
-    let p = load(file);
-    p.check_compatible(&mavtrack::env::SimParams::from_config(&c)).unwrap();
-    assert!(p.meta.action_trim.iter().any(|&t| t != 0.0));
-    tracks_within(p, bounds);
+    kept_policy(file, bounds, |_| {}, |p, _| assert!(p.meta.action_trim.iter().any(|&t| t != 0.0)));
 }
 
 /// Run M's best checkpoint, trimmed (the critics also read the command state), the worst

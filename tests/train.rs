@@ -150,7 +150,7 @@ fn policy_file_round_trips_and_checks_the_contract() {
 fn a_policy_is_evaluated_with_the_observation_it_was_trained_with() {
     use mavtrack::eval::{cell_config, run_cell, Controller};
     use mavtrack::sac::policy::{OBS_LAYOUT, OBS_LAYOUT_COMMAND_WASHOUT};
-    let mut c = tiny_config();
+    let c = tiny_config();
     assert!(c.task.observe_command, "the default");
     assert!(c.sac.critic_observes_command, "the default: the critics read it too, and the update runs with it");
     let out = dir("policy_command");
