@@ -84,7 +84,7 @@ struct SimParams {
     initial_thrust_spread: f32,
     observe_command: u32,
     thrust_washout_gain: f32,
-    _pad2: u32,
+    alpha_sampling: u32,
 }
 
 struct EnvState {
@@ -198,6 +198,14 @@ fn normals(env: u32, episode: u32, step: u32, stream: u32, block: u32) -> vec4<f
 
 fn lerp(lo: f32, hi: f32, u: f32) -> f32 {
     return lo + (hi - lo) * u;
+}
+
+// alpha_fraction (src/env/kernel.rs): uniform, or arcsine (1 - cos(pi u)) / 2.
+fn alpha_fraction(u: f32) -> f32 {
+    if (sim.alpha_sampling == 1u) {
+        return 0.5 * (1.0 - cos(0.5 * TAU * u));
+    }
+    return u;
 }
 
 // ---- math (src/math.rs) ----
@@ -557,7 +565,7 @@ fn reset_env(i: u32, episode: u32) -> Env {
 
     let d = uniforms(i, episode, 0u, STREAM_DOMAIN, 0u);
     var ep: Episode;
-    ep.alpha = lerp(sim.alpha_min, sim.alpha_max, d.x);
+    ep.alpha = lerp(sim.alpha_min, sim.alpha_max, alpha_fraction(d.x));
     if (sim.model != 1u) {
         ep.delay = lerp(sim.delay_min, sim.delay_max, d.y);
     } else {

@@ -99,13 +99,27 @@ impl DynamicsConfig {
     }
 }
 
-/// Domain randomisation, drawn uniformly once per episode.
+/// How the gain alpha is drawn over its range at each reset.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AlphaSampling {
+    /// Uniform over the range (the paper).
+    Uniform,
+    /// Arcsine: alpha = lo + (hi - lo) (1 - cos(pi u)) / 2, u uniform. The same range, with
+    /// the density weighted toward both ends (46% of draws in the outer eighths of the range,
+    /// 23% at each end, against 25% uniformly), where the start transients cost most.
+    Arcsine,
+}
+
+/// Domain randomisation, drawn once per episode.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DomainConfig {
     /// Range of the gain alpha, m = alpha m0 (Table I: [0.6, 1.4]; authors' code: [0.4, 1.6]).
     pub alpha: [f64; 2],
-    /// Range of the control delay delta, s (Table I: [0, 0.05]).
+    /// Distribution of alpha over its range (paper: uniform).
+    pub alpha_sampling: AlphaSampling,
+    /// Range of the control delay delta, s (Table I: [0, 0.05]), drawn uniformly.
     pub delay: [f64; 2],
 }
 
@@ -385,7 +399,7 @@ impl Default for Config {
                 rate_gain: 0.163,
                 validation_substeps: 8,
             },
-            domain: DomainConfig { alpha: [0.6, 1.4], delay: [0.0, 0.05] },
+            domain: DomainConfig { alpha: [0.6, 1.4], alpha_sampling: AlphaSampling::Uniform, delay: [0.0, 0.05] },
             task: TaskConfig {
                 set_point: [0.75, 0.0, 0.0],
                 min_distance: 0.4,

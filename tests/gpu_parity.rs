@@ -81,17 +81,25 @@ fn random_actions(rng: &mut CounterRng, n: usize) -> Vec<f32> {
 
 #[test]
 fn same_seed_gives_the_same_reset_draws() {
+    let mut c = Config::default();
+    c.target.weights.fixed = 1.0;
+    c.target.weights.ramp = 1.0;
+    c.task.initial_yaw = [-3.0, 3.0];
+    same_reset_draws(&c);
+}
+
+#[test]
+fn same_seed_gives_the_same_reset_draws_with_arcsine_alpha() {
+    let mut c = Config::default();
+    c.domain.alpha_sampling = mavtrack::config::AlphaSampling::Arcsine;
+    same_reset_draws(&c);
+}
+
+fn same_reset_draws(c: &Config) {
     let Some(ctx) = context() else { return };
-    let c = {
-        let mut c = Config::default();
-        c.target.weights.fixed = 1.0;
-        c.target.weights.ramp = 1.0;
-        c.task.initial_yaw = [-3.0, 3.0];
-        c
-    };
     let n = 4096;
-    let mut gpu = GpuEnv::new(ctx, &c, n, 1).unwrap();
-    let mut cpu = CpuEnv::new(&c, n, None).unwrap();
+    let mut gpu = GpuEnv::new(ctx, c, n, 1).unwrap();
+    let mut cpu = CpuEnv::new(c, n, None).unwrap();
     let (mut og, mut oc) = (StepOut::new(n, gpu.sim()), StepOut::new(n, cpu.sim()));
     gpu.reset(11, &mut og).unwrap();
     cpu.reset(11, &mut oc).unwrap();

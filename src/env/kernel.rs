@@ -37,6 +37,17 @@ pub fn key(sim: &SimParams, env: u32, episode: u32, step: u32) -> RngKey {
     RngKey { seed: sim.seed, env, episode, step }
 }
 
+/// Where in its range alpha falls for a uniform draw `u`: `u` itself, or for the arcsine
+/// sampling `(1 - cos(pi u)) / 2` (`domain.alpha_sampling`).
+#[inline]
+pub fn alpha_fraction(sim: &SimParams, u: f32) -> f32 {
+    if sim.alpha_sampling == 1 {
+        0.5 * (1.0 - (std::f32::consts::PI * u).cos())
+    } else {
+        u
+    }
+}
+
 /// Draw a fresh episode: tracker at rest, its start thrust, domain parameters, target trajectory.
 pub fn reset_env(sim: &SimParams, env: u32, episode: u32) -> (EnvState, EpisodeParams) {
     let k = key(sim, env, episode, 0);
@@ -51,7 +62,7 @@ pub fn reset_env(sim: &SimParams, env: u32, episode: u32) -> (EnvState, EpisodeP
     let state = EnvState::start(p, [0.0; 3], q, f0, episode);
 
     let d = uniforms(k, Stream::Domain, 0);
-    let alpha = lerp(sim.alpha_min, sim.alpha_max, d[0]);
+    let alpha = lerp(sim.alpha_min, sim.alpha_max, alpha_fraction(sim, d[0]));
     let delay = if sim.model != 1 {
         lerp(sim.delay_min, sim.delay_max, d[1])
     } else {

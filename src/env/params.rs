@@ -2,7 +2,7 @@
 //! GPU), derived once from the validated [`Config`].
 
 use super::observe::COMMAND_OBS_DIM;
-use crate::config::{Config, ModelVariant};
+use crate::config::{AlphaSampling, Config, ModelVariant};
 use bytemuck::{Pod, Zeroable};
 
 /// Shared simulation constants, in SI units, `f32` as the kernels use them.
@@ -126,8 +126,8 @@ pub struct SimParams {
     /// step: `1 - exp(-t_s / tau)` for `task.thrust_washout = tau`; 0: the thrust is observed
     /// as it is (no washout), or not at all (`observe_command` 0).
     pub thrust_washout_gain: f32,
-    /// Padding.
-    pub _pad2: u32,
+    /// 0: alpha uniform over its range; 1: arcsine (`domain.alpha_sampling`).
+    pub alpha_sampling: u32,
 }
 
 /// The per-step gain of a first-order low-pass filter with time constant `tau` s sampled
@@ -217,7 +217,10 @@ impl SimParams {
             observe_command: u32::from(c.task.observe_command),
             // No observed thrust, no filter: the paper's layout has the gain 0 whatever the key.
             thrust_washout_gain: if c.task.observe_command { washout_gain(c.task.thrust_washout, c.dynamics.sampling_time) } else { 0.0 },
-            _pad2: 0,
+            alpha_sampling: match c.domain.alpha_sampling {
+                AlphaSampling::Uniform => 0,
+                AlphaSampling::Arcsine => 1,
+            },
         }
     }
 
