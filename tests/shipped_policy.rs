@@ -1,7 +1,7 @@
 //! The shipped policy (`policies/paper.safetensors`, run O at 250 k updates, trimmed) and the
 //! kept alternatives (`policies/paper_runN_57min_trimmed.safetensors`,
 //! `paper_runL_60min_trimmed.safetensors` and `paper_runM_53min_trimmed.safetensors`, washed
-//! out and trimmed like it;
+//! out and trimmed like it; `paper_runP_60min.safetensors`, washed out, untrimmed;
 //! `paper_runJ_60min.safetensors` and `paper_runK_54min.safetensors`, which observe the
 //! absolute thrust; `paper_runI_60min.safetensors` and `paper_runH_54min.safetensors`, both
 //! with the paper's history-only observation) still load, fit the environment's
@@ -164,6 +164,16 @@ fn run_l_policy_fits_and_tracks_within_its_documented_error() {
     kept_trimmed_policy("paper_runL_60min_trimmed.safetensors", &BOUNDS_RUN_L);
 }
 
+/// Run P's final policy (10 s training episodes), untrimmed: trimming made every checkpoint
+/// of run P worse. Its worst corner included.
+#[test]
+fn run_p_policy_fits_and_tracks_within_its_documented_error() {
+    kept_policy("paper_runP_60min.safetensors", &BOUNDS_RUN_P, |_| {}, |p, c| {
+        assert!(p.meta.action_trim.iter().all(|&t| t == 0.0), "kept untrimmed");
+        assert_eq!(p.meta.thrust_washout_gain, mavtrack::env::SimParams::from_config(c).thrust_washout_gain);
+    });
+}
+
 #[test]
 fn run_j_policy_fits_and_tracks_within_its_documented_error() {
     kept_absolute_thrust_policy("paper_runJ_60min.safetensors", &BOUNDS_RUN_J);
@@ -180,6 +190,11 @@ const BOUNDS: [(f64, f64, f64); 4] = [(1.0, 0.0, 5.9), (0.6, 0.0, 9.3), (0.8, 0.
 /// Run N's policy at 300 k updates, trimmed, at the same cells (20 runs: 2.9, 6.8, 5.1 and 7.4
 /// cm); these 4 runs measured 5.25, 8.46, 6.93 and 8.84 cm. About 25% margin.
 const BOUNDS_RUN_N: [(f64, f64, f64); 4] = [(1.0, 0.0, 6.5), (0.6, 0.0, 10.6), (0.8, 0.05, 8.7), (0.6, 0.05, 11.0)];
+
+/// Run P's final policy, untrimmed, at the nominal cell and the worst corner (20 runs: 6.6 and
+/// 8.5 cm, no run diverging in 1080); these 4 runs measured 6.83 and 9.45 cm. About 25%
+/// margin; it fails the shipped policy's nominal bound (5.9 cm).
+const BOUNDS_RUN_P: [(f64, f64, f64); 2] = [(1.0, 0.0, 8.5), (0.6, 0.05, 11.8)];
 
 /// Run L's final policy, trimmed, at the first three cells (20 runs: 2.8, 7.3 and 5.2 cm);
 /// these 4 runs measured 5.25, 8.76 and 7.11 cm. About 25% margin.
