@@ -16,6 +16,8 @@ const FAMILY_FIXED: u32 = 0u;
 const FAMILY_SINUSOID: u32 = 1u;
 const FAMILY_RAMP: u32 = 2u;
 
+const ALPHA_SAMPLING_ARCSINE: u32 = 1u;
+
 const FLAG_TERMINATED: u32 = 1u;
 const FLAG_TRUNCATED: u32 = 2u;
 const FLAG_COLLISION: u32 = 4u;
@@ -202,7 +204,7 @@ fn lerp(lo: f32, hi: f32, u: f32) -> f32 {
 
 // alpha_fraction (src/env/kernel.rs): uniform, or arcsine (1 - cos(pi u)) / 2.
 fn alpha_fraction(u: f32) -> f32 {
-    if (sim.alpha_sampling == 1u) {
+    if (sim.alpha_sampling == ALPHA_SAMPLING_ARCSINE) {
         return 0.5 * (1.0 - cos(0.5 * TAU * u));
     }
     return u;

@@ -67,6 +67,7 @@ fn shared_constants_agree() {
         format!("const FLAG_LOST: u32 = {}u;", mavtrack::env::flags::LOST),
         format!("const FAMILY_SINUSOID: u32 = {}u;", mavtrack::env::params::family::SINUSOID),
         format!("const FAMILY_RAMP: u32 = {}u;", mavtrack::env::params::family::RAMP),
+        format!("const ALPHA_SAMPLING_ARCSINE: u32 = {}u;", mavtrack::env::params::alpha_sampling::ARCSINE),
         format!("const STREAM_OBS_NOISE: u32 = {}u;", mavtrack::rng::Stream::ObsNoise as u32),
         format!("const STREAM_SPAWN: u32 = {}u;", mavtrack::rng::Stream::Spawn as u32),
         format!("const STREAM_TARGET_SHAPE: u32 = {}u;", mavtrack::rng::Stream::TargetShape as u32),

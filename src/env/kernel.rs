@@ -22,7 +22,7 @@
 
 use super::dynamics::{action_to_command, advance};
 use super::observe::{actor_observation, fill_history, noisy_error, observe, push_history, Observation, CRITIC_OBS_DIM};
-use super::params::{family, SimParams};
+use super::params::{alpha_sampling, family, SimParams};
 use super::reward::reward;
 use crate::rng::{lerp, normals, uniforms, RngKey, Stream};
 use super::state::{EnvState, EpisodeParams, StepInfo};
@@ -41,7 +41,7 @@ pub fn key(sim: &SimParams, env: u32, episode: u32, step: u32) -> RngKey {
 /// sampling `(1 - cos(pi u)) / 2` (`domain.alpha_sampling`).
 #[inline]
 pub fn alpha_fraction(sim: &SimParams, u: f32) -> f32 {
-    if sim.alpha_sampling == 1 {
+    if sim.alpha_sampling == alpha_sampling::ARCSINE {
         0.5 * (1.0 - (std::f32::consts::PI * u).cos())
     } else {
         u

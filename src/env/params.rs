@@ -126,7 +126,7 @@ pub struct SimParams {
     /// step: `1 - exp(-t_s / tau)` for `task.thrust_washout = tau`; 0: the thrust is observed
     /// as it is (no washout), or not at all (`observe_command` 0).
     pub thrust_washout_gain: f32,
-    /// 0: alpha uniform over its range; 1: arcsine (`domain.alpha_sampling`).
+    /// How alpha is drawn over its range: an [`alpha_sampling`] code (`domain.alpha_sampling`).
     pub alpha_sampling: u32,
 }
 
@@ -138,6 +138,14 @@ pub fn washout_gain(tau: f64, ts: f64) -> f32 {
     } else {
         0.0
     }
+}
+
+/// Codes of `SimParams::alpha_sampling` (`domain.alpha_sampling`).
+pub mod alpha_sampling {
+    /// Alpha uniform over its range.
+    pub const UNIFORM: u32 = 0;
+    /// Alpha = lo + (hi - lo) (1 - cos(pi u)) / 2.
+    pub const ARCSINE: u32 = 1;
 }
 
 /// Trajectory family codes stored in [`crate::env::EpisodeParams::family`].
@@ -218,8 +226,8 @@ impl SimParams {
             // No observed thrust, no filter: the paper's layout has the gain 0 whatever the key.
             thrust_washout_gain: if c.task.observe_command { washout_gain(c.task.thrust_washout, c.dynamics.sampling_time) } else { 0.0 },
             alpha_sampling: match c.domain.alpha_sampling {
-                AlphaSampling::Uniform => 0,
-                AlphaSampling::Arcsine => 1,
+                AlphaSampling::Uniform => alpha_sampling::UNIFORM,
+                AlphaSampling::Arcsine => alpha_sampling::ARCSINE,
             },
         }
     }
