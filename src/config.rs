@@ -407,7 +407,7 @@ impl Default for Config {
                 lost_terminal: true,
                 history_len: 15,
                 observe_command: true,
-                thrust_washout: 2.0,
+                thrust_washout: 0.5,
                 noise_std: 0.003,
                 spawn_std: 0.1,
                 spawn_box: 2.0,

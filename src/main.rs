@@ -120,12 +120,8 @@ enum Command {
         /// Config file (TOML): its [eval] section is the grid.
         #[arg(long, default_value = "configs/paper.toml")]
         config: PathBuf,
-        /// Policy file to evaluate.
-        #[arg(long)]
-        policy: Option<PathBuf>,
-        /// Also (or only) evaluate the LQG baseline.
-        #[arg(long, value_enum)]
-        baseline: Option<BaselineKind>,
+        #[command(flatten)]
+        controllers: ControllerArgs,
         /// Runs per cell (overrides eval.runs).
         #[arg(long)]
         runs: Option<usize>,
@@ -181,12 +177,8 @@ enum PlotWhat {
         /// Config file (TOML).
         #[arg(long, default_value = "configs/paper.toml")]
         config: PathBuf,
-        /// Policy file.
-        #[arg(long)]
-        policy: Option<PathBuf>,
-        /// Include the LQG baseline.
-        #[arg(long, value_enum)]
-        baseline: Option<BaselineKind>,
+        #[command(flatten)]
+        controllers: ControllerArgs,
         /// Gain alpha.
         #[arg(long, default_value_t = 1.0)]
         alpha: f64,
@@ -214,18 +206,32 @@ enum PlotWhat {
     },
 }
 
-fn controllers(c: &Config, policy: Option<&PathBuf>, baseline: Option<BaselineKind>) -> Result<Vec<mavtrack::eval::Controller>> {
-    use mavtrack::eval::Controller;
-    let mut v = Vec::new();
-    if let Some(p) = policy {
-        v.push(Controller::Policy(Box::new(mavtrack::sac::policy::Policy::load(p)?)));
+/// The controllers an evaluation or a figure compares: a policy, the baseline, or both.
+#[derive(clap::Args)]
+struct ControllerArgs {
+    /// Policy file.
+    #[arg(long)]
+    policy: Option<PathBuf>,
+    /// Also (or only) the LQG baseline.
+    #[arg(long, value_enum)]
+    baseline: Option<BaselineKind>,
+}
+
+impl ControllerArgs {
+    /// Load the policy and design the baseline for config `c`, in that order.
+    fn build(&self, c: &Config) -> Result<Vec<mavtrack::eval::Controller>> {
+        use mavtrack::eval::Controller;
+        let mut v = Vec::new();
+        if let Some(p) = &self.policy {
+            v.push(Controller::Policy(Box::new(mavtrack::sac::policy::Policy::load(p)?)));
+        }
+        if self.baseline.is_some() {
+            let sim = mavtrack::env::SimParams::from_config(c);
+            v.push(Controller::Lqg(mavtrack::control::LqgDesign::new(&c.lqg, &sim)?));
+        }
+        anyhow::ensure!(!v.is_empty(), "nothing to evaluate: give --policy FILE and/or --baseline lqg");
+        Ok(v)
     }
-    if baseline.is_some() {
-        let sim = mavtrack::env::SimParams::from_config(c);
-        v.push(Controller::Lqg(mavtrack::control::LqgDesign::new(&c.lqg, &sim)?));
-    }
-    anyhow::ensure!(!v.is_empty(), "nothing to evaluate: give --policy FILE and/or --baseline lqg");
-    Ok(v)
 }
 
 #[derive(Subcommand)]
@@ -371,7 +377,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             println!("peak RSS {:.0} MiB", mavtrack::train::peak_rss_mb());
         }
-        Command::Eval { config, policy, baseline, runs, duration, alphas, delays, start_thrust, seed, training_distribution, out, quiet } => {
+        Command::Eval { config, controllers, runs, duration, alphas, delays, start_thrust, seed, training_distribution, out, quiet } => {
             let mut c = load(&config)?;
             set(&mut c.eval.start_thrust, start_thrust);
             set(&mut c.eval.seed, seed);
@@ -383,7 +389,7 @@ fn run(cli: Cli) -> Result<()> {
             set(&mut c.eval.alphas, alphas);
             set(&mut c.eval.delays, delays);
             c.validate()?;
-            let ctrls = controllers(&c, policy.as_ref(), baseline)?;
+            let ctrls = controllers.build(&c)?;
             let t0 = std::time::Instant::now();
             let results = mavtrack::eval::run_grid(&c, &ctrls, !quiet)?;
             let methods: Vec<&str> = ctrls.iter().map(|k| k.name()).collect();
@@ -394,10 +400,10 @@ fn run(cli: Cli) -> Result<()> {
             println!("{table}");
             println!("{} cells x {} runs x {} s in {:.1} s -> {}", results.len(), c.eval.runs, c.eval.duration, t0.elapsed().as_secs_f64(), out.display());
         }
-        Command::Plot { what: PlotWhat::Episode { config, policy, baseline, alpha, delay, run, start_thrust, out } } => {
+        Command::Plot { what: PlotWhat::Episode { config, controllers, alpha, delay, run, start_thrust, out } } => {
             let mut c = load(&config)?;
             set(&mut c.eval.start_thrust, start_thrust);
-            let ctrls = controllers(&c, policy.as_ref(), baseline)?;
+            let ctrls = controllers.build(&c)?;
             let cell = mavtrack::eval::cell_config(&c, alpha, delay);
             cell.validate()?;
             std::fs::create_dir_all(&out)?;

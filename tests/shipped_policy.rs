@@ -1,7 +1,8 @@
-//! The shipped policy (`policies/paper.safetensors`, run O at 250 k updates, trimmed) and the
-//! kept alternatives (`policies/paper_runN_57min_trimmed.safetensors`,
-//! `paper_runL_60min_trimmed.safetensors` and `paper_runM_53min_trimmed.safetensors`, washed
-//! out and trimmed like it; `paper_runP_60min.safetensors`, washed out, untrimmed;
+//! The shipped policy (`policies/paper.safetensors`, run T at 230 k updates, trimmed, thrust
+//! washout 0.5 s) and the kept alternatives (`policies/paper_runO_52min_trimmed.safetensors`,
+//! shipped before run T, `paper_runN_57min_trimmed.safetensors`,
+//! `paper_runL_60min_trimmed.safetensors` and `paper_runM_53min_trimmed.safetensors`, trimmed,
+//! washout 2 s; `paper_runP_60min.safetensors`, washout 2 s, untrimmed;
 //! `paper_runJ_60min.safetensors` and `paper_runK_54min.safetensors`, which observe the
 //! absolute thrust; `paper_runI_60min.safetensors` and `paper_runH_54min.safetensors`, both
 //! with the paper's history-only observation) still load, fit the environment's
@@ -139,10 +140,21 @@ fn run_k_policy_fits_and_tracks_within_its_documented_error() {
     kept_absolute_thrust_policy("paper_runK_54min.safetensors", &BOUNDS_RUN_K);
 }
 
-/// A kept policy of the shipped layout (washed-out thrust, trimmed) fits the paper config and
-/// tracks within `bounds`.
+/// The sensors of the policies trained before run T: the thrust washed out over 2 s.
+fn washout_2s(c: &mut Config) {
+    c.task.thrust_washout = 2.0;
+}
+
+/// A kept policy of run O's layout (thrust washed out over 2 s, trimmed) fits the paper config
+/// with those sensors and tracks within `bounds`.
 fn kept_trimmed_policy(file: &str, bounds: &[(f64, f64, f64)]) {
-    kept_policy(file, bounds, |_| {}, |p, _| assert!(p.meta.action_trim.iter().any(|&t| t != 0.0)));
+    kept_policy(file, bounds, washout_2s, |p, _| assert!(p.meta.action_trim.iter().any(|&t| t != 0.0)));
+}
+
+/// Run O's best checkpoint (250 k updates), trimmed: shipped before run T.
+#[test]
+fn run_o_policy_fits_and_tracks_within_its_documented_error() {
+    kept_trimmed_policy("paper_runO_52min_trimmed.safetensors", &BOUNDS_RUN_O);
 }
 
 /// Run M's best checkpoint, trimmed (the critics also read the command state), the worst
@@ -168,7 +180,7 @@ fn run_l_policy_fits_and_tracks_within_its_documented_error() {
 /// of run P worse. Its worst corner included.
 #[test]
 fn run_p_policy_fits_and_tracks_within_its_documented_error() {
-    kept_policy("paper_runP_60min.safetensors", &BOUNDS_RUN_P, |_| {}, |p, c| {
+    kept_policy("paper_runP_60min.safetensors", &BOUNDS_RUN_P, washout_2s, |p, c| {
         assert!(p.meta.action_trim.iter().all(|&t| t == 0.0), "kept untrimmed");
         assert_eq!(p.meta.thrust_washout_gain, mavtrack::env::SimParams::from_config(c).thrust_washout_gain);
     });
@@ -180,12 +192,19 @@ fn run_j_policy_fits_and_tracks_within_its_documented_error() {
 }
 
 /// (alpha, delay, bound in cm) for 4 runs of 40 s: the nominal cell, the light corner at no
-/// delay, (0.8, 50 ms) and the worst corner (0.6, 50 ms). docs/RESULTS.md (20 runs) has 2.8,
-/// 6.4, 5.3 and 8.1 cm there; these 4 runs (harder than the cells' average) measured 4.73,
-/// 7.45, 6.55 and 9.21 cm. About 25% margin; run L's policy (shipped before run N) diverges
-/// in one of these 4 corner runs, run J's (6.61 and 13.19 cm) fails the first two; a broken
-/// contract sends the error to metres.
-const BOUNDS: [(f64, f64, f64); 4] = [(1.0, 0.0, 5.9), (0.6, 0.0, 9.3), (0.8, 0.05, 8.2), (0.6, 0.05, 11.5)];
+/// delay, (0.8, 50 ms) and the worst corner (0.6, 50 ms). docs/RESULTS.md (20 runs) has 2.4,
+/// 4.6 and 3.7 cm in the first three and a 6.2 cm median run at the worst corner (one of its
+/// 20 runs diverges; not one of these 4); these 4 runs (harder than the cells' average)
+/// measured 4.10, 5.62, 5.03 and 7.01 cm. About 25% margin; run O's policy (shipped before
+/// run T: 4.73, 7.45, 6.55, 9.21 cm) fails the last three; a broken contract sends the error
+/// to metres.
+const BOUNDS: [(f64, f64, f64); 4] = [(1.0, 0.0, 5.2), (0.6, 0.0, 7.1), (0.8, 0.05, 6.3), (0.6, 0.05, 8.8)];
+
+/// Run O's policy at 250 k updates, trimmed, at the same cells (20 runs: 2.8, 6.4, 5.3 and 8.1
+/// cm); these 4 runs measured 4.73, 7.45, 6.55 and 9.21 cm. About 25% margin; run L's policy
+/// (shipped before run N) diverges in one of these 4 corner runs, run J's (6.61 and 13.19 cm)
+/// fails the first two.
+const BOUNDS_RUN_O: [(f64, f64, f64); 4] = [(1.0, 0.0, 5.9), (0.6, 0.0, 9.3), (0.8, 0.05, 8.2), (0.6, 0.05, 11.5)];
 
 /// Run N's policy at 300 k updates, trimmed, at the same cells (20 runs: 2.9, 6.8, 5.1 and 7.4
 /// cm); these 4 runs measured 5.25, 8.46, 6.93 and 8.84 cm. About 25% margin.

@@ -240,7 +240,7 @@ fn a_thrust_washout_travels_with_the_policy_and_is_checked() {
     use mavtrack::eval::{cell_config, run_cell, Controller};
     use mavtrack::sac::policy::{OBS_LAYOUT_COMMAND, OBS_LAYOUT_COMMAND_WASHOUT};
     let c = Config::default();
-    assert_eq!(c.task.thrust_washout, 2.0, "the default");
+    assert_eq!(c.task.thrust_washout, 0.5, "the default");
     let sim = SimParams::from_config(&c);
     let actor = random_actor(sim.actor_obs_dim());
     let p = Policy::new(actor.clone(), &sim, [0.25, 0.25, 0.25, 1.0], Default::default());
@@ -252,11 +252,11 @@ fn a_thrust_washout_travels_with_the_policy_and_is_checked() {
     assert_eq!(loaded.meta.thrust_washout_gain, sim.thrust_washout_gain);
     assert!(loaded.observes_command() && sim.thrust_washout_gain > 0.0);
     loaded.check_compatible(&sim).unwrap();
-    for tau in [0.0, 1.0] {
+    for tau in [0.0, 2.0] {
         let mut other = c.clone();
         other.task.thrust_washout = tau;
         let err = loaded.check_compatible(&SimParams::from_config(&other)).unwrap_err().to_string();
-        assert!(err.contains(&format!("task.thrust_washout = 2.0000 s but the environment has {tau:.4} s")), "{err}");
+        assert!(err.contains(&format!("task.thrust_washout = 0.5000 s but the environment has {tau:.4} s")), "{err}");
     }
     // The same actor without the washout has the plain command layout and refuses a washout.
     let mut absolute = Config::default();
