@@ -144,7 +144,7 @@ pub struct TaskConfig {
     pub observe_command: bool,
     /// With `observe_command`: 0 observes the thrust as `f / (m0 g) - 1`; tau > 0 observes it
     /// relative to its own low-pass filter with time constant tau s, `(f - f_lp) / (m0 g)`, a
-    /// washout that is zero in every steady state whatever the mass (ours, the default: 2 s).
+    /// washout that is zero in every steady state whatever the mass (ours, the default: 0.5 s; 2 s up to run O).
     /// Without `observe_command` there is no observed thrust and it has no effect.
     pub thrust_washout: f64,
     /// Measurement noise std sigma_w on the actor's errors, m (Table I: 0.003).
