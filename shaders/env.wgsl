@@ -87,6 +87,10 @@ struct SimParams {
     observe_command: u32,
     thrust_washout_gain: f32,
     alpha_sampling: u32,
+    relative_thrust_rate: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 struct EnvState {
@@ -325,9 +329,13 @@ fn thrust_after(f0: f32, lambda: f32, t: f32) -> f32 {
     return clamp(f0 + lambda * t, sim.thrust_min, sim.thrust_max);
 }
 
-fn action_to_command(action: vec4<f32>) -> vec4<f32> {
+fn action_to_command(action: vec4<f32>, thrust: f32) -> vec4<f32> {
     let a = clamp(action, vec4<f32>(-1.0), vec4<f32>(1.0));
-    return vec4<f32>(a.xyz * sim.max_body_rate, a.w * sim.max_thrust_rate);
+    var lambda = a.w * sim.max_thrust_rate;
+    if (sim.relative_thrust_rate != 0u) {
+        lambda = clamp(lambda * thrust / (sim.nominal_mass * sim.gravity), -sim.max_thrust_rate, sim.max_thrust_rate);
+    }
+    return vec4<f32>(a.xyz * sim.max_body_rate, lambda);
 }
 
 fn integrate_segment(alpha: f32, s_in: Phys, cmd: vec4<f32>, dur: f32, hold_thrust: bool) -> Phys {
@@ -757,7 +765,7 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
         let ab = 4u * (k * dp.num_envs + i);
         let a = clamp(vec4<f32>(actions[ab], actions[ab + 1u], actions[ab + 2u], actions[ab + 3u]), vec4<f32>(-1.0), vec4<f32>(1.0));
         // step_env / advance
-        let cmd = action_to_command(a);
+        let cmd = action_to_command(a, env.phys.thrust);
         let prev_phys = env.phys;
         var acting: vec4<f32>;
         if (sim.model == 0u) {

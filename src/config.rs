@@ -147,6 +147,11 @@ pub struct TaskConfig {
     /// washout that is zero in every steady state whatever the mass (ours, the default: 0.5 s; 2 s up to run O).
     /// Without `observe_command` there is no observed thrust and it has no effect.
     pub thrust_washout: f64,
+    /// Command the thrust rate relative to the thrust (ours): lambda = a lambda_max f / (m0 g),
+    /// saturated at lambda_max. At hover (f = alpha m0 g) an action a then changes the vertical
+    /// acceleration at a lambda_max / m0 whatever the mass; false: lambda = a lambda_max (the
+    /// paper), an acceleration rate a lambda_max / (alpha m0) that falls with the mass.
+    pub relative_thrust_rate: bool,
     /// Measurement noise std sigma_w on the actor's errors, m (Table I: 0.003).
     pub noise_std: f64,
     /// Target spawn noise std sigma_s, m (Table I: 0.1).
@@ -408,6 +413,7 @@ impl Default for Config {
                 history_len: 15,
                 observe_command: true,
                 thrust_washout: 0.5,
+                relative_thrust_rate: false,
                 noise_std: 0.003,
                 spawn_std: 0.1,
                 spawn_box: 2.0,

@@ -3,7 +3,7 @@
 mod common;
 use common::*;
 use mavtrack::config::{Config, ModelVariant};
-use mavtrack::env::dynamics::{advance, integrate_segment};
+use mavtrack::env::dynamics::{action_to_command, advance, integrate_segment};
 use mavtrack::env::kernel::step_env;
 use mavtrack::env::SimParams;
 use mavtrack::math::{quat_to_matrix, Quat};
@@ -206,6 +206,38 @@ fn thrust_saturates_at_both_limits() {
     assert_eq!(big, full);
     // One step of full thrust rate: +20 N/s x 0.05 s.
     assert!((full.thrust - (9.8 + 1.0)).abs() < 1e-5);
+}
+
+/// `task.relative_thrust_rate`: at each mass's hover thrust an action changes the vertical
+/// acceleration at the same rate, a lambda_max / m0 (the absolute mapping: a lambda_max /
+/// (alpha m0)); the command saturates at lambda_max; the body rates are unchanged.
+#[test]
+fn relative_thrust_rate_gives_every_mass_the_same_acceleration_rate_at_hover() {
+    let mut c = Config::default();
+    c.task.relative_thrust_rate = true;
+    let rel = SimParams::from_config(&c);
+    let abs = sim();
+    assert_eq!(abs.relative_thrust_rate, 0, "the paper's absolute mapping is the default");
+    let m0 = rel.nominal_mass;
+    let a = [0.3, -0.2, 0.1, 0.5];
+    for alpha in [0.6f32, 1.0, 1.4] {
+        let hover = alpha * m0 * rel.gravity;
+        let (u_rel, u_abs) = (action_to_command(&rel, a, hover), action_to_command(&abs, a, hover));
+        let jerk_rel = u_rel[3] / (alpha * m0);
+        assert!((jerk_rel - 0.5 * rel.max_thrust_rate / m0).abs() < 1e-5, "alpha {alpha}: {jerk_rel} m/s^3");
+        assert!((u_abs[3] - 0.5 * abs.max_thrust_rate).abs() < 1e-6, "alpha {alpha}: absolute {}", u_abs[3]);
+        assert_eq!(u_rel[..3], u_abs[..3], "body rates do not depend on the thrust mapping");
+    }
+    // Above the nominal hover the scaled command saturates at lambda_max, in both directions.
+    assert_eq!(action_to_command(&rel, [0.0, 0.0, 0.0, 1.0], 2.0 * m0 * rel.gravity)[3], rel.max_thrust_rate);
+    assert_eq!(action_to_command(&rel, [0.0, 0.0, 0.0, -0.9], 2.0 * m0 * rel.gravity)[3], -rel.max_thrust_rate);
+    // The nominal vehicle at hover sees no difference.
+    assert_eq!(action_to_command(&rel, a, m0 * rel.gravity), action_to_command(&abs, a, m0 * rel.gravity));
+    // And the step integrates the scaled command: half the thrust, half the thrust rate.
+    let ep = fixed_episode([0.75, 0.0, 0.0], 1.0, 0.0);
+    let s0 = mavtrack::env::EnvState { thrust: 0.5 * m0 * rel.gravity, ..hover_state(&rel) };
+    let s1 = step_env(&rel, &s0, &ep, [0.0, 0.0, 0.0, 1.0]).0;
+    assert!((s1.thrust - s0.thrust - 0.5 * rel.max_thrust_rate * rel.ts).abs() < 1e-5, "{} -> {}", s0.thrust, s1.thrust);
 }
 
 fn run(sim: &SimParams, delay: f32, actions: &[[f32; 4]]) -> Vec<mavtrack::env::EnvState> {

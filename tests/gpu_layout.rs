@@ -45,6 +45,7 @@ fn shared_structs_have_identical_layouts() {
             delay_max, cdf_fixed, cdf_sinusoid, amp_xy_min, amp_xy_max, amp_z_min, amp_z_max, k_min, k_max, phase_min,
             phase_max, ramp_speed_min, ramp_speed_max, stop_probability, stop_duration, seed, inertia_x, inertia_y, inertia_z,
             rate_gain, validation_substeps, lost_terminal, initial_thrust_spread, observe_command, thrust_washout_gain, alpha_sampling,
+            relative_thrust_rate, _pad0, _pad1, _pad2,
         ]
     );
     // Uniform buffers need a multiple of 16 bytes.

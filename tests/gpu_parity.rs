@@ -145,6 +145,13 @@ fn one_step_agrees_with_the_absolute_thrust_observed() {
     one_step_agrees(&c);
 }
 
+#[test]
+fn one_step_agrees_with_the_relative_thrust_rate() {
+    let mut c = Config::default();
+    c.task.relative_thrust_rate = true;
+    one_step_agrees(&c);
+}
+
 fn one_step_agrees(c: &Config) {
     let Some(ctx) = context() else { return };
     let n = 2048;

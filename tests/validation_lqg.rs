@@ -109,6 +109,20 @@ fn lqg_closed_loop_is_stable_at_nominal_parameters() {
     assert!((rho - full).abs() < 1e-6, "separation: the 6x6 loop has the same spectrum");
 }
 
+/// The baseline commands the thrust rate in N/s: `task.relative_thrust_rate` (a policy's action
+/// mapping) leaves its runs exactly as they were, at a mass where the two mappings differ.
+#[test]
+fn lqg_runs_do_not_depend_on_the_policy_thrust_mapping() {
+    let mut c = Config::default();
+    c.eval.duration = 3.0;
+    let lqg = Controller::Lqg(LqgDesign::new(&c.lqg, &SimParams::from_config(&c)).unwrap());
+    let (absolute, _) = run_cell(&cell_config(&c, 0.6, 0.02), &lqg, 2, Some(0)).unwrap();
+    c.task.relative_thrust_rate = true;
+    let (relative, _) = run_cell(&cell_config(&c, 0.6, 0.02), &lqg, 2, Some(0)).unwrap();
+    assert_eq!(absolute.mean_cm, relative.mean_cm);
+    assert!(absolute.mean_cm > 0.0);
+}
+
 fn lqg_error(family: &str, duration: f64) -> f64 {
     let mut c = Config::default();
     c.task.noise_std = 0.0;

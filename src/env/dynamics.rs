@@ -34,12 +34,19 @@ pub fn thrust_after(sim: &SimParams, f0: f32, lambda: f32, t: f32) -> f32 {
     (f0 + lambda * t).clamp(sim.thrust_min, sim.thrust_max)
 }
 
-/// Map a normalised action in `[-1, 1]^4` to a command, saturating at the actuator limits.
+/// Map a normalised action in `[-1, 1]^4` to a command at thrust `thrust` N, saturating at
+/// the actuator limits: `a w_max` rad/s and `a lambda_max` N/s, or with
+/// `relative_thrust_rate` `a lambda_max f / (m0 g)` saturated at `lambda_max`.
 /// The caller has checked the action is finite.
 #[inline]
-pub fn action_to_command(sim: &SimParams, action: [f32; 4]) -> Command {
+pub fn action_to_command(sim: &SimParams, action: [f32; 4], thrust: f32) -> Command {
     let a = action.map(|x| x.clamp(-1.0, 1.0));
-    [a[0] * sim.max_body_rate, a[1] * sim.max_body_rate, a[2] * sim.max_body_rate, a[3] * sim.max_thrust_rate]
+    let lambda = if sim.relative_thrust_rate != 0 {
+        (a[3] * sim.max_thrust_rate * thrust / (sim.nominal_mass * sim.gravity)).clamp(-sim.max_thrust_rate, sim.max_thrust_rate)
+    } else {
+        a[3] * sim.max_thrust_rate
+    };
+    [a[0] * sim.max_body_rate, a[1] * sim.max_body_rate, a[2] * sim.max_body_rate, lambda]
 }
 
 /// Integrate one segment of constant command `cmd` for `dur` seconds with `substeps` RK4

@@ -135,7 +135,7 @@ pub fn reset_env(sim: &SimParams, env: u32, episode: u32) -> (EnvState, EpisodeP
 /// filter moves once per step towards the new thrust.
 #[inline]
 pub fn step_env(sim: &SimParams, state: &EnvState, ep: &EpisodeParams, action: [f32; 4]) -> (EnvState, Vec3) {
-    let (mut next, w) = advance(sim, ep, state, action_to_command(sim, action));
+    let (mut next, w) = advance(sim, ep, state, action_to_command(sim, action, state.thrust));
     next.thrust_lp = state.thrust_lp + sim.thrust_washout_gain * (next.thrust - state.thrust_lp);
     (next, w)
 }

@@ -128,6 +128,15 @@ pub struct SimParams {
     pub thrust_washout_gain: f32,
     /// How alpha is drawn over its range: an [`alpha_sampling`] code (`domain.alpha_sampling`).
     pub alpha_sampling: u32,
+    /// 1: the thrust-rate command is relative to the thrust, lambda = a lambda_max f / (m0 g)
+    /// saturated at lambda_max (`task.relative_thrust_rate`); 0: lambda = a lambda_max.
+    pub relative_thrust_rate: u32,
+    /// Padding to a multiple of 16 bytes.
+    pub _pad0: u32,
+    /// Padding.
+    pub _pad1: u32,
+    /// Padding.
+    pub _pad2: u32,
 }
 
 /// The per-step gain of a first-order low-pass filter with time constant `tau` s sampled
@@ -229,6 +238,10 @@ impl SimParams {
                 AlphaSampling::Uniform => alpha_sampling::UNIFORM,
                 AlphaSampling::Arcsine => alpha_sampling::ARCSINE,
             },
+            relative_thrust_rate: u32::from(c.task.relative_thrust_rate),
+            _pad0: 0,
+            _pad1: 0,
+            _pad2: 0,
         }
     }
 

@@ -128,10 +128,11 @@ pub fn cell_config(base: &Config, alpha: f64, delay: f64) -> Config {
 pub fn run_cell(cfg: &Config, controller: &Controller, runs: usize, trace: Option<usize>) -> Result<(CellResult, Option<Trace>)> {
     // What the actor reads is the controller's sensor set, not the plant: a policy gets the
     // observation layout it was trained with, whatever `task.observe_command` and
-    // `task.thrust_washout` say.
+    // `task.thrust_washout` say. The baseline commands the thrust rate in N/s: the absolute
+    // mapping whatever `task.relative_thrust_rate` says.
     let sim = match controller {
         Controller::Policy(p) => p.fitted_sim(cfg)?,
-        Controller::Lqg(_) => SimParams::from_config(cfg),
+        Controller::Lqg(_) => SimParams { relative_thrust_rate: 0, ..SimParams::from_config(cfg) },
     };
     let (hd, h) = (sim.history_dim(), sim.actor_obs_dim());
     let steps = cfg.max_episode_steps();

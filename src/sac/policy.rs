@@ -43,6 +43,18 @@ fn washout_tau(g: f32, ts: f32) -> f64 {
 }
 /// Action layout tag: tanh(mu) in [-1, 1]^4, scaled to [w_x, w_y, w_z] rad/s and lambda N/s.
 pub const ACTION_LAYOUT: &str = "tanh-normalised-[wx,wy,wz,lambda]/v1";
+/// Action layout tag with `task.relative_thrust_rate`: as [`ACTION_LAYOUT`], the thrust rate
+/// scaled by f / (m0 g) (`env::dynamics::action_to_command`).
+pub const ACTION_LAYOUT_RELATIVE: &str = "tanh-normalised-[wx,wy,wz,lambda*f/(m0g)]/v1";
+
+/// The action layout tag of environments built from `sim`.
+pub fn action_layout(sim: &SimParams) -> &'static str {
+    if sim.relative_thrust_rate != 0 {
+        ACTION_LAYOUT_RELATIVE
+    } else {
+        ACTION_LAYOUT
+    }
+}
 
 /// What a policy file says about itself.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -54,7 +66,7 @@ pub struct PolicyMeta {
     /// absent in files from before it: no washout).
     #[serde(default)]
     pub thrust_washout_gain: f32,
-    /// [`ACTION_LAYOUT`] of the training environment.
+    /// [`ACTION_LAYOUT`] or [`ACTION_LAYOUT_RELATIVE`]: the training environment's.
     pub action_layout: String,
     /// History length H.
     pub history_len: u32,
@@ -107,7 +119,7 @@ impl Policy {
         let meta = PolicyMeta {
             obs_layout: obs_layout(sim).into(),
             thrust_washout_gain: sim.thrust_washout_gain,
-            action_layout: ACTION_LAYOUT.into(),
+            action_layout: action_layout(sim).into(),
             history_len: sim.history_len,
             set_point: sim.set_point(),
             max_body_rate: sim.max_body_rate,
@@ -142,11 +154,18 @@ impl Policy {
         self.meta.obs_layout == OBS_LAYOUT_COMMAND || self.meta.obs_layout == OBS_LAYOUT_COMMAND_WASHOUT
     }
 
-    /// Give `sim` the sensor set this policy was trained with: whether the actor observes its
-    /// command state, and the thrust washout. The plant's parameters stay as they are.
+    /// Whether the policy's thrust-rate action is relative to the thrust (`task.relative_thrust_rate`).
+    pub fn relative_thrust_rate(&self) -> bool {
+        self.meta.action_layout == ACTION_LAYOUT_RELATIVE
+    }
+
+    /// Give `sim` the sensor set and the action mapping this policy was trained with: whether
+    /// the actor observes its command state, the thrust washout, and whether its thrust-rate
+    /// action is relative to the thrust. The plant's parameters stay as they are.
     pub fn fit_sensors(&self, sim: &mut SimParams) {
         sim.observe_command = u32::from(self.observes_command());
         sim.thrust_washout_gain = self.meta.thrust_washout_gain;
+        sim.relative_thrust_rate = u32::from(self.relative_thrust_rate());
     }
 
     /// The environment parameters of `cfg` with this policy's sensors ([`Self::fit_sensors`]),
@@ -183,8 +202,14 @@ impl Policy {
         if m.obs_layout != obs_layout(sim) {
             bail!("policy observation layout {:?} is not the environment's {:?}", m.obs_layout, obs_layout(sim));
         }
-        if m.action_layout != ACTION_LAYOUT {
-            bail!("policy action layout {:?} is not this build's {ACTION_LAYOUT:?}", m.action_layout);
+        if ![ACTION_LAYOUT, ACTION_LAYOUT_RELATIVE].contains(&m.action_layout.as_str()) {
+            bail!("policy action layout {:?} is neither of this build's {ACTION_LAYOUT:?}, {ACTION_LAYOUT_RELATIVE:?}", m.action_layout);
+        }
+        if self.relative_thrust_rate() != (sim.relative_thrust_rate != 0) {
+            bail!(
+                "policy was trained with task.relative_thrust_rate = {} but the environment has {} (action layout {:?})",
+                self.relative_thrust_rate(), sim.relative_thrust_rate != 0, m.action_layout
+            );
         }
         if m.history_len != sim.history_len || m.actor_sizes[0] != sim.actor_obs_dim() {
             bail!("policy was trained with task.history_len = {} but the config has {}", m.history_len, sim.history_len);
@@ -227,7 +252,9 @@ impl Policy {
         let obs = self.equilibrium_observation(sim, thrust);
         let mut a = [0.0f32; ACT];
         self.act(&obs, &mut a);
-        action_to_command(sim, a)
+        let mut actuator = *sim;
+        self.fit_sensors(&mut actuator);
+        action_to_command(&actuator, a, thrust)
     }
 
     /// This policy trimmed: `action_trim` is set to its untrimmed action at the equilibrium
