@@ -216,8 +216,9 @@ fn relative_thrust_rate_gives_every_mass_the_same_acceleration_rate_at_hover() {
     let mut c = Config::default();
     c.task.relative_thrust_rate = true;
     let rel = SimParams::from_config(&c);
-    let abs = sim();
-    assert_eq!(abs.relative_thrust_rate, 0, "the paper's absolute mapping is the default");
+    c.task.relative_thrust_rate = false;
+    let abs = SimParams::from_config(&c);
+    assert_eq!((rel.relative_thrust_rate, abs.relative_thrust_rate), (1, 0));
     let m0 = rel.nominal_mass;
     let a = [0.3, -0.2, 0.1, 0.5];
     for alpha in [0.6f32, 1.0, 1.4] {

@@ -141,15 +141,18 @@ fn policy_file_round_trips_and_checks_the_contract() {
     let err = p.check_compatible(&mavtrack::env::SimParams::from_config(&other)).unwrap_err().to_string();
     assert!(err.contains("task.observe_command = true"), "{err}");
     // The thrust-rate mapping is part of the contract, and the evaluation gives a policy its own.
+    let trained = c.task.relative_thrust_rate;
+    assert_eq!(p.relative_thrust_rate(), trained);
     let mut other = c.clone();
-    other.task.relative_thrust_rate = true;
+    other.task.relative_thrust_rate = !trained;
     let err = p.check_compatible(&mavtrack::env::SimParams::from_config(&other)).unwrap_err().to_string();
-    assert!(err.contains("task.relative_thrust_rate = false"), "{err}");
-    assert_eq!(p.fitted_sim(&other).unwrap().relative_thrust_rate, 0);
-    let rel = Policy::new(p.actor.clone(), &mavtrack::env::SimParams::from_config(&other), p.meta.action_scale, Default::default());
-    assert_eq!(rel.meta.action_layout, mavtrack::sac::policy::ACTION_LAYOUT_RELATIVE);
-    assert!(rel.relative_thrust_rate());
-    assert_eq!(rel.fitted_sim(&c).unwrap().relative_thrust_rate, 1);
+    assert!(err.contains(&format!("task.relative_thrust_rate = {trained}")), "{err}");
+    assert_eq!(p.fitted_sim(&other).unwrap().relative_thrust_rate, u32::from(trained));
+    let flipped = Policy::new(p.actor.clone(), &mavtrack::env::SimParams::from_config(&other), p.meta.action_scale, Default::default());
+    let relative_layout = flipped.meta.action_layout == mavtrack::sac::policy::ACTION_LAYOUT_RELATIVE;
+    assert_eq!(relative_layout, !trained);
+    assert_eq!(flipped.relative_thrust_rate(), !trained);
+    assert_eq!(flipped.fitted_sim(&c).unwrap().relative_thrust_rate, u32::from(!trained));
     assert!(Policy::load(&out.join("metrics.csv")).is_err());
 }
 

@@ -115,6 +115,7 @@ fn lqg_closed_loop_is_stable_at_nominal_parameters() {
 fn lqg_runs_do_not_depend_on_the_policy_thrust_mapping() {
     let mut c = Config::default();
     c.eval.duration = 3.0;
+    c.task.relative_thrust_rate = false;
     let lqg = Controller::Lqg(LqgDesign::new(&c.lqg, &SimParams::from_config(&c)).unwrap());
     let (absolute, _) = run_cell(&cell_config(&c, 0.6, 0.02), &lqg, 2, Some(0)).unwrap();
     c.task.relative_thrust_rate = true;
