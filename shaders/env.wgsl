@@ -325,6 +325,11 @@ fn accel_inv_mass(inv_mass: f32, q: vec4<f32>, thrust: f32) -> vec3<f32> {
     return vec3<f32>(a.x, a.y, a.z - sim.gravity);
 }
 
+// The nominal hover thrust m0 g, N (SimParams::nominal_hover_thrust).
+fn nominal_hover_thrust() -> f32 {
+    return sim.nominal_mass * sim.gravity;
+}
+
 fn thrust_after(f0: f32, lambda: f32, t: f32) -> f32 {
     return clamp(f0 + lambda * t, sim.thrust_min, sim.thrust_max);
 }
@@ -333,7 +338,7 @@ fn action_to_command(action: vec4<f32>, thrust: f32) -> vec4<f32> {
     let a = clamp(action, vec4<f32>(-1.0), vec4<f32>(1.0));
     var lambda = a.w * sim.max_thrust_rate;
     if (sim.relative_thrust_rate != 0u) {
-        lambda = clamp(lambda * thrust / (sim.nominal_mass * sim.gravity), -sim.max_thrust_rate, sim.max_thrust_rate);
+        lambda = clamp(lambda * thrust / nominal_hover_thrust(), -sim.max_thrust_rate, sim.max_thrust_rate);
     }
     return vec4<f32>(a.xyz * sim.max_body_rate, lambda);
 }
@@ -678,7 +683,7 @@ fn write_actor(i: u32, env: Env, base: u32) {
     unroll_history(i, env.hist_head, base);
     if (sim.observe_command != 0u) {
         let b = base + 3u * sim.history_len;
-        let hover = sim.nominal_mass * sim.gravity;
+        let hover = nominal_hover_thrust();
         obs_out[b] = select(env.phys.thrust / hover - 1.0, (env.phys.thrust - env.thrust_lp) / hover, sim.thrust_washout_gain > 0.0);
         obs_out[b + 1u] = env.c1.x / sim.max_body_rate;
         obs_out[b + 2u] = env.c1.y / sim.max_body_rate;

@@ -296,7 +296,7 @@ fn run(cli: Cli) -> Result<()> {
             let mut t = p.trimmed(&sim)?;
             t.meta.provenance.insert("trimmed_from".into(), policy.display().to_string());
             t.save(&out)?;
-            let u = mavtrack::env::dynamics::action_to_command(&sim, t.meta.action_trim, sim.nominal_mass * sim.gravity);
+            let u = mavtrack::env::dynamics::action_to_command(&sim, t.meta.action_trim, sim.nominal_hover_thrust());
             println!(
                 "trim (the untrimmed action at equilibrium, at the nominal hover): w = [{:.4}, {:.4}, {:.4}] rad/s, lambda = {:.3} N/s; wrote {}",
                 u[0], u[1], u[2], u[3], out.display()

@@ -42,7 +42,7 @@ pub fn thrust_after(sim: &SimParams, f0: f32, lambda: f32, t: f32) -> f32 {
 pub fn action_to_command(sim: &SimParams, action: [f32; 4], thrust: f32) -> Command {
     let a = action.map(|x| x.clamp(-1.0, 1.0));
     let lambda = if sim.relative_thrust_rate != 0 {
-        (a[3] * sim.max_thrust_rate * thrust / (sim.nominal_mass * sim.gravity)).clamp(-sim.max_thrust_rate, sim.max_thrust_rate)
+        (a[3] * sim.max_thrust_rate * thrust / sim.nominal_hover_thrust()).clamp(-sim.max_thrust_rate, sim.max_thrust_rate)
     } else {
         a[3] * sim.max_thrust_rate
     };

@@ -89,7 +89,7 @@ pub fn unroll_history(hist: &[f32], head: u32, out: &mut [f32]) {
 #[inline]
 pub fn command_features(sim: &SimParams, s: &EnvState) -> [f32; COMMAND_OBS_DIM] {
     let c = &s.cmd_hist;
-    let hover = sim.nominal_mass * sim.gravity;
+    let hover = sim.nominal_hover_thrust();
     let thrust = if sim.thrust_washout_gain > 0.0 { (s.thrust - s.thrust_lp) / hover } else { s.thrust / hover - 1.0 };
     [
         thrust,

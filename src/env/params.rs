@@ -245,6 +245,12 @@ impl SimParams {
         }
     }
 
+    /// The nominal hover thrust m0 g, N: the scale of the observed thrust and of the relative
+    /// thrust-rate command.
+    pub fn nominal_hover_thrust(&self) -> f32 {
+        self.nominal_mass * self.gravity
+    }
+
     /// The set point y_r as a vector.
     pub fn set_point(&self) -> [f32; 3] {
         [self.set_point_x, self.set_point_y, self.set_point_z]

@@ -274,7 +274,7 @@ impl Policy {
         }
         let mut p = self.clone();
         p.meta.action_trim = [0.0; ACT];
-        let obs = p.equilibrium_observation(sim, sim.nominal_mass * sim.gravity);
+        let obs = p.equilibrium_observation(sim, sim.nominal_hover_thrust());
         let mut trim = [0.0f32; ACT];
         p.act(&obs, &mut trim);
         p.meta.action_trim = trim;
