@@ -17,6 +17,8 @@ const FAMILY_SINUSOID: u32 = 1u;
 const FAMILY_RAMP: u32 = 2u;
 
 const ALPHA_SAMPLING_ARCSINE: u32 = 1u;
+const THRUST_RATE_RELATIVE: u32 = 1u;
+const THRUST_RATE_RELATIVE_ABOVE_HOVER: u32 = 2u;
 
 const FLAG_TERMINATED: u32 = 1u;
 const FLAG_TRUNCATED: u32 = 2u;
@@ -87,7 +89,7 @@ struct SimParams {
     observe_command: u32,
     thrust_washout_gain: f32,
     alpha_sampling: u32,
-    relative_thrust_rate: u32,
+    thrust_rate_mapping: u32,
     _pad0: u32,
     _pad1: u32,
     _pad2: u32,
@@ -337,8 +339,12 @@ fn thrust_after(f0: f32, lambda: f32, t: f32) -> f32 {
 fn action_to_command(action: vec4<f32>, thrust: f32) -> vec4<f32> {
     let a = clamp(action, vec4<f32>(-1.0), vec4<f32>(1.0));
     var lambda = a.w * sim.max_thrust_rate;
-    if (sim.relative_thrust_rate != 0u) {
+    // The relative mappings scale by f_s / (m0 g) and saturate (env::dynamics::action_to_command).
+    if (sim.thrust_rate_mapping == THRUST_RATE_RELATIVE) {
         lambda = clamp(lambda * thrust / nominal_hover_thrust(), -sim.max_thrust_rate, sim.max_thrust_rate);
+    } else if (sim.thrust_rate_mapping == THRUST_RATE_RELATIVE_ABOVE_HOVER) {
+        let f_s = max(thrust, nominal_hover_thrust());
+        lambda = clamp(lambda * f_s / nominal_hover_thrust(), -sim.max_thrust_rate, sim.max_thrust_rate);
     }
     return vec4<f32>(a.xyz * sim.max_body_rate, lambda);
 }

@@ -111,6 +111,23 @@ pub enum AlphaSampling {
     Arcsine,
 }
 
+/// How the thrust-rate action maps to lambda N/s (`task.thrust_rate_mapping`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ThrustRateMapping {
+    /// lambda = a lambda_max (the paper): an acceleration rate a lambda_max / (alpha m0) that
+    /// falls with the mass.
+    Absolute,
+    /// lambda = a lambda_max f / (m0 g), saturated at lambda_max (ours, run W): at hover
+    /// (f = alpha m0 g) an action changes the vertical acceleration at a lambda_max / m0
+    /// whatever the mass, but a light vehicle loses authority as its thrust falls.
+    Relative,
+    /// lambda = a lambda_max max(f / (m0 g), 1), saturated at lambda_max (ours, run X): the
+    /// relative gain above the nominal hover thrust only, so a heavy vehicle gets it and a
+    /// light one keeps the absolute mapping's authority.
+    RelativeAboveHover,
+}
+
 /// Domain randomisation, drawn once per episode.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -147,11 +164,9 @@ pub struct TaskConfig {
     /// washout that is zero in every steady state whatever the mass (ours, the default: 0.5 s; 2 s up to run O).
     /// Without `observe_command` there is no observed thrust and it has no effect.
     pub thrust_washout: f64,
-    /// Command the thrust rate relative to the thrust (ours): lambda = a lambda_max f / (m0 g),
-    /// saturated at lambda_max. At hover (f = alpha m0 g) an action a then changes the vertical
-    /// acceleration at a lambda_max / m0 whatever the mass; false: lambda = a lambda_max (the
-    /// paper), an acceleration rate a lambda_max / (alpha m0) that falls with the mass.
-    pub relative_thrust_rate: bool,
+    /// How the thrust-rate action maps to N/s: the paper's absolute mapping (the default) or
+    /// one scaled by the thrust ([`ThrustRateMapping`]).
+    pub thrust_rate_mapping: ThrustRateMapping,
     /// Measurement noise std sigma_w on the actor's errors, m (Table I: 0.003).
     pub noise_std: f64,
     /// Target spawn noise std sigma_s, m (Table I: 0.1).
@@ -413,7 +428,7 @@ impl Default for Config {
                 history_len: 15,
                 observe_command: true,
                 thrust_washout: 0.5,
-                relative_thrust_rate: false,
+                thrust_rate_mapping: ThrustRateMapping::Absolute,
                 noise_std: 0.003,
                 spawn_std: 0.1,
                 spawn_box: 2.0,

@@ -2,7 +2,7 @@
 
 mod common;
 use common::*;
-use mavtrack::config::{Config, ModelVariant};
+use mavtrack::config::{Config, ModelVariant, ThrustRateMapping};
 use mavtrack::env::dynamics::{action_to_command, advance, integrate_segment};
 use mavtrack::env::kernel::step_env;
 use mavtrack::env::SimParams;
@@ -208,17 +208,23 @@ fn thrust_saturates_at_both_limits() {
     assert!((full.thrust - (9.8 + 1.0)).abs() < 1e-5);
 }
 
-/// `task.relative_thrust_rate`: at each mass's hover thrust an action changes the vertical
-/// acceleration at the same rate, a lambda_max / m0 (the absolute mapping: a lambda_max /
-/// (alpha m0)); the command saturates at lambda_max; the body rates are unchanged.
+/// The three thrust-rate mappings' parameters.
+fn mapped_sims() -> [SimParams; 3] {
+    let mut c = Config::default();
+    assert_eq!(c.task.thrust_rate_mapping, ThrustRateMapping::Absolute, "the paper's mapping is the default");
+    [ThrustRateMapping::Absolute, ThrustRateMapping::Relative, ThrustRateMapping::RelativeAboveHover].map(|m| {
+        c.task.thrust_rate_mapping = m;
+        SimParams::from_config(&c)
+    })
+}
+
+/// `task.thrust_rate_mapping = "relative"`: at each mass's hover thrust an action changes the
+/// vertical acceleration at the same rate, a lambda_max / m0 (the absolute mapping: a
+/// lambda_max / (alpha m0)); the command saturates at lambda_max; the body rates are unchanged.
 #[test]
 fn relative_thrust_rate_gives_every_mass_the_same_acceleration_rate_at_hover() {
-    let mut c = Config::default();
-    c.task.relative_thrust_rate = true;
-    let rel = SimParams::from_config(&c);
-    c.task.relative_thrust_rate = false;
-    let abs = SimParams::from_config(&c);
-    assert_eq!((rel.relative_thrust_rate, abs.relative_thrust_rate), (1, 0));
+    let [abs, rel, _] = mapped_sims();
+    assert_eq!((rel.thrust_rate_mapping, abs.thrust_rate_mapping), (1, 0));
     let m0 = rel.nominal_mass;
     let a = [0.3, -0.2, 0.1, 0.5];
     for alpha in [0.6f32, 1.0, 1.4] {
@@ -239,6 +245,32 @@ fn relative_thrust_rate_gives_every_mass_the_same_acceleration_rate_at_hover() {
     let s0 = mavtrack::env::EnvState { thrust: 0.5 * m0 * rel.gravity, ..hover_state(&rel) };
     let s1 = step_env(&rel, &s0, &ep, [0.0, 0.0, 0.0, 1.0]).0;
     assert!((s1.thrust - s0.thrust - 0.5 * rel.max_thrust_rate * rel.ts).abs() < 1e-5, "{} -> {}", s0.thrust, s1.thrust);
+}
+
+/// `task.thrust_rate_mapping = "relative_above_hover"`: the absolute mapping at or below the
+/// nominal hover thrust m0 g, the relative one above it (the heavy end's hover), saturated at
+/// lambda_max; and the step integrates it.
+#[test]
+fn relative_above_hover_scales_the_thrust_rate_only_above_the_nominal_hover() {
+    let [abs, rel, above] = mapped_sims();
+    assert_eq!(above.thrust_rate_mapping, 2);
+    let hover0 = above.nominal_hover_thrust();
+    for a in [[0.3, -0.2, 0.1, 0.5], [0.0, 0.0, 0.0, -1.0], [0.0, 0.0, 0.0, 0.02]] {
+        for f in [0.3 * hover0, 0.6 * hover0, hover0] {
+            assert_eq!(action_to_command(&above, a, f), action_to_command(&abs, a, f), "below hover at {f} N, action {a:?}");
+        }
+        for f in [1.2 * hover0, 1.4 * hover0, 3.0 * hover0] {
+            assert_eq!(action_to_command(&above, a, f), action_to_command(&rel, a, f), "above hover at {f} N, action {a:?}");
+        }
+    }
+    // The heavy end's hover: 1.4 times the absolute command, the same acceleration rate as nominal.
+    let u = action_to_command(&above, [0.0, 0.0, 0.0, 0.5], 1.4 * hover0);
+    assert!((u[3] - 0.7 * above.max_thrust_rate).abs() < 1e-5, "{}", u[3]);
+    assert_eq!(action_to_command(&above, [0.0, 0.0, 0.0, 0.9], 1.4 * hover0)[3], above.max_thrust_rate);
+    let ep = fixed_episode([0.75, 0.0, 0.0], 1.4, 0.0);
+    let s0 = mavtrack::env::EnvState { thrust: 1.4 * hover0, ..hover_state(&above) };
+    let s1 = step_env(&above, &s0, &ep, [0.0, 0.0, 0.0, 0.5]).0;
+    assert!((s1.thrust - s0.thrust - 0.7 * above.max_thrust_rate * above.ts).abs() < 1e-4, "{} -> {}", s0.thrust, s1.thrust);
 }
 
 fn run(sim: &SimParams, delay: f32, actions: &[[f32; 4]]) -> Vec<mavtrack::env::EnvState> {

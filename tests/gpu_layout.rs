@@ -45,7 +45,7 @@ fn shared_structs_have_identical_layouts() {
             delay_max, cdf_fixed, cdf_sinusoid, amp_xy_min, amp_xy_max, amp_z_min, amp_z_max, k_min, k_max, phase_min,
             phase_max, ramp_speed_min, ramp_speed_max, stop_probability, stop_duration, seed, inertia_x, inertia_y, inertia_z,
             rate_gain, validation_substeps, lost_terminal, initial_thrust_spread, observe_command, thrust_washout_gain, alpha_sampling,
-            relative_thrust_rate, _pad0, _pad1, _pad2,
+            thrust_rate_mapping, _pad0, _pad1, _pad2,
         ]
     );
     // Uniform buffers need a multiple of 16 bytes.
@@ -69,6 +69,11 @@ fn shared_constants_agree() {
         format!("const FAMILY_SINUSOID: u32 = {}u;", mavtrack::env::params::family::SINUSOID),
         format!("const FAMILY_RAMP: u32 = {}u;", mavtrack::env::params::family::RAMP),
         format!("const ALPHA_SAMPLING_ARCSINE: u32 = {}u;", mavtrack::env::params::alpha_sampling::ARCSINE),
+        format!("const THRUST_RATE_RELATIVE: u32 = {}u;", mavtrack::env::params::thrust_rate_mapping::RELATIVE),
+        format!(
+            "const THRUST_RATE_RELATIVE_ABOVE_HOVER: u32 = {}u;",
+            mavtrack::env::params::thrust_rate_mapping::RELATIVE_ABOVE_HOVER
+        ),
         format!("const STREAM_OBS_NOISE: u32 = {}u;", mavtrack::rng::Stream::ObsNoise as u32),
         format!("const STREAM_SPAWN: u32 = {}u;", mavtrack::rng::Stream::Spawn as u32),
         format!("const STREAM_TARGET_SHAPE: u32 = {}u;", mavtrack::rng::Stream::TargetShape as u32),

@@ -54,7 +54,9 @@ fn episode_floats(e: &[EpisodeParams]) -> Vec<f32> {
         .collect()
 }
 
-fn check_out(cpu: &StepOut, gpu: &StepOut, tol: f32, what: &str) {
+/// CPU and GPU outputs of one step agree within `tol`, the reward relative to its conditioning
+/// under the reward exponent `beta`.
+fn check_out(cpu: &StepOut, gpu: &StepOut, beta: f32, tol: f32, what: &str) {
     for (name, a, b) in [
         ("actor_obs", &cpu.actor_obs, &gpu.actor_obs),
         ("critic_obs", &cpu.critic_obs, &gpu.critic_obs),
@@ -65,11 +67,22 @@ fn check_out(cpu: &StepOut, gpu: &StepOut, tol: f32, what: &str) {
         eprintln!("{what}: {name} worst relative difference {r:.2e}");
         assert!(r <= tol, "{what}: {name}[{i}] cpu {} vs gpu {} (rel {r:e})", a[i], b[i]);
     }
-    let rc: Vec<f32> = cpu.info.iter().map(|i| i.reward).collect();
-    let rg: Vec<f32> = gpu.info.iter().map(|i| i.reward).collect();
-    let (r, i) = worst_rel(&rc, &rg);
-    eprintln!("{what}: reward worst relative difference {r:.2e}");
-    assert!(r <= tol, "{what}: reward[{i}] {} vs {}", rc[i], rg[i]);
+    // The reward, relative to its conditioning: r_e = (r_x r_y r_z)^beta with r_i = 1 - |e_i|
+    // amplifies an error in e_i by beta r_e / r_i, so near |e_i| = 1 an f32 difference in the
+    // state within `tol` moves it by more than `tol`. The worst ratio to the allowed difference:
+    let mut worst = (-1.0f32, 0usize, 0.0f32);
+    for (i, (c, g)) in cpu.info.iter().zip(&gpu.info).enumerate() {
+        let e = &cpu.critic_obs[i * mavtrack::env::CRITIC_OBS_DIM..][..3];
+        let amplification: f32 = e.iter().map(|x| x.abs().max(1.0) / (1.0 - x.abs()).max(1e-6)).sum();
+        let allowed = tol * c.reward.abs().max(1.0) * (1.0 + beta * c.r_e * amplification);
+        let ratio = (c.reward - g.reward).abs() / allowed;
+        if ratio > worst.0 || ratio.is_nan() {
+            worst = (ratio, i, allowed);
+        }
+    }
+    let (ratio, i, allowed) = worst;
+    eprintln!("{what}: reward worst difference {ratio:.2} of its allowed {allowed:.1e}");
+    assert!(ratio <= 1.0, "{what}: reward[{i}] {} vs {} (allowed {allowed:e})", cpu.info[i].reward, gpu.info[i].reward);
 }
 
 fn random_actions(rng: &mut CounterRng, n: usize) -> Vec<f32> {
@@ -103,7 +116,7 @@ fn same_reset_draws(c: &Config) {
     let (mut og, mut oc) = (StepOut::new(n, gpu.sim()), StepOut::new(n, cpu.sim()));
     gpu.reset(11, &mut og).unwrap();
     cpu.reset(11, &mut oc).unwrap();
-    check_out(&oc, &og, TOL, "reset");
+    check_out(&oc, &og, cpu.sim().beta, TOL, "reset");
     let (sg, eg, hg) = gpu.read_state().unwrap();
     let fam_mismatch = eg.iter().zip(&cpu.episodes).filter(|(a, b)| a.family != b.family).count();
     assert_eq!(fam_mismatch, 0, "trajectory families must agree");
@@ -148,7 +161,14 @@ fn one_step_agrees_with_the_absolute_thrust_observed() {
 #[test]
 fn one_step_agrees_with_the_relative_thrust_rate() {
     let mut c = Config::default();
-    c.task.relative_thrust_rate = true;
+    c.task.thrust_rate_mapping = mavtrack::config::ThrustRateMapping::Relative;
+    one_step_agrees(&c);
+}
+
+#[test]
+fn one_step_agrees_with_the_relative_thrust_rate_above_hover() {
+    let mut c = Config::default();
+    c.task.thrust_rate_mapping = mavtrack::config::ThrustRateMapping::RelativeAboveHover;
     one_step_agrees(&c);
 }
 
@@ -199,7 +219,7 @@ fn one_step_agrees(c: &Config) {
         assert!(r <= TOL, "state float {i}: rel {r}");
         let (rh, _) = worst_rel(&cpu2.history, &hg);
         assert!(rh <= TOL);
-        check_out(&oc2, &og, TOL, &format!("step after {target}"));
+        check_out(&oc2, &og, cpu2.sim().beta, TOL, &format!("step after {target}"));
         worst = worst.max(r);
     }
     assert!(lost > 0, "no step lost the target: the lost rule went untested");
@@ -301,7 +321,7 @@ fn k_steps_per_submission_equals_k_single_steps() {
     let (r, _) = worst_rel(&state_floats(&cpu.states), &state_floats(&s_k));
     eprintln!("8 steps in one submission: worst state relative difference {r:.2e}");
     assert!(r < 1e-4);
-    check_out(&oc, &o, 1e-4, "k-step");
+    check_out(&oc, &o, cpu.sim().beta, 1e-4, "k-step");
 }
 
 #[test]

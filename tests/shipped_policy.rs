@@ -98,7 +98,7 @@ fn shipped_policy_tracks_within_its_documented_error() {
 /// checks of its file, and tracks within `bounds`.
 fn kept_policy(file: &str, bounds: &[(f64, f64, f64)], sensors: impl FnOnce(&mut Config), layout: impl FnOnce(&Policy, &Config)) {
     let mut c = Config::default();
-    c.task.relative_thrust_rate = false; // every kept policy commands the thrust rate in N/s
+    c.task.thrust_rate_mapping = mavtrack::config::ThrustRateMapping::Absolute; // every kept policy commands N/s
     sensors(&mut c);
     let p = load(file);
     layout(&p, &c);

@@ -141,18 +141,34 @@ fn policy_file_round_trips_and_checks_the_contract() {
     let err = p.check_compatible(&mavtrack::env::SimParams::from_config(&other)).unwrap_err().to_string();
     assert!(err.contains("task.observe_command = true"), "{err}");
     // The thrust-rate mapping is part of the contract, and the evaluation gives a policy its own.
-    let trained = c.task.relative_thrust_rate;
-    assert_eq!(p.relative_thrust_rate(), trained);
-    let mut other = c.clone();
-    other.task.relative_thrust_rate = !trained;
-    let err = p.check_compatible(&mavtrack::env::SimParams::from_config(&other)).unwrap_err().to_string();
-    assert!(err.contains(&format!("task.relative_thrust_rate = {trained}")), "{err}");
-    assert_eq!(p.fitted_sim(&other).unwrap().relative_thrust_rate, u32::from(trained));
-    let flipped = Policy::new(p.actor.clone(), &mavtrack::env::SimParams::from_config(&other), p.meta.action_scale, Default::default());
-    let relative_layout = flipped.meta.action_layout == mavtrack::sac::policy::ACTION_LAYOUT_RELATIVE;
-    assert_eq!(relative_layout, !trained);
-    assert_eq!(flipped.relative_thrust_rate(), !trained);
-    assert_eq!(flipped.fitted_sim(&c).unwrap().relative_thrust_rate, u32::from(!trained));
+    use mavtrack::config::ThrustRateMapping;
+    use mavtrack::sac::policy::{ACTION_LAYOUT, ACTION_LAYOUT_RELATIVE, ACTION_LAYOUT_RELATIVE_ABOVE_HOVER};
+    let trained = mavtrack::env::SimParams::from_config(&c).thrust_rate_mapping;
+    assert_eq!(p.thrust_rate_mapping(), Some(trained));
+    let mappings = [
+        (ThrustRateMapping::Absolute, ACTION_LAYOUT, "\"absolute\""),
+        (ThrustRateMapping::Relative, ACTION_LAYOUT_RELATIVE, "\"relative\""),
+        (ThrustRateMapping::RelativeAboveHover, ACTION_LAYOUT_RELATIVE_ABOVE_HOVER, "\"relative_above_hover\""),
+    ];
+    for (mapping, layout, name) in mappings {
+        let mut other = c.clone();
+        other.task.thrust_rate_mapping = mapping;
+        let sim = mavtrack::env::SimParams::from_config(&other);
+        // A policy made for that mapping records its layout and gets its mapping back from any config.
+        let made = Policy::new(p.actor.clone(), &sim, p.meta.action_scale, Default::default());
+        assert_eq!(made.meta.action_layout, layout);
+        assert_eq!(made.thrust_rate_mapping(), Some(sim.thrust_rate_mapping));
+        assert_eq!(made.fitted_sim(&c).unwrap().thrust_rate_mapping, sim.thrust_rate_mapping);
+        assert_eq!(p.fitted_sim(&other).unwrap().thrust_rate_mapping, trained);
+        if sim.thrust_rate_mapping != trained {
+            let err = p.check_compatible(&sim).unwrap_err().to_string();
+            assert!(err.contains("task.thrust_rate_mapping") && err.contains(name), "{err}");
+        }
+    }
+    let mut unknown = p.clone();
+    unknown.meta.action_layout = "tanh-normalised-[wx,wy,wz,lambda*g(f)]/v9".into();
+    let err = unknown.check_compatible(&mavtrack::env::SimParams::from_config(&c)).unwrap_err().to_string();
+    assert!(err.contains("action layout") && err.contains(ACTION_LAYOUT_RELATIVE_ABOVE_HOVER), "{err}");
     assert!(Policy::load(&out.join("metrics.csv")).is_err());
 }
 

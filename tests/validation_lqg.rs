@@ -2,7 +2,7 @@
 
 mod common;
 use common::*;
-use mavtrack::config::{Config, ModelVariant, StartThrust};
+use mavtrack::config::{Config, ModelVariant, StartThrust, ThrustRateMapping};
 use mavtrack::control::LqgDesign;
 use mavtrack::env::kernel::step_env;
 use mavtrack::env::SimParams;
@@ -109,19 +109,21 @@ fn lqg_closed_loop_is_stable_at_nominal_parameters() {
     assert!((rho - full).abs() < 1e-6, "separation: the 6x6 loop has the same spectrum");
 }
 
-/// The baseline commands the thrust rate in N/s: `task.relative_thrust_rate` (a policy's action
-/// mapping) leaves its runs exactly as they were, at a mass where the two mappings differ.
+/// The baseline commands the thrust rate in N/s: `task.thrust_rate_mapping` (a policy's action
+/// mapping) leaves its runs exactly as they were, at a mass where the mappings differ.
 #[test]
 fn lqg_runs_do_not_depend_on_the_policy_thrust_mapping() {
     let mut c = Config::default();
     c.eval.duration = 3.0;
-    c.task.relative_thrust_rate = false;
+    c.task.thrust_rate_mapping = ThrustRateMapping::Absolute;
     let lqg = Controller::Lqg(LqgDesign::new(&c.lqg, &SimParams::from_config(&c)).unwrap());
-    let (absolute, _) = run_cell(&cell_config(&c, 0.6, 0.02), &lqg, 2, Some(0)).unwrap();
-    c.task.relative_thrust_rate = true;
-    let (relative, _) = run_cell(&cell_config(&c, 0.6, 0.02), &lqg, 2, Some(0)).unwrap();
-    assert_eq!(absolute.mean_cm, relative.mean_cm);
-    assert!(absolute.mean_cm > 0.0);
+    let mean_cm = |c: &Config, alpha| run_cell(&cell_config(c, alpha, 0.02), &lqg, 2, Some(0)).unwrap().0.mean_cm;
+    let absolute = [mean_cm(&c, 0.6), mean_cm(&c, 1.4)];
+    for mapping in [ThrustRateMapping::Relative, ThrustRateMapping::RelativeAboveHover] {
+        c.task.thrust_rate_mapping = mapping;
+        assert_eq!([mean_cm(&c, 0.6), mean_cm(&c, 1.4)], absolute, "{mapping:?}");
+    }
+    assert!(absolute[0] > 0.0);
 }
 
 fn lqg_error(family: &str, duration: f64) -> f64 {

@@ -2,7 +2,7 @@
 //! GPU), derived once from the validated [`Config`].
 
 use super::observe::COMMAND_OBS_DIM;
-use crate::config::{AlphaSampling, Config, ModelVariant};
+use crate::config::{AlphaSampling, Config, ModelVariant, ThrustRateMapping};
 use bytemuck::{Pod, Zeroable};
 
 /// Shared simulation constants, in SI units, `f32` as the kernels use them.
@@ -128,9 +128,9 @@ pub struct SimParams {
     pub thrust_washout_gain: f32,
     /// How alpha is drawn over its range: an [`alpha_sampling`] code (`domain.alpha_sampling`).
     pub alpha_sampling: u32,
-    /// 1: the thrust-rate command is relative to the thrust, lambda = a lambda_max f / (m0 g)
-    /// saturated at lambda_max (`task.relative_thrust_rate`); 0: lambda = a lambda_max.
-    pub relative_thrust_rate: u32,
+    /// How the thrust-rate action maps to N/s: a [`thrust_rate_mapping`] code
+    /// (`task.thrust_rate_mapping`).
+    pub thrust_rate_mapping: u32,
     /// Padding to a multiple of 16 bytes.
     pub _pad0: u32,
     /// Padding.
@@ -155,6 +155,16 @@ pub mod alpha_sampling {
     pub const UNIFORM: u32 = 0;
     /// Alpha = lo + (hi - lo) (1 - cos(pi u)) / 2.
     pub const ARCSINE: u32 = 1;
+}
+
+/// Codes of `SimParams::thrust_rate_mapping` (`task.thrust_rate_mapping`).
+pub mod thrust_rate_mapping {
+    /// lambda = a lambda_max.
+    pub const ABSOLUTE: u32 = 0;
+    /// lambda = a lambda_max f / (m0 g), saturated at lambda_max.
+    pub const RELATIVE: u32 = 1;
+    /// lambda = a lambda_max max(f / (m0 g), 1), saturated at lambda_max.
+    pub const RELATIVE_ABOVE_HOVER: u32 = 2;
 }
 
 /// Trajectory family codes stored in [`crate::env::EpisodeParams::family`].
@@ -238,7 +248,11 @@ impl SimParams {
                 AlphaSampling::Uniform => alpha_sampling::UNIFORM,
                 AlphaSampling::Arcsine => alpha_sampling::ARCSINE,
             },
-            relative_thrust_rate: u32::from(c.task.relative_thrust_rate),
+            thrust_rate_mapping: match c.task.thrust_rate_mapping {
+                ThrustRateMapping::Absolute => thrust_rate_mapping::ABSOLUTE,
+                ThrustRateMapping::Relative => thrust_rate_mapping::RELATIVE,
+                ThrustRateMapping::RelativeAboveHover => thrust_rate_mapping::RELATIVE_ABOVE_HOVER,
+            },
             _pad0: 0,
             _pad1: 0,
             _pad2: 0,
@@ -246,7 +260,7 @@ impl SimParams {
     }
 
     /// The nominal hover thrust m0 g, N: the scale of the observed thrust and of the relative
-    /// thrust-rate command.
+    /// thrust-rate mappings.
     pub fn nominal_hover_thrust(&self) -> f32 {
         self.nominal_mass * self.gravity
     }

@@ -14,6 +14,7 @@ use crate::config::{Config, StartThrust};
 use crate::control::{Lqg, LqgDesign};
 use crate::env::kernel::{env_reset, key, step_env};
 use crate::env::observe::{actor_observation, noisy_error, observe, push_history, CRITIC_OBS_DIM};
+use crate::env::params::thrust_rate_mapping;
 use crate::env::{EnvState, EpisodeParams, SimParams};
 use crate::math::{norm, Vec3};
 use crate::sac::policy::Policy;
@@ -129,10 +130,10 @@ pub fn run_cell(cfg: &Config, controller: &Controller, runs: usize, trace: Optio
     // What the actor reads is the controller's sensor set, not the plant: a policy gets the
     // observation layout it was trained with, whatever `task.observe_command` and
     // `task.thrust_washout` say. The baseline commands the thrust rate in N/s: the absolute
-    // mapping whatever `task.relative_thrust_rate` says.
+    // mapping whatever `task.thrust_rate_mapping` says.
     let sim = match controller {
         Controller::Policy(p) => p.fitted_sim(cfg)?,
-        Controller::Lqg(_) => SimParams { relative_thrust_rate: 0, ..SimParams::from_config(cfg) },
+        Controller::Lqg(_) => SimParams { thrust_rate_mapping: thrust_rate_mapping::ABSOLUTE, ..SimParams::from_config(cfg) },
     };
     let (hd, h) = (sim.history_dim(), sim.actor_obs_dim());
     let steps = cfg.max_episode_steps();

@@ -6,6 +6,7 @@ use super::checkpoint::{LoadedTensors, Tensors};
 use super::squash::{mean_action, ACT};
 use crate::env::dynamics::action_to_command;
 use crate::env::observe::{command_features, COMMAND_OBS_DIM};
+use crate::env::params::thrust_rate_mapping;
 use crate::env::SimParams;
 use crate::nn::{Activations, Mlp};
 use anyhow::{bail, Context, Result};
@@ -43,17 +44,29 @@ fn washout_tau(g: f32, ts: f32) -> f64 {
 }
 /// Action layout tag: tanh(mu) in [-1, 1]^4, scaled to [w_x, w_y, w_z] rad/s and lambda N/s.
 pub const ACTION_LAYOUT: &str = "tanh-normalised-[wx,wy,wz,lambda]/v1";
-/// Action layout tag with `task.relative_thrust_rate`: as [`ACTION_LAYOUT`], the thrust rate
-/// scaled by f / (m0 g) (`env::dynamics::action_to_command`).
+/// Action layout tag with `task.thrust_rate_mapping = "relative"`: as [`ACTION_LAYOUT`], the
+/// thrust rate scaled by f / (m0 g) (`env::dynamics::action_to_command`).
 pub const ACTION_LAYOUT_RELATIVE: &str = "tanh-normalised-[wx,wy,wz,lambda*f/(m0g)]/v1";
+/// Action layout tag with `task.thrust_rate_mapping = "relative_above_hover"`: the thrust rate
+/// scaled by max(f / (m0 g), 1).
+pub const ACTION_LAYOUT_RELATIVE_ABOVE_HOVER: &str = "tanh-normalised-[wx,wy,wz,lambda*max(f/(m0g),1)]/v1";
+
+/// Each thrust-rate mapping: its [`thrust_rate_mapping`] code, its action layout tag and its
+/// name in `task.thrust_rate_mapping`.
+const ACTION_LAYOUTS: [(u32, &str, &str); 3] = [
+    (thrust_rate_mapping::ABSOLUTE, ACTION_LAYOUT, "absolute"),
+    (thrust_rate_mapping::RELATIVE, ACTION_LAYOUT_RELATIVE, "relative"),
+    (thrust_rate_mapping::RELATIVE_ABOVE_HOVER, ACTION_LAYOUT_RELATIVE_ABOVE_HOVER, "relative_above_hover"),
+];
+
+/// The `task.thrust_rate_mapping` name of a [`thrust_rate_mapping`] code.
+fn mapping_name(code: u32) -> &'static str {
+    ACTION_LAYOUTS.iter().find(|l| l.0 == code).map_or("unknown", |l| l.2)
+}
 
 /// The action layout tag of environments built from `sim`.
 pub fn action_layout(sim: &SimParams) -> &'static str {
-    if sim.relative_thrust_rate != 0 {
-        ACTION_LAYOUT_RELATIVE
-    } else {
-        ACTION_LAYOUT
-    }
+    ACTION_LAYOUTS.iter().find(|l| l.0 == sim.thrust_rate_mapping).map_or(ACTION_LAYOUT, |l| l.1)
 }
 
 /// What a policy file says about itself.
@@ -66,7 +79,8 @@ pub struct PolicyMeta {
     /// absent in files from before it: no washout).
     #[serde(default)]
     pub thrust_washout_gain: f32,
-    /// [`ACTION_LAYOUT`] or [`ACTION_LAYOUT_RELATIVE`]: the training environment's.
+    /// [`ACTION_LAYOUT`], [`ACTION_LAYOUT_RELATIVE`] or [`ACTION_LAYOUT_RELATIVE_ABOVE_HOVER`]:
+    /// the training environment's.
     pub action_layout: String,
     /// History length H.
     pub history_len: u32,
@@ -154,18 +168,22 @@ impl Policy {
         self.meta.obs_layout == OBS_LAYOUT_COMMAND || self.meta.obs_layout == OBS_LAYOUT_COMMAND_WASHOUT
     }
 
-    /// Whether the policy's thrust-rate action is relative to the thrust (`task.relative_thrust_rate`).
-    pub fn relative_thrust_rate(&self) -> bool {
-        self.meta.action_layout == ACTION_LAYOUT_RELATIVE
+    /// The [`thrust_rate_mapping`] code of the policy's thrust-rate action
+    /// (`task.thrust_rate_mapping`); `None` for a layout this build does not know.
+    pub fn thrust_rate_mapping(&self) -> Option<u32> {
+        ACTION_LAYOUTS.iter().find(|l| l.1 == self.meta.action_layout).map(|l| l.0)
     }
 
     /// Give `sim` the sensor set and the action mapping this policy was trained with: whether
-    /// the actor observes its command state, the thrust washout, and whether its thrust-rate
-    /// action is relative to the thrust. The plant's parameters stay as they are.
+    /// the actor observes its command state, the thrust washout, and how its thrust-rate action
+    /// maps to N/s (an unknown layout leaves the mapping for [`Self::check_compatible`] to
+    /// refuse). The plant's parameters stay as they are.
     pub fn fit_sensors(&self, sim: &mut SimParams) {
         sim.observe_command = u32::from(self.observes_command());
         sim.thrust_washout_gain = self.meta.thrust_washout_gain;
-        sim.relative_thrust_rate = u32::from(self.relative_thrust_rate());
+        if let Some(code) = self.thrust_rate_mapping() {
+            sim.thrust_rate_mapping = code;
+        }
     }
 
     /// The environment parameters of `cfg` with this policy's sensors ([`Self::fit_sensors`]),
@@ -202,13 +220,14 @@ impl Policy {
         if m.obs_layout != obs_layout(sim) {
             bail!("policy observation layout {:?} is not the environment's {:?}", m.obs_layout, obs_layout(sim));
         }
-        if ![ACTION_LAYOUT, ACTION_LAYOUT_RELATIVE].contains(&m.action_layout.as_str()) {
-            bail!("policy action layout {:?} is neither of this build's {ACTION_LAYOUT:?}, {ACTION_LAYOUT_RELATIVE:?}", m.action_layout);
-        }
-        if self.relative_thrust_rate() != (sim.relative_thrust_rate != 0) {
+        let Some(mapping) = self.thrust_rate_mapping() else {
+            let known: Vec<&str> = ACTION_LAYOUTS.iter().map(|l| l.1).collect();
+            bail!("policy action layout {:?} is none of this build's {known:?}", m.action_layout);
+        };
+        if mapping != sim.thrust_rate_mapping {
             bail!(
-                "policy was trained with task.relative_thrust_rate = {} but the environment has {} (action layout {:?})",
-                self.relative_thrust_rate(), sim.relative_thrust_rate != 0, m.action_layout
+                "policy was trained with task.thrust_rate_mapping = {:?} but the environment has {:?} (action layout {:?})",
+                mapping_name(mapping), mapping_name(sim.thrust_rate_mapping), m.action_layout
             );
         }
         if m.history_len != sim.history_len || m.actor_sizes[0] != sim.actor_obs_dim() {
