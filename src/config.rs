@@ -122,9 +122,9 @@ pub enum ThrustRateMapping {
     /// (f = alpha m0 g) an action changes the vertical acceleration at a lambda_max / m0
     /// whatever the mass, but a light vehicle loses authority as its thrust falls.
     Relative,
-    /// lambda = a lambda_max max(f / (m0 g), 1), saturated at lambda_max (ours, run X): the
-    /// relative gain above the nominal hover thrust only, so a heavy vehicle gets it and a
-    /// light one keeps the absolute mapping's authority.
+    /// lambda = a lambda_max max(f / (m0 g), 1), saturated at lambda_max (ours, run X, the
+    /// default): the relative gain above the nominal hover thrust only, so a heavy vehicle gets
+    /// it and a light one keeps the absolute mapping's authority.
     RelativeAboveHover,
 }
 
@@ -164,8 +164,8 @@ pub struct TaskConfig {
     /// washout that is zero in every steady state whatever the mass (ours, the default: 0.5 s; 2 s up to run O).
     /// Without `observe_command` there is no observed thrust and it has no effect.
     pub thrust_washout: f64,
-    /// How the thrust-rate action maps to N/s: the paper's absolute mapping (the default) or
-    /// one scaled by the thrust ([`ThrustRateMapping`]).
+    /// How the thrust-rate action maps to N/s: the paper's absolute mapping or one scaled by
+    /// the thrust ([`ThrustRateMapping`]; ours, the default: relative above hover, run X).
     pub thrust_rate_mapping: ThrustRateMapping,
     /// Measurement noise std sigma_w on the actor's errors, m (Table I: 0.003).
     pub noise_std: f64,
@@ -428,7 +428,7 @@ impl Default for Config {
                 history_len: 15,
                 observe_command: true,
                 thrust_washout: 0.5,
-                thrust_rate_mapping: ThrustRateMapping::Absolute,
+                thrust_rate_mapping: ThrustRateMapping::RelativeAboveHover,
                 noise_std: 0.003,
                 spawn_std: 0.1,
                 spawn_box: 2.0,

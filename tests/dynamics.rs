@@ -8,8 +8,17 @@ use mavtrack::env::kernel::step_env;
 use mavtrack::env::SimParams;
 use mavtrack::math::{quat_to_matrix, Quat};
 
+/// The defaults with the paper's thrust-rate mapping, lambda = a lambda_max: what the closed
+/// forms, the fine reference and the delay tests (whose shifted action sequences see another
+/// thrust than the delayed commands were issued at) are written for.
+fn absolute_config() -> Config {
+    let mut c = Config::default();
+    c.task.thrust_rate_mapping = ThrustRateMapping::Absolute;
+    c
+}
+
 fn sim() -> SimParams {
-    SimParams::from_config(&Config::default())
+    SimParams::from_config(&absolute_config())
 }
 
 #[test]
@@ -168,7 +177,7 @@ fn integration_error_against_fine_reference_is_small() {
     let actions = wobble_actions(40, 0.9);
     let (p_ref, q_ref) = fine_reference(0.8, &actions);
     for substeps in [1u32, 2, 4, 16] {
-        let mut c = Config::default();
+        let mut c = absolute_config();
         c.dynamics.substeps = substeps;
         let sim = SimParams::from_config(&c);
         let ep = fixed_episode([0.75, 0.0, 0.0], 0.8, 0.0);
@@ -211,7 +220,7 @@ fn thrust_saturates_at_both_limits() {
 /// The three thrust-rate mappings' parameters.
 fn mapped_sims() -> [SimParams; 3] {
     let mut c = Config::default();
-    assert_eq!(c.task.thrust_rate_mapping, ThrustRateMapping::Absolute, "the paper's mapping is the default");
+    assert_eq!(c.task.thrust_rate_mapping, ThrustRateMapping::RelativeAboveHover, "the shipped recipe's mapping is the default");
     [ThrustRateMapping::Absolute, ThrustRateMapping::Relative, ThrustRateMapping::RelativeAboveHover].map(|m| {
         c.task.thrust_rate_mapping = m;
         SimParams::from_config(&c)

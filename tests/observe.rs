@@ -55,6 +55,9 @@ fn observed_command_state_is_the_thrust_and_the_last_applied_action() {
     let mut base = Config::default();
     base.domain.delay = [0.0, 0.0];
     base.task.observe_command = false; // the paper's layout, to compare the history part against
+    // lambda = a lambda_max: the applied command is the clamped action (a relative mapping
+    // observes its own lambda / lambda_max; tests/dynamics.rs checks the mappings).
+    base.task.thrust_rate_mapping = mavtrack::config::ThrustRateMapping::Absolute;
     let mut c = base.clone();
     c.task.observe_command = true;
     c.task.thrust_washout = 0.0; // the absolute thrust (run J's layout; the washout has its own test)
@@ -102,6 +105,7 @@ fn washed_out_thrust_decays_to_zero_at_any_constant_thrust() {
     let mut c = Config::default();
     c.domain.delay = [0.0, 0.0];
     c.task.thrust_washout = 2.0;
+    c.task.thrust_rate_mapping = mavtrack::config::ThrustRateMapping::Absolute; // the ramps' N/s below
     let n = 2;
     let mut env = CpuEnv::new(&c, n, Some(1)).unwrap();
     let sim = *env.sim();

@@ -1,6 +1,7 @@
-//! The shipped policy (`policies/paper.safetensors`, run T at 230 k updates, trimmed, thrust
-//! washout 0.5 s) and the kept alternatives (`policies/paper_runO_52min_trimmed.safetensors`,
-//! shipped before run T, `paper_runN_57min_trimmed.safetensors`,
+//! The shipped policy (`policies/paper.safetensors`, run X at 200 k updates, trimmed, thrust
+//! washout 0.5 s, thrust rate relative above hover) and the kept alternatives
+//! (`policies/paper_runT_52min_trimmed.safetensors`, shipped before run X, thrust rate in N/s,
+//! `paper_runO_52min_trimmed.safetensors`, shipped before run T, `paper_runN_57min_trimmed.safetensors`,
 //! `paper_runL_60min_trimmed.safetensors` and `paper_runM_53min_trimmed.safetensors`, trimmed,
 //! washout 2 s; `paper_runP_60min.safetensors`, washout 2 s, untrimmed;
 //! `paper_runJ_60min.safetensors` and `paper_runK_54min.safetensors`, which observe the
@@ -33,6 +34,9 @@ fn shipped_policy_fits_the_paper_config() {
     assert_eq!(shipped().meta.thrust_washout_gain, mavtrack::env::SimParams::from_config(&c).thrust_washout_gain, "and the default washout");
     assert_eq!(shipped().meta.action_scale, c.sac.action_scale.map(|x| x as f32), "trained with the config's action scale");
     assert!(shipped().meta.action_trim.iter().any(|&t| t != 0.0), "shipped trimmed");
+    let mapping = mavtrack::env::SimParams::from_config(&c).thrust_rate_mapping;
+    assert_eq!(mapping, mavtrack::env::params::thrust_rate_mapping::RELATIVE_ABOVE_HOVER);
+    assert_eq!(shipped().thrust_rate_mapping(), Some(mapping), "and the default thrust-rate mapping");
 }
 
 /// The shipped policy is trimmed: at the equilibrium observation it commands nothing, at every
@@ -152,6 +156,17 @@ fn kept_trimmed_policy(file: &str, bounds: &[(f64, f64, f64)]) {
     kept_policy(file, bounds, washout_2s, |p, _| assert!(p.meta.action_trim.iter().any(|&t| t != 0.0)));
 }
 
+/// Run T's best checkpoint (230 k updates), trimmed: shipped before run X. It commands the
+/// thrust rate in N/s and reads the default sensors.
+#[test]
+fn run_t_policy_fits_and_tracks_within_its_documented_error() {
+    kept_policy("paper_runT_52min_trimmed.safetensors", &BOUNDS_RUN_T, |_| {}, |p, c| {
+        assert!(p.meta.action_trim.iter().any(|&t| t != 0.0));
+        assert_eq!(p.meta.thrust_washout_gain, mavtrack::env::SimParams::from_config(c).thrust_washout_gain);
+        assert_eq!(p.thrust_rate_mapping(), Some(mavtrack::env::params::thrust_rate_mapping::ABSOLUTE));
+    });
+}
+
 /// Run O's best checkpoint (250 k updates), trimmed: shipped before run T.
 #[test]
 fn run_o_policy_fits_and_tracks_within_its_documented_error() {
@@ -194,12 +209,16 @@ fn run_j_policy_fits_and_tracks_within_its_documented_error() {
 
 /// (alpha, delay, bound in cm) for 4 runs of 40 s: the nominal cell, the light corner at no
 /// delay, (0.8, 50 ms) and the worst corner (0.6, 50 ms). docs/RESULTS.md (20 runs) has 2.4,
-/// 4.6 and 3.7 cm in the first three and a 6.2 cm median run at the worst corner (one of its
-/// 20 runs diverges; not one of these 4); these 4 runs (harder than the cells' average)
-/// measured 4.10, 5.62, 5.03 and 7.01 cm. About 25% margin; run O's policy (shipped before
-/// run T: 4.73, 7.45, 6.55, 9.21 cm) fails the last three; a broken contract sends the error
-/// to metres.
-const BOUNDS: [(f64, f64, f64); 4] = [(1.0, 0.0, 5.2), (0.6, 0.0, 7.1), (0.8, 0.05, 6.3), (0.6, 0.05, 8.8)];
+/// 4.9, 4.2 and 7.1 cm there (no run diverging in 2160); these 4 runs (harder than the cells'
+/// average) measured 3.93, 6.68, 5.97 and 9.25 cm. About 25% margin; a broken contract sends
+/// the error to metres.
+const BOUNDS: [(f64, f64, f64); 4] = [(1.0, 0.0, 4.9), (0.6, 0.0, 8.4), (0.8, 0.05, 7.5), (0.6, 0.05, 11.6)];
+
+/// Run T's policy at 230 k updates, trimmed, at the same cells (20 runs: 2.4, 4.6, 3.7 cm and a
+/// 6.2 cm median run at the worst corner, one of whose 20 runs diverges; not one of these 4);
+/// these 4 runs measured 4.10, 5.62, 5.03 and 7.01 cm. About 25% margin; run O's policy
+/// (shipped before run T: 4.73, 7.45, 6.55, 9.21 cm) fails the last three.
+const BOUNDS_RUN_T: [(f64, f64, f64); 4] = [(1.0, 0.0, 5.2), (0.6, 0.0, 7.1), (0.8, 0.05, 6.3), (0.6, 0.05, 8.8)];
 
 /// Run O's policy at 250 k updates, trimmed, at the same cells (20 runs: 2.8, 6.4, 5.3 and 8.1
 /// cm); these 4 runs measured 4.73, 7.45, 6.55 and 9.21 cm. About 25% margin; run L's policy

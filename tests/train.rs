@@ -253,7 +253,7 @@ fn a_trimmed_policy_is_zero_at_equilibrium_and_otherwise_unchanged() {
     paper.task.observe_command = false;
     let ps = SimParams::from_config(&paper);
     assert!(Policy::new(random_actor(ps.actor_obs_dim()), &ps, [1.0; 4], Default::default()).trimmed(&ps).is_ok());
-    let mut absolute = Config::default();
+    let mut absolute = c.clone();
     absolute.task.thrust_washout = 0.0;
     let cs = SimParams::from_config(&absolute);
     let err = Policy::new(random_actor(cs.actor_obs_dim()), &cs, [1.0; 4], Default::default()).trimmed(&cs).unwrap_err().to_string();
@@ -268,8 +268,11 @@ fn a_thrust_washout_travels_with_the_policy_and_is_checked() {
     use mavtrack::env::SimParams;
     use mavtrack::eval::{cell_config, run_cell, Controller};
     use mavtrack::sac::policy::{OBS_LAYOUT_COMMAND, OBS_LAYOUT_COMMAND_WASHOUT};
-    let c = Config::default();
+    let mut c = Config::default();
     assert_eq!(c.task.thrust_washout, 0.5, "the default");
+    // The equilibrium commands below are compared in N/s at two thrusts: the mapping that
+    // does not scale them by the thrust.
+    c.task.thrust_rate_mapping = mavtrack::config::ThrustRateMapping::Absolute;
     let sim = SimParams::from_config(&c);
     let actor = random_actor(sim.actor_obs_dim());
     let p = Policy::new(actor.clone(), &sim, [0.25, 0.25, 0.25, 1.0], Default::default());

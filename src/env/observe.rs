@@ -84,8 +84,9 @@ pub fn unroll_history(hist: &[f32], head: u32, out: &mut [f32]) {
 
 /// The command state the tracker knows without sensing: its thrust as a fraction over the
 /// nominal hover thrust, `f / (m0 g) - 1` (with a thrust washout: over its own low-pass,
-/// `(f - f_lp) / (m0 g)`), and the last command u(k-1) as a fraction of the saturation (the
-/// action the environment applied, in [-1, 1]^4).
+/// `(f - f_lp) / (m0 g)`), and the last command u(k-1) as a fraction of the saturation, in
+/// [-1, 1]^4 (the action the environment applied; with a relative thrust-rate mapping the
+/// last component is the applied lambda / lambda_max, which differs from the action above hover).
 #[inline]
 pub fn command_features(sim: &SimParams, s: &EnvState) -> [f32; COMMAND_OBS_DIM] {
     let c = &s.cmd_hist;
