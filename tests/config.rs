@@ -95,6 +95,13 @@ fn unknown_and_missing_fields_are_parse_errors_that_name_them() {
     assert!(Config::from_toml_str(&bad_type).unwrap_err().to_string().contains("history_len"));
     let bad_model = text.replace("model = \"paper\"", "model = \"nope\"");
     assert!(Config::from_toml_str(&bad_model).unwrap_err().to_string().contains("nope"));
+    // The thrust-rate mapping names its allowed values; the key it replaced is unknown.
+    let mapping = "thrust_rate_mapping = \"relative_above_hover\"";
+    assert!(text.contains(mapping));
+    let msg = Config::from_toml_str(&text.replace(mapping, "thrust_rate_mapping = \"quadratic\"")).unwrap_err().to_string();
+    assert!(["thrust_rate_mapping", "quadratic", "absolute", "relative_above_hover"].iter().all(|w| msg.contains(w)), "{msg}");
+    let msg = Config::from_toml_str(&text.replace(mapping, "relative_thrust_rate = true")).unwrap_err().to_string();
+    assert!(msg.contains("relative_thrust_rate"), "{msg}");
 }
 
 #[test]
