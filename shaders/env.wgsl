@@ -340,10 +340,9 @@ fn action_to_command(action: vec4<f32>, thrust: f32) -> vec4<f32> {
     let a = clamp(action, vec4<f32>(-1.0), vec4<f32>(1.0));
     var lambda = a.w * sim.max_thrust_rate;
     // The relative mappings scale by f_s / (m0 g) and saturate (env::dynamics::action_to_command).
-    if (sim.thrust_rate_mapping == THRUST_RATE_RELATIVE) {
-        lambda = clamp(lambda * thrust / nominal_hover_thrust(), -sim.max_thrust_rate, sim.max_thrust_rate);
-    } else if (sim.thrust_rate_mapping == THRUST_RATE_RELATIVE_ABOVE_HOVER) {
-        let f_s = max(thrust, nominal_hover_thrust());
+    let above_hover = sim.thrust_rate_mapping == THRUST_RATE_RELATIVE_ABOVE_HOVER;
+    if (sim.thrust_rate_mapping == THRUST_RATE_RELATIVE || above_hover) {
+        let f_s = select(thrust, max(thrust, nominal_hover_thrust()), above_hover);
         lambda = clamp(lambda * f_s / nominal_hover_thrust(), -sim.max_thrust_rate, sim.max_thrust_rate);
     }
     return vec4<f32>(a.xyz * sim.max_body_rate, lambda);

@@ -165,10 +165,11 @@ fn one_step_agrees_with_the_relative_thrust_rate() {
     one_step_agrees(&c);
 }
 
+/// The default mapping ("relative_above_hover") is `one_step_from_identical_states_agrees`'s.
 #[test]
-fn one_step_agrees_with_the_relative_thrust_rate_above_hover() {
+fn one_step_agrees_with_the_papers_absolute_thrust_rate() {
     let mut c = Config::default();
-    c.task.thrust_rate_mapping = mavtrack::config::ThrustRateMapping::RelativeAboveHover;
+    c.task.thrust_rate_mapping = mavtrack::config::ThrustRateMapping::Absolute;
     one_step_agrees(&c);
 }
 
