@@ -28,6 +28,23 @@ pub enum ConfigError {
     Parse(String),
 }
 
+/// One key on which two configs differ ([`Config::diff`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct KeyDiff {
+    /// Dotted key.
+    pub key: String,
+    /// Its value in the config `diff` was called on, as TOML.
+    pub ours: String,
+    /// Its value in the other config.
+    pub theirs: String,
+}
+
+impl std::fmt::Display for KeyDiff {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} ({} against {})", self.key, self.ours, self.theirs)
+    }
+}
+
 fn bad(field: &str, value: impl std::fmt::Display, allowed: impl Into<String>) -> ConfigError {
     ConfigError::OutOfRange { field: field.into(), value: value.to_string(), allowed: allowed.into() }
 }
@@ -577,6 +594,32 @@ impl Config {
         })
     }
 
+    /// The keys whose values differ between `self` and `other`, dotted (`sac.actor_hidden`),
+    /// each with both values as TOML, in the order of the config tree.
+    pub fn diff(&self, other: &Config) -> Vec<KeyDiff> {
+        fn walk(a: &toml::Value, b: &toml::Value, path: &str, out: &mut Vec<KeyDiff>) {
+            match (a, b) {
+                (toml::Value::Table(ta), toml::Value::Table(tb)) => {
+                    for (k, va) in ta {
+                        let key = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
+                        match tb.get(k) {
+                            Some(vb) => walk(va, vb, &key, out),
+                            None => out.push(KeyDiff { key, ours: va.to_string(), theirs: "(absent)".into() }),
+                        }
+                    }
+                }
+                _ if a != b => out.push(KeyDiff { key: path.to_string(), ours: a.to_string(), theirs: b.to_string() }),
+                _ => {}
+            }
+        }
+        let (a, b) = (toml::Value::try_from(self), toml::Value::try_from(other));
+        let mut out = Vec::new();
+        if let (Ok(a), Ok(b)) = (a, b) {
+            walk(&a, &b, "", &mut out);
+        }
+        out
+    }
+
     /// Steps per episode: `episode_duration / sampling_time`.
     pub fn max_episode_steps(&self) -> u32 {
         (self.task.episode_duration / self.dynamics.sampling_time).round() as u32
@@ -644,7 +687,7 @@ impl Config {
         interval("task.initial_yaw", t.initial_yaw, -std::f64::consts::PI, std::f64::consts::PI, true, " rad")?;
         let s = t.initial_thrust_spread;
         let (f_lo, f_hi) = (d.initial_thrust * (1.0 - s), d.initial_thrust * (1.0 + s));
-        if !(s >= 0.0 && s < 1.0 && f_lo >= d.thrust_min && f_hi <= d.thrust_max) {
+        if !((0.0..1.0).contains(&s) && f_lo >= d.thrust_min && f_hi <= d.thrust_max) {
             return Err(bad(
                 "task.initial_thrust_spread",
                 s,

@@ -82,21 +82,22 @@ enum Command {
         #[arg(long, default_value_t = 800)]
         steps: usize,
     },
-    /// Train the asymmetric SAC agent (paper defaults: configs/paper.toml).
+    /// Train the asymmetric SAC agent (default recipe: configs/paper.toml).
     Train {
-        /// Config file (TOML). On --resume the run's saved config is used (budgets excepted).
-        #[arg(long, default_value = "configs/paper.toml")]
-        config: PathBuf,
+        /// Config file (TOML; default configs/paper.toml). With --resume the run continues
+        /// with its own config, and a --config given must agree with it.
+        #[arg(long)]
+        config: Option<PathBuf>,
         /// Run directory (default runs/<config name>).
         #[arg(long)]
         out: Option<PathBuf>,
         /// Continue the run in this directory from its latest checkpoint.
         #[arg(long, conflicts_with = "out")]
         resume: Option<PathBuf>,
-        /// Override the config's seed.
+        /// Override the config's seed (with --resume: refused unless it is the run's).
         #[arg(long)]
         seed: Option<u32>,
-        /// Override train.budget_minutes.
+        /// Override train.budget_minutes (with --resume: extend or change the run's budget).
         #[arg(long)]
         budget_minutes: Option<f64>,
         /// Override train.budget_updates.
@@ -223,7 +224,10 @@ impl ControllerArgs {
         use mavtrack::eval::Controller;
         let mut v = Vec::new();
         if let Some(p) = &self.policy {
-            v.push(Controller::Policy(Box::new(mavtrack::sac::policy::Policy::load(p)?)));
+            let policy = mavtrack::sac::policy::Policy::load(p)?;
+            // Its contract against the config, before any run starts.
+            policy.fitted_sim(c).with_context(|| format!("{} cannot run under this config", p.display()))?;
+            v.push(Controller::Policy(Box::new(policy)));
         }
         if self.baseline.is_some() {
             let sim = mavtrack::env::SimParams::from_config(c);
@@ -272,11 +276,21 @@ fn set<T>(slot: &mut T, flag: Option<T>) {
     }
 }
 
-fn load(path: &PathBuf) -> Result<Config> {
+/// The config `train` uses when none is given.
+const DEFAULT_CONFIG: &str = "configs/paper.toml";
+
+fn load(path: &std::path::Path) -> Result<Config> {
     Ok(Config::load(path)?)
 }
 
 fn main() {
+    // A closed stdout (`mavtrack probe ... | head -2`) ends the process quietly, as it does
+    // Unix tools, instead of a panic in println!.
+    #[cfg(unix)]
+    // SAFETY: restoring a signal's default disposition at start-up, before any thread exists.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     if let Err(e) = run(Cli::parse()) {
         eprintln!("error: {e:#}");
         std::process::exit(2);
@@ -343,7 +357,21 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Train { config, out, resume, seed, budget_minutes, budget_updates, budget_env_steps, backend, adapter, quiet } => {
-            let mut c = load(&config)?;
+            let (mut c, dir, is_resume) = match resume {
+                Some(dir) => {
+                    // The run goes on as it was configured; a --config given is only checked.
+                    let run = mavtrack::train::run_config(&dir)?;
+                    if let Some(path) = &config {
+                        mavtrack::train::check_resume_config(&run, &load(path)?, &path.display().to_string())?;
+                    }
+                    (run, dir, true)
+                }
+                None => {
+                    let path = config.unwrap_or_else(|| PathBuf::from(DEFAULT_CONFIG));
+                    let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("run").to_string();
+                    (load(&path)?, out.unwrap_or_else(|| PathBuf::from("runs").join(stem)), false)
+                }
+            };
             set(&mut c.backend, backend);
             set(&mut c.adapter, adapter);
             set(&mut c.seed, seed);
@@ -351,11 +379,6 @@ fn run(cli: Cli) -> Result<()> {
             set(&mut c.train.budget_updates, budget_updates);
             set(&mut c.train.budget_env_steps, budget_env_steps);
             c.validate()?;
-            let stem = config.file_stem().and_then(|s| s.to_str()).unwrap_or("run").to_string();
-            let (dir, is_resume) = match resume {
-                Some(r) => (r, true),
-                None => (out.unwrap_or_else(|| PathBuf::from("runs").join(stem)), false),
-            };
             let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
             {
                 let stop = stop.clone();

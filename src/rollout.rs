@@ -66,14 +66,30 @@ pub struct InitSpec {
     pub target: TargetSpec,
 }
 
-fn finite3(field: &str, v: [f64; 3]) -> Result<[f32; 3]> {
+/// `x` for a message: in exponent notation when very large or small (`1e300`, not 301 digits).
+fn num(x: f64) -> String {
+    if x != 0.0 && !(1e-4..1e6).contains(&x.abs()) {
+        format!("{x:e}")
+    } else {
+        x.to_string()
+    }
+}
+
+/// `v` as `f32`, each entry inside `[-max, max]` (in `unit`); the error names the entry.
+fn within3(field: &str, v: [f64; 3], max: f64, unit: &str) -> Result<[f32; 3]> {
     for (i, x) in v.iter().enumerate() {
-        if !x.is_finite() {
-            bail!("{field}[{i}] = {x}: must be finite");
+        if !(x.is_finite() && x.abs() <= max) {
+            bail!("{field}[{i}] = {}: must be in [-{max}, {max}] {unit}", num(*x));
         }
     }
     Ok(v.map(|x| x as f32))
 }
+
+/// Largest |position| of an initial-state file, m: the distance at which a run counts as
+/// diverged (1 km).
+pub const MAX_POSITION: f64 = 1e3;
+/// Largest |velocity| of an initial-state file, m/s.
+pub const MAX_VELOCITY: f64 = 100.0;
 
 impl InitSpec {
     /// Check the file against the config and build the kernel structs.
@@ -90,14 +106,14 @@ impl InitSpec {
             _ => bail!("give exactly one of `quaternion` and `rotation`"),
         };
         if !(self.thrust >= sim.thrust_min as f64 && self.thrust <= sim.thrust_max as f64) {
-            bail!("thrust = {}: must be in [{}, {}] N", self.thrust, sim.thrust_min, sim.thrust_max);
+            bail!("thrust = {}: must be in [{}, {}] N", num(self.thrust), sim.thrust_min, sim.thrust_max);
         }
         if !(self.alpha > 0.0 && self.alpha <= 10.0) {
-            bail!("alpha = {}: must be in (0, 10]", self.alpha);
+            bail!("alpha = {}: must be in (0, 10]", num(self.alpha));
         }
         let max_delay = CMD_BUF_LEN as f64 * sim.ts as f64;
         if !(self.delay >= 0.0 && self.delay <= max_delay) {
-            bail!("delay = {}: must be in [0, {max_delay}] s", self.delay);
+            bail!("delay = {}: must be in [0, {max_delay}] s", num(self.delay));
         }
         let t = &self.target;
         let fam = match t.family.as_str() {
@@ -109,41 +125,62 @@ impl InitSpec {
         if !(t.stop_start >= 0.0 && t.stop_duration >= 0.0 && t.stop_start.is_finite() && t.stop_duration.is_finite()) {
             bail!("target.stop_start / stop_duration = {} / {}: must be finite and >= 0", t.stop_start, t.stop_duration);
         }
-        let state = EnvState::start(finite3("p", self.p)?, finite3("v", self.v)?, q, self.thrust as f32, 0);
+        if !(t.frequency.iter().all(|f| (0.0..=100.0).contains(f))) {
+            bail!("target.frequency = {:?}: each must be in [0, 100] Hz", t.frequency);
+        }
+        if !(t.stop_start <= 1e6 && t.stop_duration <= 1e6) {
+            bail!("target.stop_start / stop_duration = {} / {}: must be in [0, 1e6] s", t.stop_start, t.stop_duration);
+        }
+        let (p_max, v_max) = (MAX_POSITION, MAX_VELOCITY);
+        let state = EnvState::start(within3("p", self.p, p_max, "m")?, within3("v", self.v, v_max, "m/s")?, q, self.thrust as f32, 0);
         let ep = EpisodeParams {
             alpha: self.alpha as f32,
             delay: self.delay as f32,
             family: fam,
             stop_start: t.stop_start as f32,
             stop_duration: t.stop_duration as f32,
-            target_p0: finite3("target.p0", t.p0)?,
-            amplitude: finite3("target.amplitude", t.amplitude)?,
-            frequency: finite3("target.frequency", t.frequency)?,
-            phase: finite3("target.phase", t.phase)?,
-            ramp_velocity: finite3("target.velocity", t.velocity)?,
+            target_p0: within3("target.p0", t.p0, p_max, "m")?,
+            amplitude: within3("target.amplitude", t.amplitude, p_max, "m")?,
+            frequency: within3("target.frequency", t.frequency, 100.0, "Hz")?,
+            phase: within3("target.phase", t.phase, 100.0, "rad")?,
+            ramp_velocity: within3("target.velocity", t.velocity, v_max, "m/s")?,
         };
         Ok((state, ep))
     }
 }
 
-/// Read an actions CSV: a header row, then 4 normalised values per row.
+/// The header an actions CSV must start with.
+pub const ACTIONS_HEADER: [&str; ACT_DIM] = ["a0", "a1", "a2", "a3"];
+
+/// Read an actions CSV: the header `a0,a1,a2,a3`, then at least one row of 4 normalised values,
+/// each in [-1, 1]. Rows are numbered as in the file (the header is row 1); any bad value is
+/// an error naming its row, column and value, never a clamp.
 pub fn read_actions(path: &Path) -> Result<Vec<[f32; 4]>> {
-    let mut rdr = csv::ReaderBuilder::new().has_headers(true).trim(csv::Trim::All).from_path(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let name = path.display();
+    let mut rdr = csv::ReaderBuilder::new().has_headers(true).trim(csv::Trim::All).from_path(path).with_context(|| format!("cannot read {name}"))?;
+    let header = rdr.headers().with_context(|| format!("{name}: row 1 (the header)"))?.clone();
+    if header.iter().ne(ACTIONS_HEADER) {
+        bail!("{name}: row 1 is {:?}: must be the header a0,a1,a2,a3 (a file without it would lose its first action)", header.iter().collect::<Vec<_>>().join(","));
+    }
     let mut out = Vec::new();
     for (i, rec) in rdr.records().enumerate() {
-        let rec = rec.with_context(|| format!("{}: row {}", path.display(), i + 1))?;
+        let row = i + 2;
+        let rec = rec.with_context(|| format!("{name}: row {row}"))?;
         if rec.len() != ACT_DIM {
-            bail!("{}: row {} has {} columns, expected 4 (a0..a3 in [-1, 1])", path.display(), i + 1, rec.len());
+            bail!("{name}: row {row} has {} columns, expected 4 (a0..a3 in [-1, 1])", rec.len());
         }
         let mut a = [0.0f32; 4];
         for (j, field) in rec.iter().enumerate() {
-            let v: f32 = field.parse().with_context(|| format!("{}: row {}, column {}: {field:?} is not a number", path.display(), i + 1, j))?;
-            if !v.is_finite() {
-                bail!("{}: row {}, column {}: {v} is not finite", path.display(), i + 1, j);
+            let v: f32 = field.parse().with_context(|| format!("{name}: row {row}, column a{j}: {field:?} is not a number"))?;
+            if !(-1.0..=1.0).contains(&v) {
+                bail!("{name}: row {row}, column a{j} = {field}: must be in [-1, 1] (normalised actions)");
             }
             a[j] = v;
         }
         out.push(a);
+    }
+    if out.is_empty() {
+        bail!("{name}: no actions after the header: give at least one row a0,a1,a2,a3");
     }
     Ok(out)
 }
@@ -172,8 +209,8 @@ pub fn replay(sim: &SimParams, state: EnvState, ep: &EpisodeParams, actions: &[[
     let o = observe(sim, ep, &state, [0.0; 3]);
     rows.push(ReplayRow { step: 0, state, target: target_at(ep, 0.0).p, y: o.y, reward: [0.0; 4], flags: 0 });
     let mut s = state;
-    for a in actions {
-        let a = a.map(|x| x.clamp(-1.0, 1.0));
+    for &a in actions {
+        debug_assert!(a.iter().all(|x| (-1.0..=1.0).contains(x)), "read_actions checks the range");
         let (next, w) = step_env(sim, &s, ep, a);
         let o = observe(sim, ep, &next, w);
         let r = reward(sim, &o, a, next.step);

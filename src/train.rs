@@ -9,7 +9,9 @@
 use crate::config::Config;
 use crate::env::{BatchedEnv, CpuEnv, EnvSnapshot, EnvState, EpisodeParams, SimParams, StepOut, ACT_DIM, CRITIC_OBS_DIM};
 use crate::rng::CounterRng;
-use crate::sac::checkpoint::{checkpoint_dir, commit_checkpoint, load_sac, read_replay, sac_tensors, write_replay, LoadedTensors, Tensors};
+use crate::rundir::RunLock;
+use crate::sac::checkpoint::{checkpoint_dir, commit_checkpoint, load_sac, read_replay, remove_leftovers, sac_tensors, write_replay, LoadedTensors, Tensors};
+use crate::store::atomic_write;
 use crate::sac::policy::{scale_actions, Policy};
 use crate::sac::{Batch, ReplayBuffer, Sac, UpdateStats};
 use anyhow::{bail, Context, Result};
@@ -150,34 +152,37 @@ pub fn peak_rss_mb() -> f64 {
 }
 
 /// Keep only the metrics rows of updates <= `updates` (drops rows a killed session wrote
-/// after its last checkpoint, so a resumed log has no duplicates).
+/// after its last checkpoint, so a resumed log has no duplicates), and only whole rows: a
+/// line cut short by a kill (no newline, or too few columns) is dropped.
 fn truncate_metrics(path: &Path, updates: u64) -> Result<()> {
     if !path.exists() {
         return Ok(());
     }
-    let text = std::fs::read_to_string(path)?;
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     // A file from a version with fewer columns (they are only ever appended) gets the
     // current header and NaN in the new columns of its old rows.
     let old_cols = text.lines().next().map_or(0, |h| h.split(',').count());
     let new_cols = METRICS_HEADER.split(',').count();
     anyhow::ensure!(old_cols <= new_cols, "{}: {old_cols} columns, more than this version's {new_cols}", path.display());
     let pad = ",NaN".repeat(new_cols - old_cols);
+    let whole = text.rfind('\n').map_or("", |end| &text[..end]);
     let mut kept = format!("{METRICS_HEADER}\n");
-    for line in text.lines().skip(1) {
-        if line.split(',').nth(1).and_then(|u| u.parse::<u64>().ok()).is_some_and(|u| u <= updates) {
+    for line in whole.lines().skip(1) {
+        let fields: Vec<&str> = line.split(',').collect();
+        if fields.len() == old_cols && fields[1].parse::<u64>().is_ok_and(|u| u <= updates) {
             kept.push_str(line);
             kept.push_str(&pad);
             kept.push('\n');
         }
     }
-    crate::sac::checkpoint::atomic_write(path, kept.as_bytes())
+    atomic_write(path, kept.as_bytes())
 }
 
 /// `n` records of `T` from a checkpoint. Fields of the GPU-shared structs are only ever
 /// appended, so a record written by an older version (shorter) is zero-extended.
 fn pod_records<T: bytemuck::Pod>(bytes: &[u8], n: usize) -> Result<Vec<T>> {
     let size = std::mem::size_of::<T>();
-    anyhow::ensure!(n > 0 && bytes.len() % n == 0, "checkpoint record array of {} bytes does not split into {n} records", bytes.len());
+    anyhow::ensure!(n > 0 && bytes.len().is_multiple_of(n), "checkpoint record array of {} bytes does not split into {n} records", bytes.len());
     let old = bytes.len() / n;
     anyhow::ensure!(old <= size, "checkpoint records of {old} bytes are longer than this version's {size}: written by a newer version?");
     let mut out = vec![T::zeroed(); n];
@@ -255,7 +260,7 @@ impl Run {
         run.env.restore(&EnvSnapshot { seed: run.sim.seed, states, episodes, history })?;
         run.out.actor_obs = t.f32("env.actor_obs", &[run.out.actor_obs.len()])?;
         run.out.critic_obs = t.f32("env.critic_obs", &[run.out.critic_obs.len()])?;
-        run.replay = read_replay(&dir.join("replay.bin"))?;
+        run.replay = read_replay(&dir.join("replay.bin"), &run.replay)?;
         Ok(run)
     }
 
@@ -346,6 +351,40 @@ pub fn source_commit() -> String {
         .clone()
 }
 
+/// Keys a resumed session may give values other than its run's: the budgets (extended by
+/// flags) and where the environments run.
+const SESSION_KEYS: [&str; 5] = ["train.budget_env_steps", "train.budget_updates", "train.budget_minutes", "backend", "adapter"];
+
+/// Refuse a resumed session whose `other` config (named `what`) differs from the run's `run`
+/// in a key that `excused` does not excuse; the error names every such key with both values.
+fn refuse_changes(run: &Config, other: &Config, what: &str, excused: impl Fn(&str) -> bool) -> Result<()> {
+    let refused: Vec<String> =
+        run.diff(other).into_iter().filter(|d| !excused(&d.key)).map(|d| format!("{} = {} in the run, {} in {what}", d.key, d.ours, d.theirs)).collect();
+    if !refused.is_empty() {
+        bail!(
+            "--resume continues a run as it was configured (its latest checkpoint's config), but {}; \
+             only the budgets may change, by --budget-updates, --budget-env-steps or --budget-minutes",
+            refused.join("; ")
+        );
+    }
+    Ok(())
+}
+
+/// Refuse a config given to a resumed run (`train --resume DIR --config C`, named `what`)
+/// that differs from the run's in any key but where the environments run: a resumed run
+/// continues as it was configured, and its budgets change by flags only.
+pub fn check_resume_config(run: &Config, given: &Config, what: &str) -> Result<()> {
+    refuse_changes(run, given, what, |key| key == "backend" || key == "adapter")
+}
+
+/// The config of the run in `out` as its latest checkpoint holds it: what `train --resume`
+/// continues with (the budgets may then be extended).
+pub fn run_config(out: &Path) -> Result<Config> {
+    let dir = checkpoint_dir(&out.join("ckpt"), "latest")?.with_context(|| format!("--resume: {} has no checkpoint", out.display()))?;
+    let t = LoadedTensors::read(&dir.join("model.safetensors"))?;
+    Ok(checkpoint_meta(&t)?.0)
+}
+
 /// Summary of a finished session.
 #[derive(Clone, Debug)]
 pub struct TrainSummary {
@@ -378,31 +417,55 @@ fn budget_fraction(c: &Config, p: &Progress) -> f64 {
 pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> {
     config.validate()?;
     let ckpt = opts.out.join("ckpt");
+    let lock;
     let mut run = if opts.resume {
+        anyhow::ensure!(opts.out.is_dir(), "--resume: {} is not a run directory", opts.out.display());
+        lock = RunLock::acquire(&opts.out)?;
+        remove_leftovers(&opts.out)?;
         let dir = checkpoint_dir(&ckpt, "latest")?.with_context(|| format!("--resume: {} has no checkpoint", opts.out.display()))?;
         let mut r = Run::load(&dir, config)?;
+        refuse_changes(&r.config, config, "the session's config", |key| SESSION_KEYS.contains(&key))?;
+        // The run's config.toml is a record of it: an edit is refused, not silently ignored.
+        // Its budgets may be the run's or this session's (a session writes it as it starts).
+        let mut extended = r.config.clone();
+        extended.train.budget_env_steps = config.train.budget_env_steps;
+        extended.train.budget_updates = config.train.budget_updates;
+        extended.train.budget_minutes = config.train.budget_minutes;
+        let saved_path = opts.out.join("config.toml");
+        if saved_path.exists() {
+            let saved = Config::load(&saved_path).with_context(|| format!("--resume: {} is the run's record of its config", saved_path.display()))?;
+            let also_session = extended.diff(&saved);
+            let excused = |key: &str| match key {
+                "backend" | "adapter" => true,
+                k if k.starts_with("train.budget_") => !also_session.iter().any(|d| d.key == k),
+                _ => false,
+            };
+            refuse_changes(&r.config, &saved, &saved_path.display().to_string(), excused)?;
+        }
         // The caller may extend the budget of a resumed run; nothing else changes.
-        r.config.train.budget_env_steps = config.train.budget_env_steps;
-        r.config.train.budget_updates = config.train.budget_updates;
-        r.config.train.budget_minutes = config.train.budget_minutes;
+        r.config = extended;
         r.config.validate()?;
         r
     } else {
-        if checkpoint_dir(&ckpt, "latest")?.is_some() {
+        std::fs::create_dir_all(&opts.out).with_context(|| format!("cannot create {}", opts.out.display()))?;
+        lock = RunLock::acquire(&opts.out)?;
+        if ckpt.join("latest.json").exists() {
             bail!("{} already holds a run: pass --resume to continue it, or choose another --out", opts.out.display());
         }
-        std::fs::create_dir_all(&opts.out).with_context(|| format!("cannot create {}", opts.out.display()))?;
+        remove_leftovers(&opts.out)?;
         Run::fresh(config)?
     };
+    let replay_bytes = run.config.sac.buffer_size as u128 * run.replay.bytes_per_transition() as u128;
+    crate::memory::ensure_fits(&format!("the replay buffer (sac.buffer_size = {} transitions)", run.config.sac.buffer_size), replay_bytes)?;
     let c = run.config.clone();
-    crate::sac::checkpoint::atomic_write(&opts.out.join("config.toml"), toml::to_string(&c)?.as_bytes())?;
+    atomic_write(&opts.out.join("config.toml"), toml::to_string(&c)?.as_bytes())?;
     let metrics_path = opts.out.join("metrics.csv");
     if opts.resume {
         truncate_metrics(&metrics_path, run.p.updates)?;
     } else {
-        std::fs::write(&metrics_path, format!("{METRICS_HEADER}\n"))?;
+        atomic_write(&metrics_path, format!("{METRICS_HEADER}\n").as_bytes())?;
     }
-    let mut metrics = std::fs::OpenOptions::new().append(true).open(&metrics_path)?;
+    let mut metrics = std::fs::OpenOptions::new().append(true).open(&metrics_path).with_context(|| format!("cannot open {}", metrics_path.display()))?;
 
     let n = c.train.num_envs;
     let (h, cd) = (run.sim.actor_obs_dim(), CRITIC_OBS_DIM);
@@ -433,6 +496,8 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
     let wall0 = run.p.wall_secs;
     let start_updates = run.p.updates;
     let mut window_t = Instant::now();
+    // The update of this session's last checkpoint: the final one is not written twice.
+    let mut saved_at = None;
 
     loop {
         run.p.wall_secs = wall0 + session_start.elapsed().as_secs_f64();
@@ -519,15 +584,15 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
                 window_t = Instant::now();
                 let per = |x: f64, k: u64| if k > 0 { x / k as f64 } else { f64::NAN };
                 let (er, ee, ec) = eval.map_or((f64::NAN, f64::NAN, f64::NAN), |e| (e.mean_return, e.mean_err, e.collisions as f64));
-                writeln!(
-                    metrics,
-                    "{},{},{},{:.1},{:.1},{:.2},{:.4},{:.5},{:.1},{},{},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.5},{},{:.0},{:.5}",
+                let row = format!(
+                    "{},{},{},{:.1},{:.1},{:.2},{:.4},{:.5},{:.1},{},{},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.5},{},{:.0},{:.5}\n",
                     run.p.env_steps, u, run.p.episodes, run.p.wall_secs, w.env_steps as f64 / secs, w.updates as f64 / secs,
                     per(w.ep_return, w.episodes), per(w.ep_err, w.episodes), per(w.ep_len, w.episodes), w.collisions, w.lost,
                     per(w.q_loss, w.updates), per(w.actor_loss, w.updates), per(w.alpha, w.updates), per(w.log_pi, w.updates), per(w.q_mean, w.updates),
                     er, ee, ec, peak_rss_mb(), per(w.smooth_loss, w.updates)
-                )?;
-                metrics.flush()?;
+                );
+                // One write per row, so a kill leaves whole rows and at most one cut-off line.
+                metrics.write_all(row.as_bytes()).with_context(|| format!("cannot append to {}", metrics_path.display()))?;
                 bar.set_message(format!(
                     "{:.0} env-steps/s {:.0} upd/s | ep {} return {:.1} |e| {:.3} m | eval |e| {:.3}",
                     w.env_steps as f64 / secs, w.updates as f64 / secs, run.p.episodes, per(w.ep_return, w.episodes), per(w.ep_err, w.episodes),
@@ -538,6 +603,7 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
                 run.p.window.secs += window_t.elapsed().as_secs_f64();
                 window_t = Instant::now();
                 save_latest(&mut run, &ckpt, &opts.out, &rng_act, &rng_replay, &rng_update)?;
+                saved_at = Some(u);
             }
         }
         bar.set_position((budget_fraction(&c, &run.p) * 1000.0) as u64);
@@ -545,7 +611,10 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
     bar.finish_and_clear();
     run.p.wall_secs = wall0 + session_start.elapsed().as_secs_f64();
     run.p.window.secs += window_t.elapsed().as_secs_f64();
-    save_latest(&mut run, &ckpt, &opts.out, &rng_act, &rng_replay, &rng_update)?;
+    if saved_at != Some(run.p.updates) {
+        save_latest(&mut run, &ckpt, &opts.out, &rng_act, &rng_replay, &rng_update)?;
+    }
+    drop(lock);
     Ok(TrainSummary { progress: run.p.clone(), last_eval, out: opts.out.clone() })
 }
 

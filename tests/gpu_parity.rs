@@ -176,11 +176,11 @@ fn one_step_agrees_with_the_papers_absolute_thrust_rate() {
 fn one_step_agrees(c: &Config) {
     let Some(ctx) = context() else { return };
     let n = 2048;
-    let mut cpu = CpuEnv::new(&c, n, None).unwrap();
+    let mut cpu = CpuEnv::new(c, n, None).unwrap();
     let mut oc = StepOut::new(n, cpu.sim());
     cpu.reset(3, &mut oc).unwrap();
     let mut rng = CounterRng::new(3, 3);
-    let mut gpu = GpuEnv::new(ctx, &c, n, 1).unwrap();
+    let mut gpu = GpuEnv::new(ctx, c, n, 1).unwrap();
     let mut og = StepOut::new(n, gpu.sim());
     gpu.reset(3, &mut og).unwrap(); // same seed as the CPU batch
     let (mut worst, mut lost) = (0.0f32, 0usize);
@@ -193,7 +193,7 @@ fn one_step_agrees(c: &Config) {
         }
         gpu.write_state(&cpu.states, &cpu.episodes, &cpu.history).unwrap();
         let a = random_actions(&mut rng, n);
-        let mut cpu2 = CpuEnv::new(&c, n, None).unwrap();
+        let mut cpu2 = CpuEnv::new(c, n, None).unwrap();
         cpu2.reset(3, &mut StepOut::new(n, cpu2.sim())).unwrap();
         cpu2.states = cpu.states.clone();
         cpu2.episodes = cpu.episodes.clone();
@@ -337,8 +337,7 @@ fn too_many_environments_is_a_clear_error() {
 #[test]
 fn training_runs_on_the_wgpu_backend_and_resumes() {
     let Some(_ctx) = context() else { return };
-    let mut c = Config::default();
-    c.backend = mavtrack::gpu::Backend::Wgpu;
+    let mut c = Config { backend: mavtrack::gpu::Backend::Wgpu, ..Config::default() };
     c.sac.actor_hidden = vec![16];
     c.sac.critic_hidden = vec![16];
     c.sac.batch_size = 32;

@@ -100,14 +100,59 @@ fn next_observation_round_trips(observe_command: bool) {
     assert!(resets > 0, "the check must cross auto-resets");
     // The replay file keeps the extra values and reads back equal.
     let path = std::env::temp_dir().join(format!("mavtrack_replay_{}_{observe_command}.bin", std::process::id()));
+    let like = ReplayBuffer::new(r.capacity, r.obs_dim, r.extra_dim, r.critic_dim);
     mavtrack::sac::checkpoint::write_replay(&path, &r).unwrap();
-    assert_eq!(mavtrack::sac::checkpoint::read_replay(&path).unwrap(), r);
+    assert_eq!(mavtrack::sac::checkpoint::read_replay(&path, &like).unwrap(), r);
     if !observe_command {
         // Version 1 files (checkpoints from before the command state) have no extra_dim field.
         let v2 = std::fs::read(&path).unwrap();
         let v1 = [&b"MAVRPL1\n"[..], &v2[8..24], &v2[32..]].concat();
         std::fs::write(&path, v1).unwrap();
-        assert_eq!(mavtrack::sac::checkpoint::read_replay(&path).unwrap(), r);
+        assert_eq!(mavtrack::sac::checkpoint::read_replay(&path, &like).unwrap(), r);
     }
+    std::fs::remove_file(&path).ok();
+}
+
+/// A damaged replay file is refused before anything is allocated, with the file, its size and
+/// what its header implies: truncated, a header claiming a huge capacity or other widths.
+#[test]
+fn damaged_replay_files_are_refused_naming_the_file_and_sizes() {
+    use mavtrack::sac::checkpoint::{read_replay, write_replay};
+    let mut r = ReplayBuffer::new(100, 45, 0, 9);
+    for k in 0..30 {
+        let o: Vec<f32> = (0..45).map(|i| (k * 45 + i) as f32).collect();
+        let mut next = o[3..].to_vec();
+        next.extend([1.0, 2.0, 3.0]);
+        r.push(&o, &[0.5; 9], &[0.1; 4], 1.0, false, false, &next, &[0.25; 9]);
+    }
+    let like = ReplayBuffer::new(100, 45, 0, 9);
+    let path = std::env::temp_dir().join(format!("mavtrack_replay_damaged_{}.bin", std::process::id()));
+    write_replay(&path, &r).unwrap();
+    let good = std::fs::read(&path).unwrap();
+    assert_eq!(read_replay(&path, &like).unwrap(), r);
+    let err_of = |bytes: &[u8], like: &ReplayBuffer| {
+        std::fs::write(&path, bytes).unwrap();
+        format!("{:#}", read_replay(&path, like).unwrap_err())
+    };
+    let name = path.display().to_string();
+    // Truncated: in the data, and inside the header.
+    let err = err_of(&good[..good.len() - 100], &like);
+    assert!(err.contains(&name) && err.contains(&format!("{} bytes", good.len() - 100)) && err.contains(&good.len().to_string()), "{err}");
+    let err = err_of(&good[..20], &like);
+    assert!(err.contains(&name) && err.contains("truncated"), "{err}");
+    // A header claiming capacity 2^63.
+    let mut huge = good.clone();
+    huge[8..16].copy_from_slice(&(1u64 << 63).to_le_bytes());
+    let err = err_of(&huge, &like);
+    assert!(err.contains(&name) && err.contains("9223372036854775808"), "{err}");
+    // A length beyond the capacity, and a file of another run's widths.
+    let mut long = good.clone();
+    long[40..48].copy_from_slice(&1000u64.to_le_bytes());
+    assert!(err_of(&long, &like).contains("corrupt replay header"));
+    let err = err_of(&good, &ReplayBuffer::new(100, 50, 5, 9));
+    assert!(err.contains("the run's config gives"), "{err}");
+    // Trailing garbage is not a replay file either.
+    let err = err_of(&[&good[..], &[0u8; 7]].concat(), &like);
+    assert!(err.contains("truncated or corrupt"), "{err}");
     std::fs::remove_file(&path).ok();
 }

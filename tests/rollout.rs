@@ -88,7 +88,7 @@ fn bad_initial_states_get_clear_errors() {
     std::fs::write(&bad_acts, "a0,a1,a2,a3\n0,0,0,0\n0,NaN,0,0\n").unwrap();
     let o = bin().args(["rollout", "--init", "configs/examples/init_hover.json", "--actions"]).arg(&bad_acts).arg("--out").arg(tmp("y.csv")).output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("row 2, column 1"), "{err}");
+    assert!(!o.status.success() && err.contains("row 3, column a1 = NaN"), "{err}");
 }
 
 #[test]

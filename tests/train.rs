@@ -4,32 +4,14 @@
 use mavtrack::config::Config;
 use mavtrack::sac::policy::Policy;
 use mavtrack::train::{evaluate, train, TrainOptions};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
-fn tiny_config() -> Config {
-    let mut c = Config::default();
-    c.backend = mavtrack::gpu::Backend::Cpu; // tests never depend on a GPU
-    c.sac.actor_hidden = vec![32, 32];
-    c.sac.critic_hidden = vec![32, 32];
-    c.sac.batch_size = 64;
-    c.sac.buffer_size = 5_000;
-    c.train.num_envs = 4;
-    c.train.updates_per_step = 1;
-    c.train.warmup_steps = 200;
-    c.train.budget_minutes = 0.0;
-    c.train.budget_updates = 300;
-    c.train.eval_every_updates = 100;
-    c.train.eval_episodes = 2;
-    c.train.checkpoint_every_updates = 100;
-    c.train.log_every_updates = 50;
-    c.task.episode_duration = 2.0;
-    c.target.stop_probability = 0.0;
-    c
-}
+mod common;
+use common::tiny_config;
 
 /// The trained actor's parameters (the policy file's metadata holds wall-clock provenance).
-fn actor_params(out: &PathBuf) -> Vec<f32> {
+fn actor_params(out: &Path) -> Vec<f32> {
     Policy::load(&out.join("policy.safetensors")).unwrap().actor.params
 }
 
@@ -39,12 +21,12 @@ fn dir(name: &str) -> PathBuf {
     d
 }
 
-fn opts(out: &PathBuf, resume: bool, session: Option<u64>) -> TrainOptions {
-    TrainOptions { out: out.clone(), resume, progress: false, session_updates: session }
+fn opts(out: &Path, resume: bool, session: Option<u64>) -> TrainOptions {
+    TrainOptions { out: out.to_path_buf(), resume, progress: false, session_updates: session }
 }
 
 /// metrics.csv without the columns that measure time or memory.
-fn metrics_without_timing(out: &PathBuf) -> Vec<String> {
+fn metrics_without_timing(out: &Path) -> Vec<String> {
     let text = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
     let timing = [3usize, 4, 5, 19];
     text.lines().map(|l| l.split(',').enumerate().filter(|(i, _)| !timing.contains(i)).map(|(_, v)| v).collect::<Vec<_>>().join(",")).collect()
@@ -135,7 +117,8 @@ fn policy_file_round_trips_and_checks_the_contract() {
     assert!(err.contains("history_len"), "{err}");
     let mut other = c.clone();
     other.dynamics.max_body_rate = 3.0;
-    assert!(p.check_compatible(&mavtrack::env::SimParams::from_config(&other)).unwrap_err().to_string().contains("scaling"));
+    let err = p.check_compatible(&mavtrack::env::SimParams::from_config(&other)).unwrap_err().to_string();
+    assert!(err.contains("dynamics.max_body_rate = 4 rad/s but the config has 3 rad/s"), "{err}");
     let mut other = c.clone();
     other.task.observe_command = false;
     let err = p.check_compatible(&mavtrack::env::SimParams::from_config(&other)).unwrap_err().to_string();
@@ -168,7 +151,7 @@ fn policy_file_round_trips_and_checks_the_contract() {
     let mut unknown = p.clone();
     unknown.meta.action_layout = "tanh-normalised-[wx,wy,wz,lambda*g(f)]/v9".into();
     let err = unknown.check_compatible(&mavtrack::env::SimParams::from_config(&c)).unwrap_err().to_string();
-    assert!(err.contains("action layout") && err.contains(ACTION_LAYOUT_RELATIVE_ABOVE_HOVER), "{err}");
+    assert!(err.contains("action_layout") && err.contains(ACTION_LAYOUT_RELATIVE_ABOVE_HOVER), "{err}");
     assert!(Policy::load(&out.join("metrics.csv")).is_err());
 }
 
@@ -380,8 +363,7 @@ fn stop_flag() -> AtomicBool {
 /// place (0.50 m) or random actions (2.9 m) reach. About 20 s of training.
 #[test]
 fn sac_learns_the_easy_setting() {
-    let mut c = Config::default();
-    c.backend = mavtrack::gpu::Backend::Cpu; // tests never depend on a GPU
+    let mut c = Config { backend: mavtrack::gpu::Backend::Cpu, ..Config::default() }; // tests never depend on a GPU
     c.domain.alpha = [1.0, 1.0];
     c.domain.delay = [0.0, 0.0];
     c.sac.action_scale = [0.25; 4];
@@ -427,8 +409,7 @@ fn sac_learns_the_easy_setting() {
 #[test]
 fn sac_solves_a_bandit() {
     use mavtrack::sac::{Batch, ReplayBuffer, Sac};
-    let mut c = Config::default();
-    c.backend = mavtrack::gpu::Backend::Cpu; // tests never depend on a GPU
+    let mut c = Config { backend: mavtrack::gpu::Backend::Cpu, ..Config::default() }; // tests never depend on a GPU
     c.sac.actor_hidden = vec![64, 64];
     c.sac.critic_hidden = vec![64, 64];
     let mut rng = mavtrack::rng::CounterRng::new(0, 0);
@@ -485,4 +466,56 @@ fn deployed_actor_is_the_polyak_average_of_the_live_actor() {
     sac.mean_actions(&obs[..45], &mut m_live);
     sac.actor_avg = avg;
     assert_ne!(m_avg, m_live, "mean actions come from the averaged actor");
+}
+
+/// `train --resume DIR` continues the run as it was configured (its own budgets and backend,
+/// not configs/paper.toml's); a different --config, --seed or an edited DIR/config.toml is
+/// refused naming the keys; only the budget flags change it.
+#[test]
+fn a_resumed_run_keeps_its_config_and_refuses_changes_by_key() {
+    let root = dir("resume-config");
+    std::fs::create_dir_all(&root).unwrap();
+    let c = tiny_config();
+    let cfg = root.join("tiny.toml");
+    std::fs::write(&cfg, toml::to_string(&c).unwrap()).unwrap();
+    let run = root.join("run");
+    let train = |args: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_mavtrack")).arg("train").arg("--quiet").args(args).output().unwrap();
+        (out.status.code(), String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr))
+    };
+    let (r, d, cf) = (run.to_str().unwrap(), "--resume", cfg.to_str().unwrap());
+    let (code, text) = train(&["--config", cf, "--out", r]);
+    assert_eq!(code, Some(0), "{text}");
+    // No --config: the run's own budget (300 updates, not the default recipe's 60 minutes)
+    // and backend.
+    let (code, text) = train(&[d, r]);
+    assert_eq!(code, Some(0), "{text}");
+    assert!(text.contains(" 300 updates"), "{text}");
+    let saved = mavtrack::config::Config::load(&run.join("config.toml")).unwrap();
+    assert_eq!((saved.backend, saved.train.budget_minutes), (mavtrack::gpu::Backend::Cpu, 0.0));
+    // The same config is fine; another one, another seed, or an edited record is refused.
+    assert_eq!(train(&[d, r, "--config", cf]).0, Some(0));
+    let mut wider = c.clone();
+    wider.sac.actor_hidden = vec![64, 64];
+    wider.task.history_len = 10;
+    let cfg2 = root.join("wider.toml");
+    std::fs::write(&cfg2, toml::to_string(&wider).unwrap()).unwrap();
+    let (code, text) = train(&[d, r, "--config", cfg2.to_str().unwrap()]);
+    assert_eq!(code, Some(2), "{text}");
+    assert!(text.contains("task.history_len = 15 in the run, 10 in") && text.contains("sac.actor_hidden = [32, 32] in the run, [64, 64] in"), "{text}");
+    assert!(text.contains("wider.toml"), "{text}");
+    let (code, text) = train(&[d, r, "--seed", "5"]);
+    assert_eq!(code, Some(2), "{text}");
+    assert!(text.contains("seed = 0 in the run, 5 in"), "{text}");
+    let record = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    std::fs::write(run.join("config.toml"), record.replace("gamma = 0.99", "gamma = 0.95")).unwrap();
+    let (code, text) = train(&[d, r]);
+    assert_eq!(code, Some(2), "{text}");
+    assert!(text.contains("sac.gamma = 0.99 in the run, 0.95 in") && text.contains("config.toml"), "{text}");
+    std::fs::write(run.join("config.toml"), &record).unwrap();
+    // A budget flag extends it, and the record follows.
+    let (code, text) = train(&[d, r, "--budget-updates", "400"]);
+    assert_eq!(code, Some(0), "{text}");
+    assert!(text.contains(" 400 updates"), "{text}");
+    assert_eq!(mavtrack::config::Config::load(&run.join("config.toml")).unwrap().train.budget_updates, 400);
 }

@@ -172,8 +172,8 @@ fn tiny_grid_is_deterministic_and_the_table_marks_the_smaller_mean() {
     // A second "method": the LQG with a sluggish design, so the table has two rows per delay.
     let mut slow = c.lqg.clone();
     slow.r_jerk = 10.0;
-    let a = run_grid(&c, &[lqg.clone()], false).unwrap();
-    let b = run_grid(&c, &[lqg.clone()], false).unwrap();
+    let a = run_grid(&c, std::slice::from_ref(&lqg), false).unwrap();
+    let b = run_grid(&c, std::slice::from_ref(&lqg), false).unwrap();
     assert_eq!(a, b, "same seed, same numbers");
     assert_eq!(a.len(), 4);
     let mut rs = a.clone();

@@ -150,6 +150,20 @@ pub struct CpuEnv {
     pool: Option<rayon::ThreadPool>,
 }
 
+/// Host bytes one environment of `sim` takes: its state, episode and history in a batch, its
+/// rows of a [`StepOut`] and of an action buffer.
+pub fn bytes_per_env(sim: &SimParams) -> usize {
+    std::mem::size_of::<EnvState>()
+        + std::mem::size_of::<EpisodeParams>()
+        + std::mem::size_of::<StepInfo>()
+        + 4 * (sim.history_dim() + 2 * (sim.actor_obs_dim() + CRITIC_OBS_DIM) + ACT_DIM)
+}
+
+/// Refuse a batch of `num_envs` environments whose host buffers exceed the available memory.
+pub fn ensure_batch_fits(num_envs: usize, sim: &SimParams) -> anyhow::Result<()> {
+    crate::memory::ensure_fits(&format!("a batch of {num_envs} environments"), num_envs as u128 * bytes_per_env(sim) as u128)
+}
+
 /// Environments per rayon task: enough to amortise scheduling.
 const CHUNK: usize = 64;
 
@@ -159,6 +173,7 @@ impl CpuEnv {
     pub fn new(config: &Config, num_envs: usize, threads: Option<usize>) -> anyhow::Result<Self> {
         anyhow::ensure!(num_envs >= 1, "num_envs = 0: must be at least 1");
         let sim = SimParams::from_config(config);
+        ensure_batch_fits(num_envs, &sim)?;
         let pool = match threads {
             Some(t) => Some(rayon::ThreadPoolBuilder::new().num_threads(t).build()?),
             None => None,

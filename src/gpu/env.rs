@@ -76,7 +76,7 @@ impl GpuEnv {
             ("observations", n * (2 * h + 2 * CRITIC_OBS_DIM) as u64 * 4),
             ("step infos", n * std::mem::size_of::<StepInfo>() as u64),
         ];
-        let max_bind = (limits.max_storage_buffer_binding_size as u64).min(limits.max_buffer_size);
+        let max_bind = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
         for (what, bytes) in sizes {
             if bytes > max_bind {
                 let per_env = bytes / n;
@@ -245,7 +245,7 @@ impl GpuEnv {
         let rows = actions.len() / (n * ACT_DIM);
         anyhow::ensure!(rows >= 1 && rows * n * ACT_DIM == actions.len(), "actions must be [rows, num_envs = {n}, 4]");
         anyhow::ensure!(rows <= self.max_k, "{rows} action rows exceed max_k = {}", self.max_k);
-        anyhow::ensure!(k == rows || rows == 1 || k % rows == 0, "k = {k} must be a multiple of the {rows} action rows");
+        anyhow::ensure!(k == rows || rows == 1 || k.is_multiple_of(rows), "k = {k} must be a multiple of the {rows} action rows");
         for r in 0..rows {
             check_actions(n, &actions[r * n * ACT_DIM..(r + 1) * n * ACT_DIM])?;
         }

@@ -4,6 +4,7 @@
 ///
 /// `a_t`: `a` is stored as `[k, m]` and used transposed; `b_t`: `b` is stored as `[n, k]`.
 /// Single-threaded: the callers parallelise across networks instead.
+#[allow(clippy::too_many_arguments)] // the BLAS gemm signature: shapes, transposes, accumulate
 pub fn matmul(c: &mut [f32], a: &[f32], b: &[f32], m: usize, n: usize, k: usize, a_t: bool, b_t: bool, accumulate: bool) {
     assert_eq!(c.len(), m * n, "matmul: c is not m x n");
     assert_eq!(a.len(), m * k, "matmul: a is not m x k");

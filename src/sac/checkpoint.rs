@@ -1,37 +1,22 @@
 //! Checkpoint files: named tensors in safetensors, raw streamed arrays for the replay buffer,
-//! and atomic replacement (write a temp file, fsync, rename).
+//! and checkpoint directories committed behind a pointer.
 //!
-//! A run directory keeps `ckpt/latest-<updates>/` and `ckpt/best-<updates>/` and the pointers
-//! `ckpt/latest.json` and `ckpt/best.json`, each replaced atomically after its directory is
-//! complete, so a run killed at any moment still has a whole checkpoint to resume from.
+//! A run directory keeps `ckpt/latest-<updates>[.<n>]/` and `ckpt/best-<updates>[.<n>]/` and
+//! the pointers `ckpt/latest.json` and `ckpt/best.json`. A checkpoint is written into a
+//! staging directory, fsynced, renamed to a name no pointer has ever named, and only then is
+//! its pointer replaced (atomically); older checkpoints are deleted after that. The directory
+//! a pointer names is never modified or removed, so a run killed at any moment, or stopped by
+//! a full disk, still has a whole checkpoint to resume from.
 
 use super::agent::{Critic, Sac};
 use super::replay::ReplayBuffer;
 use crate::nn::{Adam, Mlp};
+use crate::store::{atomic_write, atomic_write_with, sync_dir, write_error, TMP_SUFFIX};
 use anyhow::{bail, ensure, Context, Result};
 use safetensors::tensor::{Dtype, TensorView};
 use std::collections::HashMap;
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
-
-/// Write `bytes` to `path` atomically: `path.tmp`, fsync, rename.
-pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<()> {
-    atomic_write_with(path, |w| Ok(w.write_all(bytes)?))
-}
-
-/// Stream into `path` atomically through a writer.
-pub fn atomic_write_with(path: &Path, fill: impl FnOnce(&mut std::io::BufWriter<std::fs::File>) -> Result<()>) -> Result<()> {
-    let tmp = path.with_extension(format!("{}.tmp", path.extension().and_then(|e| e.to_str()).unwrap_or("")));
-    {
-        let f = std::fs::File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
-        let mut w = std::io::BufWriter::new(f);
-        fill(&mut w)?;
-        w.flush()?;
-        w.get_ref().sync_all()?;
-    }
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display()))?;
-    Ok(())
-}
 
 /// A set of named tensors: `f32` or raw bytes.
 #[derive(Default)]
@@ -78,11 +63,14 @@ impl Tensors {
 
 /// Tensors read back from a file.
 pub struct LoadedTensors {
-    tensors: HashMap<String, (Vec<usize>, Vec<u8>)>,
+    tensors: HashMap<String, (Dtype, Vec<usize>, Vec<u8>)>,
     /// The file's string metadata.
     pub meta: HashMap<String, String>,
     path: PathBuf,
 }
+
+/// Largest layer width a stored network may have (`sac.actor_hidden`'s bound).
+pub const MAX_LAYER_WIDTH: usize = 8192;
 
 impl LoadedTensors {
     /// Read a safetensors file.
@@ -91,21 +79,28 @@ impl LoadedTensors {
         let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| anyhow::anyhow!("{}: not a safetensors file ({e:?})", path.display()))?;
         let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| anyhow::anyhow!("{}: {e:?}", path.display()))?;
         let meta = header.metadata().clone().unwrap_or_default();
-        let tensors = st.tensors().into_iter().map(|(n, v)| (n, (v.shape().to_vec(), v.data().to_vec()))).collect();
+        let tensors = st.tensors().into_iter().map(|(n, v)| (n, (v.dtype(), v.shape().to_vec(), v.data().to_vec()))).collect();
         Ok(LoadedTensors { tensors, meta, path: path.to_path_buf() })
     }
 
-    /// An `f32` tensor of the given shape.
+    /// An `f32` tensor of the given shape, every value finite.
     pub fn f32(&self, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
-        let (s, d) = self.tensors.get(name).with_context(|| format!("{}: tensor {name} missing", self.path.display()))?;
+        let (dtype, s, d) = self.tensors.get(name).with_context(|| format!("{}: tensor {name} missing", self.path.display()))?;
+        ensure!(*dtype == Dtype::F32, "{}: tensor {name} is stored as {dtype:?}, expected F32", self.path.display());
         ensure!(s == shape, "{}: tensor {name} has shape {s:?}, expected {shape:?}", self.path.display());
-        Ok(bytemuck::allocation::pod_collect_to_vec(d))
+        let v: Vec<f32> = bytemuck::allocation::pod_collect_to_vec(d);
+        if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+            bail!("{}: tensor {name} holds {} at index {i}: every value must be finite", self.path.display(), v[i]);
+        }
+        Ok(v)
     }
 
     /// A byte tensor.
     pub fn bytes(&self, name: &str) -> Result<&[u8]> {
         let key = format!("{name}#u8");
-        Ok(&self.tensors.get(&key).with_context(|| format!("{}: tensor {name} missing", self.path.display()))?.1)
+        let (dtype, _, d) = self.tensors.get(&key).with_context(|| format!("{}: tensor {name} missing", self.path.display()))?;
+        ensure!(*dtype == Dtype::U8, "{}: tensor {name} is stored as {dtype:?}, expected U8", self.path.display());
+        Ok(d)
     }
 
     /// Whether the file holds a tensor of this name.
@@ -113,8 +108,14 @@ impl LoadedTensors {
         self.tensors.contains_key(name)
     }
 
-    /// The MLP of layer sizes `sizes` stored under `prefix`.
+    /// The MLP of layer sizes `sizes` stored under `prefix`: at least an input and an output
+    /// width, each in [1, [`MAX_LAYER_WIDTH`]].
     pub fn mlp(&self, prefix: &str, sizes: &[usize]) -> Result<Mlp> {
+        ensure!(
+            sizes.len() >= 2 && sizes.len() <= 18 && sizes.iter().all(|&w| (1..=MAX_LAYER_WIDTH).contains(&w)),
+            "{}: {prefix} layer sizes {sizes:?}: must be 2 to 18 widths, each in [1, {MAX_LAYER_WIDTH}]",
+            self.path.display()
+        );
         let mut params = Vec::new();
         for l in 0..sizes.len() - 1 {
             params.extend(self.f32(&format!("{prefix}.l{l}.weight"), &[sizes[l], sizes[l + 1]])?);
@@ -196,32 +197,54 @@ pub fn write_replay(path: &Path, r: &ReplayBuffer) -> Result<()> {
     })
 }
 
-/// Read a replay buffer written by [`write_replay`].
-pub fn read_replay(path: &Path) -> Result<ReplayBuffer> {
-    let mut f = std::io::BufReader::new(std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?);
+/// Read a replay buffer written by [`write_replay`] for a run whose buffer is shaped like
+/// `like` (capacity and widths; its contents are ignored). A header that disagrees with it, or
+/// a file whose size is not what its header implies, is refused before anything is allocated.
+pub fn read_replay(path: &Path, like: &ReplayBuffer) -> Result<ReplayBuffer> {
+    let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let actual = file.metadata().with_context(|| format!("cannot stat {}", path.display()))?.len();
+    let mut f = std::io::BufReader::new(file);
+    let truncated = |what: &str| format!("{}: truncated ({actual} bytes) in its {what}", path.display());
     let mut magic = [0u8; 8];
-    f.read_exact(&mut magic)?;
+    f.read_exact(&mut magic).with_context(|| truncated("tag"))?;
     let v1 = &magic == REPLAY_MAGIC_V1;
     if !v1 && &magic != REPLAY_MAGIC {
         bail!("{}: not a mavtrack replay file", path.display());
     }
-    let mut read_u64 = || -> Result<usize> {
+    let mut read_u64 = || -> Result<u64> {
         let mut b = [0u8; 8];
-        f.read_exact(&mut b)?;
-        Ok(u64::from_le_bytes(b) as usize)
+        f.read_exact(&mut b).with_context(|| truncated("header"))?;
+        Ok(u64::from_le_bytes(b))
     };
     let (capacity, obs_dim) = (read_u64()?, read_u64()?);
     let extra_dim = if v1 { 0 } else { read_u64()? };
-    let (critic_dim, len, headpos) = (read_u64()?, read_u64()?, read_u64()?);
-    if obs_dim < extra_dim + 3 || (obs_dim - extra_dim) % 3 != 0 || capacity == 0 || len > capacity {
-        bail!("{}: corrupt replay header (capacity {capacity}, obs_dim {obs_dim}, extra_dim {extra_dim}, len {len})", path.display());
+    let (critic_dim, len, head) = (read_u64()?, read_u64()?, read_u64()?);
+    let header = [capacity, obs_dim, extra_dim, critic_dim];
+    let expected = [like.capacity, like.obs_dim, like.extra_dim, like.critic_dim].map(|v| v as u64);
+    if header != expected {
+        bail!(
+            "{}: replay header (capacity, obs_dim, extra_dim, critic_dim) = {header:?}, but the run's config gives {expected:?}",
+            path.display()
+        );
     }
+    let head_ok = if len < capacity { head == len } else { head < capacity };
+    if len > capacity || !head_ok {
+        bail!("{}: corrupt replay header (capacity {capacity}, len {len}, head {head})", path.display());
+    }
+    // Every value is 4 bytes but the flags (1 byte per transition).
+    let per_row = 4 * (obs_dim + 3 + extra_dim + 2 * critic_dim + 4 + 1) as u128 + 1;
+    let header_bytes = 8 + 8 * if v1 { 5 } else { 6 };
+    let want = header_bytes + len as u128 * per_row;
+    if want != actual as u128 {
+        bail!("{}: {actual} bytes, but its header ({len} transitions) implies {want}: the file is truncated or corrupt", path.display());
+    }
+    let (capacity, obs_dim, extra_dim, critic_dim, len) = (capacity as usize, obs_dim as usize, extra_dim as usize, critic_dim as usize, len as usize);
     let mut r = ReplayBuffer::new(capacity, obs_dim, extra_dim, critic_dim);
     r.len = len;
-    r.head = headpos;
+    r.head = head as usize;
     let mut read_f32 = |n: usize| -> Result<Vec<f32>> {
         let mut v = vec![0.0f32; n];
-        f.read_exact(bytemuck::cast_slice_mut(&mut v))?;
+        f.read_exact(bytemuck::cast_slice_mut(&mut v)).with_context(|| truncated("data"))?;
         Ok(v)
     };
     r.obs = read_f32(len * obs_dim)?;
@@ -231,30 +254,63 @@ pub fn read_replay(path: &Path) -> Result<ReplayBuffer> {
     r.actions = read_f32(len * 4)?;
     r.rewards = read_f32(len)?;
     r.flags = vec![0u8; len];
-    f.read_exact(&mut r.flags)?;
+    f.read_exact(&mut r.flags).with_context(|| truncated("flags"))?;
     Ok(r)
 }
 
-/// Make `dir/<kind>-<tag>/`, let `fill` write into it, then point `dir/<kind>.json` at it
-/// atomically and remove older `<kind>-*` directories.
+/// Prefix of a checkpoint's staging directory; one left by a crash is deleted.
+const STAGING_PREFIX: &str = ".staging-";
+
+/// Write a checkpoint of `kind` at update `tag`: `fill` writes into a fresh staging directory,
+/// which is fsynced and renamed to `dir/<kind>-<tag>` (with a `.<n>` suffix if that name is
+/// taken: a re-save at the same update never touches the directory a pointer names); then
+/// `dir/<kind>.json` is pointed at it atomically and only then are the older `<kind>-*`
+/// directories deleted. A failed `fill` removes its staging directory and leaves the previous
+/// checkpoint and pointer as they were.
 pub fn commit_checkpoint(dir: &Path, kind: &str, tag: u64, fill: impl FnOnce(&Path) -> Result<()>) -> Result<PathBuf> {
-    std::fs::create_dir_all(dir)?;
-    let name = format!("{kind}-{tag:012}");
-    let target = dir.join(&name);
-    if target.exists() {
-        std::fs::remove_dir_all(&target)?;
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    remove_leftovers(dir)?;
+    let base = format!("{kind}-{tag:012}");
+    let name = (0..).map(|n| if n == 0 { base.clone() } else { format!("{base}.{n}") }).find(|n| !dir.join(n).exists()).expect("an unused name");
+    let staging = dir.join(format!("{STAGING_PREFIX}{name}"));
+    let written = std::fs::create_dir(&staging)
+        .map_err(|e| write_error(e.into(), &staging, 0))
+        .and_then(|()| fill(&staging))
+        .and_then(|()| sync_dir(&staging));
+    if let Err(e) = written {
+        let _ = std::fs::remove_dir_all(&staging);
+        return Err(e);
     }
-    std::fs::create_dir_all(&target)?;
-    fill(&target)?;
+    let target = dir.join(&name);
+    std::fs::rename(&staging, &target).with_context(|| format!("cannot rename {} to {}", staging.display(), target.display()))?;
+    sync_dir(dir)?;
     atomic_write(&dir.join(format!("{kind}.json")), serde_json::json!({ "dir": name }).to_string().as_bytes())?;
     for e in std::fs::read_dir(dir)? {
         let e = e?;
         let n = e.file_name().to_string_lossy().to_string();
         if n.starts_with(&format!("{kind}-")) && n != name && e.path().is_dir() {
-            std::fs::remove_dir_all(e.path())?;
+            std::fs::remove_dir_all(e.path()).with_context(|| format!("cannot remove the old checkpoint {}", e.path().display()))?;
         }
     }
+    sync_dir(dir)?;
     Ok(target)
+}
+
+/// Delete what a crash can leave in `dir`: staging directories and temporary files (`*.tmp`),
+/// none of which any pointer names.
+pub fn remove_leftovers(dir: &Path) -> Result<()> {
+    let Ok(entries) = std::fs::read_dir(dir) else { return Ok(()) };
+    for e in entries {
+        let e = e?;
+        let n = e.file_name().to_string_lossy().to_string();
+        let path = e.path();
+        if n.starts_with(STAGING_PREFIX) && path.is_dir() {
+            std::fs::remove_dir_all(&path).with_context(|| format!("cannot remove the leftover {}", path.display()))?;
+        } else if n.ends_with(TMP_SUFFIX) && path.is_file() {
+            std::fs::remove_file(&path).with_context(|| format!("cannot remove the leftover {}", path.display()))?;
+        }
+    }
+    Ok(())
 }
 
 /// The directory `dir/<kind>.json` points at, if any.
@@ -265,5 +321,74 @@ pub fn checkpoint_dir(dir: &Path, kind: &str) -> Result<Option<PathBuf>> {
     }
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&p)?).with_context(|| format!("{} is corrupt", p.display()))?;
     let name = v["dir"].as_str().with_context(|| format!("{} has no dir", p.display()))?;
-    Ok(Some(dir.join(name)))
+    ensure!(!name.contains(['/', '\\']) && name.starts_with(&format!("{kind}-")), "{}: {name:?} is not a {kind} checkpoint name", p.display());
+    let target = dir.join(name);
+    ensure!(target.is_dir(), "{} names {}, which does not exist", p.display(), target.display());
+    Ok(Some(target))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dir(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("mavtrack-ckpt-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        d
+    }
+
+    fn write(d: &Path, text: &str) -> Result<()> {
+        atomic_write(&d.join("data"), text.as_bytes())
+    }
+
+    #[test]
+    fn a_resave_at_the_same_update_never_touches_the_directory_a_pointer_names() {
+        let d = dir("resave");
+        let first = commit_checkpoint(&d, "latest", 20, |p| write(p, "one")).unwrap();
+        assert_eq!(checkpoint_dir(&d, "latest").unwrap().unwrap(), first);
+        // A second save at the same update goes elsewhere; while it is written the first is whole.
+        let second = commit_checkpoint(&d, "latest", 20, |p| {
+            assert_eq!(std::fs::read_to_string(first.join("data")).unwrap(), "one");
+            write(p, "two")
+        })
+        .unwrap();
+        assert_ne!(first, second);
+        assert_eq!(checkpoint_dir(&d, "latest").unwrap().unwrap(), second);
+        assert_eq!(std::fs::read_to_string(second.join("data")).unwrap(), "two");
+        assert!(!first.exists(), "the older one is deleted after the pointer moved");
+    }
+
+    #[test]
+    fn a_failed_save_leaves_the_previous_checkpoint_and_no_leftovers() {
+        let d = dir("fail");
+        let first = commit_checkpoint(&d, "latest", 10, |p| write(p, "ok")).unwrap();
+        let err = commit_checkpoint(&d, "latest", 20, |p| {
+            write(p, "partial")?;
+            atomic_write_with(&p.join("replay.bin"), |_| Err(std::io::Error::from_raw_os_error(28).into()))
+        })
+        .unwrap_err();
+        let msg = format!("{err:#}");
+        assert!(msg.contains("replay.bin") && msg.contains("disk is full"), "{msg}");
+        assert_eq!(checkpoint_dir(&d, "latest").unwrap().unwrap(), first);
+        assert_eq!(std::fs::read_to_string(first.join("data")).unwrap(), "ok");
+        let names: Vec<String> = std::fs::read_dir(&d).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().to_string()).collect();
+        assert_eq!(names.len(), 2, "the checkpoint and its pointer only: {names:?}");
+        // Leftovers of a crash (a staging directory, a temporary pointer) do not block the next save.
+        std::fs::create_dir_all(d.join(".staging-latest-000000000030/x")).unwrap();
+        std::fs::write(d.join("latest.json.tmp"), "{").unwrap();
+        let third = commit_checkpoint(&d, "latest", 30, |p| write(p, "three")).unwrap();
+        assert_eq!(checkpoint_dir(&d, "latest").unwrap().unwrap(), third);
+        let names: Vec<String> = std::fs::read_dir(&d).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().to_string()).collect();
+        assert_eq!(names.len(), 2, "{names:?}");
+    }
+
+    #[test]
+    fn a_pointer_to_a_missing_or_foreign_directory_is_an_error() {
+        let d = dir("pointer");
+        std::fs::create_dir_all(&d).unwrap();
+        std::fs::write(d.join("latest.json"), r#"{"dir": "latest-000000000010"}"#).unwrap();
+        assert!(format!("{:#}", checkpoint_dir(&d, "latest").unwrap_err()).contains("does not exist"));
+        std::fs::write(d.join("latest.json"), r#"{"dir": "../../etc"}"#).unwrap();
+        assert!(format!("{:#}", checkpoint_dir(&d, "latest").unwrap_err()).contains("not a latest checkpoint name"));
+    }
 }

@@ -9,7 +9,7 @@ use crate::env::observe::{command_features, COMMAND_OBS_DIM};
 use crate::env::params::thrust_rate_mapping;
 use crate::env::SimParams;
 use crate::nn::{Activations, Mlp};
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, ensure, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::path::Path;
@@ -69,9 +69,14 @@ pub fn action_layout(sim: &SimParams) -> &'static str {
     ACTION_LAYOUTS.iter().find(|l| l.0 == sim.thrust_rate_mapping).map_or(ACTION_LAYOUT, |l| l.1)
 }
 
+/// Version of the policy file format this build writes and reads (`PolicyMeta::format_version`).
+pub const POLICY_FORMAT_VERSION: u32 = 1;
+
 /// What a policy file says about itself.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PolicyMeta {
+    /// [`POLICY_FORMAT_VERSION`] of the build that wrote the file.
+    pub format_version: u32,
     /// [`OBS_LAYOUT`], [`OBS_LAYOUT_COMMAND`] or [`OBS_LAYOUT_COMMAND_WASHOUT`]: the training
     /// environment's.
     pub obs_layout: String,
@@ -84,6 +89,10 @@ pub struct PolicyMeta {
     pub action_layout: String,
     /// History length H.
     pub history_len: u32,
+    /// Sampling time t_s the policy acts at, s (`dynamics.sampling_time`).
+    pub sampling_time: f32,
+    /// Nominal hover thrust m0 g, N: the observed thrust's and the thrust-rate mapping's unit.
+    pub nominal_hover_thrust: f32,
     /// Set point y_r, m.
     pub set_point: [f32; 3],
     /// Body-rate scale of an action of 1, rad/s.
@@ -109,6 +118,59 @@ fn unit_scale() -> [f32; ACT] {
     [1.0; ACT]
 }
 
+impl PolicyMeta {
+    /// Check every field against its range and the actor's shape against the layout; the first
+    /// violation is returned, naming the field, its value and what is allowed.
+    pub fn validate(&self) -> Result<()> {
+        let known_obs = [OBS_LAYOUT, OBS_LAYOUT_COMMAND, OBS_LAYOUT_COMMAND_WASHOUT];
+        if !known_obs.contains(&self.obs_layout.as_str()) {
+            bail!("obs_layout = {:?}: must be one of {known_obs:?}", self.obs_layout);
+        }
+        if !ACTION_LAYOUTS.iter().any(|l| l.1 == self.action_layout) {
+            let known: Vec<&str> = ACTION_LAYOUTS.iter().map(|l| l.1).collect();
+            bail!("action_layout = {:?}: must be one of {known:?}", self.action_layout);
+        }
+        let in_range = |field: &str, v: f32, lo: f32, hi: f32, lo_open: bool| -> Result<()> {
+            let ok = v.is_finite() && if lo_open { v > lo } else { v >= lo } && v <= hi;
+            ensure!(ok, "{field} = {v}: must be in {}{lo}, {hi}]", if lo_open { "(" } else { "[" });
+            Ok(())
+        };
+        let max_h = crate::config::MAX_HISTORY;
+        ensure!((1..=max_h).contains(&self.history_len), "history_len = {}: must be in [1, {max_h}]", self.history_len);
+        in_range("sampling_time", self.sampling_time, 0.0, 1.0, true)?;
+        in_range("nominal_hover_thrust", self.nominal_hover_thrust, 0.0, 1e7, true)?;
+        in_range("thrust_washout_gain", self.thrust_washout_gain, 0.0, 0.999_999, false)?;
+        for (i, v) in self.set_point.iter().enumerate() {
+            in_range(&format!("set_point[{i}]"), *v, -100.0, 100.0, false)?;
+        }
+        in_range("max_body_rate", self.max_body_rate, 0.0, 100.0, true)?;
+        in_range("max_thrust_rate", self.max_thrust_rate, 0.0, 1e4, true)?;
+        for (i, s) in self.action_scale.iter().enumerate() {
+            in_range(&format!("action_scale[{i}]"), *s, 0.0, 1.0, true)?;
+        }
+        for (i, (t, s)) in self.action_trim.iter().zip(self.action_scale).enumerate() {
+            // The trim is an action of the untrimmed policy, so no larger than its scale.
+            in_range(&format!("action_trim[{i}]"), *t, -s, s, false)?;
+        }
+        let sizes = &self.actor_sizes;
+        let max_w = super::checkpoint::MAX_LAYER_WIDTH;
+        ensure!(
+            sizes.len() >= 2 && sizes.len() <= 18 && sizes.iter().all(|&w| (1..=max_w).contains(&w)),
+            "actor_sizes = {sizes:?}: must be 2 to 18 widths, each in [1, {max_w}]"
+        );
+        let extra = if self.obs_layout == OBS_LAYOUT { 0 } else { COMMAND_OBS_DIM };
+        let width = 3 * self.history_len as usize + extra;
+        ensure!(
+            sizes[0] == width,
+            "actor_sizes[0] = {}: must be the observation width 3 history_len + {extra} = {width} of layout {:?}",
+            sizes[0],
+            self.obs_layout
+        );
+        ensure!(*sizes.last().unwrap() == 2 * ACT, "actor_sizes = {sizes:?}: the last width must be {} (mean and log-std of 4 actions)", 2 * ACT);
+        Ok(())
+    }
+}
+
 /// Policy units (tanh's range [-1, 1]) to environment units (fractions of the saturation):
 /// `a_j = s_j t_j`. The critics and the replay buffer work in policy units.
 pub fn scale_actions(actions: &mut [f32], scale: [f32; ACT]) {
@@ -131,10 +193,13 @@ impl Policy {
     /// Wrap an actor trained on `sim` with action scale `action_scale`.
     pub fn new(actor: Mlp, sim: &SimParams, action_scale: [f32; ACT], provenance: HashMap<String, String>) -> Self {
         let meta = PolicyMeta {
+            format_version: POLICY_FORMAT_VERSION,
             obs_layout: obs_layout(sim).into(),
             thrust_washout_gain: sim.thrust_washout_gain,
             action_layout: action_layout(sim).into(),
             history_len: sim.history_len,
+            sampling_time: sim.ts,
+            nominal_hover_thrust: sim.nominal_hover_thrust(),
             set_point: sim.set_point(),
             max_body_rate: sim.max_body_rate,
             max_thrust_rate: sim.max_thrust_rate,
@@ -154,11 +219,19 @@ impl Policy {
         t.write(path, HashMap::from([("mavtrack_policy".to_string(), serde_json::to_string(&self.meta)?)]))
     }
 
-    /// Read a policy file.
+    /// Read a policy file: its format version, metadata (every value in its range) and actor
+    /// (F32 tensors of the recorded shapes, finite) are checked, and a bad one is refused
+    /// naming the field and the allowed range.
     pub fn load(path: &Path) -> Result<Self> {
         let t = LoadedTensors::read(path)?;
-        let meta: PolicyMeta = serde_json::from_str(t.meta.get("mavtrack_policy").with_context(|| format!("{}: not a mavtrack policy file (no metadata)", path.display()))?)
-            .with_context(|| format!("{}: policy metadata unreadable", path.display()))?;
+        let text = t.meta.get("mavtrack_policy").with_context(|| format!("{}: not a mavtrack policy file (no metadata)", path.display()))?;
+        let version = serde_json::from_str::<serde_json::Value>(text).ok().and_then(|v| v.get("format_version").and_then(|f| f.as_u64()));
+        if version != Some(u64::from(POLICY_FORMAT_VERSION)) {
+            let found = version.map_or("none (a file from before format versions)".to_string(), |v| v.to_string());
+            bail!("{}: policy format version {found}; this build reads version {POLICY_FORMAT_VERSION}", path.display());
+        }
+        let meta: PolicyMeta = serde_json::from_str(text).with_context(|| format!("{}: policy metadata unreadable", path.display()))?;
+        meta.validate().with_context(|| format!("{}: invalid policy metadata", path.display()))?;
         let actor = t.mlp("actor", &meta.actor_sizes)?;
         Ok(Policy { actor, meta, ws: Activations::default() })
     }
@@ -196,15 +269,14 @@ impl Policy {
         Ok(sim)
     }
 
-    /// Refuse to run against an environment whose observation or action contract differs.
+    /// Refuse to run against an environment whose observation or action contract differs:
+    /// the error names the config key and both values.
     pub fn check_compatible(&self, sim: &SimParams) -> Result<()> {
+        self.meta.validate()?;
         let m = &self.meta;
-        if ![OBS_LAYOUT, OBS_LAYOUT_COMMAND, OBS_LAYOUT_COMMAND_WASHOUT].contains(&m.obs_layout.as_str()) {
-            bail!(
-                "policy observation layout {:?} is none of this build's {OBS_LAYOUT:?}, {OBS_LAYOUT_COMMAND:?}, {OBS_LAYOUT_COMMAND_WASHOUT:?}",
-                m.obs_layout
-            );
-        }
+        let differs = |key: &str, policy: String, config: String| -> Result<()> {
+            bail!("policy was trained with {key} = {policy} but the config has {config}")
+        };
         if self.observes_command() != (sim.observe_command != 0) {
             bail!(
                 "policy was trained with task.observe_command = {} but the environment has {} (observation layout {:?})",
@@ -220,30 +292,33 @@ impl Policy {
         if m.obs_layout != obs_layout(sim) {
             bail!("policy observation layout {:?} is not the environment's {:?}", m.obs_layout, obs_layout(sim));
         }
-        let Some(mapping) = self.thrust_rate_mapping() else {
-            let known: Vec<&str> = ACTION_LAYOUTS.iter().map(|l| l.1).collect();
-            bail!("policy action layout {:?} is none of this build's {known:?}", m.action_layout);
-        };
+        let mapping = self.thrust_rate_mapping().expect("checked at load and construction");
         if mapping != sim.thrust_rate_mapping {
             bail!(
                 "policy was trained with task.thrust_rate_mapping = {:?} but the environment has {:?} (action layout {:?})",
                 mapping_name(mapping), mapping_name(sim.thrust_rate_mapping), m.action_layout
             );
         }
-        if m.history_len != sim.history_len || m.actor_sizes[0] != sim.actor_obs_dim() {
-            bail!("policy was trained with task.history_len = {} but the config has {}", m.history_len, sim.history_len);
+        if m.sampling_time != sim.ts {
+            differs("dynamics.sampling_time", format!("{} s", m.sampling_time), format!("{} s", sim.ts))?;
+        }
+        if m.history_len != sim.history_len {
+            differs("task.history_len", m.history_len.to_string(), sim.history_len.to_string())?;
+        }
+        if m.actor_sizes[0] != sim.actor_obs_dim() {
+            bail!("policy reads {} values but the config's observation has {} (3 task.history_len + the command state)", m.actor_sizes[0], sim.actor_obs_dim());
         }
         if m.set_point != sim.set_point() {
-            bail!("policy was trained with task.set_point = {:?} but the config has {:?}", m.set_point, sim.set_point());
+            differs("task.set_point", format!("{:?} m", m.set_point), format!("{:?} m", sim.set_point()))?;
         }
-        if m.max_body_rate != sim.max_body_rate || m.max_thrust_rate != sim.max_thrust_rate {
-            bail!(
-                "policy action scaling (max_body_rate {}, max_thrust_rate {}) differs from the config ({}, {})",
-                m.max_body_rate, m.max_thrust_rate, sim.max_body_rate, sim.max_thrust_rate
-            );
+        if m.max_body_rate != sim.max_body_rate {
+            differs("dynamics.max_body_rate", format!("{} rad/s", m.max_body_rate), format!("{} rad/s", sim.max_body_rate))?;
         }
-        if *m.actor_sizes.last().unwrap() != 2 * ACT {
-            bail!("policy head has {} outputs, expected {}", m.actor_sizes.last().unwrap(), 2 * ACT);
+        if m.max_thrust_rate != sim.max_thrust_rate {
+            differs("dynamics.max_thrust_rate", format!("{} N/s", m.max_thrust_rate), format!("{} N/s", sim.max_thrust_rate))?;
+        }
+        if m.nominal_hover_thrust != sim.nominal_hover_thrust() {
+            differs("m0 g (dynamics.nominal_mass x dynamics.gravity)", format!("{} N", m.nominal_hover_thrust), format!("{} N", sim.nominal_hover_thrust()))?;
         }
         Ok(())
     }

@@ -67,7 +67,7 @@ impl ReplayBuffer {
     /// An empty buffer for observations of `obs_dim` values, the last `extra_dim` of them
     /// after the history. Memory is allocated lazily as it fills.
     pub fn new(capacity: usize, obs_dim: usize, extra_dim: usize, critic_dim: usize) -> Self {
-        assert!(capacity > 0 && obs_dim >= extra_dim + 3 && (obs_dim - extra_dim) % 3 == 0);
+        assert!(capacity > 0 && obs_dim >= extra_dim + 3 && (obs_dim - extra_dim).is_multiple_of(3));
         ReplayBuffer {
             capacity,
             obs_dim,
@@ -83,6 +83,11 @@ impl ReplayBuffer {
             rewards: Vec::new(),
             flags: Vec::new(),
         }
+    }
+
+    /// Bytes one stored transition takes (a full buffer holds `capacity` of them).
+    pub fn bytes_per_transition(&self) -> usize {
+        4 * (self.obs_dim + self.tail_dim() + 2 * self.critic_dim + 4 + 1) + 1
     }
 
     /// Bytes held by the stored data.

@@ -55,3 +55,27 @@ pub fn wobble_actions(n: usize, amp: f32) -> Vec<[f32; 4]> {
 pub fn max_diff(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
 }
+
+/// A training run of about a second on the CPU reference (tests never depend on a GPU): small
+/// networks, 4 environments, 2 s episodes, 300 updates, an evaluation and a checkpoint every
+/// 100 updates, a metrics row every 50.
+pub fn tiny_config() -> Config {
+    let mut c = Config { backend: mavtrack::gpu::Backend::Cpu, ..Config::default() };
+    c.sac.actor_hidden = vec![32, 32];
+    c.sac.critic_hidden = vec![32, 32];
+    c.sac.batch_size = 64;
+    c.sac.buffer_size = 5_000;
+    c.train.num_envs = 4;
+    c.train.updates_per_step = 1;
+    c.train.warmup_steps = 200;
+    c.train.budget_minutes = 0.0;
+    c.train.budget_updates = 300;
+    c.train.eval_every_updates = 100;
+    c.train.eval_episodes = 2;
+    c.train.checkpoint_every_updates = 100;
+    c.train.log_every_updates = 50;
+    c.task.episode_duration = 2.0;
+    c.target.stop_probability = 0.0;
+    c
+}
+
