@@ -15,19 +15,32 @@ pub fn progress_bar(len: u64, unit: &str, visible: bool) -> ProgressBar {
         return ProgressBar::hidden();
     }
     let bar = ProgressBar::new(len);
-    let template = format!("{{elapsed_precise}} [{{bar:30}}] {{pos}}/{{len}} {unit} {{per_sec}} ETA {{eta}} {{msg}}");
-    bar.set_style(ProgressStyle::with_template(&template).unwrap_or_else(|_| ProgressStyle::default_bar()).progress_chars("=> "));
+    let template = format!(
+        "{{elapsed_precise}} [{{bar:30}}] {{pos}}/{{len}} {unit} {{per_sec}} ETA {{eta}} {{msg}}"
+    );
+    bar.set_style(
+        ProgressStyle::with_template(&template)
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
     bar
 }
 
 /// Environment steps per second of the CPU reference with `num_envs` environments on
 /// `threads` threads, stepping random actions for at least `min_time`.
-pub fn cpu_env_steps_per_sec(config: &Config, num_envs: usize, threads: Option<usize>, min_time: Duration) -> Result<f64> {
+pub fn cpu_env_steps_per_sec(
+    config: &Config,
+    num_envs: usize,
+    threads: Option<usize>,
+    min_time: Duration,
+) -> Result<f64> {
     let mut env = CpuEnv::new(config, num_envs, threads)?;
     let mut out = StepOut::new(num_envs, env.sim());
     env.reset(config.seed, &mut out)?;
     // Fixed pseudo-random actions, cycled: the kernel's cost does not depend on their values.
-    let actions: Vec<f32> = (0..num_envs * ACT_DIM * 8).map(|i| ((i as f32 * 0.618_034).fract() * 2.0 - 1.0) * 0.5).collect();
+    let actions: Vec<f32> = (0..num_envs * ACT_DIM * 8)
+        .map(|i| ((i as f32 * 0.618_034).fract() * 2.0 - 1.0) * 0.5)
+        .collect();
     let block = num_envs * ACT_DIM;
     for k in 0..3 {
         env.step(&actions[(k % 8) * block..(k % 8 + 1) * block], &mut out)?;
@@ -61,11 +74,19 @@ pub struct EnvBenchRow {
 
 /// Environment steps per second of a GPU batch: per step (`k = None`), or `k` steps per
 /// submission with no host round trip in between.
-pub fn gpu_env_steps_per_sec(ctx: crate::gpu::GpuContext, config: &Config, num_envs: usize, k: Option<usize>, min_time: Duration) -> Result<f64> {
+pub fn gpu_env_steps_per_sec(
+    ctx: crate::gpu::GpuContext,
+    config: &Config,
+    num_envs: usize,
+    k: Option<usize>,
+    min_time: Duration,
+) -> Result<f64> {
     let mut env = crate::gpu::GpuEnv::new(ctx, config, num_envs, 1)?;
     let mut out = StepOut::new(num_envs, env.sim());
     env.reset(config.seed, &mut out)?;
-    let actions: Vec<f32> = (0..num_envs * ACT_DIM).map(|i| ((i as f32 * 0.618_034).fract() * 2.0 - 1.0) * 0.5).collect();
+    let actions: Vec<f32> = (0..num_envs * ACT_DIM)
+        .map(|i| ((i as f32 * 0.618_034).fract() * 2.0 - 1.0) * 0.5)
+        .collect();
     let mut run = |env: &mut crate::gpu::GpuEnv| -> Result<usize> {
         match k {
             None => {
@@ -90,30 +111,58 @@ pub fn gpu_env_steps_per_sec(ctx: crate::gpu::GpuContext, config: &Config, num_e
 /// Run the environment benchmark: CPU reference on 1 and all threads, and every wgpu
 /// adapter per step and with `k` steps per submission, for each size. Prints a markdown
 /// table with ratios to the multi-threaded CPU reference when `print` is set.
-pub fn run_env_bench(config: &Config, sizes: &[usize], min_time: Duration, k: usize, gpu: bool, print: bool) -> Result<Vec<EnvBenchRow>> {
-    let all = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-    let adapters = if gpu { crate::gpu::summaries(&crate::gpu::enumerate().1) } else { Vec::new() };
+pub fn run_env_bench(
+    config: &Config,
+    sizes: &[usize],
+    min_time: Duration,
+    k: usize,
+    gpu: bool,
+    print: bool,
+) -> Result<Vec<EnvBenchRow>> {
+    let all = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+    let adapters = if gpu {
+        crate::gpu::summaries(&crate::gpu::enumerate().1)
+    } else {
+        Vec::new()
+    };
     let cells = sizes.len() * (2 + 2 * adapters.len());
     let bar = progress_bar(cells as u64, "cells", print);
     let mut rows = Vec::new();
     for &n in sizes {
         for threads in [1, all] {
             let sps = cpu_env_steps_per_sec(config, n, Some(threads), min_time)?;
-            rows.push(EnvBenchRow { backend: "cpu-reference".into(), threads, mode: "per-step".into(), num_envs: n, steps_per_sec: Some(sps), note: String::new() });
+            rows.push(EnvBenchRow {
+                backend: "cpu-reference".into(),
+                threads,
+                mode: "per-step".into(),
+                num_envs: n,
+                steps_per_sec: Some(sps),
+                note: String::new(),
+            });
             bar.inc(1);
         }
         for a in &adapters {
             for mode in [None, Some(k)] {
                 let (_inst, list) = crate::gpu::enumerate();
                 let adapter = list.into_iter().nth(a.index).expect("same adapter list");
-                let r = crate::gpu::GpuContext::from_adapter(adapter).and_then(|ctx| gpu_env_steps_per_sec(ctx, config, n, mode, min_time));
+                let r = crate::gpu::GpuContext::from_adapter(adapter)
+                    .and_then(|ctx| gpu_env_steps_per_sec(ctx, config, n, mode, min_time));
                 let (sps, note) = match r {
                     Ok(s) => (Some(s), String::new()),
                     Err(e) => (None, format!("{e:#}")),
                 };
                 let name = format!("{} ({:?})", a.info.name, a.info.backend);
                 let mode = mode.map_or("per-step".to_string(), |k| format!("K={k}"));
-                rows.push(EnvBenchRow { backend: name, threads: 0, mode, num_envs: n, steps_per_sec: sps, note });
+                rows.push(EnvBenchRow {
+                    backend: name,
+                    threads: 0,
+                    mode,
+                    num_envs: n,
+                    steps_per_sec: sps,
+                    note,
+                });
                 bar.inc(1);
             }
         }
@@ -123,10 +172,30 @@ pub fn run_env_bench(config: &Config, sizes: &[usize], min_time: Duration, k: us
         println!("| backend | threads | mode | N | env-steps/s | ratio to CPU {all} threads |");
         println!("|---|---:|---|---:|---:|---:|");
         for r in &rows {
-            let base = rows.iter().find(|b| b.num_envs == r.num_envs && b.backend == "cpu-reference" && b.threads == all).and_then(|b| b.steps_per_sec);
+            let base = rows
+                .iter()
+                .find(|b| {
+                    b.num_envs == r.num_envs && b.backend == "cpu-reference" && b.threads == all
+                })
+                .and_then(|b| b.steps_per_sec);
             match (r.steps_per_sec, base) {
-                (Some(s), Some(b)) => println!("| {} | {} | {} | {} | {:.3e} | {:.2} |", r.backend, r.threads, r.mode, r.num_envs, s, s / b),
-                _ => println!("| {} | {} | {} | {} | skipped | {} |", r.backend, r.threads, r.mode, r.num_envs, r.note.lines().next().unwrap_or("")),
+                (Some(s), Some(b)) => println!(
+                    "| {} | {} | {} | {} | {:.3e} | {:.2} |",
+                    r.backend,
+                    r.threads,
+                    r.mode,
+                    r.num_envs,
+                    s,
+                    s / b
+                ),
+                _ => println!(
+                    "| {} | {} | {} | {} | skipped | {} |",
+                    r.backend,
+                    r.threads,
+                    r.mode,
+                    r.num_envs,
+                    r.note.lines().next().unwrap_or("")
+                ),
             }
         }
     }
@@ -140,17 +209,29 @@ pub fn sac_updates_per_sec(config: &Config, threads: usize, min_time: Duration) 
     let sim = crate::env::SimParams::from_config(config);
     let h = sim.actor_obs_dim();
     let mut rng = CounterRng::new(config.seed, 99);
-    let mut replay = ReplayBuffer::new(10_000, h, sim.command_obs_dim(), crate::env::CRITIC_OBS_DIM);
+    let mut replay =
+        ReplayBuffer::new(10_000, h, sim.command_obs_dim(), crate::env::CRITIC_OBS_DIM);
     let mut obs = vec![0.0f32; h + 3];
     let mut rest = vec![0.0f32; 9 + 9 + 4];
     for _ in 0..10_000 {
         rng.fill_normal(&mut obs);
         rng.fill_normal(&mut rest);
         let next: Vec<f32> = obs[3..].to_vec();
-        replay.push(&obs[..h], &rest[..9], &rest[18..22], rest[0], false, false, &next, &rest[9..18]);
+        replay.push(
+            &obs[..h],
+            &rest[..9],
+            &rest[18..22],
+            rest[0],
+            false,
+            false,
+            &next,
+            &rest[9..18],
+        );
     }
     let mut sac = Sac::new(&config.sac, h, &mut rng);
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()?;
     let (mut batch, mut idx) = (Batch::default(), Vec::new());
     pool.install(|| {
         for _ in 0..3 {
@@ -169,18 +250,31 @@ pub fn sac_updates_per_sec(config: &Config, threads: usize, min_time: Duration) 
 }
 
 /// Print SAC updates/s for 1 and all threads.
-pub fn run_sac_bench(config: &Config, min_time: Duration, print: bool) -> Result<Vec<(usize, f64)>> {
-    let all = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+pub fn run_sac_bench(
+    config: &Config,
+    min_time: Duration,
+    print: bool,
+) -> Result<Vec<(usize, f64)>> {
+    let all = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
     let mut rows = Vec::new();
     for threads in [1, all] {
         rows.push((threads, sac_updates_per_sec(config, threads, min_time)?));
     }
     if print {
-        println!("SAC update, batch {}, actor {:?}, critics {:?}", config.sac.batch_size, config.sac.actor_hidden, config.sac.critic_hidden);
+        println!(
+            "SAC update, batch {}, actor {:?}, critics {:?}",
+            config.sac.batch_size, config.sac.actor_hidden, config.sac.critic_hidden
+        );
         println!("| threads | updates/s | ms/update | ratio to 1 thread |");
         println!("|---:|---:|---:|---:|");
         for (t, u) in &rows {
-            println!("| {t} | {u:.1} | {:.2} | {:.2} |", 1000.0 / u, u / rows[0].1);
+            println!(
+                "| {t} | {u:.1} | {:.2} | {:.2} |",
+                1000.0 / u,
+                u / rows[0].1
+            );
         }
     }
     Ok(rows)

@@ -1,9 +1,9 @@
-//! The configuration tree, mirroring `configs/paper.toml` section by section, and its
+//! The configuration tree, mirroring the files in `configs/` section by section, and its
 //! validation.
 //!
-//! `Config::default()` is the one place the paper's Table I values (and the values the paper
-//! leaves open, taken from the authors' code where it has one) live in Rust; `configs/paper.toml`
-//! spells out the same values for people. A test checks the two agree.
+//! `Config::default()` is the default recipe (`configs/default.toml` spells out the same
+//! values for people, with the source of each; a test checks the two agree).
+//! `configs/paper.toml` is the paper's recipe, the default less the keys marked "ours".
 //! Every load goes through [`Config::validate`], which names the field, the value and the
 //! allowed range of the first bad entry it finds.
 
@@ -46,7 +46,11 @@ impl std::fmt::Display for KeyDiff {
 }
 
 fn bad(field: &str, value: impl std::fmt::Display, allowed: impl Into<String>) -> ConfigError {
-    ConfigError::OutOfRange { field: field.into(), value: value.to_string(), allowed: allowed.into() }
+    ConfigError::OutOfRange {
+        field: field.into(),
+        value: value.to_string(),
+        allowed: allowed.into(),
+    }
 }
 
 /// Which transition model the environment integrates.
@@ -336,6 +340,10 @@ pub struct TrainConfig {
     pub checkpoint_every_updates: u64,
     /// Metrics row every this many updates.
     pub log_every_updates: u64,
+    /// Write policy files trimmed (`mavtrack trim`): the policy's action at the equilibrium
+    /// observation is subtracted, so a still target at the set point is held at zero error.
+    /// Needs an observation whose equilibrium is the same at every mass (not the absolute thrust).
+    pub trim_policy: bool,
 }
 
 /// The feedback-linearisation + LQG baseline (paper section IV-B; weights are ours).
@@ -436,7 +444,11 @@ impl Default for Config {
                 rate_gain: 0.163,
                 validation_substeps: 8,
             },
-            domain: DomainConfig { alpha: [0.6, 1.4], alpha_sampling: AlphaSampling::Uniform, delay: [0.0, 0.05] },
+            domain: DomainConfig {
+                alpha: [0.6, 1.4],
+                alpha_sampling: AlphaSampling::Uniform,
+                delay: [0.0, 0.05],
+            },
             task: TaskConfig {
                 set_point: [0.75, 0.0, 0.0],
                 min_distance: 0.4,
@@ -461,7 +473,11 @@ impl Default for Config {
                 lost_penalty: 10.0,
             },
             target: TargetConfig {
-                weights: FamilyWeights { fixed: 0.0, sinusoid: 1.0, ramp: 0.0 },
+                weights: FamilyWeights {
+                    fixed: 0.0,
+                    sinusoid: 1.0,
+                    ramp: 0.0,
+                },
                 amplitude_xy: [1.0, 30.0],
                 amplitude_z: [1.0, 30.0],
                 period_factor: [5.0, 15.0],
@@ -497,22 +513,35 @@ impl Default for Config {
                 updates_per_step: 2,
                 warmup_steps: 10_000,
                 budget_env_steps: 0,
-                budget_updates: 0,
-                budget_minutes: 60.0,
+                budget_updates: 200_000,
+                budget_minutes: 0.0,
                 eval_every_updates: 10_000,
                 eval_episodes: 32,
                 eval_seed: 1_000_003,
                 checkpoint_every_updates: 10_000,
                 log_every_updates: 1_000,
+                trim_policy: true,
             },
-            lqg: LqgConfig { q_pos: 1.0, q_vel: 0.1, q_acc: 0.001, r_jerk: 0.3, target_jerk_std: 20.0, meas_std: 0.003, yaw_gain: 2.0 },
+            lqg: LqgConfig {
+                q_pos: 1.0,
+                q_vel: 0.1,
+                q_acc: 0.001,
+                r_jerk: 0.3,
+                target_jerk_std: 20.0,
+                meas_std: 0.003,
+                yaw_gain: 2.0,
+            },
             eval: EvalConfig {
                 alphas: vec![0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3, 1.4],
                 delays: vec![0.0, 0.01, 0.02, 0.03, 0.04, 0.05],
                 runs: 20,
                 duration: 40.0,
                 seed: 2023,
-                weights: FamilyWeights { fixed: 0.0, sinusoid: 1.0, ramp: 1.0 },
+                weights: FamilyWeights {
+                    fixed: 0.0,
+                    sinusoid: 1.0,
+                    ramp: 1.0,
+                },
                 stop_probability: 0.0,
                 model: ModelVariant::Validation,
                 start_thrust: StartThrust::Fixed,
@@ -526,21 +555,6 @@ impl Default for Config {
 pub const CMD_BUF_LEN: usize = 4;
 /// Largest history length H the kernel supports.
 pub const MAX_HISTORY: u32 = 256;
-
-/// Keys added after the first release whose default changed the behaviour: a config that
-/// lacks one was written when the behaviour was this value, so a resumed run goes on as it
-/// started. `None`: the key's default is the old behaviour.
-fn legacy_value(key: &str) -> Option<toml::Value> {
-    match key {
-        "sac.actor_average_tau" => Some(toml::Value::Float(1.0)), // deploy the live actor
-        "sac.action_scale" => Some(toml::Value::Array(vec![toml::Value::Float(1.0); 4])), // tanh onto the full range
-        "sac.smooth_temporal" | "sac.smooth_spatial" => Some(toml::Value::Float(0.0)), // no smoothness terms
-        "task.observe_command" => Some(toml::Value::Boolean(false)), // the error history alone
-        "task.thrust_washout" => Some(toml::Value::Float(0.0)), // the absolute thrust
-        "sac.critic_observes_command" => Some(toml::Value::Boolean(false)), // the paper's critic input
-        _ => None,
-    }
-}
 
 impl Config {
     /// Point the evaluation at the training distribution: the training model, families and
@@ -556,32 +570,6 @@ impl Config {
         let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
         cfg.validate()?;
         Ok(cfg)
-    }
-
-    /// Parse a config written by an older version (a checkpoint's): keys it lacks take the
-    /// behaviour that version had (`legacy_value`) or else their default values, and are
-    /// listed in the second return value; unknown keys are still refused.
-    pub fn from_toml_str_filling_defaults(text: &str) -> Result<(Self, Vec<String>), ConfigError> {
-        fn fill(dst: &mut toml::Table, defaults: &toml::Table, path: &str, filled: &mut Vec<String>) {
-            for (k, v) in defaults {
-                let key = format!("{path}{k}");
-                match (dst.get_mut(k), v) {
-                    (Some(toml::Value::Table(d)), toml::Value::Table(dv)) => fill(d, dv, &format!("{key}."), filled),
-                    (Some(_), _) => {}
-                    (None, _) => {
-                        dst.insert(k.clone(), legacy_value(&key).unwrap_or_else(|| v.clone()));
-                        filled.push(key);
-                    }
-                }
-            }
-        }
-        let mut table: toml::Table = toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
-        let defaults: toml::Table = toml::Table::try_from(Config::default()).map_err(|e| ConfigError::Parse(e.to_string()))?;
-        let mut filled = Vec::new();
-        fill(&mut table, &defaults, "", &mut filled);
-        let cfg: Config = table.try_into().map_err(|e: toml::de::Error| ConfigError::Parse(e.to_string()))?;
-        cfg.validate()?;
-        Ok((cfg, filled))
     }
 
     /// Read, parse and validate a TOML file.
@@ -601,14 +589,26 @@ impl Config {
             match (a, b) {
                 (toml::Value::Table(ta), toml::Value::Table(tb)) => {
                     for (k, va) in ta {
-                        let key = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
+                        let key = if path.is_empty() {
+                            k.clone()
+                        } else {
+                            format!("{path}.{k}")
+                        };
                         match tb.get(k) {
                             Some(vb) => walk(va, vb, &key, out),
-                            None => out.push(KeyDiff { key, ours: va.to_string(), theirs: "(absent)".into() }),
+                            None => out.push(KeyDiff {
+                                key,
+                                ours: va.to_string(),
+                                theirs: "(absent)".into(),
+                            }),
                         }
                     }
                 }
-                _ if a != b => out.push(KeyDiff { key: path.to_string(), ours: a.to_string(), theirs: b.to_string() }),
+                _ if a != b => out.push(KeyDiff {
+                    key: path.to_string(),
+                    ours: a.to_string(),
+                    theirs: b.to_string(),
+                }),
                 _ => {}
             }
         }
@@ -632,17 +632,28 @@ impl Config {
         positive("dynamics.nominal_mass", d.nominal_mass, 1e3, "kg")?;
         positive("dynamics.sampling_time", d.sampling_time, 1.0, "s")?;
         if !(1..=1000).contains(&d.substeps) {
-            return Err(bad("dynamics.substeps", d.substeps, "an integer in [1, 1000]"));
+            return Err(bad(
+                "dynamics.substeps",
+                d.substeps,
+                "an integer in [1, 1000]",
+            ));
         }
         positive("dynamics.thrust_min", d.thrust_min, 1e4, "N")?;
         if !(d.thrust_max > d.thrust_min && d.thrust_max <= 1e4) {
-            return Err(bad("dynamics.thrust_max", d.thrust_max, format!("in (thrust_min = {}, 1e4] N", d.thrust_min)));
+            return Err(bad(
+                "dynamics.thrust_max",
+                d.thrust_max,
+                format!("in (thrust_min = {}, 1e4] N", d.thrust_min),
+            ));
         }
         if !(d.initial_thrust >= d.thrust_min && d.initial_thrust <= d.thrust_max) {
             return Err(bad(
                 "dynamics.initial_thrust",
                 d.initial_thrust,
-                format!("in [thrust_min, thrust_max] = [{}, {}] N", d.thrust_min, d.thrust_max),
+                format!(
+                    "in [thrust_min, thrust_max] = [{}, {}] N",
+                    d.thrust_min, d.thrust_max
+                ),
             ));
         }
         positive("dynamics.max_body_rate", d.max_body_rate, 100.0, "rad/s")?;
@@ -652,39 +663,72 @@ impl Config {
         }
         positive("dynamics.rate_gain", d.rate_gain, 1e3, "N m s/rad")?;
         if !(1..=1000).contains(&d.validation_substeps) {
-            return Err(bad("dynamics.validation_substeps", d.validation_substeps, "an integer in [1, 1000]"));
+            return Err(bad(
+                "dynamics.validation_substeps",
+                d.validation_substeps,
+                "an integer in [1, 1000]",
+            ));
         }
 
         interval("domain.alpha", self.domain.alpha, 0.0, 10.0, false, "")?;
         let max_delay = CMD_BUF_LEN as f64 * d.sampling_time;
-        interval("domain.delay", self.domain.delay, 0.0, max_delay, true, " s (the command buffer holds CMD_BUF_LEN = 4 steps of t_s)")?;
+        interval(
+            "domain.delay",
+            self.domain.delay,
+            0.0,
+            max_delay,
+            true,
+            " s (the command buffer holds CMD_BUF_LEN = 4 steps of t_s)",
+        )?;
 
         let t = &self.task;
         for (i, v) in t.set_point.iter().enumerate() {
             if !v.is_finite() || v.abs() > 100.0 {
-                return Err(bad(&format!("task.set_point[{i}]"), v, "finite, in [-100, 100] m"));
+                return Err(bad(
+                    &format!("task.set_point[{i}]"),
+                    v,
+                    "finite, in [-100, 100] m",
+                ));
             }
         }
         positive("task.min_distance", t.min_distance, 100.0, "m")?;
         if !(t.lost_distance > t.min_distance && t.lost_distance <= 1e4) {
-            return Err(bad("task.lost_distance", t.lost_distance, format!("in (min_distance = {}, 1e4] m", t.min_distance)));
+            return Err(bad(
+                "task.lost_distance",
+                t.lost_distance,
+                format!("in (min_distance = {}, 1e4] m", t.min_distance),
+            ));
         }
         let yr = t.set_point.iter().map(|x| x * x).sum::<f64>().sqrt();
         if !(yr > t.min_distance && yr < t.lost_distance) {
             return Err(bad(
                 "task.set_point",
                 format!("{:?} (|y_r| = {yr})", t.set_point),
-                format!("of norm in (min_distance, lost_distance) = ({}, {}) m", t.min_distance, t.lost_distance),
+                format!(
+                    "of norm in (min_distance, lost_distance) = ({}, {}) m",
+                    t.min_distance, t.lost_distance
+                ),
             ));
         }
         if !(1..=MAX_HISTORY).contains(&t.history_len) {
-            return Err(bad("task.history_len", t.history_len, format!("an integer in [1, {MAX_HISTORY}]")));
+            return Err(bad(
+                "task.history_len",
+                t.history_len,
+                format!("an integer in [1, {MAX_HISTORY}]"),
+            ));
         }
         non_negative("task.thrust_washout", t.thrust_washout, 1e3, "s")?;
         non_negative("task.noise_std", t.noise_std, 10.0, "m")?;
         non_negative("task.spawn_std", t.spawn_std, 10.0, "m")?;
         non_negative("task.spawn_box", t.spawn_box, 1e4, "m")?;
-        interval("task.initial_yaw", t.initial_yaw, -std::f64::consts::PI, std::f64::consts::PI, true, " rad")?;
+        interval(
+            "task.initial_yaw",
+            t.initial_yaw,
+            -std::f64::consts::PI,
+            std::f64::consts::PI,
+            true,
+            " rad",
+        )?;
         let s = t.initial_thrust_spread;
         let (f_lo, f_hi) = (d.initial_thrust * (1.0 - s), d.initial_thrust * (1.0 + s));
         if !((0.0..1.0).contains(&s) && f_lo >= d.thrust_min && f_hi <= d.thrust_max) {
@@ -703,7 +747,10 @@ impl Config {
             return Err(bad(
                 "task.episode_duration",
                 t.episode_duration,
-                format!("a whole multiple of dynamics.sampling_time = {} s", d.sampling_time),
+                format!(
+                    "a whole multiple of dynamics.sampling_time = {} s",
+                    d.sampling_time
+                ),
             ));
         }
 
@@ -716,7 +763,11 @@ impl Config {
 
         let g = &self.target;
         let w = &g.weights;
-        for (name, v) in [("fixed", w.fixed), ("sinusoid", w.sinusoid), ("ramp", w.ramp)] {
+        for (name, v) in [
+            ("fixed", w.fixed),
+            ("sinusoid", w.sinusoid),
+            ("ramp", w.ramp),
+        ] {
             non_negative(&format!("target.weights.{name}"), v, 1e6, "")?;
         }
         if w.fixed + w.sinusoid + w.ramp <= 0.0 {
@@ -725,20 +776,38 @@ impl Config {
         interval("target.amplitude_xy", g.amplitude_xy, 0.0, 1e4, true, " m")?;
         interval("target.amplitude_z", g.amplitude_z, 0.0, 1e4, true, " m")?;
         if g.amplitude_xy[0] <= 0.0 || g.amplitude_z[0] <= 0.0 {
-            return Err(bad("target.amplitude_xy / amplitude_z", "a lower bound of 0", "> 0 (f = 1 / (A k))"));
+            return Err(bad(
+                "target.amplitude_xy / amplitude_z",
+                "a lower bound of 0",
+                "> 0 (f = 1 / (A k))",
+            ));
         }
         interval("target.period_factor", g.period_factor, 1e-3, 1e4, true, "")?;
         interval("target.phase", g.phase, -10.0, 10.0, true, " rad")?;
         interval("target.ramp_speed", g.ramp_speed, 0.0, 100.0, true, " m/s")?;
         if !(0.0..=1.0).contains(&g.stop_probability) {
-            return Err(bad("target.stop_probability", g.stop_probability, "in [0, 1]"));
+            return Err(bad(
+                "target.stop_probability",
+                g.stop_probability,
+                "in [0, 1]",
+            ));
         }
         non_negative("target.stop_duration", g.stop_duration, 1e5, "s")?;
 
         let a = &self.sac;
-        for (name, layers) in [("sac.actor_hidden", &a.actor_hidden), ("sac.critic_hidden", &a.critic_hidden)] {
-            if layers.is_empty() || layers.len() > 16 || layers.iter().any(|&w| !(1..=8192).contains(&w)) {
-                return Err(bad(name, format!("{layers:?}"), "1 to 16 layer widths, each in [1, 8192]"));
+        for (name, layers) in [
+            ("sac.actor_hidden", &a.actor_hidden),
+            ("sac.critic_hidden", &a.critic_hidden),
+        ] {
+            if layers.is_empty()
+                || layers.len() > 16
+                || layers.iter().any(|&w| !(1..=8192).contains(&w))
+            {
+                return Err(bad(
+                    name,
+                    format!("{layers:?}"),
+                    "1 to 16 layer widths, each in [1, 8192]",
+                ));
             }
         }
         positive("sac.learning_rate", a.learning_rate, 1.0, "")?;
@@ -746,7 +815,11 @@ impl Config {
             return Err(bad("sac.batch_size", a.batch_size, "in [1, 65536]"));
         }
         if !(a.batch_size..=100_000_000).contains(&a.buffer_size) {
-            return Err(bad("sac.buffer_size", a.buffer_size, format!("in [batch_size = {}, 1e8]", a.batch_size)));
+            return Err(bad(
+                "sac.buffer_size",
+                a.buffer_size,
+                format!("in [batch_size = {}, 1e8]", a.batch_size),
+            ));
         }
         if !(a.gamma >= 0.0 && a.gamma < 1.0) {
             return Err(bad("sac.gamma", a.gamma, "in [0, 1)"));
@@ -757,21 +830,38 @@ impl Config {
         non_negative("sac.smooth_spatial", a.smooth_spatial, 1e3, "")?;
         positive("sac.smooth_spatial_std", a.smooth_spatial_std, 10.0, "m")?;
         if !(1..=a.batch_size).contains(&a.smooth_rows) {
-            return Err(bad("sac.smooth_rows", a.smooth_rows, format!("in [1, batch_size = {}]", a.batch_size)));
+            return Err(bad(
+                "sac.smooth_rows",
+                a.smooth_rows,
+                format!("in [1, batch_size = {}]", a.batch_size),
+            ));
         }
         if a.critic_observes_command && !self.task.observe_command {
             return Err(bad("sac.critic_observes_command", true, "false unless task.observe_command = true (the critics read the command state from the actor observation)"));
         }
         for x in a.action_scale {
-            positive("sac.action_scale", x, 1.0, "(a fraction of the saturation range)")?;
+            positive(
+                "sac.action_scale",
+                x,
+                1.0,
+                "(a fraction of the saturation range)",
+            )?;
         }
         if !(a.target_entropy.is_finite() && a.target_entropy.abs() <= 100.0) {
-            return Err(bad("sac.target_entropy", a.target_entropy, "in [-100, 100]"));
+            return Err(bad(
+                "sac.target_entropy",
+                a.target_entropy,
+                "in [-100, 100]",
+            ));
         }
         positive("sac.initial_temperature", a.initial_temperature, 1e3, "")?;
         interval("sac.log_std_range", a.log_std_range, -50.0, 10.0, true, "")?;
         if !(a.initial_log_std >= a.log_std_range[0] && a.initial_log_std <= a.log_std_range[1]) {
-            return Err(bad("sac.initial_log_std", a.initial_log_std, format!("inside sac.log_std_range = {:?}", a.log_std_range)));
+            return Err(bad(
+                "sac.initial_log_std",
+                a.initial_log_std,
+                format!("inside sac.log_std_range = {:?}", a.log_std_range),
+            ));
         }
         non_negative("sac.initial_mean_scale", a.initial_mean_scale, 10.0, "")?;
 
@@ -780,24 +870,42 @@ impl Config {
             return Err(bad("train.num_envs", tr.num_envs, "in [1, 4194304]"));
         }
         if !(1..=1024).contains(&tr.updates_per_step) {
-            return Err(bad("train.updates_per_step", tr.updates_per_step, "in [1, 1024]"));
+            return Err(bad(
+                "train.updates_per_step",
+                tr.updates_per_step,
+                "in [1, 1024]",
+            ));
         }
         if tr.warmup_steps < a.batch_size as u64 || tr.warmup_steps > a.buffer_size as u64 {
             return Err(bad(
                 "train.warmup_steps",
                 tr.warmup_steps,
-                format!("in [sac.batch_size = {}, sac.buffer_size = {}]", a.batch_size, a.buffer_size),
+                format!(
+                    "in [sac.batch_size = {}, sac.buffer_size = {}]",
+                    a.batch_size, a.buffer_size
+                ),
             ));
         }
         non_negative("train.budget_minutes", tr.budget_minutes, 1e6, "")?;
         if tr.budget_env_steps == 0 && tr.budget_updates == 0 && tr.budget_minutes == 0.0 {
-            return Err(bad("train.budget_env_steps / budget_updates / budget_minutes", "all 0", "at least one budget > 0"));
+            return Err(bad(
+                "train.budget_env_steps / budget_updates / budget_minutes",
+                "all 0",
+                "at least one budget > 0",
+            ));
         }
         if !(1..=4096).contains(&tr.eval_episodes) {
             return Err(bad("train.eval_episodes", tr.eval_episodes, "in [1, 4096]"));
         }
         if tr.log_every_updates == 0 {
             return Err(bad("train.log_every_updates", 0, ">= 1"));
+        }
+        if tr.trim_policy && self.task.observe_command && self.task.thrust_washout == 0.0 {
+            return Err(bad(
+                "train.trim_policy",
+                true,
+                "false when the actor observes its absolute thrust (task.observe_command with task.thrust_washout = 0): its equilibrium action differs with the mass",
+            ));
         }
 
         let l = &self.lqg;
@@ -811,10 +919,18 @@ impl Config {
 
         let e = &self.eval;
         if e.alphas.is_empty() || e.alphas.iter().any(|a| !(*a > 0.0 && *a <= 10.0)) {
-            return Err(bad("eval.alphas", format!("{:?}", e.alphas), "a non-empty list of values in (0, 10]"));
+            return Err(bad(
+                "eval.alphas",
+                format!("{:?}", e.alphas),
+                "a non-empty list of values in (0, 10]",
+            ));
         }
         if e.delays.is_empty() || e.delays.iter().any(|d| !(*d >= 0.0 && *d <= max_delay)) {
-            return Err(bad("eval.delays", format!("{:?}", e.delays), format!("a non-empty list of values in [0, {max_delay}] s")));
+            return Err(bad(
+                "eval.delays",
+                format!("{:?}", e.delays),
+                format!("a non-empty list of values in [0, {max_delay}] s"),
+            ));
         }
         if !(1..=100_000).contains(&e.runs) {
             return Err(bad("eval.runs", e.runs, "in [1, 100000]"));
@@ -822,19 +938,36 @@ impl Config {
         positive("eval.duration", e.duration, 1e5, "s")?;
         let steps = e.duration / d.sampling_time;
         if (steps - steps.round()).abs() > 1e-6 {
-            return Err(bad("eval.duration", e.duration, format!("a whole multiple of dynamics.sampling_time = {} s", d.sampling_time)));
+            return Err(bad(
+                "eval.duration",
+                e.duration,
+                format!(
+                    "a whole multiple of dynamics.sampling_time = {} s",
+                    d.sampling_time
+                ),
+            ));
         }
-        for (name, v) in [("fixed", e.weights.fixed), ("sinusoid", e.weights.sinusoid), ("ramp", e.weights.ramp)] {
+        for (name, v) in [
+            ("fixed", e.weights.fixed),
+            ("sinusoid", e.weights.sinusoid),
+            ("ramp", e.weights.ramp),
+        ] {
             non_negative(&format!("eval.weights.{name}"), v, 1e6, "")?;
         }
         if e.weights.fixed + e.weights.sinusoid + e.weights.ramp <= 0.0 {
             return Err(bad("eval.weights", "all zero", "at least one weight > 0"));
         }
         if !(0.0..=1.0).contains(&e.stop_probability) {
-            return Err(bad("eval.stop_probability", e.stop_probability, "in [0, 1]"));
+            return Err(bad(
+                "eval.stop_probability",
+                e.stop_probability,
+                "in [0, 1]",
+            ));
         }
         if e.start_thrust == StartThrust::Hover {
-            if let Some(a) = e.alphas.iter().find(|a| !(d.hover_thrust(**a) >= d.thrust_min && d.hover_thrust(**a) <= d.thrust_max)) {
+            if let Some(a) = e.alphas.iter().find(|a| {
+                !(d.hover_thrust(**a) >= d.thrust_min && d.hover_thrust(**a) <= d.thrust_max)
+            }) {
                 return Err(bad(
                     "eval.alphas",
                     a,
@@ -853,7 +986,11 @@ fn positive(field: &str, v: f64, max: f64, unit: &str) -> Result<(), ConfigError
     if v > 0.0 && v <= max {
         Ok(())
     } else {
-        Err(bad(field, v, format!("in (0, {max}] {unit}").trim_end().to_string()))
+        Err(bad(
+            field,
+            v,
+            format!("in (0, {max}] {unit}").trim_end().to_string(),
+        ))
     }
 }
 
@@ -861,13 +998,28 @@ fn non_negative(field: &str, v: f64, max: f64, unit: &str) -> Result<(), ConfigE
     if (0.0..=max).contains(&v) {
         Ok(())
     } else {
-        Err(bad(field, v, format!("in [0, {max}] {unit}").trim_end().to_string()))
+        Err(bad(
+            field,
+            v,
+            format!("in [0, {max}] {unit}").trim_end().to_string(),
+        ))
     }
 }
 
 /// `[lo, hi]` with `min <= lo <= hi <= max` (`min < lo` when `!lo_inclusive`).
-fn interval(field: &str, r: [f64; 2], min: f64, max: f64, lo_inclusive: bool, unit: &str) -> Result<(), ConfigError> {
-    let lo_ok = if lo_inclusive { r[0] >= min } else { r[0] > min };
+fn interval(
+    field: &str,
+    r: [f64; 2],
+    min: f64,
+    max: f64,
+    lo_inclusive: bool,
+    unit: &str,
+) -> Result<(), ConfigError> {
+    let lo_ok = if lo_inclusive {
+        r[0] >= min
+    } else {
+        r[0] > min
+    };
     let open = if lo_inclusive { "[" } else { "(" };
     if !(lo_ok && r[1] <= max && r[0] <= r[1]) {
         return Err(bad(

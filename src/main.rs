@@ -7,7 +7,11 @@ use mavtrack::rollout::ScriptedPolicy;
 use std::path::PathBuf;
 
 #[derive(Parser)]
-#[command(name = "mavtrack", version, about = "Robust MAV target tracking with deep RL (Dionigi et al., ICAR 2023)")]
+#[command(
+    name = "mavtrack",
+    version,
+    about = "Robust MAV target tracking with deep RL (Dionigi et al., ICAR 2023)"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -24,7 +28,7 @@ enum Command {
         #[arg(long)]
         policy: PathBuf,
         /// Config file (TOML): its eval.alphas, m0 and g.
-        #[arg(long, default_value = "configs/paper.toml")]
+        #[arg(long, default_value = "configs/default.toml")]
         config: PathBuf,
     },
     /// Write a trimmed copy of a policy: its action at the equilibrium observation (zero error
@@ -39,7 +43,7 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
         /// Config file (TOML): its m0, g and the action saturation.
-        #[arg(long, default_value = "configs/paper.toml")]
+        #[arg(long, default_value = "configs/default.toml")]
         config: PathBuf,
     },
     /// Write the policy a training checkpoint would have shipped (its averaged actor), e.g. to
@@ -55,13 +59,13 @@ enum Command {
     /// Validate a config and print it fully resolved.
     Config {
         /// Config file (TOML).
-        #[arg(long, default_value = "configs/paper.toml")]
+        #[arg(long, default_value = "configs/default.toml")]
         config: PathBuf,
     },
     /// Replay actions from an initial state, or smoke-run a scripted policy on a batch.
     Rollout {
         /// Config file (TOML).
-        #[arg(long, default_value = "configs/paper.toml")]
+        #[arg(long, default_value = "configs/default.toml")]
         config: PathBuf,
         /// Initial state (JSON): tracker p, v, quaternion or rotation, thrust, alpha, delay, target.
         #[arg(long, requires_all = ["actions", "out"], conflicts_with = "policy")]
@@ -82,9 +86,9 @@ enum Command {
         #[arg(long, default_value_t = 800)]
         steps: usize,
     },
-    /// Train the asymmetric SAC agent (default recipe: configs/paper.toml).
+    /// Train the asymmetric SAC agent (default recipe: configs/default.toml).
     Train {
-        /// Config file (TOML; default configs/paper.toml). With --resume the run continues
+        /// Config file (TOML; default configs/default.toml). With --resume the run continues
         /// with its own config, and a --config given must agree with it.
         #[arg(long)]
         config: Option<PathBuf>,
@@ -119,7 +123,7 @@ enum Command {
     /// Monte Carlo evaluation on the alpha x delay grid (paper Table II).
     Eval {
         /// Config file (TOML): its [eval] section is the grid.
-        #[arg(long, default_value = "configs/paper.toml")]
+        #[arg(long, default_value = "configs/default.toml")]
         config: PathBuf,
         #[command(flatten)]
         controllers: ControllerArgs,
@@ -176,7 +180,7 @@ enum PlotWhat {
     /// One seeded evaluation episode for each controller given, overlaid.
     Episode {
         /// Config file (TOML).
-        #[arg(long, default_value = "configs/paper.toml")]
+        #[arg(long, default_value = "configs/default.toml")]
         config: PathBuf,
         #[command(flatten)]
         controllers: ControllerArgs,
@@ -226,14 +230,21 @@ impl ControllerArgs {
         if let Some(p) = &self.policy {
             let policy = mavtrack::sac::policy::Policy::load(p)?;
             // Its contract against the config, before any run starts.
-            policy.fitted_sim(c).with_context(|| format!("{} cannot run under this config", p.display()))?;
+            policy
+                .fitted_sim(c)
+                .with_context(|| format!("{} cannot run under this config", p.display()))?;
             v.push(Controller::Policy(Box::new(policy)));
         }
         if self.baseline.is_some() {
             let sim = mavtrack::env::SimParams::from_config(c);
-            v.push(Controller::Lqg(mavtrack::control::LqgDesign::new(&c.lqg, &sim)?));
+            v.push(Controller::Lqg(mavtrack::control::LqgDesign::new(
+                &c.lqg, &sim,
+            )?));
         }
-        anyhow::ensure!(!v.is_empty(), "nothing to evaluate: give --policy FILE and/or --baseline lqg");
+        anyhow::ensure!(
+            !v.is_empty(),
+            "nothing to evaluate: give --policy FILE and/or --baseline lqg"
+        );
         Ok(v)
     }
 }
@@ -243,7 +254,7 @@ enum BenchWhat {
     /// SAC updates per second at the config's batch and layer sizes, 1 and 2 threads.
     Sac {
         /// Config file (TOML).
-        #[arg(long, default_value = "configs/paper.toml")]
+        #[arg(long, default_value = "configs/default.toml")]
         config: PathBuf,
         /// Seconds per cell.
         #[arg(long, default_value_t = 5.0)]
@@ -252,10 +263,14 @@ enum BenchWhat {
     /// Environment steps per second of the CPU reference, 1 thread and all threads.
     Env {
         /// Config file (TOML).
-        #[arg(long, default_value = "configs/paper.toml")]
+        #[arg(long, default_value = "configs/default.toml")]
         config: PathBuf,
         /// Batch sizes, comma separated.
-        #[arg(long, value_delimiter = ',', default_value = "1,256,1024,4096,16384,65536,262144,524288")]
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "1,256,1024,4096,16384,65536,262144,524288"
+        )]
         sizes: Vec<usize>,
         /// Seconds per cell.
         #[arg(long, default_value_t = 2.0)]
@@ -277,7 +292,7 @@ fn set<T>(slot: &mut T, flag: Option<T>) {
 }
 
 /// The config `train` uses when none is given.
-const DEFAULT_CONFIG: &str = "configs/paper.toml";
+const DEFAULT_CONFIG: &str = "configs/default.toml";
 
 fn load(path: &std::path::Path) -> Result<Config> {
     Ok(Config::load(path)?)
@@ -291,6 +306,17 @@ fn main() {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
+    // Headless (no Wayland session, no XDG_RUNTIME_DIR): Mesa's Vulkan drivers probe for a
+    // Wayland display at every wgpu enumeration and libwayland prints "XDG_RUNTIME_DIR is
+    // invalid or not set" each time. An absolute WAYLAND_DISPLAY naming no socket makes that
+    // probe fail quietly; a real session (either variable set) is left alone.
+    #[cfg(target_os = "linux")]
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none()
+        && std::env::var_os("WAYLAND_DISPLAY").is_none()
+    {
+        // SAFETY: at start-up, before any thread exists or reads the environment.
+        unsafe { std::env::set_var("WAYLAND_DISPLAY", "/nonexistent/mavtrack-headless") };
+    }
     if let Err(e) = run(Cli::parse()) {
         eprintln!("error: {e:#}");
         std::process::exit(2);
@@ -300,54 +326,99 @@ fn main() {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Info => {
-            println!("mavtrack {} ({} CPU threads)", env!("CARGO_PKG_VERSION"), rayon::current_num_threads());
+            println!(
+                "mavtrack {} ({} CPU threads)",
+                env!("CARGO_PKG_VERSION"),
+                rayon::current_num_threads()
+            );
             print!("{}", mavtrack::gpu::info_text());
         }
-        Command::Trim { policy, out, config } => {
+        Command::Trim {
+            policy,
+            out,
+            config,
+        } => {
             let c = load(&config)?;
             let p = mavtrack::sac::policy::Policy::load(&policy)?;
             let sim = p.fitted_sim(&c)?;
             let mut t = p.trimmed(&sim)?;
-            t.meta.provenance.insert("trimmed_from".into(), policy.display().to_string());
+            t.meta
+                .provenance
+                .insert("trimmed_from".into(), policy.display().to_string());
             t.save(&out)?;
-            let u = mavtrack::env::dynamics::action_to_command(&sim, t.meta.action_trim, sim.nominal_hover_thrust());
+            let u = mavtrack::env::dynamics::action_to_command(
+                &sim,
+                t.meta.action_trim,
+                sim.nominal_hover_thrust(),
+            );
             println!(
                 "trim (the untrimmed action at equilibrium, at the nominal hover): w = [{:.4}, {:.4}, {:.4}] rad/s, lambda = {:.3} N/s; wrote {}",
                 u[0], u[1], u[2], u[3], out.display()
             );
         }
         Command::Export { checkpoint, out } => {
-            let file = if checkpoint.is_dir() { checkpoint.join("model.safetensors") } else { checkpoint };
+            let file = if checkpoint.is_dir() {
+                checkpoint.join("model.safetensors")
+            } else {
+                checkpoint
+            };
             let p = mavtrack::train::export_policy(&file)?;
             p.save(&out)?;
             let get = |k: &str| p.meta.provenance.get(k).map_or("?", String::as_str);
-            println!("policy of {} ({} updates, {} min, commit {}); wrote {}", file.display(), get("updates"), get("wall_minutes"), get("commit"), out.display());
+            println!(
+                "policy of {} ({} updates, {} min, commit {}); wrote {}",
+                file.display(),
+                get("updates"),
+                get("wall_minutes"),
+                get("commit"),
+                out.display()
+            );
         }
         Command::Probe { policy, config } => {
             let c = load(&config)?;
             let mut p = mavtrack::sac::policy::Policy::load(&policy)?;
             let sim = p.fitted_sim(&c)?;
-            println!("equilibrium action of {} (observation layout {}):", policy.display(), p.meta.obs_layout);
+            println!(
+                "equilibrium action of {} (observation layout {}):",
+                policy.display(),
+                p.meta.obs_layout
+            );
             println!("| alpha | hover thrust (N) | w_x (rad/s) | w_y (rad/s) | w_z (rad/s) | lambda (N/s) |");
             println!("|---:|---:|---:|---:|---:|---:|");
             for &alpha in &c.eval.alphas {
                 let f = c.dynamics.hover_thrust(alpha);
                 let u = p.equilibrium_action(&sim, f as f32);
-                println!("| {alpha:.2} | {f:.2} | {:.3} | {:.3} | {:.3} | {:.2} |", u[0], u[1], u[2], u[3]);
+                println!(
+                    "| {alpha:.2} | {f:.2} | {:.3} | {:.3} | {:.3} | {:.2} |",
+                    u[0], u[1], u[2], u[3]
+                );
             }
         }
         Command::Config { config } => {
             let c = load(&config)?;
             print!("{}", toml::to_string(&c).context("serialising config")?);
         }
-        Command::Rollout { config, init, actions, out, policy, envs, steps } => {
+        Command::Rollout {
+            config,
+            init,
+            actions,
+            out,
+            policy,
+            envs,
+            steps,
+        } => {
             let c = load(&config)?;
             if let Some(init) = init {
-                let (actions, out) = (actions.expect("clap requires --actions"), out.expect("clap requires --out"));
+                let (actions, out) = (
+                    actions.expect("clap requires --actions"),
+                    out.expect("clap requires --out"),
+                );
                 let n = mavtrack::rollout::run_replay(&c, &init, &actions, &out)?;
                 println!("replayed {n} steps -> {}", out.display());
             } else {
-                let policy = policy.context("give either --init/--actions/--out (replay) or --policy (smoke run)")?;
+                let policy = policy.context(
+                    "give either --init/--actions/--out (replay) or --policy (smoke run)",
+                )?;
                 anyhow::ensure!(envs >= 1, "--envs = 0: must be at least 1");
                 let s = mavtrack::rollout::run_smoke(&c, policy, envs, steps, true)?;
                 println!(
@@ -356,20 +427,43 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
         }
-        Command::Train { config, out, resume, seed, budget_minutes, budget_updates, budget_env_steps, backend, adapter, quiet } => {
+        Command::Train {
+            config,
+            out,
+            resume,
+            seed,
+            budget_minutes,
+            budget_updates,
+            budget_env_steps,
+            backend,
+            adapter,
+            quiet,
+        } => {
             let (mut c, dir, is_resume) = match resume {
                 Some(dir) => {
                     // The run goes on as it was configured; a --config given is only checked.
                     let run = mavtrack::train::run_config(&dir)?;
                     if let Some(path) = &config {
-                        mavtrack::train::check_resume_config(&run, &load(path)?, &path.display().to_string())?;
+                        mavtrack::train::check_resume_config(
+                            &run,
+                            &load(path)?,
+                            &path.display().to_string(),
+                        )?;
                     }
                     (run, dir, true)
                 }
                 None => {
                     let path = config.unwrap_or_else(|| PathBuf::from(DEFAULT_CONFIG));
-                    let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("run").to_string();
-                    (load(&path)?, out.unwrap_or_else(|| PathBuf::from("runs").join(stem)), false)
+                    let stem = path
+                        .file_stem()
+                        .and_then(|s| s.to_str())
+                        .unwrap_or("run")
+                        .to_string();
+                    (
+                        load(&path)?,
+                        out.unwrap_or_else(|| PathBuf::from("runs").join(stem)),
+                        false,
+                    )
                 }
             };
             set(&mut c.backend, backend);
@@ -388,19 +482,46 @@ fn run(cli: Cli) -> Result<()> {
                 })
                 .context("installing the Ctrl-C handler")?;
             }
-            let opts = mavtrack::train::TrainOptions { out: dir.clone(), resume: is_resume, progress: !quiet, session_updates: None };
+            let opts = mavtrack::train::TrainOptions {
+                out: dir.clone(),
+                resume: is_resume,
+                progress: !quiet,
+                session_updates: None,
+            };
             let s = mavtrack::train::train(&c, &opts, &stop)?;
             println!(
                 "{}: {} env steps, {} updates, {} episodes, {:.1} min; policy {}",
-                dir.display(), s.progress.env_steps, s.progress.updates, s.progress.episodes, s.progress.wall_secs / 60.0,
+                dir.display(),
+                s.progress.env_steps,
+                s.progress.updates,
+                s.progress.episodes,
+                s.progress.wall_secs / 60.0,
                 dir.join("policy.safetensors").display()
             );
             if let Some(e) = s.last_eval {
-                println!("last evaluation: return {:.2}, mean |e| {:.2} cm, {} collisions, {} lost", e.mean_return, 100.0 * e.mean_err, e.collisions, e.lost);
+                println!(
+                    "last evaluation: return {:.2}, mean |e| {:.2} cm, {} collisions, {} lost",
+                    e.mean_return,
+                    100.0 * e.mean_err,
+                    e.collisions,
+                    e.lost
+                );
             }
             println!("peak RSS {:.0} MiB", mavtrack::train::peak_rss_mb());
         }
-        Command::Eval { config, controllers, runs, duration, alphas, delays, start_thrust, seed, training_distribution, out, quiet } => {
+        Command::Eval {
+            config,
+            controllers,
+            runs,
+            duration,
+            alphas,
+            delays,
+            start_thrust,
+            seed,
+            training_distribution,
+            out,
+            quiet,
+        } => {
             let mut c = load(&config)?;
             set(&mut c.eval.start_thrust, start_thrust);
             set(&mut c.eval.seed, seed);
@@ -418,12 +539,36 @@ fn run(cli: Cli) -> Result<()> {
             let methods: Vec<&str> = ctrls.iter().map(|k| k.name()).collect();
             let table = mavtrack::eval::report::write_all(&out, &c, &results, &methods)?;
             for m in &methods {
-                mavtrack::plot::heatmap(&out.join(format!("heatmap_{m}")), &results, m, &c.eval.alphas, &c.eval.delays)?;
+                mavtrack::plot::heatmap(
+                    &out.join(format!("heatmap_{m}")),
+                    &results,
+                    m,
+                    &c.eval.alphas,
+                    &c.eval.delays,
+                )?;
             }
             println!("{table}");
-            println!("{} cells x {} runs x {} s in {:.1} s -> {}", results.len(), c.eval.runs, c.eval.duration, t0.elapsed().as_secs_f64(), out.display());
+            println!(
+                "{} cells x {} runs x {} s in {:.1} s -> {}",
+                results.len(),
+                c.eval.runs,
+                c.eval.duration,
+                t0.elapsed().as_secs_f64(),
+                out.display()
+            );
         }
-        Command::Plot { what: PlotWhat::Episode { config, controllers, alpha, delay, run, start_thrust, out } } => {
+        Command::Plot {
+            what:
+                PlotWhat::Episode {
+                    config,
+                    controllers,
+                    alpha,
+                    delay,
+                    run,
+                    start_thrust,
+                    out,
+                },
+        } => {
             let mut c = load(&config)?;
             set(&mut c.eval.start_thrust, start_thrust);
             let ctrls = controllers.build(&c)?;
@@ -434,33 +579,84 @@ fn run(cli: Cli) -> Result<()> {
             for k in &ctrls {
                 let (res, tr) = mavtrack::eval::run_cell(&cell, k, run + 1, Some(run))?;
                 let tr = tr.expect("a trace was requested");
-                let stem = out.join(format!("tracking_{}_a{alpha:.1}_d{:.0}ms", k.name(), delay * 1000.0));
-                mavtrack::plot::error_and_distance(&stem, &format!("{}: alpha {alpha:.1}, delay {:.0} ms", k.name(), delay * 1000.0), &tr, c.task.min_distance as f32)?;
+                let stem = out.join(format!(
+                    "tracking_{}_a{alpha:.1}_d{:.0}ms",
+                    k.name(),
+                    delay * 1000.0
+                ));
+                mavtrack::plot::error_and_distance(
+                    &stem,
+                    &format!(
+                        "{}: alpha {alpha:.1}, delay {:.0} ms",
+                        k.name(),
+                        delay * 1000.0
+                    ),
+                    &tr,
+                    c.task.min_distance as f32,
+                )?;
                 tr.write_csv(&std::path::PathBuf::from(format!("{}.csv", stem.display())))?;
-                println!("{}: mean |e| {:.2} cm over runs 0..={run}", k.name(), res.mean_cm);
+                println!(
+                    "{}: mean |e| {:.2} cm over runs 0..={run}",
+                    k.name(),
+                    res.mean_cm
+                );
                 traces.push((k.name(), tr));
             }
-            let refs: Vec<(&str, &mavtrack::eval::Trace)> = traces.iter().map(|(n, t)| (*n, t)).collect();
+            let refs: Vec<(&str, &mavtrack::eval::Trace)> =
+                traces.iter().map(|(n, t)| (*n, t)).collect();
             let stem = out.join(format!("trajectory_a{alpha:.1}_d{:.0}ms", delay * 1000.0));
-            mavtrack::plot::trajectories_3d(&stem, &format!("alpha {alpha:.1}, delay {:.0} ms", delay * 1000.0), &refs)?;
+            mavtrack::plot::trajectories_3d(
+                &stem,
+                &format!("alpha {alpha:.1}, delay {:.0} ms", delay * 1000.0),
+                &refs,
+            )?;
             println!("figures in {}", out.display());
         }
-        Command::Plot { what: PlotWhat::Training { run, out } } => {
+        Command::Plot {
+            what: PlotWhat::Training { run, out },
+        } => {
             let out = out.unwrap_or_else(|| run.clone());
             std::fs::create_dir_all(&out)?;
-            mavtrack::plot::training_curves(&out.join("training_curves"), &run.join("metrics.csv"))?;
+            mavtrack::plot::training_curves(
+                &out.join("training_curves"),
+                &run.join("metrics.csv"),
+            )?;
             println!("{}", out.join("training_curves.png").display());
         }
-        Command::Bench { what: BenchWhat::Sac { config, seconds } } => {
+        Command::Bench {
+            what: BenchWhat::Sac { config, seconds },
+        } => {
             let c = load(&config)?;
             mavtrack::bench::run_sac_bench(&c, std::time::Duration::from_secs_f64(seconds), true)?;
         }
-        Command::Bench { what: BenchWhat::Env { config, sizes, seconds, k, cpu_only } } => {
+        Command::Bench {
+            what:
+                BenchWhat::Env {
+                    config,
+                    sizes,
+                    seconds,
+                    k,
+                    cpu_only,
+                },
+        } => {
             let c = load(&config)?;
-            anyhow::ensure!(seconds > 0.0 && seconds.is_finite(), "--seconds = {seconds}: must be > 0");
-            anyhow::ensure!(sizes.iter().all(|&n| n >= 1), "--sizes: every size must be at least 1");
+            anyhow::ensure!(
+                seconds > 0.0 && seconds.is_finite(),
+                "--seconds = {seconds}: must be > 0"
+            );
+            anyhow::ensure!(
+                sizes.iter().all(|&n| n >= 1),
+                "--sizes: every size must be at least 1"
+            );
             anyhow::ensure!(k >= 1, "--k = 0: must be at least 1");
-            mavtrack::bench::run_env_bench(&c, &sizes, std::time::Duration::from_secs_f64(seconds), k, !cpu_only, true)?;
+            mavtrack::bench::run_env_bench(
+                &c,
+                &sizes,
+                std::time::Duration::from_secs_f64(seconds),
+                k,
+                !cpu_only,
+                true,
+            )?;
         }
     }
     Ok(())

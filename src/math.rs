@@ -79,7 +79,10 @@ pub fn quat_exp_rate(w: Vec3, dt: f32) -> Quat {
     let half = 0.5 * rate * dt;
     // sin(half) / rate, with its Taylor series near zero rate.
     let (c, s) = if half < 1e-4 {
-        (1.0 - 0.5 * half * half, 0.5 * dt * (1.0 - half * half / 6.0))
+        (
+            1.0 - 0.5 * half * half,
+            0.5 * dt * (1.0 - half * half / 6.0),
+        )
     } else {
         (half.cos(), half.sin() / rate)
     };
@@ -122,7 +125,11 @@ pub fn quat_to_matrix(q: Quat) -> [[f32; 3]; 3] {
     let c0 = rotate(q, [1.0, 0.0, 0.0]);
     let c1 = rotate(q, [0.0, 1.0, 0.0]);
     let c2 = rotate(q, [0.0, 0.0, 1.0]);
-    [[c0[0], c1[0], c2[0]], [c0[1], c1[1], c2[1]], [c0[2], c1[2], c2[2]]]
+    [
+        [c0[0], c1[0], c2[0]],
+        [c0[1], c1[1], c2[1]],
+        [c0[2], c1[2], c2[2]],
+    ]
 }
 
 /// The unit quaternion of a rotation matrix (row-major), by Shepperd's method.
@@ -146,18 +153,43 @@ pub fn matrix_to_quat(m: [[f64; 3]; 3]) -> Option<Quat> {
     let tr = m[0][0] + m[1][1] + m[2][2];
     let q = if tr > 0.0 {
         let s = (tr + 1.0).sqrt() * 2.0;
-        [0.25 * s, (m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s]
+        [
+            0.25 * s,
+            (m[2][1] - m[1][2]) / s,
+            (m[0][2] - m[2][0]) / s,
+            (m[1][0] - m[0][1]) / s,
+        ]
     } else if m[0][0] > m[1][1] && m[0][0] > m[2][2] {
         let s = (1.0 + m[0][0] - m[1][1] - m[2][2]).sqrt() * 2.0;
-        [(m[2][1] - m[1][2]) / s, 0.25 * s, (m[0][1] + m[1][0]) / s, (m[0][2] + m[2][0]) / s]
+        [
+            (m[2][1] - m[1][2]) / s,
+            0.25 * s,
+            (m[0][1] + m[1][0]) / s,
+            (m[0][2] + m[2][0]) / s,
+        ]
     } else if m[1][1] > m[2][2] {
         let s = (1.0 + m[1][1] - m[0][0] - m[2][2]).sqrt() * 2.0;
-        [(m[0][2] - m[2][0]) / s, (m[0][1] + m[1][0]) / s, 0.25 * s, (m[1][2] + m[2][1]) / s]
+        [
+            (m[0][2] - m[2][0]) / s,
+            (m[0][1] + m[1][0]) / s,
+            0.25 * s,
+            (m[1][2] + m[2][1]) / s,
+        ]
     } else {
         let s = (1.0 + m[2][2] - m[0][0] - m[1][1]).sqrt() * 2.0;
-        [(m[1][0] - m[0][1]) / s, (m[0][2] + m[2][0]) / s, (m[1][2] + m[2][1]) / s, 0.25 * s]
+        [
+            (m[1][0] - m[0][1]) / s,
+            (m[0][2] + m[2][0]) / s,
+            (m[1][2] + m[2][1]) / s,
+            0.25 * s,
+        ]
     };
-    Some(quat_normalize([q[0] as f32, q[1] as f32, q[2] as f32, q[3] as f32]))
+    Some(quat_normalize([
+        q[0] as f32,
+        q[1] as f32,
+        q[2] as f32,
+        q[3] as f32,
+    ]))
 }
 
 #[cfg(test)]

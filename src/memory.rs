@@ -27,7 +27,11 @@ pub fn ensure_fits(what: &str, bytes: u128) -> Result<()> {
 pub fn ensure_fits_in(what: &str, bytes: u128, available: Option<u64>) -> Result<()> {
     if let Some(avail) = available {
         if bytes > avail as u128 {
-            bail!("{what} needs {} of memory, but {} is available: choose a smaller size", gib(bytes), gib(avail as u128));
+            bail!(
+                "{what} needs {} of memory, but {} is available: choose a smaller size",
+                gib(bytes),
+                gib(avail as u128)
+            );
         }
     }
     Ok(())
@@ -39,10 +43,20 @@ mod tests {
 
     #[test]
     fn sizes_beyond_the_limit_are_refused_naming_both() {
-        let err = ensure_fits_in("rollout --envs 1000000000", 180 << 30, Some(20 << 30)).unwrap_err().to_string();
-        assert!(err.contains("rollout --envs 1000000000") && err.contains("180.00 GiB") && err.contains("20.00 GiB"), "{err}");
+        let err = ensure_fits_in("rollout --envs 1000000000", 180 << 30, Some(20 << 30))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("rollout --envs 1000000000")
+                && err.contains("180.00 GiB")
+                && err.contains("20.00 GiB"),
+            "{err}"
+        );
         ensure_fits_in("small", 1 << 20, Some(20 << 30)).unwrap();
         ensure_fits_in("unknown limit", u128::MAX, None).unwrap();
-        assert!(available_bytes().is_some_and(|b| b > 0), "this machine reports its memory");
+        assert!(
+            available_bytes().is_some_and(|b| b > 0),
+            "this machine reports its memory"
+        );
     }
 }

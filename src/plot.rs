@@ -7,7 +7,12 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::Path;
 
-fn both(path_stem: &Path, size: (u32, u32), draw: impl Fn(&DrawingArea<BitMapBackend, Shift>) -> Result<()>, draw_svg: impl Fn(&DrawingArea<SVGBackend, Shift>) -> Result<()>) -> Result<()> {
+fn both(
+    path_stem: &Path,
+    size: (u32, u32),
+    draw: impl Fn(&DrawingArea<BitMapBackend, Shift>) -> Result<()>,
+    draw_svg: impl Fn(&DrawingArea<SVGBackend, Shift>) -> Result<()>,
+) -> Result<()> {
     // Append (not replace) the extension: stems like `trajectory_a1.0_d0ms` contain dots.
     let with = |ext: &str| std::path::PathBuf::from(format!("{}.{ext}", path_stem.display()));
     let (png, svg) = (with("png"), with("svg"));
@@ -15,13 +20,15 @@ fn both(path_stem: &Path, size: (u32, u32), draw: impl Fn(&DrawingArea<BitMapBac
         let root = BitMapBackend::new(&png, size).into_drawing_area();
         root.fill(&WHITE)?;
         draw(&root)?;
-        root.present().with_context(|| format!("writing {}", png.display()))?;
+        root.present()
+            .with_context(|| format!("writing {}", png.display()))?;
     }
     {
         let root = SVGBackend::new(&svg, size).into_drawing_area();
         root.fill(&WHITE)?;
         draw_svg(&root)?;
-        root.present().with_context(|| format!("writing {}", svg.display()))?;
+        root.present()
+            .with_context(|| format!("writing {}", svg.display()))?;
     }
     Ok(())
 }
@@ -33,17 +40,29 @@ macro_rules! twice {
 }
 
 /// Heat map of the mean error of one method over the grid (colour: log scale).
-pub fn heatmap(path_stem: &Path, rs: &[CellResult], method: &str, alphas: &[f64], delays: &[f64]) -> Result<()> {
+pub fn heatmap(
+    path_stem: &Path,
+    rs: &[CellResult],
+    method: &str,
+    alphas: &[f64],
+    delays: &[f64],
+) -> Result<()> {
     let cells: Vec<&CellResult> = rs.iter().filter(|r| r.method == method).collect();
     let max = cells.iter().map(|r| r.mean_cm).fold(1.0f64, f64::max).ln();
     twice!(path_stem, (900, 520), |root| {
         let mut chart = ChartBuilder::on(root)
-            .caption(format!("{method}: mean tracking error [cm]"), ("sans-serif", 24))
+            .caption(
+                format!("{method}: mean tracking error [cm]"),
+                ("sans-serif", 24),
+            )
             .margin(12)
             .x_label_area_size(40)
             .y_label_area_size(60)
             // Cell (i, j) is centred on (i, j), so the tick labels sit in the middle of their rows and columns.
-            .build_cartesian_2d(-0.5f64..alphas.len() as f64 - 0.5, -0.5f64..delays.len() as f64 - 0.5)?;
+            .build_cartesian_2d(
+                -0.5f64..alphas.len() as f64 - 0.5,
+                -0.5f64..delays.len() as f64 - 0.5,
+            )?;
         chart
             .configure_mesh()
             .disable_mesh()
@@ -51,17 +70,43 @@ pub fn heatmap(path_stem: &Path, rs: &[CellResult], method: &str, alphas: &[f64]
             .y_desc("delay [ms]")
             .x_labels(alphas.len())
             .y_labels(delays.len())
-            .x_label_formatter(&|x| if (x - x.round()).abs() < 1e-6 { alphas.get(x.round() as usize).map_or(String::new(), |a| format!("{a:.1}")) } else { String::new() })
-            .y_label_formatter(&|y| if (y - y.round()).abs() < 1e-6 { delays.get(y.round() as usize).map_or(String::new(), |d| format!("{:.0}", d * 1000.0)) } else { String::new() })
+            .x_label_formatter(&|x| {
+                if (x - x.round()).abs() < 1e-6 {
+                    alphas
+                        .get(x.round() as usize)
+                        .map_or(String::new(), |a| format!("{a:.1}"))
+                } else {
+                    String::new()
+                }
+            })
+            .y_label_formatter(&|y| {
+                if (y - y.round()).abs() < 1e-6 {
+                    delays
+                        .get(y.round() as usize)
+                        .map_or(String::new(), |d| format!("{:.0}", d * 1000.0))
+                } else {
+                    String::new()
+                }
+            })
             .draw()?;
         for (i, a) in alphas.iter().enumerate() {
             for (j, d) in delays.iter().enumerate() {
-                if let Some(r) = cells.iter().find(|r| (r.alpha - a).abs() < 1e-9 && (r.delay - d).abs() < 1e-9) {
+                if let Some(r) = cells
+                    .iter()
+                    .find(|r| (r.alpha - a).abs() < 1e-9 && (r.delay - d).abs() < 1e-9)
+                {
                     let t = (r.mean_cm.max(1.0).ln() / max.max(1e-9)).clamp(0.0, 1.0);
                     let colour = HSLColor(0.66 * (1.0 - t), 0.8, 0.5);
                     let (x, y) = (i as f64, j as f64);
-                    chart.draw_series(std::iter::once(Rectangle::new([(x - 0.5, y - 0.5), (x + 0.5, y + 0.5)], colour.filled())))?;
-                    chart.draw_series(std::iter::once(Text::new(format!("{:.1}", r.mean_cm), (x - 0.3, y + 0.1), ("sans-serif", 16).into_font().color(&BLACK))))?;
+                    chart.draw_series(std::iter::once(Rectangle::new(
+                        [(x - 0.5, y - 0.5), (x + 0.5, y + 0.5)],
+                        colour.filled(),
+                    )))?;
+                    chart.draw_series(std::iter::once(Text::new(
+                        format!("{:.1}", r.mean_cm),
+                        (x - 0.3, y + 0.1),
+                        ("sans-serif", 16).into_font().color(&BLACK),
+                    )))?;
                 }
             }
         }
@@ -71,7 +116,9 @@ pub fn heatmap(path_stem: &Path, rs: &[CellResult], method: &str, alphas: &[f64]
 
 /// Paper Fig. 2/4: tracker and target paths in 3-D, several controllers overlaid.
 pub fn trajectories_3d(path_stem: &Path, title: &str, traces: &[(&str, &Trace)]) -> Result<()> {
-    let all = traces.iter().flat_map(|(_, t)| t.p.iter().chain(t.target.iter()).copied());
+    let all = traces
+        .iter()
+        .flat_map(|(_, t)| t.p.iter().chain(t.target.iter()).copied());
     let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
     for p in all {
         for i in 0..3 {
@@ -82,20 +129,39 @@ pub fn trajectories_3d(path_stem: &Path, title: &str, traces: &[(&str, &Trace)])
     let pad = |i: usize| ((hi[i] - lo[i]) * 0.05).max(0.1);
     let colours = [BLUE, RGBColor(120, 120, 120), GREEN, MAGENTA];
     twice!(path_stem, (900, 760), |root| {
-        let mut chart = ChartBuilder::on(root).caption(title, ("sans-serif", 22)).margin(10).build_cartesian_3d(
-            (lo[0] - pad(0))..(hi[0] + pad(0)),
-            (lo[2] - pad(2))..(hi[2] + pad(2)),
-            (lo[1] - pad(1))..(hi[1] + pad(1)),
-        )?;
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, ("sans-serif", 22))
+            .margin(10)
+            .build_cartesian_3d(
+                (lo[0] - pad(0))..(hi[0] + pad(0)),
+                (lo[2] - pad(2))..(hi[2] + pad(2)),
+                (lo[1] - pad(1))..(hi[1] + pad(1)),
+            )?;
         chart.configure_axes().draw()?;
         if let Some((_, t)) = traces.first() {
-            chart.draw_series(LineSeries::new(t.target.iter().map(|p| (p[0], p[2], p[1])), RED.stroke_width(2)))?.label("target").legend(|(x, y)| PathElement::new([(x, y), (x + 18, y)], RED));
+            chart
+                .draw_series(LineSeries::new(
+                    t.target.iter().map(|p| (p[0], p[2], p[1])),
+                    RED.stroke_width(2),
+                ))?
+                .label("target")
+                .legend(|(x, y)| PathElement::new([(x, y), (x + 18, y)], RED));
         }
         for (k, (name, t)) in traces.iter().enumerate() {
             let c = colours[k % colours.len()];
-            chart.draw_series(LineSeries::new(t.p.iter().map(|p| (p[0], p[2], p[1])), c.stroke_width(2)))?.label(format!("tracker ({name})")).legend(move |(x, y)| PathElement::new([(x, y), (x + 18, y)], c));
+            chart
+                .draw_series(LineSeries::new(
+                    t.p.iter().map(|p| (p[0], p[2], p[1])),
+                    c.stroke_width(2),
+                ))?
+                .label(format!("tracker ({name})"))
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 18, y)], c));
         }
-        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()?;
         Ok(())
     })
 }
@@ -107,16 +173,40 @@ pub fn error_and_distance(path_stem: &Path, title: &str, trace: &Trace, y_m: f32
     let d_max = trace.dist.iter().copied().fold(1.0f32, f32::max) * 1.1;
     twice!(path_stem, (900, 640), |root| {
         let (top, bottom) = root.split_vertically(320);
-        let mut c1 = ChartBuilder::on(&top).caption(title, ("sans-serif", 22)).margin(10).x_label_area_size(30).y_label_area_size(60).build_cartesian_2d(0f32..t_end, 0f32..e_max)?;
-        c1.configure_mesh().x_desc("t [s]").y_desc("|e| [m]").draw()?;
-        c1.draw_series(LineSeries::new(trace.t.iter().zip(&trace.err).map(|(t, e)| (*t, *e)), BLUE.stroke_width(2)))?;
-        let mut c2 = ChartBuilder::on(&bottom).margin(10).x_label_area_size(30).y_label_area_size(60).build_cartesian_2d(0f32..t_end, 0f32..d_max)?;
-        c2.configure_mesh().x_desc("t [s]").y_desc("|y| [m]").draw()?;
-        c2.draw_series(LineSeries::new(trace.t.iter().zip(&trace.dist).map(|(t, d)| (*t, *d)), BLUE.stroke_width(2)))?;
+        let mut c1 = ChartBuilder::on(&top)
+            .caption(title, ("sans-serif", 22))
+            .margin(10)
+            .x_label_area_size(30)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0f32..t_end, 0f32..e_max)?;
+        c1.configure_mesh()
+            .x_desc("t [s]")
+            .y_desc("|e| [m]")
+            .draw()?;
+        c1.draw_series(LineSeries::new(
+            trace.t.iter().zip(&trace.err).map(|(t, e)| (*t, *e)),
+            BLUE.stroke_width(2),
+        ))?;
+        let mut c2 = ChartBuilder::on(&bottom)
+            .margin(10)
+            .x_label_area_size(30)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0f32..t_end, 0f32..d_max)?;
+        c2.configure_mesh()
+            .x_desc("t [s]")
+            .y_desc("|y| [m]")
+            .draw()?;
+        c2.draw_series(LineSeries::new(
+            trace.t.iter().zip(&trace.dist).map(|(t, d)| (*t, *d)),
+            BLUE.stroke_width(2),
+        ))?;
         // Keep-out radius, dashed.
         let n = 60;
         let dashes = (0..n).filter(|k| k % 2 == 0).map(|k| {
-            let (a, b) = (t_end * k as f32 / n as f32, t_end * (k + 1) as f32 / n as f32);
+            let (a, b) = (
+                t_end * k as f32 / n as f32,
+                t_end * (k + 1) as f32 / n as f32,
+            );
             PathElement::new(vec![(a, y_m), (b, y_m)], RED.stroke_width(2))
         });
         c2.draw_series(dashes)?;
@@ -127,32 +217,90 @@ pub fn error_and_distance(path_stem: &Path, title: &str, trace: &Trace, y_m: f32
 /// Training curves from a run's `metrics.csv`: episode return and tracking error against
 /// environment steps (and the evaluation points where present).
 pub fn training_curves(path_stem: &Path, metrics_csv: &Path) -> Result<()> {
-    let mut rdr = csv::Reader::from_path(metrics_csv).with_context(|| format!("cannot read {}", metrics_csv.display()))?;
+    let mut rdr = csv::Reader::from_path(metrics_csv)
+        .with_context(|| format!("cannot read {}", metrics_csv.display()))?;
     let hdr = rdr.headers()?.clone();
-    let col = |name: &str| hdr.iter().position(|h| h == name).with_context(|| format!("{}: no column {name}", metrics_csv.display()));
-    let (ci, cr, ce, cer, cee) = (col("env_steps")?, col("ep_return")?, col("ep_mean_err")?, col("eval_return")?, col("eval_err")?);
+    let col = |name: &str| {
+        hdr.iter()
+            .position(|h| h == name)
+            .with_context(|| format!("{}: no column {name}", metrics_csv.display()))
+    };
+    let (ci, cr, ce, cer, cee) = (
+        col("env_steps")?,
+        col("ep_return")?,
+        col("ep_mean_err")?,
+        col("eval_return")?,
+        col("eval_err")?,
+    );
     let mut rows: Vec<[f64; 5]> = Vec::new();
     for rec in rdr.records() {
         let rec = rec?;
-        let v = |i: usize| rec.get(i).and_then(|x| x.parse::<f64>().ok()).unwrap_or(f64::NAN);
+        let v = |i: usize| {
+            rec.get(i)
+                .and_then(|x| x.parse::<f64>().ok())
+                .unwrap_or(f64::NAN)
+        };
         rows.push([v(ci), v(cr), v(ce), v(cer), v(cee)]);
     }
     anyhow::ensure!(!rows.is_empty(), "{}: no rows yet", metrics_csv.display());
     let x_max = rows.iter().map(|r| r[0]).fold(1.0, f64::max);
     let finite = |k: usize| rows.iter().map(move |r| r[k]).filter(|x| x.is_finite());
-    let (r_lo, r_hi) = (finite(1).chain(finite(3)).fold(0.0, f64::min), finite(1).chain(finite(3)).fold(1.0, f64::max));
+    let (r_lo, r_hi) = (
+        finite(1).chain(finite(3)).fold(0.0, f64::min),
+        finite(1).chain(finite(3)).fold(1.0, f64::max),
+    );
     let e_hi = finite(2).chain(finite(4)).fold(0.01, f64::max);
     twice!(path_stem, (900, 640), |root| {
         let (top, bottom) = root.split_vertically(320);
-        let mut c1 = ChartBuilder::on(&top).caption("training", ("sans-serif", 22)).margin(10).x_label_area_size(30).y_label_area_size(60).build_cartesian_2d(0.0..x_max, r_lo..r_hi)?;
-        c1.configure_mesh().x_desc("env steps").y_desc("episode return").draw()?;
-        c1.draw_series(LineSeries::new(rows.iter().filter(|r| r[1].is_finite()).map(|r| (r[0], r[1])), BLUE))?.label("training episodes").legend(|(x, y)| PathElement::new([(x, y), (x + 18, y)], BLUE));
-        c1.draw_series(rows.iter().filter(|r| r[3].is_finite()).map(|r| Circle::new((r[0], r[3]), 4, RED.filled())))?.label("evaluation").legend(|(x, y)| Circle::new((x + 9, y), 4, RED.filled()));
-        c1.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
-        let mut c2 = ChartBuilder::on(&bottom).margin(10).x_label_area_size(30).y_label_area_size(60).build_cartesian_2d(0.0..x_max, (0.001..e_hi).log_scale())?;
-        c2.configure_mesh().x_desc("env steps").y_desc("mean |e| [m]").draw()?;
-        c2.draw_series(LineSeries::new(rows.iter().filter(|r| r[2].is_finite() && r[2] > 0.0).map(|r| (r[0], r[2])), BLUE))?;
-        c2.draw_series(rows.iter().filter(|r| r[4].is_finite() && r[4] > 0.0).map(|r| Circle::new((r[0], r[4]), 4, RED.filled())))?;
+        let mut c1 = ChartBuilder::on(&top)
+            .caption("training", ("sans-serif", 22))
+            .margin(10)
+            .x_label_area_size(30)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..x_max, r_lo..r_hi)?;
+        c1.configure_mesh()
+            .x_desc("env steps")
+            .y_desc("episode return")
+            .draw()?;
+        c1.draw_series(LineSeries::new(
+            rows.iter()
+                .filter(|r| r[1].is_finite())
+                .map(|r| (r[0], r[1])),
+            BLUE,
+        ))?
+        .label("training episodes")
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 18, y)], BLUE));
+        c1.draw_series(
+            rows.iter()
+                .filter(|r| r[3].is_finite())
+                .map(|r| Circle::new((r[0], r[3]), 4, RED.filled())),
+        )?
+        .label("evaluation")
+        .legend(|(x, y)| Circle::new((x + 9, y), 4, RED.filled()));
+        c1.configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()?;
+        let mut c2 = ChartBuilder::on(&bottom)
+            .margin(10)
+            .x_label_area_size(30)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..x_max, (0.001..e_hi).log_scale())?;
+        c2.configure_mesh()
+            .x_desc("env steps")
+            .y_desc("mean |e| [m]")
+            .draw()?;
+        c2.draw_series(LineSeries::new(
+            rows.iter()
+                .filter(|r| r[2].is_finite() && r[2] > 0.0)
+                .map(|r| (r[0], r[2])),
+            BLUE,
+        ))?;
+        c2.draw_series(
+            rows.iter()
+                .filter(|r| r[4].is_finite() && r[4] > 0.0)
+                .map(|r| Circle::new((r[0], r[4]), 4, RED.filled())),
+        )?;
         Ok(())
     })
 }

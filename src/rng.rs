@@ -120,7 +120,11 @@ pub struct CounterRng {
 impl CounterRng {
     /// A generator at counter 0.
     pub fn new(seed: u32, stream: u32) -> Self {
-        CounterRng { seed, stream, counter: 0 }
+        CounterRng {
+            seed,
+            stream,
+            counter: 0,
+        }
     }
 
     /// The next four random words.
@@ -128,7 +132,12 @@ impl CounterRng {
     pub fn next_bits(&mut self) -> [u32; 4] {
         let c = self.counter;
         self.counter += 1;
-        let k = pcg4d([self.seed, self.stream ^ 0x5EED_0000, (c >> 32) as u32, c as u32]);
+        let k = pcg4d([
+            self.seed,
+            self.stream ^ 0x5EED_0000,
+            (c >> 32) as u32,
+            c as u32,
+        ]);
         pcg4d([k[0] ^ C0, k[1], k[2] ^ C1, k[3]])
     }
 
@@ -136,7 +145,10 @@ impl CounterRng {
     pub fn fill_uniform(&mut self, out: &mut [f32]) {
         for chunk in out.chunks_mut(4) {
             let b = self.next_bits();
-            chunk.iter_mut().zip(b).for_each(|(o, x)| *o = unit_uniform(x));
+            chunk
+                .iter_mut()
+                .zip(b)
+                .for_each(|(o, x)| *o = unit_uniform(x));
         }
     }
 
@@ -146,7 +158,10 @@ impl CounterRng {
             let b = self.next_bits();
             let (z0, z1) = box_muller(b[0], b[1]);
             let (z2, z3) = box_muller(b[2], b[3]);
-            chunk.iter_mut().zip([z0, z1, z2, z3]).for_each(|(o, z)| *o = z);
+            chunk
+                .iter_mut()
+                .zip([z0, z1, z2, z3])
+                .for_each(|(o, z)| *o = z);
         }
     }
 
@@ -154,7 +169,10 @@ impl CounterRng {
     pub fn fill_index(&mut self, n: usize, out: &mut [usize]) {
         for chunk in out.chunks_mut(4) {
             let b = self.next_bits();
-            chunk.iter_mut().zip(b).for_each(|(o, x)| *o = ((x as u64 * n as u64) >> 32) as usize);
+            chunk
+                .iter_mut()
+                .zip(b)
+                .for_each(|(o, x)| *o = ((x as u64 * n as u64) >> 32) as usize);
         }
     }
 

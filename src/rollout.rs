@@ -79,7 +79,10 @@ fn num(x: f64) -> String {
 fn within3(field: &str, v: [f64; 3], max: f64, unit: &str) -> Result<[f32; 3]> {
     for (i, x) in v.iter().enumerate() {
         if !(x.is_finite() && x.abs() <= max) {
-            bail!("{field}[{i}] = {}: must be in [-{max}, {max}] {unit}", num(*x));
+            bail!(
+                "{field}[{i}] = {}: must be in [-{max}, {max}] {unit}",
+                num(*x)
+            );
         }
     }
     Ok(v.map(|x| x as f32))
@@ -102,11 +105,17 @@ impl InitSpec {
                 }
                 quat_normalize(q.map(|x| x as f32))
             }
-            (None, Some(m)) => matrix_to_quat(m).context("rotation: not a rotation matrix (R^T R = I, det R = 1, to 1e-3)")?,
+            (None, Some(m)) => matrix_to_quat(m)
+                .context("rotation: not a rotation matrix (R^T R = I, det R = 1, to 1e-3)")?,
             _ => bail!("give exactly one of `quaternion` and `rotation`"),
         };
         if !(self.thrust >= sim.thrust_min as f64 && self.thrust <= sim.thrust_max as f64) {
-            bail!("thrust = {}: must be in [{}, {}] N", num(self.thrust), sim.thrust_min, sim.thrust_max);
+            bail!(
+                "thrust = {}: must be in [{}, {}] N",
+                num(self.thrust),
+                sim.thrust_min,
+                sim.thrust_max
+            );
         }
         if !(self.alpha > 0.0 && self.alpha <= 10.0) {
             bail!("alpha = {}: must be in (0, 10]", num(self.alpha));
@@ -122,17 +131,38 @@ impl InitSpec {
             "ramp" => family::RAMP,
             other => bail!("target.family = {other:?}: must be one of fixed, sinusoid, ramp"),
         };
-        if !(t.stop_start >= 0.0 && t.stop_duration >= 0.0 && t.stop_start.is_finite() && t.stop_duration.is_finite()) {
-            bail!("target.stop_start / stop_duration = {} / {}: must be finite and >= 0", t.stop_start, t.stop_duration);
+        if !(t.stop_start >= 0.0
+            && t.stop_duration >= 0.0
+            && t.stop_start.is_finite()
+            && t.stop_duration.is_finite())
+        {
+            bail!(
+                "target.stop_start / stop_duration = {} / {}: must be finite and >= 0",
+                t.stop_start,
+                t.stop_duration
+            );
         }
         if !(t.frequency.iter().all(|f| (0.0..=100.0).contains(f))) {
-            bail!("target.frequency = {:?}: each must be in [0, 100] Hz", t.frequency);
+            bail!(
+                "target.frequency = {:?}: each must be in [0, 100] Hz",
+                t.frequency
+            );
         }
         if !(t.stop_start <= 1e6 && t.stop_duration <= 1e6) {
-            bail!("target.stop_start / stop_duration = {} / {}: must be in [0, 1e6] s", t.stop_start, t.stop_duration);
+            bail!(
+                "target.stop_start / stop_duration = {} / {}: must be in [0, 1e6] s",
+                t.stop_start,
+                t.stop_duration
+            );
         }
         let (p_max, v_max) = (MAX_POSITION, MAX_VELOCITY);
-        let state = EnvState::start(within3("p", self.p, p_max, "m")?, within3("v", self.v, v_max, "m/s")?, q, self.thrust as f32, 0);
+        let state = EnvState::start(
+            within3("p", self.p, p_max, "m")?,
+            within3("v", self.v, v_max, "m/s")?,
+            q,
+            self.thrust as f32,
+            0,
+        );
         let ep = EpisodeParams {
             alpha: self.alpha as f32,
             delay: self.delay as f32,
@@ -157,8 +187,15 @@ pub const ACTIONS_HEADER: [&str; ACT_DIM] = ["a0", "a1", "a2", "a3"];
 /// an error naming its row, column and value, never a clamp.
 pub fn read_actions(path: &Path) -> Result<Vec<[f32; 4]>> {
     let name = path.display();
-    let mut rdr = csv::ReaderBuilder::new().has_headers(true).trim(csv::Trim::All).from_path(path).with_context(|| format!("cannot read {name}"))?;
-    let header = rdr.headers().with_context(|| format!("{name}: row 1 (the header)"))?.clone();
+    let mut rdr = csv::ReaderBuilder::new()
+        .has_headers(true)
+        .trim(csv::Trim::All)
+        .from_path(path)
+        .with_context(|| format!("cannot read {name}"))?;
+    let header = rdr
+        .headers()
+        .with_context(|| format!("{name}: row 1 (the header)"))?
+        .clone();
     if header.iter().ne(ACTIONS_HEADER) {
         bail!("{name}: row 1 is {:?}: must be the header a0,a1,a2,a3 (a file without it would lose its first action)", header.iter().collect::<Vec<_>>().join(","));
     }
@@ -167,11 +204,16 @@ pub fn read_actions(path: &Path) -> Result<Vec<[f32; 4]>> {
         let row = i + 2;
         let rec = rec.with_context(|| format!("{name}: row {row}"))?;
         if rec.len() != ACT_DIM {
-            bail!("{name}: row {row} has {} columns, expected 4 (a0..a3 in [-1, 1])", rec.len());
+            bail!(
+                "{name}: row {row} has {} columns, expected 4 (a0..a3 in [-1, 1])",
+                rec.len()
+            );
         }
         let mut a = [0.0f32; 4];
         for (j, field) in rec.iter().enumerate() {
-            let v: f32 = field.parse().with_context(|| format!("{name}: row {row}, column a{j}: {field:?} is not a number"))?;
+            let v: f32 = field.parse().with_context(|| {
+                format!("{name}: row {row}, column a{j}: {field:?} is not a number")
+            })?;
             if !(-1.0..=1.0).contains(&v) {
                 bail!("{name}: row {row}, column a{j} = {field}: must be in [-1, 1] (normalised actions)");
             }
@@ -204,19 +246,41 @@ pub struct ReplayRow {
 
 /// Replay `actions` from `(state, ep)` with no noise and no auto-reset; stops after the
 /// step that ends the episode.
-pub fn replay(sim: &SimParams, state: EnvState, ep: &EpisodeParams, actions: &[[f32; 4]]) -> Vec<ReplayRow> {
+pub fn replay(
+    sim: &SimParams,
+    state: EnvState,
+    ep: &EpisodeParams,
+    actions: &[[f32; 4]],
+) -> Vec<ReplayRow> {
     let mut rows = Vec::with_capacity(actions.len() + 1);
     let o = observe(sim, ep, &state, [0.0; 3]);
-    rows.push(ReplayRow { step: 0, state, target: target_at(ep, 0.0).p, y: o.y, reward: [0.0; 4], flags: 0 });
+    rows.push(ReplayRow {
+        step: 0,
+        state,
+        target: target_at(ep, 0.0).p,
+        y: o.y,
+        reward: [0.0; 4],
+        flags: 0,
+    });
     let mut s = state;
     for &a in actions {
-        debug_assert!(a.iter().all(|x| (-1.0..=1.0).contains(x)), "read_actions checks the range");
+        debug_assert!(
+            a.iter().all(|x| (-1.0..=1.0).contains(x)),
+            "read_actions checks the range"
+        );
         let (next, w) = step_env(sim, &s, ep, a);
         let o = observe(sim, ep, &next, w);
         let r = reward(sim, &o, a, next.step);
         s = next;
         let t = s.step as f32 * sim.ts;
-        rows.push(ReplayRow { step: s.step, state: s, target: target_at(ep, t).p, y: o.y, reward: [r.reward, r.r_e, r.r_v, r.r_u], flags: r.flags });
+        rows.push(ReplayRow {
+            step: s.step,
+            state: s,
+            target: target_at(ep, t).p,
+            y: o.y,
+            reward: [r.reward, r.r_e, r.r_v, r.r_u],
+            flags: r.flags,
+        });
         if r.flags & (flags::TERMINATED | flags::TRUNCATED) != 0 {
             break;
         }
@@ -226,7 +290,9 @@ pub fn replay(sim: &SimParams, state: EnvState, ep: &EpisodeParams, actions: &[[
 
 /// Write replay rows as CSV.
 pub fn write_replay_csv(sim: &SimParams, rows: &[ReplayRow], out: &Path) -> Result<()> {
-    let mut w = std::io::BufWriter::new(std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?);
+    let mut w = std::io::BufWriter::new(
+        std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?,
+    );
     writeln!(w, "step,t,p_x,p_y,p_z,v_x,v_y,v_z,q_w,q_x,q_y,q_z,thrust,target_x,target_y,target_z,y_x,y_y,y_z,e_norm,reward,r_e,r_v,r_u,terminated,truncated,collision,lost")?;
     let yr = sim.set_point();
     for r in rows {
@@ -236,9 +302,34 @@ pub fn write_replay_csv(sim: &SimParams, rows: &[ReplayRow], out: &Path) -> Resu
         writeln!(
             w,
             "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-            r.step, r.step as f32 * sim.ts, s.p[0], s.p[1], s.p[2], s.v[0], s.v[1], s.v[2], s.q[0], s.q[1], s.q[2], s.q[3], s.thrust,
-            r.target[0], r.target[1], r.target[2], r.y[0], r.y[1], r.y[2], e, r.reward[0], r.reward[1], r.reward[2], r.reward[3],
-            f(flags::TERMINATED), f(flags::TRUNCATED), f(flags::COLLISION), f(flags::LOST)
+            r.step,
+            r.step as f32 * sim.ts,
+            s.p[0],
+            s.p[1],
+            s.p[2],
+            s.v[0],
+            s.v[1],
+            s.v[2],
+            s.q[0],
+            s.q[1],
+            s.q[2],
+            s.q[3],
+            s.thrust,
+            r.target[0],
+            r.target[1],
+            r.target[2],
+            r.y[0],
+            r.y[1],
+            r.y[2],
+            e,
+            r.reward[0],
+            r.reward[1],
+            r.reward[2],
+            r.reward[3],
+            f(flags::TERMINATED),
+            f(flags::TRUNCATED),
+            f(flags::COLLISION),
+            f(flags::LOST)
         )?;
     }
     w.flush()?;
@@ -248,9 +339,13 @@ pub fn write_replay_csv(sim: &SimParams, rows: &[ReplayRow], out: &Path) -> Resu
 /// Run `mavtrack rollout --init --actions --out`.
 pub fn run_replay(config: &Config, init: &Path, actions: &Path, out: &Path) -> Result<usize> {
     let sim = SimParams::from_config(config);
-    let text = std::fs::read_to_string(init).with_context(|| format!("cannot read {}", init.display()))?;
-    let spec: InitSpec = serde_json::from_str(&text).with_context(|| format!("{}: not a valid initial-state file", init.display()))?;
-    let (state, ep) = spec.to_kernel(&sim).with_context(|| format!("{}", init.display()))?;
+    let text =
+        std::fs::read_to_string(init).with_context(|| format!("cannot read {}", init.display()))?;
+    let spec: InitSpec = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a valid initial-state file", init.display()))?;
+    let (state, ep) = spec
+        .to_kernel(&sim)
+        .with_context(|| format!("{}", init.display()))?;
     let acts = read_actions(actions)?;
     let rows = replay(&sim, state, &ep, &acts);
     write_replay_csv(&sim, &rows, out)?;
@@ -269,7 +364,12 @@ pub enum ScriptedPolicy {
 }
 
 /// Actions of a scripted policy for the whole batch (the hover policy reads the true state).
-pub fn scripted_actions(policy: ScriptedPolicy, env: &CpuEnv, rng: &mut impl rand::Rng, actions: &mut [f32]) {
+pub fn scripted_actions(
+    policy: ScriptedPolicy,
+    env: &CpuEnv,
+    rng: &mut impl rand::Rng,
+    actions: &mut [f32],
+) {
     let sim = env.sim();
     for (i, a) in actions.chunks_exact_mut(ACT_DIM).enumerate() {
         match policy {
@@ -310,7 +410,13 @@ pub struct SmokeSummary {
 }
 
 /// Run a scripted policy on `num_envs` environments for `steps` batched steps.
-pub fn run_smoke(config: &Config, policy: ScriptedPolicy, num_envs: usize, steps: usize, progress: bool) -> Result<SmokeSummary> {
+pub fn run_smoke(
+    config: &Config,
+    policy: ScriptedPolicy,
+    num_envs: usize,
+    steps: usize,
+    progress: bool,
+) -> Result<SmokeSummary> {
     use rand::SeedableRng;
     let mut env = CpuEnv::new(config, num_envs, None)?;
     let mut out = StepOut::new(num_envs, env.sim());
@@ -338,7 +444,11 @@ pub fn run_smoke(config: &Config, policy: ScriptedPolicy, num_envs: usize, steps
     }
     bar.finish_and_clear();
     let secs = t0.elapsed().as_secs_f64();
-    sum.mean_return = if sum.episodes > 0 { ret_sum / sum.episodes as f64 } else { f64::NAN };
+    sum.mean_return = if sum.episodes > 0 {
+        ret_sum / sum.episodes as f64
+    } else {
+        f64::NAN
+    };
     sum.mean_err = err_sum / (steps * num_envs) as f64;
     sum.steps_per_sec = (steps * num_envs) as f64 / secs;
     Ok(sum)

@@ -37,7 +37,11 @@ impl RunLock {
             Err(std::fs::TryLockError::WouldBlock) => {
                 let mut holder = String::new();
                 let _ = file.read_to_string(&mut holder);
-                let pid = holder.trim().strip_prefix("pid ").unwrap_or("unknown").to_string();
+                let pid = holder
+                    .trim()
+                    .strip_prefix("pid ")
+                    .unwrap_or("unknown")
+                    .to_string();
                 bail!(
                     "{} is in use by another mavtrack train (pid {pid}, holding {}): wait for it to end or stop it; \
                      two sessions on one run directory would interleave its checkpoints and metrics",
@@ -45,7 +49,9 @@ impl RunLock {
                     path.display()
                 );
             }
-            Err(std::fs::TryLockError::Error(e)) => return Err(e).with_context(|| format!("cannot lock {}", path.display())),
+            Err(std::fs::TryLockError::Error(e)) => {
+                return Err(e).with_context(|| format!("cannot lock {}", path.display()))
+            }
         }
         file.set_len(0)?;
         file.rewind()?;

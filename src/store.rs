@@ -25,7 +25,10 @@ pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<()> {
 
 /// Stream into `path` atomically through a writer. On any error the temporary file is
 /// removed (so a full disk gets its space back) and the error names the file.
-pub fn atomic_write_with(path: &Path, fill: impl FnOnce(&mut std::io::BufWriter<std::fs::File>) -> Result<()>) -> Result<()> {
+pub fn atomic_write_with(
+    path: &Path,
+    fill: impl FnOnce(&mut std::io::BufWriter<std::fs::File>) -> Result<()>,
+) -> Result<()> {
     let tmp = tmp_path(path);
     let written = (|| -> Result<()> {
         let f = std::fs::File::create(&tmp)?;
@@ -40,14 +43,17 @@ pub fn atomic_write_with(path: &Path, fill: impl FnOnce(&mut std::io::BufWriter<
         let _ = std::fs::remove_file(&tmp);
         return Err(write_error(e, &tmp, size));
     }
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display()))?;
+    std::fs::rename(&tmp, path)
+        .with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display()))?;
     sync_dir(parent(path))
 }
 
 /// Make the entries of `dir` (files created, renamed or removed in it) durable.
 pub fn sync_dir(dir: &Path) -> Result<()> {
     #[cfg(unix)]
-    std::fs::File::open(dir).and_then(|d| d.sync_all()).with_context(|| format!("cannot sync directory {}", dir.display()))?;
+    std::fs::File::open(dir)
+        .and_then(|d| d.sync_all())
+        .with_context(|| format!("cannot sync directory {}", dir.display()))?;
     #[cfg(not(unix))]
     let _ = dir;
     Ok(())
@@ -63,9 +69,14 @@ pub fn parent(path: &Path) -> &Path {
 
 /// Whether an error comes from a full disk (or an exceeded quota).
 pub fn is_disk_full(e: &anyhow::Error) -> bool {
-    e.chain().filter_map(|c| c.downcast_ref::<std::io::Error>()).any(|io| {
-        matches!(io.kind(), std::io::ErrorKind::StorageFull | std::io::ErrorKind::QuotaExceeded) || io.raw_os_error() == Some(28)
-    })
+    e.chain()
+        .filter_map(|c| c.downcast_ref::<std::io::Error>())
+        .any(|io| {
+            matches!(
+                io.kind(),
+                std::io::ErrorKind::StorageFull | std::io::ErrorKind::QuotaExceeded
+            ) || io.raw_os_error() == Some(28)
+        })
 }
 
 /// `e`, raised while writing `path` (of which `written` bytes had reached the disk, and were
@@ -108,13 +119,23 @@ mod tests {
         })
         .unwrap_err();
         let msg = format!("{err:#}");
-        assert!(msg.contains(&tmp_path(&path).display().to_string()), "{msg}");
-        assert!(msg.contains("disk is full") && msg.contains("MiB free"), "{msg}");
+        assert!(
+            msg.contains(&tmp_path(&path).display().to_string()),
+            "{msg}"
+        );
+        assert!(
+            msg.contains("disk is full") && msg.contains("MiB free"),
+            "{msg}"
+        );
         assert!(!tmp_path(&path).exists(), "the partial file is removed");
         assert_eq!(std::fs::read(&path).unwrap(), b"old");
         // Any other failure names the file too, and a later write succeeds.
         let err = atomic_write_with(&path, |_| anyhow::bail!("encoder failed")).unwrap_err();
-        assert!(format!("{err:#}").contains("cannot write") && !format!("{err:#}").contains("disk is full"), "{err:#}");
+        assert!(
+            format!("{err:#}").contains("cannot write")
+                && !format!("{err:#}").contains("disk is full"),
+            "{err:#}"
+        );
         atomic_write(&path, b"new").unwrap();
         assert_eq!(std::fs::read(&path).unwrap(), b"new");
     }

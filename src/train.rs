@@ -7,13 +7,19 @@
 //! from a counter-based generator whose counter is checkpointed.
 
 use crate::config::Config;
-use crate::env::{BatchedEnv, CpuEnv, EnvSnapshot, EnvState, EpisodeParams, SimParams, StepOut, ACT_DIM, CRITIC_OBS_DIM};
+use crate::env::{
+    BatchedEnv, CpuEnv, EnvSnapshot, EnvState, EpisodeParams, SimParams, StepOut, ACT_DIM,
+    CRITIC_OBS_DIM,
+};
 use crate::rng::CounterRng;
 use crate::rundir::RunLock;
-use crate::sac::checkpoint::{checkpoint_dir, commit_checkpoint, load_sac, read_replay, remove_leftovers, sac_tensors, write_replay, LoadedTensors, Tensors};
-use crate::store::atomic_write;
+use crate::sac::checkpoint::{
+    checkpoint_dir, commit_checkpoint, load_sac, read_replay, remove_leftovers, sac_tensors,
+    write_replay, LoadedTensors, Tensors,
+};
 use crate::sac::policy::{scale_actions, Policy};
 use crate::sac::{Batch, ReplayBuffer, Sac, UpdateStats};
+use crate::store::atomic_write;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
@@ -106,7 +112,12 @@ pub struct EvalResult {
 }
 
 /// Run one episode per environment with deterministic actions `act` on fixed seeds.
-pub fn evaluate(config: &Config, episodes: usize, seed: u32, mut act: impl FnMut(&[f32], &mut [f32])) -> Result<EvalResult> {
+pub fn evaluate(
+    config: &Config,
+    episodes: usize,
+    seed: u32,
+    mut act: impl FnMut(&[f32], &mut [f32]),
+) -> Result<EvalResult> {
     let mut env = CpuEnv::new(config, episodes, None)?;
     let mut out = StepOut::new(episodes, env.sim());
     env.reset(seed, &mut out)?;
@@ -146,7 +157,11 @@ const METRICS_HEADER: &str = "env_steps,updates,episodes,wall_s,env_steps_per_s,
 pub fn peak_rss_mb() -> f64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok()))
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+        })
         .map(|kb| kb / 1024.0)
         .unwrap_or(0.0)
 }
@@ -158,39 +173,36 @@ fn truncate_metrics(path: &Path, updates: u64) -> Result<()> {
     if !path.exists() {
         return Ok(());
     }
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    // A file from a version with fewer columns (they are only ever appended) gets the
-    // current header and NaN in the new columns of its old rows.
-    let old_cols = text.lines().next().map_or(0, |h| h.split(',').count());
-    let new_cols = METRICS_HEADER.split(',').count();
-    anyhow::ensure!(old_cols <= new_cols, "{}: {old_cols} columns, more than this version's {new_cols}", path.display());
-    let pad = ",NaN".repeat(new_cols - old_cols);
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let header = text.lines().next().unwrap_or("");
+    anyhow::ensure!(
+        header == METRICS_HEADER,
+        "{}: its header is not this version's metrics header {METRICS_HEADER:?}",
+        path.display()
+    );
+    let cols = METRICS_HEADER.split(',').count();
     let whole = text.rfind('\n').map_or("", |end| &text[..end]);
     let mut kept = format!("{METRICS_HEADER}\n");
     for line in whole.lines().skip(1) {
         let fields: Vec<&str> = line.split(',').collect();
-        if fields.len() == old_cols && fields[1].parse::<u64>().is_ok_and(|u| u <= updates) {
+        if fields.len() == cols && fields[1].parse::<u64>().is_ok_and(|u| u <= updates) {
             kept.push_str(line);
-            kept.push_str(&pad);
             kept.push('\n');
         }
     }
     atomic_write(path, kept.as_bytes())
 }
 
-/// `n` records of `T` from a checkpoint. Fields of the GPU-shared structs are only ever
-/// appended, so a record written by an older version (shorter) is zero-extended.
-fn pod_records<T: bytemuck::Pod>(bytes: &[u8], n: usize) -> Result<Vec<T>> {
+/// `n` records of `T` from a checkpoint's byte tensor `name`, which must hold exactly that.
+fn pod_records<T: bytemuck::Pod>(bytes: &[u8], n: usize, name: &str) -> Result<Vec<T>> {
     let size = std::mem::size_of::<T>();
-    anyhow::ensure!(n > 0 && bytes.len().is_multiple_of(n), "checkpoint record array of {} bytes does not split into {n} records", bytes.len());
-    let old = bytes.len() / n;
-    anyhow::ensure!(old <= size, "checkpoint records of {old} bytes are longer than this version's {size}: written by a newer version?");
-    let mut out = vec![T::zeroed(); n];
-    let dst: &mut [u8] = bytemuck::cast_slice_mut(&mut out);
-    for (d, s) in dst.chunks_exact_mut(size).zip(bytes.chunks_exact(old)) {
-        d[..old].copy_from_slice(s);
-    }
-    Ok(out)
+    anyhow::ensure!(
+        bytes.len() == n * size,
+        "checkpoint tensor {name} holds {} bytes, expected {n} records of {size}",
+        bytes.len()
+    );
+    Ok(bytemuck::allocation::pod_collect_to_vec(bytes))
 }
 
 struct Run {
@@ -211,7 +223,12 @@ impl Run {
         let mut out = StepOut::new(n, &sim);
         env.reset(config.seed, &mut out)?;
         let sac = new_learner(config, &sim);
-        let replay = ReplayBuffer::new(config.sac.buffer_size, sim.actor_obs_dim(), sim.command_obs_dim(), CRITIC_OBS_DIM);
+        let replay = ReplayBuffer::new(
+            config.sac.buffer_size,
+            sim.actor_obs_dim(),
+            sim.command_obs_dim(),
+            CRITIC_OBS_DIM,
+        );
         let p = Progress {
             rng_act: Some(CounterRng::new(config.seed, stream::ACT)),
             rng_replay: Some(CounterRng::new(config.seed, stream::REPLAY)),
@@ -219,7 +236,15 @@ impl Run {
             crate_version: env!("CARGO_PKG_VERSION").into(),
             ..Progress::default()
         };
-        Ok(Run { config: config.clone(), sim, env, out, sac, replay, p })
+        Ok(Run {
+            config: config.clone(),
+            sim,
+            env,
+            out,
+            sac,
+            replay,
+            p,
+        })
     }
 
     fn save(&self, dir: &Path, kind: &str, with_replay: bool) -> Result<PathBuf> {
@@ -230,8 +255,20 @@ impl Run {
             t.add_bytes("env.states", bytemuck::cast_slice(&snap.states));
             t.add_bytes("env.episodes", bytemuck::cast_slice(&snap.episodes));
             t.add_f32("env.history", &[snap.history.len()], &snap.history);
-            t.add_f32("env.actor_obs", &[self.out.actor_obs.len()], &self.out.actor_obs);
-            t.add_f32("env.critic_obs", &[self.out.critic_obs.len()], &self.out.critic_obs);
+            t.add_f32(
+                "env.actor_obs",
+                &[self.out.actor_obs.len()],
+                &self.out.actor_obs,
+            );
+            t.add_f32(
+                "env.critic_obs",
+                &[self.out.critic_obs.len()],
+                &self.out.critic_obs,
+            );
+            meta.insert(
+                "checkpoint_format".into(),
+                CHECKPOINT_FORMAT_VERSION.to_string(),
+            );
             meta.insert("progress".into(), serde_json::to_string(&self.p)?);
             meta.insert("config".into(), toml::to_string(&self.config)?);
             meta.insert("env_seed".into(), self.sim.seed.to_string());
@@ -253,11 +290,16 @@ impl Run {
         load_sac(&t, &mut run.sac)?;
         run.p = progress;
         let n = config.train.num_envs;
-        let states: Vec<EnvState> = pod_records(t.bytes("env.states")?, n)?;
-        let episodes: Vec<EpisodeParams> = pod_records(t.bytes("env.episodes")?, n)?;
-        anyhow::ensure!(states.len() == n && episodes.len() == n, "checkpoint holds {} environments, config says {n}", states.len());
+        let states: Vec<EnvState> = pod_records(t.bytes("env.states")?, n, "env.states")?;
+        let episodes: Vec<EpisodeParams> =
+            pod_records(t.bytes("env.episodes")?, n, "env.episodes")?;
         let history = t.f32("env.history", &[n * run.sim.history_dim()])?;
-        run.env.restore(&EnvSnapshot { seed: run.sim.seed, states, episodes, history })?;
+        run.env.restore(&EnvSnapshot {
+            seed: run.sim.seed,
+            states,
+            episodes,
+            history,
+        })?;
         run.out.actor_obs = t.f32("env.actor_obs", &[run.out.actor_obs.len()])?;
         run.out.critic_obs = t.f32("env.critic_obs", &[run.out.critic_obs.len()])?;
         run.replay = read_replay(&dir.join("replay.bin"), &run.replay)?;
@@ -270,9 +312,17 @@ impl Run {
     }
 }
 
-/// The deployed policy of a learner: its averaged actor with the run's action scale, and
-/// where it came from (`commit`: the source it was trained with).
-fn deployed_policy(sac: &Sac, sim: &SimParams, config: &Config, p: &Progress, commit: String) -> Policy {
+/// The deployed policy of a learner: its averaged actor with the run's action scale, trimmed
+/// when the recipe says so (`train.trim_policy`), and where it came from (`commit`: the
+/// source it was trained with). What every policy file of a run holds, and what the
+/// training-time evaluation runs.
+fn deployed_policy(
+    sac: &Sac,
+    sim: &SimParams,
+    config: &Config,
+    p: &Progress,
+    commit: String,
+) -> Policy {
     let provenance = HashMap::from([
         ("seed".into(), config.seed.to_string()),
         ("env_steps".into(), p.env_steps.to_string()),
@@ -282,37 +332,66 @@ fn deployed_policy(sac: &Sac, sim: &SimParams, config: &Config, p: &Progress, co
         ("commit".into(), commit),
         ("sessions".into(), p.sessions.join("\n")),
     ]);
-    Policy::new(sac.actor_avg.clone(), sim, config.sac.action_scale.map(|x| x as f32), provenance)
+    let policy = Policy::new(
+        sac.actor_avg.clone(),
+        sim,
+        config.sac.action_scale.map(|x| x as f32),
+        provenance,
+    );
+    if config.train.trim_policy {
+        policy
+            .trimmed(sim)
+            .expect("Config::validate refuses trim_policy for layouts that cannot be trimmed")
+    } else {
+        policy
+    }
 }
 
 /// The learner of a fresh run: its initial weights are drawn from the run seed.
 fn new_learner(config: &Config, sim: &SimParams) -> Sac {
-    Sac::new(&config.sac, sim.actor_obs_dim(), &mut CounterRng::new(config.seed, stream::INIT))
+    Sac::new(
+        &config.sac,
+        sim.actor_obs_dim(),
+        &mut CounterRng::new(config.seed, stream::INIT),
+    )
 }
 
 /// One line of `Progress::sessions`: the commit a session ran, the update it started from, its
 /// command line. [`session_commit`] reads the commit back.
 fn session_line(commit: &str, from_update: u64, argv: &[String]) -> String {
-    format!("commit {commit} from update {from_update}: {}", argv.join(" "))
+    format!(
+        "commit {commit} from update {from_update}: {}",
+        argv.join(" ")
+    )
 }
 
 /// The commit of a [`session_line`].
 fn session_commit(line: &str) -> Option<&str> {
-    line.strip_prefix("commit ")?.split_once(' ').map(|(c, _)| c)
+    line.strip_prefix("commit ")?
+        .split_once(' ')
+        .map(|(c, _)| c)
 }
 
-/// The config a checkpoint was trained with, and its progress; keys its version predates get
-/// their old behaviour (else the default), said in a notice.
+/// Version of the checkpoint format this build writes and reads (`checkpoint_format` in a
+/// checkpoint's metadata).
+pub const CHECKPOINT_FORMAT_VERSION: u32 = 1;
+
+/// The config a checkpoint was trained with, and its progress. A checkpoint of another format
+/// version is refused.
 fn checkpoint_meta(t: &LoadedTensors) -> Result<(Config, Progress)> {
-    let (config, filled) = Config::from_toml_str_filling_defaults(t.meta.get("config").context("checkpoint has no config")?)?;
-    if !filled.is_empty() {
-        // Each filled key with the value it got: the old behaviour where that differs from the default.
-        let root = toml::Value::try_from(&config)?;
-        let value = |key: &str| key.split('.').try_fold(&root, |v, k| v.get(k)).map_or_else(String::new, |v| v.to_string());
-        let list: Vec<String> = filled.iter().map(|k| format!("{k} = {}", value(k))).collect();
-        eprintln!("notice: the checkpoint's config predates {} (the behaviour of its version, else the default)", list.join(", "));
+    let version = t.meta.get("checkpoint_format").map_or(
+        "none (a checkpoint from before format versions)",
+        String::as_str,
+    );
+    if version != CHECKPOINT_FORMAT_VERSION.to_string() {
+        bail!("checkpoint format version {version}; this build reads version {CHECKPOINT_FORMAT_VERSION}");
     }
-    let progress = serde_json::from_str(t.meta.get("progress").context("checkpoint has no progress")?)?;
+    let config = Config::from_toml_str(t.meta.get("config").context("checkpoint has no config")?)?;
+    let progress = serde_json::from_str(
+        t.meta
+            .get("progress")
+            .context("checkpoint has no progress")?,
+    )?;
     Ok((config, progress))
 }
 
@@ -321,14 +400,22 @@ fn checkpoint_meta(t: &LoadedTensors) -> Result<(Config, Progress)> {
 /// read. The provenance names the commit of the session that reached the checkpoint.
 pub fn export_policy(file: &Path) -> Result<Policy> {
     let t = LoadedTensors::read(file)?;
-    let (config, p) = checkpoint_meta(&t).with_context(|| format!("{} is not a training checkpoint (runs/X/ckpt/latest-N/model.safetensors)", file.display()))?;
+    let (config, p) = checkpoint_meta(&t).with_context(|| format!("{} is not a training checkpoint of this build (runs/X/ckpt/latest-N/model.safetensors)", file.display()))?;
     let sim = SimParams::from_config(&config);
     let mut sac = new_learner(&config, &sim);
     load_sac(&t, &mut sac)?;
     // The last session reached it.
-    let commit = p.sessions.last().and_then(|l| session_commit(l)).unwrap_or("unknown").to_string();
+    let commit = p
+        .sessions
+        .last()
+        .and_then(|l| session_commit(l))
+        .unwrap_or("unknown")
+        .to_string();
     let mut policy = deployed_policy(&sac, &sim, &config, &p, commit);
-    policy.meta.provenance.insert("exported_from".into(), file.display().to_string());
+    policy
+        .meta
+        .provenance
+        .insert("exported_from".into(), file.display().to_string());
     Ok(policy)
 }
 
@@ -339,11 +426,23 @@ pub fn source_commit() -> String {
     static COMMIT: std::sync::OnceLock<String> = std::sync::OnceLock::new();
     COMMIT
         .get_or_init(|| {
-            let git = |args: &[&str]| std::process::Command::new("git").args(args).output().ok().filter(|o| o.status.success()).map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string());
+            let git = |args: &[&str]| {
+                std::process::Command::new("git")
+                    .args(args)
+                    .output()
+                    .ok()
+                    .filter(|o| o.status.success())
+                    .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+            };
             match git(&["rev-parse", "--short=12", "HEAD"]) {
                 Some(c) => {
-                    let dirty = git(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|s| !s.is_empty());
-                    if dirty { format!("{c}+dirty") } else { c }
+                    let dirty = git(&["status", "--porcelain", "--untracked-files=no"])
+                        .is_some_and(|s| !s.is_empty());
+                    if dirty {
+                        format!("{c}+dirty")
+                    } else {
+                        c
+                    }
                 }
                 None => "unknown".into(),
             }
@@ -353,13 +452,28 @@ pub fn source_commit() -> String {
 
 /// Keys a resumed session may give values other than its run's: the budgets (extended by
 /// flags) and where the environments run.
-const SESSION_KEYS: [&str; 5] = ["train.budget_env_steps", "train.budget_updates", "train.budget_minutes", "backend", "adapter"];
+const SESSION_KEYS: [&str; 5] = [
+    "train.budget_env_steps",
+    "train.budget_updates",
+    "train.budget_minutes",
+    "backend",
+    "adapter",
+];
 
 /// Refuse a resumed session whose `other` config (named `what`) differs from the run's `run`
 /// in a key that `excused` does not excuse; the error names every such key with both values.
-fn refuse_changes(run: &Config, other: &Config, what: &str, excused: impl Fn(&str) -> bool) -> Result<()> {
-    let refused: Vec<String> =
-        run.diff(other).into_iter().filter(|d| !excused(&d.key)).map(|d| format!("{} = {} in the run, {} in {what}", d.key, d.ours, d.theirs)).collect();
+fn refuse_changes(
+    run: &Config,
+    other: &Config,
+    what: &str,
+    excused: impl Fn(&str) -> bool,
+) -> Result<()> {
+    let refused: Vec<String> = run
+        .diff(other)
+        .into_iter()
+        .filter(|d| !excused(&d.key))
+        .map(|d| format!("{} = {} in the run, {} in {what}", d.key, d.ours, d.theirs))
+        .collect();
     if !refused.is_empty() {
         bail!(
             "--resume continues a run as it was configured (its latest checkpoint's config), but {}; \
@@ -380,7 +494,8 @@ pub fn check_resume_config(run: &Config, given: &Config, what: &str) -> Result<(
 /// The config of the run in `out` as its latest checkpoint holds it: what `train --resume`
 /// continues with (the budgets may then be extended).
 pub fn run_config(out: &Path) -> Result<Config> {
-    let dir = checkpoint_dir(&out.join("ckpt"), "latest")?.with_context(|| format!("--resume: {} has no checkpoint", out.display()))?;
+    let dir = checkpoint_dir(&out.join("ckpt"), "latest")?
+        .with_context(|| format!("--resume: {} has no checkpoint", out.display()))?;
     let t = LoadedTensors::read(&dir.join("model.safetensors"))?;
     Ok(checkpoint_meta(&t)?.0)
 }
@@ -419,12 +534,19 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
     let ckpt = opts.out.join("ckpt");
     let lock;
     let mut run = if opts.resume {
-        anyhow::ensure!(opts.out.is_dir(), "--resume: {} is not a run directory", opts.out.display());
+        anyhow::ensure!(
+            opts.out.is_dir(),
+            "--resume: {} is not a run directory",
+            opts.out.display()
+        );
         lock = RunLock::acquire(&opts.out)?;
         remove_leftovers(&opts.out)?;
-        let dir = checkpoint_dir(&ckpt, "latest")?.with_context(|| format!("--resume: {} has no checkpoint", opts.out.display()))?;
+        let dir = checkpoint_dir(&ckpt, "latest")?
+            .with_context(|| format!("--resume: {} has no checkpoint", opts.out.display()))?;
         let mut r = Run::load(&dir, config)?;
-        refuse_changes(&r.config, config, "the session's config", |key| SESSION_KEYS.contains(&key))?;
+        refuse_changes(&r.config, config, "the session's config", |key| {
+            SESSION_KEYS.contains(&key)
+        })?;
         // The run's config.toml is a record of it: an edit is refused, not silently ignored.
         // Its budgets may be the run's or this session's (a session writes it as it starts).
         let mut extended = r.config.clone();
@@ -433,39 +555,66 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
         extended.train.budget_minutes = config.train.budget_minutes;
         let saved_path = opts.out.join("config.toml");
         if saved_path.exists() {
-            let saved = Config::load(&saved_path).with_context(|| format!("--resume: {} is the run's record of its config", saved_path.display()))?;
+            let saved = Config::load(&saved_path).with_context(|| {
+                format!(
+                    "--resume: {} is the run's record of its config",
+                    saved_path.display()
+                )
+            })?;
             let also_session = extended.diff(&saved);
             let excused = |key: &str| match key {
                 "backend" | "adapter" => true,
                 k if k.starts_with("train.budget_") => !also_session.iter().any(|d| d.key == k),
                 _ => false,
             };
-            refuse_changes(&r.config, &saved, &saved_path.display().to_string(), excused)?;
+            refuse_changes(
+                &r.config,
+                &saved,
+                &saved_path.display().to_string(),
+                excused,
+            )?;
         }
         // The caller may extend the budget of a resumed run; nothing else changes.
         r.config = extended;
         r.config.validate()?;
         r
     } else {
-        std::fs::create_dir_all(&opts.out).with_context(|| format!("cannot create {}", opts.out.display()))?;
+        std::fs::create_dir_all(&opts.out)
+            .with_context(|| format!("cannot create {}", opts.out.display()))?;
         lock = RunLock::acquire(&opts.out)?;
         if ckpt.join("latest.json").exists() {
-            bail!("{} already holds a run: pass --resume to continue it, or choose another --out", opts.out.display());
+            bail!(
+                "{} already holds a run: pass --resume to continue it, or choose another --out",
+                opts.out.display()
+            );
         }
         remove_leftovers(&opts.out)?;
         Run::fresh(config)?
     };
-    let replay_bytes = run.config.sac.buffer_size as u128 * run.replay.bytes_per_transition() as u128;
-    crate::memory::ensure_fits(&format!("the replay buffer (sac.buffer_size = {} transitions)", run.config.sac.buffer_size), replay_bytes)?;
+    let replay_bytes =
+        run.config.sac.buffer_size as u128 * run.replay.bytes_per_transition() as u128;
+    crate::memory::ensure_fits(
+        &format!(
+            "the replay buffer (sac.buffer_size = {} transitions)",
+            run.config.sac.buffer_size
+        ),
+        replay_bytes,
+    )?;
     let c = run.config.clone();
-    atomic_write(&opts.out.join("config.toml"), toml::to_string(&c)?.as_bytes())?;
+    atomic_write(
+        &opts.out.join("config.toml"),
+        toml::to_string(&c)?.as_bytes(),
+    )?;
     let metrics_path = opts.out.join("metrics.csv");
     if opts.resume {
         truncate_metrics(&metrics_path, run.p.updates)?;
     } else {
         atomic_write(&metrics_path, format!("{METRICS_HEADER}\n").as_bytes())?;
     }
-    let mut metrics = std::fs::OpenOptions::new().append(true).open(&metrics_path).with_context(|| format!("cannot open {}", metrics_path.display()))?;
+    let mut metrics = std::fs::OpenOptions::new()
+        .append(true)
+        .open(&metrics_path)
+        .with_context(|| format!("cannot open {}", metrics_path.display()))?;
 
     let n = c.train.num_envs;
     let (h, cd) = (run.sim.actor_obs_dim(), CRITIC_OBS_DIM);
@@ -478,20 +627,35 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
     let mut batch = Batch::default();
     let mut idx = Vec::new();
     let mut rng_act = run.p.rng_act.take().context("checkpoint lacks rng_act")?;
-    let mut rng_replay = run.p.rng_replay.take().context("checkpoint lacks rng_replay")?;
-    let mut rng_update = run.p.rng_update.take().context("checkpoint lacks rng_update")?;
+    let mut rng_replay = run
+        .p
+        .rng_replay
+        .take()
+        .context("checkpoint lacks rng_replay")?;
+    let mut rng_update = run
+        .p
+        .rng_update
+        .take()
+        .context("checkpoint lacks rng_update")?;
     let mut last_eval = None;
 
     // Position in permille of the budget; the message carries the rates and metrics.
     let bar = if opts.progress {
         let b = indicatif::ProgressBar::new(1000);
-        b.set_style(indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:25}] {percent:>3}% ETA {eta} {msg}")?.progress_chars("=> "));
+        b.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{elapsed_precise} [{bar:25}] {percent:>3}% ETA {eta} {msg}",
+            )?
+            .progress_chars("=> "),
+        );
         b
     } else {
         indicatif::ProgressBar::hidden()
     };
     let argv: Vec<String> = std::env::args().collect();
-    run.p.sessions.push(session_line(&source_commit(), run.p.updates, &argv));
+    run.p
+        .sessions
+        .push(session_line(&source_commit(), run.p.updates, &argv));
     let session_start = Instant::now();
     let wall0 = run.p.wall_secs;
     let start_updates = run.p.updates;
@@ -502,7 +666,9 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
     loop {
         run.p.wall_secs = wall0 + session_start.elapsed().as_secs_f64();
         let frac = budget_fraction(&c, &run.p);
-        let session_done = opts.session_updates.is_some_and(|s| run.p.updates >= start_updates + s);
+        let session_done = opts
+            .session_updates
+            .is_some_and(|s| run.p.updates >= start_updates + s);
         if frac >= 1.0 || session_done || stop.load(Ordering::Relaxed) {
             break;
         }
@@ -512,7 +678,8 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
             rng_act.fill_uniform(&mut actions);
             actions.iter_mut().for_each(|a| *a = 2.0 * *a - 1.0);
         } else {
-            run.sac.sample_actions(&run.out.actor_obs, &mut rng_act, &mut actions);
+            run.sac
+                .sample_actions(&run.out.actor_obs, &mut rng_act, &mut actions);
         }
         prev_obs.copy_from_slice(&run.out.actor_obs);
         prev_critic.copy_from_slice(&run.out.critic_obs);
@@ -552,7 +719,8 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
             if c.train.budget_updates > 0 && run.p.updates >= c.train.budget_updates {
                 break; // the update budget is exact, whatever updates_per_step
             }
-            run.replay.sample(c.sac.batch_size, &mut rng_replay, &mut idx, &mut batch);
+            run.replay
+                .sample(c.sac.batch_size, &mut rng_replay, &mut idx, &mut batch);
             let stats: UpdateStats = run.sac.update(&batch, &mut rng_update);
             run.p.updates += 1;
             let w = &mut run.p.window;
@@ -569,7 +737,9 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
             if c.train.eval_every_updates > 0 && u % c.train.eval_every_updates == 0 {
                 // Evaluate the policy exactly as it would be shipped.
                 let mut deployed = run.policy();
-                let e = evaluate(&c, c.train.eval_episodes, c.train.eval_seed, |o, a| deployed.act(o, a))?;
+                let e = evaluate(&c, c.train.eval_episodes, c.train.eval_seed, |o, a| {
+                    deployed.act(o, a)
+                })?;
                 if run.p.best_eval_return.is_none_or(|b| e.mean_return > b) {
                     run.p.best_eval_return = Some(e.mean_return);
                     run.save(&ckpt, "best", false)?;
@@ -583,7 +753,9 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
                 let secs = w.secs + window_t.elapsed().as_secs_f64();
                 window_t = Instant::now();
                 let per = |x: f64, k: u64| if k > 0 { x / k as f64 } else { f64::NAN };
-                let (er, ee, ec) = eval.map_or((f64::NAN, f64::NAN, f64::NAN), |e| (e.mean_return, e.mean_err, e.collisions as f64));
+                let (er, ee, ec) = eval.map_or((f64::NAN, f64::NAN, f64::NAN), |e| {
+                    (e.mean_return, e.mean_err, e.collisions as f64)
+                });
                 let row = format!(
                     "{},{},{},{:.1},{:.1},{:.2},{:.4},{:.5},{:.1},{},{},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.5},{},{:.0},{:.5}\n",
                     run.p.env_steps, u, run.p.episodes, run.p.wall_secs, w.env_steps as f64 / secs, w.updates as f64 / secs,
@@ -592,7 +764,9 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
                     er, ee, ec, peak_rss_mb(), per(w.smooth_loss, w.updates)
                 );
                 // One write per row, so a kill leaves whole rows and at most one cut-off line.
-                metrics.write_all(row.as_bytes()).with_context(|| format!("cannot append to {}", metrics_path.display()))?;
+                metrics
+                    .write_all(row.as_bytes())
+                    .with_context(|| format!("cannot append to {}", metrics_path.display()))?;
                 bar.set_message(format!(
                     "{:.0} env-steps/s {:.0} upd/s | ep {} return {:.1} |e| {:.3} m | eval |e| {:.3}",
                     w.env_steps as f64 / secs, w.updates as f64 / secs, run.p.episodes, per(w.ep_return, w.episodes), per(w.ep_err, w.episodes),
@@ -602,7 +776,14 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
             if c.train.checkpoint_every_updates > 0 && u % c.train.checkpoint_every_updates == 0 {
                 run.p.window.secs += window_t.elapsed().as_secs_f64();
                 window_t = Instant::now();
-                save_latest(&mut run, &ckpt, &opts.out, &rng_act, &rng_replay, &rng_update)?;
+                save_latest(
+                    &mut run,
+                    &ckpt,
+                    &opts.out,
+                    &rng_act,
+                    &rng_replay,
+                    &rng_update,
+                )?;
                 saved_at = Some(u);
             }
         }
@@ -612,13 +793,31 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
     run.p.wall_secs = wall0 + session_start.elapsed().as_secs_f64();
     run.p.window.secs += window_t.elapsed().as_secs_f64();
     if saved_at != Some(run.p.updates) {
-        save_latest(&mut run, &ckpt, &opts.out, &rng_act, &rng_replay, &rng_update)?;
+        save_latest(
+            &mut run,
+            &ckpt,
+            &opts.out,
+            &rng_act,
+            &rng_replay,
+            &rng_update,
+        )?;
     }
     drop(lock);
-    Ok(TrainSummary { progress: run.p.clone(), last_eval, out: opts.out.clone() })
+    Ok(TrainSummary {
+        progress: run.p.clone(),
+        last_eval,
+        out: opts.out.clone(),
+    })
 }
 
-fn save_latest(run: &mut Run, ckpt: &Path, out: &Path, a: &CounterRng, r: &CounterRng, u: &CounterRng) -> Result<()> {
+fn save_latest(
+    run: &mut Run,
+    ckpt: &Path,
+    out: &Path,
+    a: &CounterRng,
+    r: &CounterRng,
+    u: &CounterRng,
+) -> Result<()> {
     run.p.rng_act = Some(*a);
     run.p.rng_replay = Some(*r);
     run.p.rng_update = Some(*u);
@@ -627,21 +826,4 @@ fn save_latest(run: &mut Run, ckpt: &Path, out: &Path, a: &CounterRng, r: &Count
     run.p.rng_replay = None;
     run.p.rng_update = None;
     run.policy().save(&out.join("policy.safetensors"))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::pod_records;
-
-    /// Regression: checkpoints written before `EnvState` grew from 128 to 144 bytes could not
-    /// be resumed.
-    #[test]
-    fn shorter_old_records_are_zero_extended() {
-        let old: Vec<u8> = (0..2 * 8).map(|i| i as u8 + 1).collect(); // two 8-byte records
-        let new: Vec<[u32; 4]> = pod_records(&old, 2).unwrap();
-        assert_eq!(new[0], [u32::from_le_bytes([1, 2, 3, 4]), u32::from_le_bytes([5, 6, 7, 8]), 0, 0]);
-        assert_eq!(new[1][2..], [0, 0]);
-        assert!(pod_records::<[u32; 1]>(&old, 2).is_err(), "longer records are refused");
-        assert!(pod_records::<[u32; 4]>(&old, 3).is_err());
-    }
 }

@@ -32,7 +32,10 @@ fn identical_seeds_give_identical_batches_on_any_thread_count() {
     assert_eq!(a, b, "1 and 2 threads must agree bit for bit");
     let (c0, _) = run(&c, 43, 2, 300, 1);
     assert_ne!(a0.actor_obs, c0.actor_obs, "another seed gives other draws");
-    assert!(a.iter().any(|o| o.info.iter().any(|i| i.done())), "the run should cross an auto-reset");
+    assert!(
+        a.iter().any(|o| o.info.iter().any(|i| i.done())),
+        "the run should cross an auto-reset"
+    );
 }
 
 #[test]
@@ -54,7 +57,11 @@ fn reset_draws_stay_inside_their_ranges() {
         amax = amax.max(ep.alpha);
         assert!(s.p.iter().all(|x| x.abs() <= 2.0));
         assert_eq!(s.v, [0.0; 3]);
-        assert!((9.8 * 0.6 - 1e-4..=9.8 * 1.4 + 1e-4).contains(&s.thrust), "start thrust {}", s.thrust);
+        assert!(
+            (9.8 * 0.6 - 1e-4..=9.8 * 1.4 + 1e-4).contains(&s.thrust),
+            "start thrust {}",
+            s.thrust
+        );
         fmin = fmin.min(s.thrust);
         fmax = fmax.max(s.thrust);
         let yaw = 2.0 * s.q[3].atan2(s.q[0]);
@@ -62,10 +69,21 @@ fn reset_draws_stay_inside_their_ranges() {
         let y = rotate_inv(s.q, sub(ep.target_p0, s.p));
         let d = norm(y);
         assert!(d > 0.4 && d < 10.0, "spawn distance {d}");
-        assert!(norm(sub(y, [0.75, 0.0, 0.0])) < 0.1 * 6.0, "spawn noise is sigma_s = 0.1 m");
+        assert!(
+            norm(sub(y, [0.75, 0.0, 0.0])) < 0.1 * 6.0,
+            "spawn noise is sigma_s = 0.1 m"
+        );
         counts[ep.family as usize] += 1;
-        let (stop, horizon) = (c.target.stop_duration as f32, c.task.episode_duration as f32);
-        assert!(ep.stop_duration == stop && ep.stop_start >= 0.0 && ep.stop_start <= horizon - stop, "stop {} at {}", ep.stop_duration, ep.stop_start);
+        let (stop, horizon) = (
+            c.target.stop_duration as f32,
+            c.task.episode_duration as f32,
+        );
+        assert!(
+            ep.stop_duration == stop && ep.stop_start >= 0.0 && ep.stop_start <= horizon - stop,
+            "stop {} at {}",
+            ep.stop_duration,
+            ep.stop_start
+        );
         match ep.family {
             family::SINUSOID => {
                 for i in 0..3 {
@@ -89,7 +107,10 @@ fn reset_draws_stay_inside_their_ranges() {
     // Each family appears about a third of the time, and alpha spans its range.
     assert!(counts.iter().all(|&n| n > 850 && n < 1150), "{counts:?}");
     assert!(amin < 0.61 && amax > 1.39);
-    assert!(fmin < 9.8 * 0.61 && fmax > 9.8 * 1.39, "start thrust spans its range: [{fmin}, {fmax}]");
+    assert!(
+        fmin < 9.8 * 0.61 && fmax > 9.8 * 1.39,
+        "start thrust spans its range: [{fmin}, {fmax}]"
+    );
     // Without the spread (the evaluation's setting) every episode starts at exactly f0.
     c.task.initial_thrust_spread = 0.0;
     let sim = SimParams::from_config(&c);
@@ -113,22 +134,44 @@ fn arcsine_alpha_sampling_weights_the_ends_of_the_same_range() {
             low += u32::from(x < 0.5);
             delay_low += u32::from(ep.delay < 0.025);
         }
-        (outer as f64 / n as f64, low as f64 / n as f64, delay_low as f64 / n as f64)
+        (
+            outer as f64 / n as f64,
+            low as f64 / n as f64,
+            delay_low as f64 / n as f64,
+        )
     };
     let mut c = Config::default();
-    assert_eq!(c.domain.alpha_sampling, AlphaSampling::Uniform, "the paper's uniform draw is the default");
+    assert_eq!(
+        c.domain.alpha_sampling,
+        AlphaSampling::Uniform,
+        "the paper's uniform draw is the default"
+    );
     let (u_outer, u_low, u_delay) = share_outer(&c);
     c.domain.alpha_sampling = AlphaSampling::Arcsine;
     let (a_outer, a_low, a_delay) = share_outer(&c);
     assert!((u_outer - 0.25).abs() < 0.015, "uniform: {u_outer}");
     let want = 2.0 * (0.75f64).acos() / std::f64::consts::PI; // P(|cos(pi u)| > 3/4)
-    assert!((want - 0.46).abs() < 0.01 && (a_outer - want).abs() < 0.015, "arcsine: {a_outer}, want {want}");
-    assert!((u_low - 0.5).abs() < 0.015 && (a_low - 0.5).abs() < 0.015, "both symmetric: {u_low}, {a_low}");
-    assert!((u_delay - 0.5).abs() < 0.015 && (a_delay - 0.5).abs() < 0.015, "delay uniform: {u_delay}, {a_delay}");
+    assert!(
+        (want - 0.46).abs() < 0.01 && (a_outer - want).abs() < 0.015,
+        "arcsine: {a_outer}, want {want}"
+    );
+    assert!(
+        (u_low - 0.5).abs() < 0.015 && (a_low - 0.5).abs() < 0.015,
+        "both symmetric: {u_low}, {a_low}"
+    );
+    assert!(
+        (u_delay - 0.5).abs() < 0.015 && (a_delay - 0.5).abs() < 0.015,
+        "delay uniform: {u_delay}, {a_delay}"
+    );
     // A bad value is refused by the config parser, naming the allowed ones.
-    let text = toml::to_string(&Config::default()).unwrap().replace("alpha_sampling = \"uniform\"", "alpha_sampling = \"beta\"");
+    let text = toml::to_string(&Config::default())
+        .unwrap()
+        .replace("alpha_sampling = \"uniform\"", "alpha_sampling = \"beta\"");
     let err = Config::from_toml_str(&text).unwrap_err().to_string();
-    assert!(err.contains("alpha_sampling") && err.contains("uniform") && err.contains("arcsine"), "{err}");
+    assert!(
+        err.contains("alpha_sampling") && err.contains("uniform") && err.contains("arcsine"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -141,14 +184,33 @@ fn non_finite_or_missized_actions_are_refused_and_change_nothing() {
     let mut acts = vec![0.1f32; 20];
     acts[3 * 4 + 2] = f32::NAN;
     match env.step(&acts, &mut out) {
-        Err(EnvError::NonFiniteAction { env: 3, channel: 2, value }) => assert!(value.is_nan()),
+        Err(EnvError::NonFiniteAction {
+            env: 3,
+            channel: 2,
+            value,
+        }) => assert!(value.is_nan()),
         other => panic!("expected NonFiniteAction for env 3, got {other:?}"),
     }
     acts[3 * 4 + 2] = f32::INFINITY;
     let err = env.step(&acts, &mut out).unwrap_err();
-    assert!(err.to_string().contains("environment 3") && err.to_string().contains("inf"), "{err}");
-    assert_eq!(env.step(&acts[..19], &mut out), Err(EnvError::ActionLength { expected: 20, got: 19 }));
+    assert!(
+        err.to_string().contains("environment 3") && err.to_string().contains("inf"),
+        "{err}"
+    );
+    assert_eq!(
+        env.step(&acts[..19], &mut out),
+        Err(EnvError::ActionLength {
+            expected: 20,
+            got: 19
+        })
+    );
     let mut wrong = StepOut::new(4, env.sim());
-    assert!(matches!(env.step(&[0.0; 20], &mut wrong), Err(EnvError::OutputShape { .. })));
-    assert_eq!((env.states.clone(), env.history.clone(), out.clone()), before);
+    assert!(matches!(
+        env.step(&[0.0; 20], &mut wrong),
+        Err(EnvError::OutputShape { .. })
+    ));
+    assert_eq!(
+        (env.states.clone(), env.history.clone(), out.clone()),
+        before
+    );
 }

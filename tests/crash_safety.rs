@@ -42,12 +42,19 @@ fn spawn_train(config: &Path, run: &Path) -> Child {
     } else {
         cmd.arg("--config").arg(config).arg("--out").arg(run);
     }
-    cmd.stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap()
+    cmd.stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
 }
 
 fn finish(config: &Path, run: &Path) {
     let out = spawn_train(config, run).wait_with_output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 /// When to kill a session.
@@ -74,11 +81,19 @@ fn run_and_kill(config: &Path, run: &Path, kill: Kill) -> bool {
             assert!(status.success(), "{kill:?}: the session failed: {err}");
             return false;
         }
-        let entries = || std::fs::read_dir(&ckpt).into_iter().flatten().flatten().map(|e| e.file_name().to_string_lossy().to_string());
+        let entries = || {
+            std::fs::read_dir(&ckpt)
+                .into_iter()
+                .flatten()
+                .flatten()
+                .map(|e| e.file_name().to_string_lossy().to_string())
+        };
         let fire = match kill {
             Kill::After(d) => t0.elapsed() >= d,
             Kill::WhileStaging => entries().any(|n| n.starts_with(".staging-latest")),
-            Kill::WhileTwoCheckpoints => entries().filter(|n| n.starts_with("latest-")).count() >= 2,
+            Kill::WhileTwoCheckpoints => {
+                entries().filter(|n| n.starts_with("latest-")).count() >= 2
+            }
         };
         if fire {
             child.kill().unwrap(); // SIGKILL
@@ -97,7 +112,16 @@ fn run_and_kill(config: &Path, run: &Path, kill: Kill) -> bool {
 fn metrics_without_timing(run: &Path) -> Vec<String> {
     let text = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
     let timing = [3usize, 4, 5, 19];
-    text.lines().map(|l| l.split(',').enumerate().filter(|(i, _)| !timing.contains(i)).map(|(_, v)| v).collect::<Vec<_>>().join(",")).collect()
+    text.lines()
+        .map(|l| {
+            l.split(',')
+                .enumerate()
+                .filter(|(i, _)| !timing.contains(i))
+                .map(|(_, v)| v)
+                .collect::<Vec<_>>()
+                .join(",")
+        })
+        .collect()
 }
 
 /// A policy file's actor and metadata, without the provenance (which records wall-clock time).
@@ -116,32 +140,75 @@ fn a_run_killed_at_any_moment_resumes_to_the_uninterrupted_result() {
 
     let killed = root.join("killed");
     let mut kills = 0;
-    let mut schedule: Vec<Kill> = [15u64, 40, 80, 120, 170, 230, 300].iter().map(|&ms| Kill::After(Duration::from_millis(ms))).collect();
-    schedule.extend([Kill::WhileStaging, Kill::WhileTwoCheckpoints, Kill::WhileStaging, Kill::After(Duration::from_millis(120))]);
-    schedule.extend([Kill::WhileTwoCheckpoints, Kill::WhileStaging, Kill::After(Duration::from_millis(200))]);
+    let mut schedule: Vec<Kill> = [15u64, 40, 80, 120, 170, 230, 300]
+        .iter()
+        .map(|&ms| Kill::After(Duration::from_millis(ms)))
+        .collect();
+    schedule.extend([
+        Kill::WhileStaging,
+        Kill::WhileTwoCheckpoints,
+        Kill::WhileStaging,
+        Kill::After(Duration::from_millis(120)),
+    ]);
+    schedule.extend([
+        Kill::WhileTwoCheckpoints,
+        Kill::WhileStaging,
+        Kill::After(Duration::from_millis(200)),
+    ]);
     for kill in schedule {
         kills += usize::from(run_and_kill(&config, &killed, kill));
     }
     finish(&config, &killed);
     // The run is finished: a resume re-saves its final checkpoint. Kill it there too, at
     // every stage of that save, then once at random, and resume again.
-    for kill in [Kill::WhileStaging, Kill::WhileTwoCheckpoints, Kill::After(Duration::from_millis(60)), Kill::WhileStaging] {
+    for kill in [
+        Kill::WhileStaging,
+        Kill::WhileTwoCheckpoints,
+        Kill::After(Duration::from_millis(60)),
+        Kill::WhileStaging,
+    ] {
         kills += usize::from(run_and_kill(&config, &killed, kill));
     }
     finish(&config, &killed);
-    assert!(kills >= 10, "only {kills} sessions were killed: the schedule no longer hits the run");
+    assert!(
+        kills >= 10,
+        "only {kills} sessions were killed: the schedule no longer hits the run"
+    );
 
     for file in ["policy.safetensors", "policy_best.safetensors"] {
-        assert!(policy_without_provenance(&straight.join(file)) == policy_without_provenance(&killed.join(file)), "{file} differs");
+        assert!(
+            policy_without_provenance(&straight.join(file))
+                == policy_without_provenance(&killed.join(file)),
+            "{file} differs"
+        );
     }
-    let (a, b) = (metrics_without_timing(&straight), metrics_without_timing(&killed));
+    let (a, b) = (
+        metrics_without_timing(&straight),
+        metrics_without_timing(&killed),
+    );
     assert_eq!(a.len(), 1 + 1500 / 50);
     assert_eq!(a, b, "metrics rows duplicated, missing or different");
     // Nothing is left behind but one checkpoint of each kind.
-    let names: Vec<String> = std::fs::read_dir(killed.join("ckpt")).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().to_string()).collect();
-    assert_eq!(names.iter().filter(|n| n.starts_with("latest-")).count(), 1, "{names:?}");
-    assert_eq!(names.iter().filter(|n| n.starts_with("best-")).count(), 1, "{names:?}");
-    assert!(!names.iter().any(|n| n.starts_with(".staging") || n.ends_with(".tmp")), "{names:?}");
+    let names: Vec<String> = std::fs::read_dir(killed.join("ckpt"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
+        .collect();
+    assert_eq!(
+        names.iter().filter(|n| n.starts_with("latest-")).count(),
+        1,
+        "{names:?}"
+    );
+    assert_eq!(
+        names.iter().filter(|n| n.starts_with("best-")).count(),
+        1,
+        "{names:?}"
+    );
+    assert!(
+        !names
+            .iter()
+            .any(|n| n.starts_with(".staging") || n.ends_with(".tmp")),
+        "{names:?}"
+    );
 }
 
 #[test]
@@ -152,8 +219,13 @@ fn a_second_train_on_the_same_run_directory_is_refused_at_once() {
     let mut first = spawn_train(&config, &run);
     // Wait until the first holds the lock (it writes its pid there).
     let t0 = Instant::now();
-    while !std::fs::read_to_string(run.join("train.lock")).is_ok_and(|s| s.contains(&first.id().to_string())) {
-        assert!(t0.elapsed() < Duration::from_secs(30), "the first session never took the lock");
+    while !std::fs::read_to_string(run.join("train.lock"))
+        .is_ok_and(|s| s.contains(&first.id().to_string()))
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the first session never took the lock"
+        );
         std::thread::sleep(Duration::from_millis(5));
     }
     for resume in [false, true] {
@@ -172,12 +244,27 @@ fn a_second_train_on_the_same_run_directory_is_refused_at_once() {
         let out = cmd.output().unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{err}");
-        assert!(err.contains(&run.display().to_string()) && err.contains(&format!("pid {}", first.id())), "{err}");
-        assert!(t.elapsed() < Duration::from_secs(10), "refused at once, not after training");
+        assert!(
+            err.contains(&run.display().to_string())
+                && err.contains(&format!("pid {}", first.id())),
+            "{err}"
+        );
+        assert!(
+            t.elapsed() < Duration::from_secs(10),
+            "refused at once, not after training"
+        );
     }
     first.kill().unwrap();
     first.wait().unwrap();
     // The kernel released the lock with the process: the run resumes.
-    let out = Command::new(env!("CARGO_BIN_EXE_mavtrack")).args(["train", "--quiet", "--budget-updates", "200", "--resume"]).arg(&run).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = Command::new(env!("CARGO_BIN_EXE_mavtrack"))
+        .args(["train", "--quiet", "--budget-updates", "200", "--resume"])
+        .arg(&run)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }

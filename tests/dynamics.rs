@@ -51,7 +51,11 @@ fn free_fall_at_minimum_thrust_matches_closed_form() {
         let a = 0.1 / alpha as f64 - 9.8;
         let z = 0.5 * a * t * t;
         assert_eq!(s.thrust, sim.thrust_min);
-        assert!((s.p[2] as f64 - z).abs() < 1e-4 * z.abs(), "alpha {alpha}: z {} vs closed form {z}", s.p[2]);
+        assert!(
+            (s.p[2] as f64 - z).abs() < 1e-4 * z.abs(),
+            "alpha {alpha}: z {} vs closed form {z}",
+            s.p[2]
+        );
         assert!((s.v[2] as f64 - a * t).abs() < 1e-4 * (a * t).abs());
         assert_eq!(s.p[0], 0.0);
     }
@@ -87,7 +91,12 @@ fn constant_body_rate_matches_closed_form_rotation() {
             let got = quat_to_matrix(s.q);
             for i in 0..3 {
                 for j in 0..3 {
-                    assert!((got[i][j] as f64 - want[i][j]).abs() < 2e-5, "step {k}: R[{i}][{j}] {} vs {}", got[i][j], want[i][j]);
+                    assert!(
+                        (got[i][j] as f64 - want[i][j]).abs() < 2e-5,
+                        "step {k}: R[{i}][{j}] {} vs {}",
+                        got[i][j],
+                        want[i][j]
+                    );
                 }
             }
         }
@@ -117,7 +126,11 @@ fn attitude_stays_orthonormal_over_1e5_steps() {
     }
     let n = s.q.iter().map(|x| x * x).sum::<f32>().sqrt();
     assert!((n - 1.0).abs() < 1e-6, "|q| = {n}");
-    assert!(orthonormality_error(s.q) < 1e-5, "R^T R - I = {}", orthonormality_error(s.q));
+    assert!(
+        orthonormality_error(s.q) < 1e-5,
+        "R^T R - I = {}",
+        orthonormality_error(s.q)
+    );
 }
 
 /// A fine f64 reference: RK4 on the full state (p, v, quaternion, thrust) with 2000 steps per
@@ -130,7 +143,11 @@ fn fine_reference(alpha: f64, actions: &[[f32; 4]]) -> ([f64; 3], [f64; 4]) {
     let deriv = |x: &[f64; 11], u: [f64; 4]| {
         let (qw, qx, qy, qz) = (x[6], x[7], x[8], x[9]);
         let f = x[10];
-        let bz = [2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)];
+        let bz = [
+            2.0 * (qx * qz + qw * qy),
+            2.0 * (qy * qz - qw * qx),
+            1.0 - 2.0 * (qx * qx + qy * qy),
+        ];
         let (w0, w1, w2) = (u[0], u[1], u[2]);
         let mut d = [0.0; 11];
         d[..3].copy_from_slice(&x[3..6]);
@@ -143,13 +160,22 @@ fn fine_reference(alpha: f64, actions: &[[f32; 4]]) -> ([f64; 3], [f64; 4]) {
         d[8] = 0.5 * (qw * w1 - qx * w2 + qz * w0);
         d[9] = 0.5 * (qw * w2 + qx * w1 - qy * w0);
         let lam = u[3];
-        d[10] = if (f >= fmax && lam > 0.0) || (f <= fmin && lam < 0.0) { 0.0 } else { lam };
+        d[10] = if (f >= fmax && lam > 0.0) || (f <= fmin && lam < 0.0) {
+            0.0
+        } else {
+            lam
+        };
         d
     };
     let n = 2000;
     let h = 0.05 / n as f64;
     for a in actions {
-        let u = [a[0] as f64 * 4.0, a[1] as f64 * 4.0, a[2] as f64 * 4.0, a[3] as f64 * 20.0];
+        let u = [
+            a[0] as f64 * 4.0,
+            a[1] as f64 * 4.0,
+            a[2] as f64 * 4.0,
+            a[3] as f64 * 20.0,
+        ];
         for _ in 0..n {
             let k1 = deriv(&x, u);
             let mut t = x;
@@ -164,7 +190,10 @@ fn fine_reference(alpha: f64, actions: &[[f32; 4]]) -> ([f64; 3], [f64; 4]) {
         }
     }
     let qn = (x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9]).sqrt();
-    ([x[0], x[1], x[2]], [x[6] / qn, x[7] / qn, x[8] / qn, x[9] / qn])
+    (
+        [x[0], x[1], x[2]],
+        [x[6] / qn, x[7] / qn, x[8] / qn, x[9] / qn],
+    )
 }
 
 /// Integration error of the default 4 sub-steps against the fine reference, over 2 s of
@@ -185,9 +214,15 @@ fn integration_error_against_fine_reference_is_small() {
         for a in &actions {
             s = step_env(&sim, &s, &ep, *a).0;
         }
-        let err = (0..3).map(|i| (s.p[i] as f64 - p_ref[i]).abs()).fold(0.0, f64::max);
-        let qerr = (0..4).map(|i| (s.q[i] as f64 - q_ref[i]).abs()).fold(0.0, f64::max);
-        eprintln!("substeps {substeps}: position error {err:.2e} m, quaternion error {qerr:.2e} over 2 s");
+        let err = (0..3)
+            .map(|i| (s.p[i] as f64 - p_ref[i]).abs())
+            .fold(0.0, f64::max);
+        let qerr = (0..4)
+            .map(|i| (s.q[i] as f64 - q_ref[i]).abs())
+            .fold(0.0, f64::max);
+        eprintln!(
+            "substeps {substeps}: position error {err:.2e} m, quaternion error {qerr:.2e} over 2 s"
+        );
         assert!(qerr < 1e-5, "rotation is exact per segment; error {qerr}");
         if substeps >= 2 {
             assert!(err < 5e-4, "substeps {substeps}: position error {err} m");
@@ -220,8 +255,17 @@ fn thrust_saturates_at_both_limits() {
 /// The three thrust-rate mappings' parameters.
 fn mapped_sims() -> [SimParams; 3] {
     let mut c = Config::default();
-    assert_eq!(c.task.thrust_rate_mapping, ThrustRateMapping::RelativeAboveHover, "the shipped recipe's mapping is the default");
-    [ThrustRateMapping::Absolute, ThrustRateMapping::Relative, ThrustRateMapping::RelativeAboveHover].map(|m| {
+    assert_eq!(
+        c.task.thrust_rate_mapping,
+        ThrustRateMapping::RelativeAboveHover,
+        "the shipped recipe's mapping is the default"
+    );
+    [
+        ThrustRateMapping::Absolute,
+        ThrustRateMapping::Relative,
+        ThrustRateMapping::RelativeAboveHover,
+    ]
+    .map(|m| {
         c.task.thrust_rate_mapping = m;
         SimParams::from_config(&c)
     })
@@ -238,22 +282,53 @@ fn relative_thrust_rate_gives_every_mass_the_same_acceleration_rate_at_hover() {
     let a = [0.3, -0.2, 0.1, 0.5];
     for alpha in [0.6f32, 1.0, 1.4] {
         let hover = alpha * m0 * rel.gravity;
-        let (u_rel, u_abs) = (action_to_command(&rel, a, hover), action_to_command(&abs, a, hover));
+        let (u_rel, u_abs) = (
+            action_to_command(&rel, a, hover),
+            action_to_command(&abs, a, hover),
+        );
         let jerk_rel = u_rel[3] / (alpha * m0);
-        assert!((jerk_rel - 0.5 * rel.max_thrust_rate / m0).abs() < 1e-5, "alpha {alpha}: {jerk_rel} m/s^3");
-        assert!((u_abs[3] - 0.5 * abs.max_thrust_rate).abs() < 1e-6, "alpha {alpha}: absolute {}", u_abs[3]);
-        assert_eq!(u_rel[..3], u_abs[..3], "body rates do not depend on the thrust mapping");
+        assert!(
+            (jerk_rel - 0.5 * rel.max_thrust_rate / m0).abs() < 1e-5,
+            "alpha {alpha}: {jerk_rel} m/s^3"
+        );
+        assert!(
+            (u_abs[3] - 0.5 * abs.max_thrust_rate).abs() < 1e-6,
+            "alpha {alpha}: absolute {}",
+            u_abs[3]
+        );
+        assert_eq!(
+            u_rel[..3],
+            u_abs[..3],
+            "body rates do not depend on the thrust mapping"
+        );
     }
     // Above the nominal hover the scaled command saturates at lambda_max, in both directions.
-    assert_eq!(action_to_command(&rel, [0.0, 0.0, 0.0, 1.0], 2.0 * m0 * rel.gravity)[3], rel.max_thrust_rate);
-    assert_eq!(action_to_command(&rel, [0.0, 0.0, 0.0, -0.9], 2.0 * m0 * rel.gravity)[3], -rel.max_thrust_rate);
+    assert_eq!(
+        action_to_command(&rel, [0.0, 0.0, 0.0, 1.0], 2.0 * m0 * rel.gravity)[3],
+        rel.max_thrust_rate
+    );
+    assert_eq!(
+        action_to_command(&rel, [0.0, 0.0, 0.0, -0.9], 2.0 * m0 * rel.gravity)[3],
+        -rel.max_thrust_rate
+    );
     // The nominal vehicle at hover sees no difference.
-    assert_eq!(action_to_command(&rel, a, m0 * rel.gravity), action_to_command(&abs, a, m0 * rel.gravity));
+    assert_eq!(
+        action_to_command(&rel, a, m0 * rel.gravity),
+        action_to_command(&abs, a, m0 * rel.gravity)
+    );
     // And the step integrates the scaled command: half the thrust, half the thrust rate.
     let ep = fixed_episode([0.75, 0.0, 0.0], 1.0, 0.0);
-    let s0 = mavtrack::env::EnvState { thrust: 0.5 * m0 * rel.gravity, ..hover_state(&rel) };
+    let s0 = mavtrack::env::EnvState {
+        thrust: 0.5 * m0 * rel.gravity,
+        ..hover_state(&rel)
+    };
     let s1 = step_env(&rel, &s0, &ep, [0.0, 0.0, 0.0, 1.0]).0;
-    assert!((s1.thrust - s0.thrust - 0.5 * rel.max_thrust_rate * rel.ts).abs() < 1e-5, "{} -> {}", s0.thrust, s1.thrust);
+    assert!(
+        (s1.thrust - s0.thrust - 0.5 * rel.max_thrust_rate * rel.ts).abs() < 1e-5,
+        "{} -> {}",
+        s0.thrust,
+        s1.thrust
+    );
 }
 
 /// `task.thrust_rate_mapping = "relative_above_hover"`: the absolute mapping at or below the
@@ -264,35 +339,67 @@ fn relative_above_hover_scales_the_thrust_rate_only_above_the_nominal_hover() {
     let [abs, rel, above] = mapped_sims();
     assert_eq!(above.thrust_rate_mapping, 2);
     let hover0 = above.nominal_hover_thrust();
-    for a in [[0.3, -0.2, 0.1, 0.5], [0.0, 0.0, 0.0, -1.0], [0.0, 0.0, 0.0, 0.02]] {
+    for a in [
+        [0.3, -0.2, 0.1, 0.5],
+        [0.0, 0.0, 0.0, -1.0],
+        [0.0, 0.0, 0.0, 0.02],
+    ] {
         for f in [0.3 * hover0, 0.6 * hover0, hover0] {
-            assert_eq!(action_to_command(&above, a, f), action_to_command(&abs, a, f), "below hover at {f} N, action {a:?}");
+            assert_eq!(
+                action_to_command(&above, a, f),
+                action_to_command(&abs, a, f),
+                "below hover at {f} N, action {a:?}"
+            );
         }
         for f in [1.2 * hover0, 1.4 * hover0, 3.0 * hover0] {
-            assert_eq!(action_to_command(&above, a, f), action_to_command(&rel, a, f), "above hover at {f} N, action {a:?}");
+            assert_eq!(
+                action_to_command(&above, a, f),
+                action_to_command(&rel, a, f),
+                "above hover at {f} N, action {a:?}"
+            );
         }
     }
     // The heavy end's hover: 1.4 times the absolute command, the same acceleration rate as nominal.
     let u = action_to_command(&above, [0.0, 0.0, 0.0, 0.5], 1.4 * hover0);
-    assert!((u[3] - 0.7 * above.max_thrust_rate).abs() < 1e-5, "{}", u[3]);
-    assert_eq!(action_to_command(&above, [0.0, 0.0, 0.0, 0.9], 1.4 * hover0)[3], above.max_thrust_rate);
+    assert!(
+        (u[3] - 0.7 * above.max_thrust_rate).abs() < 1e-5,
+        "{}",
+        u[3]
+    );
+    assert_eq!(
+        action_to_command(&above, [0.0, 0.0, 0.0, 0.9], 1.4 * hover0)[3],
+        above.max_thrust_rate
+    );
     let ep = fixed_episode([0.75, 0.0, 0.0], 1.4, 0.0);
-    let s0 = mavtrack::env::EnvState { thrust: 1.4 * hover0, ..hover_state(&above) };
+    let s0 = mavtrack::env::EnvState {
+        thrust: 1.4 * hover0,
+        ..hover_state(&above)
+    };
     let s1 = step_env(&above, &s0, &ep, [0.0, 0.0, 0.0, 0.5]).0;
-    assert!((s1.thrust - s0.thrust - 0.7 * above.max_thrust_rate * above.ts).abs() < 1e-4, "{} -> {}", s0.thrust, s1.thrust);
+    assert!(
+        (s1.thrust - s0.thrust - 0.7 * above.max_thrust_rate * above.ts).abs() < 1e-4,
+        "{} -> {}",
+        s0.thrust,
+        s1.thrust
+    );
 }
 
 fn run(sim: &SimParams, delay: f32, actions: &[[f32; 4]]) -> Vec<mavtrack::env::EnvState> {
     let ep = fixed_episode([0.75, 0.0, 0.0], 1.0, delay);
     let mut s = hover_state(sim);
-    actions.iter().map(|a| {
-        s = step_env(sim, &s, &ep, *a).0;
-        s
-    }).collect()
+    actions
+        .iter()
+        .map(|a| {
+            s = step_env(sim, &s, &ep, *a).0;
+            s
+        })
+        .collect()
 }
 
 fn shifted(actions: &[[f32; 4]], by: usize) -> Vec<[f32; 4]> {
-    (0..actions.len()).map(|k| if k < by { [0.0; 4] } else { actions[k - by] }).collect()
+    (0..actions.len())
+        .map(|k| if k < by { [0.0; 4] } else { actions[k - by] })
+        .collect()
 }
 
 #[test]
@@ -306,7 +413,11 @@ fn delay_zero_is_no_delay_and_one_period_is_one_step_exactly() {
     let shifted_no_delay = run(&sim, 0.0, &shifted(&acts, 1));
     for k in 0..acts.len() {
         let (a, b) = (one_step[k], shifted_no_delay[k]);
-        assert_eq!((a.p, a.v, a.q, a.thrust), (b.p, b.v, b.q, b.thrust), "step {k}");
+        assert_eq!(
+            (a.p, a.v, a.q, a.thrust),
+            (b.p, b.v, b.q, b.thrust),
+            "step {k}"
+        );
     }
     // And the first step under a one-period delay does nothing from hover.
     assert_eq!(one_step[0].p, [0.0; 3]);
@@ -347,9 +458,17 @@ fn delay_longer_than_a_period_uses_the_command_buffer() {
     for k in 0..acts.len() {
         // Equal up to f32 rounding of the split times, relative to how far the tracker flew.
         let tol = |p: [f32; 3]| 1e-5 * (1.0 + p.iter().map(|x| x.abs()).fold(0.0, f32::max));
-        assert!(max_diff(&long[k].p, &equiv[k].p) < tol(equiv[k].p), "step {k}: {:?} vs {:?}", long[k].p, equiv[k].p);
+        assert!(
+            max_diff(&long[k].p, &equiv[k].p) < tol(equiv[k].p),
+            "step {k}: {:?} vs {:?}",
+            long[k].p,
+            equiv[k].p
+        );
         assert!(max_diff(&long[k].q, &equiv[k].q) < 1e-5, "step {k}");
-        assert!(max_diff(&longer[k].p, &equiv2[k].p) < tol(equiv2[k].p), "step {k}");
+        assert!(
+            max_diff(&longer[k].p, &equiv2[k].p) < tol(equiv2[k].p),
+            "step {k}"
+        );
     }
 }
 

@@ -23,7 +23,9 @@ fn context() -> Option<GpuContext> {
             eprintln!("adapter: {} ({:?})", c.info.name, c.info.backend);
             Some(c)
         }
-        Err(e) if std::env::var_os("CI").is_some() => panic!("CI is set but no wgpu adapter is usable: {e:#}"),
+        Err(e) if std::env::var_os("CI").is_some() => {
+            panic!("CI is set but no wgpu adapter is usable: {e:#}")
+        }
         Err(e) => {
             eprintln!("skipping GPU parity: {e:#}");
             None
@@ -45,12 +47,31 @@ fn worst_rel(a: &[f32], b: &[f32]) -> (f32, usize) {
 }
 
 fn state_floats(s: &[EnvState]) -> Vec<f32> {
-    s.iter().flat_map(|x| x.p.iter().chain(&x.v).chain(&x.q).chain([&x.thrust, &x.ep_return, &x.ep_err_sum]).chain(&x.cmd_hist).copied().collect::<Vec<_>>()).collect()
+    s.iter()
+        .flat_map(|x| {
+            x.p.iter()
+                .chain(&x.v)
+                .chain(&x.q)
+                .chain([&x.thrust, &x.ep_return, &x.ep_err_sum])
+                .chain(&x.cmd_hist)
+                .copied()
+                .collect::<Vec<_>>()
+        })
+        .collect()
 }
 
 fn episode_floats(e: &[EpisodeParams]) -> Vec<f32> {
     e.iter()
-        .flat_map(|x| [x.alpha, x.delay, x.stop_start, x.stop_duration].into_iter().chain(x.target_p0).chain(x.amplitude).chain(x.frequency).chain(x.phase).chain(x.ramp_velocity).collect::<Vec<_>>())
+        .flat_map(|x| {
+            [x.alpha, x.delay, x.stop_start, x.stop_duration]
+                .into_iter()
+                .chain(x.target_p0)
+                .chain(x.amplitude)
+                .chain(x.frequency)
+                .chain(x.phase)
+                .chain(x.ramp_velocity)
+                .collect::<Vec<_>>()
+        })
         .collect()
 }
 
@@ -60,12 +81,25 @@ fn check_out(cpu: &StepOut, gpu: &StepOut, beta: f32, tol: f32, what: &str) {
     for (name, a, b) in [
         ("actor_obs", &cpu.actor_obs, &gpu.actor_obs),
         ("critic_obs", &cpu.critic_obs, &gpu.critic_obs),
-        ("final_actor_obs", &cpu.final_actor_obs, &gpu.final_actor_obs),
-        ("final_critic_obs", &cpu.final_critic_obs, &gpu.final_critic_obs),
+        (
+            "final_actor_obs",
+            &cpu.final_actor_obs,
+            &gpu.final_actor_obs,
+        ),
+        (
+            "final_critic_obs",
+            &cpu.final_critic_obs,
+            &gpu.final_critic_obs,
+        ),
     ] {
         let (r, i) = worst_rel(a, b);
         eprintln!("{what}: {name} worst relative difference {r:.2e}");
-        assert!(r <= tol, "{what}: {name}[{i}] cpu {} vs gpu {} (rel {r:e})", a[i], b[i]);
+        assert!(
+            r <= tol,
+            "{what}: {name}[{i}] cpu {} vs gpu {} (rel {r:e})",
+            a[i],
+            b[i]
+        );
     }
     // The reward, relative to its conditioning: r_e = (r_x r_y r_z)^beta with r_i = 1 - |e_i|
     // amplifies an error in e_i by beta r_e / r_i, so near |e_i| = 1 an f32 difference in the
@@ -73,7 +107,10 @@ fn check_out(cpu: &StepOut, gpu: &StepOut, beta: f32, tol: f32, what: &str) {
     let mut worst = (-1.0f32, 0usize, 0.0f32);
     for (i, (c, g)) in cpu.info.iter().zip(&gpu.info).enumerate() {
         let e = &cpu.critic_obs[i * mavtrack::env::CRITIC_OBS_DIM..][..3];
-        let amplification: f32 = e.iter().map(|x| x.abs().max(1.0) / (1.0 - x.abs()).max(1e-6)).sum();
+        let amplification: f32 = e
+            .iter()
+            .map(|x| x.abs().max(1.0) / (1.0 - x.abs()).max(1e-6))
+            .sum();
         let allowed = tol * c.reward.abs().max(1.0) * (1.0 + beta * c.r_e * amplification);
         let ratio = (c.reward - g.reward).abs() / allowed;
         if ratio > worst.0 || ratio.is_nan() {
@@ -82,7 +119,12 @@ fn check_out(cpu: &StepOut, gpu: &StepOut, beta: f32, tol: f32, what: &str) {
     }
     let (ratio, i, allowed) = worst;
     eprintln!("{what}: reward worst difference {ratio:.2} of its allowed {allowed:.1e}");
-    assert!(ratio <= 1.0, "{what}: reward[{i}] {} vs {} (allowed {allowed:e})", cpu.info[i].reward, gpu.info[i].reward);
+    assert!(
+        ratio <= 1.0,
+        "{what}: reward[{i}] {} vs {} (allowed {allowed:e})",
+        cpu.info[i].reward,
+        gpu.info[i].reward
+    );
 }
 
 fn random_actions(rng: &mut CounterRng, n: usize) -> Vec<f32> {
@@ -118,7 +160,11 @@ fn same_reset_draws(c: &Config) {
     cpu.reset(11, &mut oc).unwrap();
     check_out(&oc, &og, cpu.sim().beta, TOL, "reset");
     let (sg, eg, hg) = gpu.read_state().unwrap();
-    let fam_mismatch = eg.iter().zip(&cpu.episodes).filter(|(a, b)| a.family != b.family).count();
+    let fam_mismatch = eg
+        .iter()
+        .zip(&cpu.episodes)
+        .filter(|(a, b)| a.family != b.family)
+        .count();
     assert_eq!(fam_mismatch, 0, "trajectory families must agree");
     let (r, i) = worst_rel(&episode_floats(&cpu.episodes), &episode_floats(&eg));
     eprintln!("reset: episode parameters worst relative difference {r:.2e}");
@@ -128,7 +174,10 @@ fn same_reset_draws(c: &Config) {
     let (r, _) = worst_rel(&cpu.history, &hg);
     assert!(r <= TOL, "reset noise differs by {r}");
     // The noise itself (history minus noise-free error) agrees: same noise sequence.
-    assert!(sg.iter().zip(&cpu.states).all(|(a, b)| a.episode == b.episode && a.step == b.step && a.hist_head == b.hist_head));
+    assert!(sg
+        .iter()
+        .zip(&cpu.states)
+        .all(|(a, b)| a.episode == b.episode && a.step == b.step && a.hist_head == b.hist_head));
 }
 
 #[test]
@@ -153,7 +202,10 @@ fn one_step_agrees_with_the_papers_observation_layout() {
 #[test]
 fn one_step_agrees_with_the_absolute_thrust_observed() {
     let mut c = Config::default();
-    assert!(c.task.thrust_washout > 0.0, "the default washes the thrust out");
+    assert!(
+        c.task.thrust_washout > 0.0,
+        "the default washes the thrust out"
+    );
     c.task.thrust_washout = 0.0;
     one_step_agrees(&c);
 }
@@ -191,7 +243,8 @@ fn one_step_agrees(c: &Config) {
             cpu.step(&random_actions(&mut rng, n), &mut oc).unwrap();
             taken += 1;
         }
-        gpu.write_state(&cpu.states, &cpu.episodes, &cpu.history).unwrap();
+        gpu.write_state(&cpu.states, &cpu.episodes, &cpu.history)
+            .unwrap();
         let a = random_actions(&mut rng, n);
         let mut cpu2 = CpuEnv::new(c, n, None).unwrap();
         cpu2.reset(3, &mut StepOut::new(n, cpu2.sim())).unwrap();
@@ -202,14 +255,23 @@ fn one_step_agrees(c: &Config) {
         cpu2.step(&a, &mut oc2).unwrap();
         gpu.step(&a, &mut og).unwrap();
         let mut near = 0;
-        let lost_flag = if c.task.lost_terminal { flags::TERMINATED } else { flags::TRUNCATED };
-        lost += oc2.info.iter().filter(|inf| inf.flags & flags::LOST != 0 && inf.flags & lost_flag != 0).count();
+        let lost_flag = if c.task.lost_terminal {
+            flags::TERMINATED
+        } else {
+            flags::TRUNCATED
+        };
+        lost += oc2
+            .info
+            .iter()
+            .filter(|inf| inf.flags & flags::LOST != 0 && inf.flags & lost_flag != 0)
+            .count();
         for i in 0..n {
             let (fc, fg) = (oc2.info[i].flags, og.info[i].flags);
             if fc != fg {
                 let d = oc2.info[i].dist;
                 let sim = cpu2.sim();
-                let near_threshold = (d - sim.min_distance).abs() <= TOL * 10.0 || (d - sim.lost_distance).abs() <= TOL * 10.0;
+                let near_threshold = (d - sim.min_distance).abs() <= TOL * 10.0
+                    || (d - sim.lost_distance).abs() <= TOL * 10.0;
                 assert!(near_threshold, "env {i}: flags {fc} vs {fg} at |y| = {d}");
                 near += 1;
             }
@@ -220,10 +282,19 @@ fn one_step_agrees(c: &Config) {
         assert!(r <= TOL, "state float {i}: rel {r}");
         let (rh, _) = worst_rel(&cpu2.history, &hg);
         assert!(rh <= TOL);
-        check_out(&oc2, &og, cpu2.sim().beta, TOL, &format!("step after {target}"));
+        check_out(
+            &oc2,
+            &og,
+            cpu2.sim().beta,
+            TOL,
+            &format!("step after {target}"),
+        );
         worst = worst.max(r);
     }
-    assert!(lost > 0, "no step lost the target: the lost rule went untested");
+    assert!(
+        lost > 0,
+        "no step lost the target: the lost rule went untested"
+    );
     eprintln!("one step: worst state relative difference {worst:.2e}, {lost} lost-target steps");
 }
 
@@ -251,7 +322,11 @@ fn whole_episodes_under_a_fixed_action_sequence_stay_close() {
             if ic.flags != ig.flags {
                 flag_mismatch += 1;
                 let near = (ic.dist - 0.4).abs() < 1e-3 || (ic.dist - 10.0).abs() < 1e-3;
-                assert!(near, "step {k} env {i}: flags {} vs {} at |y| = {} / {}", ic.flags, ig.flags, ic.dist, ig.dist);
+                assert!(
+                    near,
+                    "step {k} env {i}: flags {} vs {} at |y| = {} / {}",
+                    ic.flags, ig.flags, ic.dist, ig.dist
+                );
             }
             if rel > 1e-3 {
                 reward_mismatch += 1;
@@ -263,7 +338,11 @@ fn whole_episodes_under_a_fixed_action_sequence_stay_close() {
     eprintln!("800 steps: worst state relative difference {r:.2e}, worst reward relative difference {worst_reward:.2e}, {flag_mismatch} flag and {reward_mismatch} reward disagreements");
     assert!(r < 1e-3, "state float {i} drifted by {r}");
     assert!(flag_mismatch <= 2 && reward_mismatch <= 2 * flag_mismatch + 2);
-    assert!(cpu.states.iter().zip(&sg).all(|(a, b)| a.episode == b.episode));
+    assert!(cpu
+        .states
+        .iter()
+        .zip(&sg)
+        .all(|(a, b)| a.episode == b.episode));
     let done = cpu.states.iter().filter(|s| s.episode > 0).count();
     assert!(done > 0, "the run must cross episode ends");
 }
@@ -288,11 +367,27 @@ fn auto_reset_keeps_episode_counters_and_draws_in_lockstep() {
         ended += oc.info.iter().filter(|i| i.done()).count();
     }
     let (sg, eg, _) = gpu.read_state().unwrap();
-    let lockstep = cpu.states.iter().zip(&sg).filter(|(a, b)| a.episode == b.episode).count();
-    eprintln!("auto-reset: {ended} episodes ended; {lockstep}/{n} environments on the same episode");
-    assert!(ended > 3 * n, "short episodes: several resets per environment");
-    assert!(lockstep >= n - 2, "episode counters diverged in {} environments", n - lockstep);
-    let same: Vec<usize> = (0..n).filter(|&i| cpu.states[i].episode == sg[i].episode).collect();
+    let lockstep = cpu
+        .states
+        .iter()
+        .zip(&sg)
+        .filter(|(a, b)| a.episode == b.episode)
+        .count();
+    eprintln!(
+        "auto-reset: {ended} episodes ended; {lockstep}/{n} environments on the same episode"
+    );
+    assert!(
+        ended > 3 * n,
+        "short episodes: several resets per environment"
+    );
+    assert!(
+        lockstep >= n - 2,
+        "episode counters diverged in {} environments",
+        n - lockstep
+    );
+    let same: Vec<usize> = (0..n)
+        .filter(|&i| cpu.states[i].episode == sg[i].episode)
+        .collect();
     let ec: Vec<EpisodeParams> = same.iter().map(|&i| cpu.episodes[i]).collect();
     let egs: Vec<EpisodeParams> = same.iter().map(|&i| eg[i]).collect();
     let (r, _) = worst_rel(&episode_floats(&ec), &episode_floats(&egs));
@@ -317,7 +412,8 @@ fn k_steps_per_submission_equals_k_single_steps() {
     let mut oc = StepOut::new(n, cpu.sim());
     cpu.reset(2, &mut oc).unwrap();
     for r in 0..8 {
-        cpu.step(&rows[r * n * 4..(r + 1) * n * 4], &mut oc).unwrap();
+        cpu.step(&rows[r * n * 4..(r + 1) * n * 4], &mut oc)
+            .unwrap();
     }
     let (r, _) = worst_rel(&state_floats(&cpu.states), &state_floats(&s_k));
     eprintln!("8 steps in one submission: worst state relative difference {r:.2e}");
@@ -330,14 +426,20 @@ fn too_many_environments_is_a_clear_error() {
     let Some(ctx) = context() else { return };
     let limit = ctx.device.limits().max_storage_buffer_binding_size as usize;
     let n = limit / 64 + 1; // 128-byte states overflow the binding limit
-    let err = GpuEnv::new(ctx, &Config::default(), n, 1).err().expect("must refuse").to_string();
+    let err = GpuEnv::new(ctx, &Config::default(), n, 1)
+        .err()
+        .expect("must refuse")
+        .to_string();
     assert!(err.contains("use at most"), "{err}");
 }
 
 #[test]
 fn training_runs_on_the_wgpu_backend_and_resumes() {
     let Some(_ctx) = context() else { return };
-    let mut c = Config { backend: mavtrack::gpu::Backend::Wgpu, ..Config::default() };
+    let mut c = Config {
+        backend: mavtrack::gpu::Backend::Wgpu,
+        ..Config::default()
+    };
     c.sac.actor_hidden = vec![16];
     c.sac.critic_hidden = vec![16];
     c.sac.batch_size = 32;
@@ -353,12 +455,22 @@ fn training_runs_on_the_wgpu_backend_and_resumes() {
     let root = std::env::temp_dir().join(format!("mavtrack-gpu-train-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&root);
     let stop = std::sync::atomic::AtomicBool::new(false);
-    let opts = |d: &str, resume: bool, session: Option<u64>| mavtrack::train::TrainOptions { out: root.join(d), resume, progress: false, session_updates: session };
+    let opts = |d: &str, resume: bool, session: Option<u64>| mavtrack::train::TrainOptions {
+        out: root.join(d),
+        resume,
+        progress: false,
+        session_updates: session,
+    };
     mavtrack::train::train(&c, &opts("straight", false, None), &stop).unwrap();
     mavtrack::train::train(&c, &opts("staged", false, Some(30)), &stop).unwrap();
     let s = mavtrack::train::train(&c, &opts("staged", true, None), &stop).unwrap();
     assert_eq!(s.progress.updates, 60);
-    let p = |d: &str| mavtrack::sac::policy::Policy::load(&root.join(d).join("policy.safetensors")).unwrap().actor.params;
+    let p = |d: &str| {
+        mavtrack::sac::policy::Policy::load(&root.join(d).join("policy.safetensors"))
+            .unwrap()
+            .actor
+            .params
+    };
     // One adapter and driver: the GPU run is deterministic too, so resume is exact.
     assert_eq!(p("straight"), p("staged"));
 }

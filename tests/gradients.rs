@@ -48,7 +48,10 @@ fn mlp_gradients_equal_dfdx() {
     let transpose = |l: usize| {
         let (w, _) = mlp.layer_offsets(l);
         let (i, o) = (mlp.sizes[l], mlp.sizes[l + 1]);
-        (0..o).flat_map(|r| (0..i).map(move |k| (r, k))).map(|(r, k)| mlp.params[w + k * o + r]).collect::<Vec<f32>>()
+        (0..o)
+            .flat_map(|r| (0..i).map(move |k| (r, k)))
+            .map(|(r, k)| mlp.params[w + k * o + r])
+            .collect::<Vec<f32>>()
     };
     let bias = |l: usize| {
         let (_, b) = mlp.layer_offsets(l);
@@ -93,13 +96,19 @@ fn mlp_gradients_equal_dfdx() {
     let check = |ours: &[f32], theirs: Vec<f32>, what: &str| {
         assert_eq!(ours.len(), theirs.len());
         for (k, (a, b)) in ours.iter().zip(&theirs).enumerate() {
-            assert!(close(*a, *b, 1e-5, 1e-6), "{what}[{k}]: ours {a} vs dfdx {b}");
+            assert!(
+                close(*a, *b, 1e-5, 1e-6),
+                "{what}[{k}]: ours {a} vs dfdx {b}"
+            );
         }
     };
     let ours_w = |l: usize| {
         let (w, _) = mlp.layer_offsets(l);
         let (i, o) = (mlp.sizes[l], mlp.sizes[l + 1]);
-        (0..o).flat_map(|r| (0..i).map(move |k| (r, k))).map(|(r, k)| grad[w + k * o + r]).collect::<Vec<f32>>()
+        (0..o)
+            .flat_map(|r| (0..i).map(move |k| (r, k)))
+            .map(|(r, k)| grad[w + k * o + r])
+            .collect::<Vec<f32>>()
     };
     let ours_b = |l: usize| {
         let (_, b) = mlp.layer_offsets(l);
@@ -124,7 +133,11 @@ fn mlp_gradients_match_finite_differences_on_every_layer() {
     let c = rng_vec(&mut rng, B * O, 1.0);
     let loss = |m: &Mlp| -> f64 {
         let mut ws = Activations::default();
-        m.forward(&x, B, &mut ws).iter().zip(&c).map(|(o, c)| (*o as f64) * (*c as f64)).sum()
+        m.forward(&x, B, &mut ws)
+            .iter()
+            .zip(&c)
+            .map(|(o, c)| (*o as f64) * (*c as f64))
+            .sum()
     };
     let mut ws = Activations::default();
     mlp.forward(&x, B, &mut ws);
@@ -143,7 +156,11 @@ fn mlp_gradients_match_finite_differences_on_every_layer() {
             let lm = loss(&mlp);
             mlp.params[k] = orig;
             let fd = ((lp - lm) / (2.0 * h as f64)) as f32;
-            assert!(close(grad[k], fd, 2e-2, 2e-3), "layer {l}, param {k}: analytic {} vs FD {fd}", grad[k]);
+            assert!(
+                close(grad[k], fd, 2e-2, 2e-3),
+                "layer {l}, param {k}: analytic {} vs FD {fd}",
+                grad[k]
+            );
             checked += 1;
         }
     }
@@ -165,7 +182,15 @@ fn squashed_gaussian_head_matches_finite_differences() {
     let loss = |hd: &[f32]| -> f64 {
         let mut s = squash::Squashed::default();
         squash::sample(hd, &eps, range, &mut s);
-        s.a.iter().zip(&ca).map(|(a, c)| (*a * *c) as f64).sum::<f64>() + s.log_pi.iter().zip(&cl).map(|(l, c)| (*l * *c) as f64).sum::<f64>()
+        s.a.iter()
+            .zip(&ca)
+            .map(|(a, c)| (*a * *c) as f64)
+            .sum::<f64>()
+            + s.log_pi
+                .iter()
+                .zip(&cl)
+                .map(|(l, c)| (*l * *c) as f64)
+                .sum::<f64>()
     };
     let mut s = squash::Squashed::default();
     squash::sample(&head, &eps, range, &mut s);
@@ -179,7 +204,11 @@ fn squashed_gaussian_head_matches_finite_differences() {
         p[k] -= 2.0 * h;
         let lm = loss(&p);
         let fd = ((lp - lm) / (2.0 * h as f64)) as f32;
-        assert!(close(d_head[k], fd, 2e-2, 2e-3), "head[{k}]: analytic {} vs FD {fd}", d_head[k]);
+        assert!(
+            close(d_head[k], fd, 2e-2, 2e-3),
+            "head[{k}]: analytic {} vs FD {fd}",
+            d_head[k]
+        );
     }
     assert_eq!(d_head[4], 0.0);
     assert_eq!(d_head[8 + 5], 0.0);
@@ -224,7 +253,11 @@ fn full_actor_loss_gradient(critic_observes_command: bool) {
         let (lm, _) = sac.actor_loss_and_grad(&obs, &critic_obs, &eps, &[]);
         sac.actor.params[k] = orig;
         let fd = (lp - lm) / (2.0 * h);
-        assert!(close(grad[k], fd, 5e-2, 2e-3), "actor param {k}: analytic {} vs FD {fd}", grad[k]);
+        assert!(
+            close(grad[k], fd, 5e-2, 2e-3),
+            "actor param {k}: analytic {} vs FD {fd}",
+            grad[k]
+        );
         rel_err.push((grad[k] - fd).abs());
     }
     assert!(rel_err.len() >= 40);
@@ -248,7 +281,10 @@ fn actor_loss_gradient_with_smoothness_matches_finite_differences() {
     let smooth_in = rng_vec(&mut rng, 2 * n * obs_dim, 0.3);
     let (with, grad) = sac.actor_loss_and_grad(&obs, &critic_obs, &eps, &smooth_in);
     let (without, grad0) = sac.actor_loss_and_grad(&obs, &critic_obs, &eps, &[]);
-    assert!(with > without, "the terms add a positive loss: {with} vs {without}");
+    assert!(
+        with > without,
+        "the terms add a positive loss: {with} vs {without}"
+    );
     assert_ne!(grad, grad0);
     let n_params = sac.actor.params.len();
     let h = 1e-3f32;
@@ -260,6 +296,10 @@ fn actor_loss_gradient_with_smoothness_matches_finite_differences() {
         let (lm, _) = sac.actor_loss_and_grad(&obs, &critic_obs, &eps, &smooth_in);
         sac.actor.params[k] = orig;
         let fd = (lp - lm) / (2.0 * h);
-        assert!(close(grad[k], fd, 5e-2, 2e-3), "actor param {k}: analytic {} vs FD {fd}", grad[k]);
+        assert!(
+            close(grad[k], fd, 5e-2, 2e-3),
+            "actor param {k}: analytic {} vs FD {fd}",
+            grad[k]
+        );
     }
 }

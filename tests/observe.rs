@@ -21,7 +21,11 @@ fn history_is_oldest_first_and_filled_at_reset() {
         let o = out.actor(i);
         assert_eq!(o.len(), 3 * h);
         for j in 1..h {
-            assert_eq!(&o[3 * j..3 * j + 3], &o[0..3], "reset fills every slot with the first observation");
+            assert_eq!(
+                &o[3 * j..3 * j + 3],
+                &o[0..3],
+                "reset fills every slot with the first observation"
+            );
         }
     }
     let mut prev = out.actor_obs.clone();
@@ -55,8 +59,8 @@ fn observed_command_state_is_the_thrust_and_the_last_applied_action() {
     let mut base = Config::default();
     base.domain.delay = [0.0, 0.0];
     base.task.observe_command = false; // the paper's layout, to compare the history part against
-    // lambda = a lambda_max: the applied command is the clamped action (a relative mapping
-    // observes its own lambda / lambda_max; tests/dynamics.rs checks the mappings).
+                                       // lambda = a lambda_max: the applied command is the clamped action (a relative mapping
+                                       // observes its own lambda / lambda_max; tests/dynamics.rs checks the mappings).
     base.task.thrust_rate_mapping = mavtrack::config::ThrustRateMapping::Absolute;
     let mut c = base.clone();
     c.task.observe_command = true;
@@ -76,17 +80,31 @@ fn observed_command_state_is_the_thrust_and_the_last_applied_action() {
         assert_eq!(&out.actor(i)[45..], &[0.0; 5]);
     }
     // Out-of-range actions are clamped before they act, and the observation says what acted.
-    let acts = [0.5f32, -0.25, 1.0, 0.8, -2.0, 0.0, 0.1, -0.6, 0.0, 0.3, 0.0, 3.0];
+    let acts = [
+        0.5f32, -0.25, 1.0, 0.8, -2.0, 0.0, 0.1, -0.6, 0.0, 0.3, 0.0, 3.0,
+    ];
     for k in 0..4 {
         env.step(&acts, &mut out).unwrap();
         plain.step(&acts, &mut out_plain).unwrap();
         for i in 0..n {
             assert!(!out.info[i].done());
             let o = out.actor(i);
-            assert_eq!(&o[..45], out_plain.actor(i), "the history does not depend on the layout");
-            let applied: Vec<f32> = acts[4 * i..4 * i + 4].iter().map(|a| a.clamp(-1.0, 1.0)).collect();
+            assert_eq!(
+                &o[..45],
+                out_plain.actor(i),
+                "the history does not depend on the layout"
+            );
+            let applied: Vec<f32> = acts[4 * i..4 * i + 4]
+                .iter()
+                .map(|a| a.clamp(-1.0, 1.0))
+                .collect();
             for j in 0..4 {
-                assert!((o[46 + j] - applied[j]).abs() < 1e-6, "step {k} env {i}: u[{j}] {} vs {}", o[46 + j], applied[j]);
+                assert!(
+                    (o[46 + j] - applied[j]).abs() < 1e-6,
+                    "step {k} env {i}: u[{j}] {} vs {}",
+                    o[46 + j],
+                    applied[j]
+                );
             }
             let f = env.states[i].thrust;
             assert_eq!(o[45], f / 9.8 - 1.0);
@@ -94,7 +112,11 @@ fn observed_command_state_is_the_thrust_and_the_last_applied_action() {
         }
     }
     // Env 1 commands -0.6 of 20 N/s: after 4 steps of 50 ms the thrust is 2.4 N lower.
-    assert!((env.states[1].thrust - (9.8 - 2.4)).abs() < 1e-4, "{}", env.states[1].thrust);
+    assert!(
+        (env.states[1].thrust - (9.8 - 2.4)).abs() < 1e-4,
+        "{}",
+        env.states[1].thrust
+    );
 }
 
 /// With `task.thrust_washout = tau` the thrust feature is `(f - f_lp) / (m0 g)`: zero at the
@@ -113,30 +135,49 @@ fn washed_out_thrust_decays_to_zero_at_any_constant_thrust() {
     assert!((1.0 - sim.thrust_washout_gain - decay).abs() < 1e-6);
     let mut out = StepOut::new(n, &sim);
     env.reset(3, &mut out).unwrap();
-    assert!((0..n).all(|i| out.actor(i)[45] == 0.0), "the filter starts at the start thrust");
+    assert!(
+        (0..n).all(|i| out.actor(i)[45] == 0.0),
+        "the filter starts at the start thrust"
+    );
     // Env 0 lowers the thrust at 4 N/s, env 1 raises it at 4 N/s, for 6 steps; then both hold.
     let ramp = [0.0, 0.0, 0.0, -0.2, 0.0, 0.0, 0.0, 0.2];
     let hold = [0.0f32; 8];
     let mut f_lp = [9.8f32; 2];
     let mut prev = [0.0f32; 2];
     for k in 0..30 {
-        env.step(if k < 6 { &ramp } else { &hold }, &mut out).unwrap();
+        env.step(if k < 6 { &ramp } else { &hold }, &mut out)
+            .unwrap();
         for i in 0..n {
-            assert!(!out.info[i].done(), "step {k} env {i}: the episode must go on");
+            assert!(
+                !out.info[i].done(),
+                "step {k} env {i}: the episode must go on"
+            );
             let f = env.states[i].thrust;
             f_lp[i] += sim.thrust_washout_gain * (f - f_lp[i]);
             let x = out.actor(i)[45];
-            assert!((x - (f - f_lp[i]) / 9.8).abs() < 1e-6, "step {k} env {i}: {x}");
+            assert!(
+                (x - (f - f_lp[i]) / 9.8).abs() < 1e-6,
+                "step {k} env {i}: {x}"
+            );
             if k >= 7 {
-                assert!((x - decay * prev[i]).abs() < 1e-5 * (1.0 + prev[i].abs()), "step {k} env {i}: {x} after {}", prev[i]);
+                assert!(
+                    (x - decay * prev[i]).abs() < 1e-5 * (1.0 + prev[i].abs()),
+                    "step {k} env {i}: {x} after {}",
+                    prev[i]
+                );
             }
             prev[i] = x;
         }
     }
-    assert!((env.states[0].thrust - 8.6).abs() < 1e-3 && (env.states[1].thrust - 11.0).abs() < 1e-3);
+    assert!(
+        (env.states[0].thrust - 8.6).abs() < 1e-3 && (env.states[1].thrust - 11.0).abs() < 1e-3
+    );
     // 24 steps of hold after the 1.2 N ramp: at most exp(-24 t_s / tau) of it (less, as the
     // filter moved during the ramp).
-    assert!(prev[0] < 0.0 && prev[1] > 0.0 && prev.iter().all(|x| x.abs() < decay.powi(24) * 1.2 / 9.8), "{prev:?}");
+    assert!(
+        prev[0] < 0.0 && prev[1] > 0.0 && prev.iter().all(|x| x.abs() < decay.powi(24) * 1.2 / 9.8),
+        "{prev:?}"
+    );
 }
 
 #[test]

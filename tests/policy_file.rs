@@ -32,7 +32,10 @@ fn valid_file(test: &str) -> (PathBuf, Vec<u8>) {
 /// The header JSON and the data of a safetensors file.
 fn split(bytes: &[u8]) -> (Value, Vec<u8>) {
     let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
-    (serde_json::from_slice(&bytes[8..8 + n]).unwrap(), bytes[8 + n..].to_vec())
+    (
+        serde_json::from_slice(&bytes[8..8 + n]).unwrap(),
+        bytes[8 + n..].to_vec(),
+    )
 }
 
 fn join(header: &Value, data: &[u8]) -> Vec<u8> {
@@ -43,7 +46,8 @@ fn join(header: &Value, data: &[u8]) -> Vec<u8> {
 /// The file with its policy metadata changed by `edit`.
 fn with_meta(bytes: &[u8], edit: impl FnOnce(&mut Value)) -> Vec<u8> {
     let (mut header, data) = split(bytes);
-    let mut meta: Value = serde_json::from_str(header["__metadata__"]["mavtrack_policy"].as_str().unwrap()).unwrap();
+    let mut meta: Value =
+        serde_json::from_str(header["__metadata__"]["mavtrack_policy"].as_str().unwrap()).unwrap();
     edit(&mut meta);
     header["__metadata__"]["mavtrack_policy"] = Value::String(meta.to_string());
     join(&header, &data)
@@ -51,7 +55,8 @@ fn with_meta(bytes: &[u8], edit: impl FnOnce(&mut Value)) -> Vec<u8> {
 
 /// Load `bytes` as a policy file; a panic fails the test with `what`.
 fn load(bytes: &[u8], what: &str) -> Result<Policy, String> {
-    let path = tmp(&format!("case-{:?}.safetensors", std::thread::current().id()).replace(['(', ')'], ""));
+    let path =
+        tmp(&format!("case-{:?}.safetensors", std::thread::current().id()).replace(['(', ')'], ""));
     std::fs::write(&path, bytes).unwrap();
     let path2: &Path = &path;
     match std::panic::catch_unwind(|| Policy::load(path2)) {
@@ -72,8 +77,19 @@ fn acts_sanely(p: &mut Policy, what: &str) {
     let obs = vec![0.01f32; p.actor.input_dim()];
     let mut a = [0.0f32; 4];
     p.act(&obs, &mut a);
-    let bound: Vec<f32> = p.meta.action_scale.iter().zip(p.meta.action_trim).map(|(s, t)| s + t.abs()).collect();
-    assert!(a.iter().zip(&bound).all(|(x, b)| x.is_finite() && x.abs() <= *b), "{what}: action {a:?}");
+    let bound: Vec<f32> = p
+        .meta
+        .action_scale
+        .iter()
+        .zip(p.meta.action_trim)
+        .map(|(s, t)| s + t.abs())
+        .collect();
+    assert!(
+        a.iter()
+            .zip(&bound)
+            .all(|(x, b)| x.is_finite() && x.abs() <= *b),
+        "{what}: action {a:?}"
+    );
 }
 
 #[test]
@@ -81,8 +97,15 @@ fn truncated_and_byte_flipped_files_are_errors_never_panics() {
     let (_, good) = valid_file("truncated_and_byte_flipped_files_are_errors_never_panics");
     let mut p = load(&good, "the valid file").unwrap();
     acts_sanely(&mut p, "the valid file");
-    for len in (0..good.len()).step_by(97).chain([1, 7, 8, 9, good.len() - 1]) {
-        refused(&good[..len], &format!("truncated to {len} bytes"), &["case-"]);
+    for len in (0..good.len())
+        .step_by(97)
+        .chain([1, 7, 8, 9, good.len() - 1])
+    {
+        refused(
+            &good[..len],
+            &format!("truncated to {len} bytes"),
+            &["case-"],
+        );
     }
     // Flip bytes all over the header and at random in the data; a flip may leave a valid file
     // (inside a string, say), which must then still act sanely.
@@ -90,7 +113,11 @@ fn truncated_and_byte_flipped_files_are_errors_never_panics() {
     let mut rng = CounterRng::new(11, 2);
     let mut accepted = 0;
     for k in 0..3000 {
-        let i = if k < 2000 { k * header_len / 2000 } else { (rng.uniform() * good.len() as f32) as usize % good.len() };
+        let i = if k < 2000 {
+            k * header_len / 2000
+        } else {
+            (rng.uniform() * good.len() as f32) as usize % good.len()
+        };
         let mut bad = good.clone();
         bad[i] ^= [0xFF, 0x01, 0x80, 0x20][k % 4];
         if let Ok(mut p) = load(&bad, &format!("byte {i} flipped")) {
@@ -119,14 +146,27 @@ fn wrong_dtypes_shapes_and_non_finite_weights_are_refused() {
         if dtype == "F16" || dtype == "BF16" {
             h["actor.l0.weight"]["shape"] = serde_json::json!([100, 16]);
         }
-        refused(&join(&h, &data), &format!("dtype {dtype}"), &["actor.l0.weight"]);
+        refused(
+            &join(&h, &data),
+            &format!("dtype {dtype}"),
+            &["actor.l0.weight"],
+        );
     }
     let mut h = header.clone();
     h["actor.l1.bias"]["shape"] = serde_json::json!([4, 2]);
-    refused(&join(&h, &data), "a reshaped bias", &["actor.l1.bias", "shape"]);
+    refused(
+        &join(&h, &data),
+        "a reshaped bias",
+        &["actor.l1.bias", "shape"],
+    );
     // A NaN and an infinite weight.
-    for (bits, name) in [(f32::NAN.to_bits(), "NaN"), (f32::INFINITY.to_bits(), "inf")] {
-        let start = header["actor.l0.weight"]["data_offsets"][0].as_u64().unwrap() as usize;
+    for (bits, name) in [
+        (f32::NAN.to_bits(), "NaN"),
+        (f32::INFINITY.to_bits(), "inf"),
+    ] {
+        let start = header["actor.l0.weight"]["data_offsets"][0]
+            .as_u64()
+            .unwrap() as usize;
         let mut d = data.clone();
         d[start + 40..start + 44].copy_from_slice(&bits.to_le_bytes());
         refused(&join(&header, &d), name, &["actor.l0.weight", "finite"]);
@@ -138,41 +178,128 @@ fn metadata_out_of_range_is_refused_naming_the_field() {
     let (_, good) = valid_file("metadata_out_of_range_is_refused_naming_the_field");
     type Edit = fn(&mut Value);
     let cases: [(&str, Edit, &[&str]); 16] = [
-        ("actor_sizes = []", |m| m["actor_sizes"] = serde_json::json!([]), &["actor_sizes"]),
-        ("actor_sizes = [50]", |m| m["actor_sizes"] = serde_json::json!([50]), &["actor_sizes"]),
-        ("a zero-width layer", |m| m["actor_sizes"] = serde_json::json!([50, 0, 8]), &["actor_sizes", "[1, 8192]"]),
-        ("a width-49 input", |m| m["actor_sizes"] = serde_json::json!([49, 16, 8]), &["actor_sizes[0] = 49", "50"]),
-        ("a 6-wide head", |m| m["actor_sizes"] = serde_json::json!([50, 16, 6]), &["last width must be 8"]),
-        ("a huge layer", |m| m["actor_sizes"] = serde_json::json!([50, 1usize << 40, 8]), &["actor_sizes"]),
-        ("action_scale 1e30", |m| m["action_scale"][0] = serde_json::json!(1e30), &["action_scale[0]", "(0, 1]"]),
-        ("action_scale 0", |m| m["action_scale"][3] = serde_json::json!(0.0), &["action_scale[3]"]),
-        ("action_trim 5", |m| m["action_trim"][1] = serde_json::json!(5.0), &["action_trim[1]"]),
-        ("history_len 0", |m| m["history_len"] = serde_json::json!(0), &["history_len"]),
-        ("sampling_time -1", |m| m["sampling_time"] = serde_json::json!(-1.0), &["sampling_time"]),
-        ("max_body_rate 1e9", |m| m["max_body_rate"] = serde_json::json!(1e9), &["max_body_rate"]),
-        ("an unknown observation layout", |m| m["obs_layout"] = serde_json::json!("other/v9"), &["obs_layout"]),
-        ("an unknown action layout", |m| m["action_layout"] = serde_json::json!("other/v9"), &["action_layout"]),
-        ("no format version", |m| drop(m.as_object_mut().unwrap().remove("format_version")), &["format version none"]),
-        ("a newer format version", |m| m["format_version"] = serde_json::json!(2), &["format version 2", "reads version 1"]),
+        (
+            "actor_sizes = []",
+            |m| m["actor_sizes"] = serde_json::json!([]),
+            &["actor_sizes"],
+        ),
+        (
+            "actor_sizes = [50]",
+            |m| m["actor_sizes"] = serde_json::json!([50]),
+            &["actor_sizes"],
+        ),
+        (
+            "a zero-width layer",
+            |m| m["actor_sizes"] = serde_json::json!([50, 0, 8]),
+            &["actor_sizes", "[1, 8192]"],
+        ),
+        (
+            "a width-49 input",
+            |m| m["actor_sizes"] = serde_json::json!([49, 16, 8]),
+            &["actor_sizes[0] = 49", "50"],
+        ),
+        (
+            "a 6-wide head",
+            |m| m["actor_sizes"] = serde_json::json!([50, 16, 6]),
+            &["last width must be 8"],
+        ),
+        (
+            "a huge layer",
+            |m| m["actor_sizes"] = serde_json::json!([50, 1usize << 40, 8]),
+            &["actor_sizes"],
+        ),
+        (
+            "action_scale 1e30",
+            |m| m["action_scale"][0] = serde_json::json!(1e30),
+            &["action_scale[0]", "(0, 1]"],
+        ),
+        (
+            "action_scale 0",
+            |m| m["action_scale"][3] = serde_json::json!(0.0),
+            &["action_scale[3]"],
+        ),
+        (
+            "action_trim 5",
+            |m| m["action_trim"][1] = serde_json::json!(5.0),
+            &["action_trim[1]"],
+        ),
+        (
+            "history_len 0",
+            |m| m["history_len"] = serde_json::json!(0),
+            &["history_len"],
+        ),
+        (
+            "sampling_time -1",
+            |m| m["sampling_time"] = serde_json::json!(-1.0),
+            &["sampling_time"],
+        ),
+        (
+            "max_body_rate 1e9",
+            |m| m["max_body_rate"] = serde_json::json!(1e9),
+            &["max_body_rate"],
+        ),
+        (
+            "an unknown observation layout",
+            |m| m["obs_layout"] = serde_json::json!("other/v9"),
+            &["obs_layout"],
+        ),
+        (
+            "an unknown action layout",
+            |m| m["action_layout"] = serde_json::json!("other/v9"),
+            &["action_layout"],
+        ),
+        (
+            "no format version",
+            |m| drop(m.as_object_mut().unwrap().remove("format_version")),
+            &["format version none"],
+        ),
+        (
+            "a newer format version",
+            |m| m["format_version"] = serde_json::json!(2),
+            &["format version 2", "reads version 1"],
+        ),
     ];
     for (what, edit, expect) in cases {
         refused(&with_meta(&good, edit), what, expect);
     }
     // JSON null for a float (how serde writes NaN) and a missing field.
-    refused(&with_meta(&good, |m| m["set_point"][0] = Value::Null), "set point NaN", &["metadata unreadable"]);
-    refused(&with_meta(&good, |m| drop(m.as_object_mut().unwrap().remove("sampling_time"))), "no sampling time", &["sampling_time"]);
+    refused(
+        &with_meta(&good, |m| m["set_point"][0] = Value::Null),
+        "set point NaN",
+        &["metadata unreadable"],
+    );
+    refused(
+        &with_meta(&good, |m| {
+            drop(m.as_object_mut().unwrap().remove("sampling_time"))
+        }),
+        "no sampling time",
+        &["sampling_time"],
+    );
 }
 
 #[test]
 fn a_policy_is_refused_by_a_config_it_was_not_trained_for_naming_key_and_values() {
-    let (path, _) = valid_file("a_policy_is_refused_by_a_config_it_was_not_trained_for_naming_key_and_values");
+    let (path, _) =
+        valid_file("a_policy_is_refused_by_a_config_it_was_not_trained_for_naming_key_and_values");
     let p = Policy::load(&path).unwrap();
     type Edit = fn(&mut Config);
     let cases: [(Edit, &str); 5] = [
-        (|c| c.dynamics.sampling_time = 0.04, "dynamics.sampling_time = 0.05 s but the config has 0.04 s"),
-        (|c| c.task.history_len = 10, "task.history_len = 15 but the config has 10"),
-        (|c| c.task.set_point = [1.0, 0.0, 0.0], "task.set_point = [0.75, 0.0, 0.0] m but the config has [1.0, 0.0, 0.0] m"),
-        (|c| c.dynamics.max_thrust_rate = 30.0, "dynamics.max_thrust_rate = 20 N/s but the config has 30 N/s"),
+        (
+            |c| c.dynamics.sampling_time = 0.04,
+            "dynamics.sampling_time = 0.05 s but the config has 0.04 s",
+        ),
+        (
+            |c| c.task.history_len = 10,
+            "task.history_len = 15 but the config has 10",
+        ),
+        (
+            |c| c.task.set_point = [1.0, 0.0, 0.0],
+            "task.set_point = [0.75, 0.0, 0.0] m but the config has [1.0, 0.0, 0.0] m",
+        ),
+        (
+            |c| c.dynamics.max_thrust_rate = 30.0,
+            "dynamics.max_thrust_rate = 20 N/s but the config has 30 N/s",
+        ),
         (|c| c.dynamics.nominal_mass = 2.0, "19.6 N"),
     ];
     for (edit, expect) in cases {
@@ -200,5 +327,8 @@ fn a_policy_is_refused_by_a_config_it_was_not_trained_for_naming_key_and_values(
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{err}");
-    assert!(err.contains("dynamics.sampling_time = 0.05 s but the config has 0.04 s"), "{err}");
+    assert!(
+        err.contains("dynamics.sampling_time = 0.05 s but the config has 0.04 s"),
+        "{err}"
+    );
 }

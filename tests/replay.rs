@@ -10,7 +10,16 @@ fn push_n(r: &mut ReplayBuffer, from: usize, n: usize) {
         let obs: Vec<f32> = (0..6).map(|j| (k * 10 + j) as f32).collect();
         let mut next = obs[3..].to_vec();
         next.extend([k as f32 + 0.5; 3]);
-        r.push(&obs, &[k as f32; 9], &[k as f32; 4], k as f32, k % 3 == 0, k % 3 == 1, &next, &[-(k as f32); 9]);
+        r.push(
+            &obs,
+            &[k as f32; 9],
+            &[k as f32; 4],
+            k as f32,
+            k % 3 == 0,
+            k % 3 == 1,
+            &next,
+            &[-(k as f32); 9],
+        );
     }
 }
 
@@ -47,7 +56,10 @@ fn sampling_is_uniform_over_the_stored_transitions() {
         idx.iter().for_each(|&i| counts[i] += 1);
     }
     // 100k draws: each slot expects 10k; 5 sigma is about 470.
-    let chi2: f64 = counts.iter().map(|&c| (c as f64 - 10_000.0).powi(2) / 10_000.0).sum();
+    let chi2: f64 = counts
+        .iter()
+        .map(|&c| (c as f64 - 10_000.0).powi(2) / 10_000.0)
+        .sum();
     assert!(chi2 < 30.0, "chi-square {chi2} over 9 dof: {counts:?}");
 }
 
@@ -85,7 +97,16 @@ fn next_observation_round_trips(observe_command: bool) {
         env.step(&acts, &mut out).unwrap();
         for i in 0..n {
             let inf = out.info[i];
-            r.push(prev.actor(i), prev.critic(i), &acts[i * 4..i * 4 + 4], inf.reward, inf.terminated(), inf.truncated(), &out.final_actor_obs[i * h..(i + 1) * h], &out.final_critic_obs[i * 9..(i + 1) * 9]);
+            r.push(
+                prev.actor(i),
+                prev.critic(i),
+                &acts[i * 4..i * 4 + 4],
+                inf.reward,
+                inf.terminated(),
+                inf.truncated(),
+                &out.final_actor_obs[i * h..(i + 1) * h],
+                &out.final_critic_obs[i * 9..(i + 1) * 9],
+            );
             finals.push((out.final_actor_obs[i * h..(i + 1) * h].to_vec(), inf.done()));
         }
     }
@@ -99,17 +120,16 @@ fn next_observation_round_trips(observe_command: bool) {
     }
     assert!(resets > 0, "the check must cross auto-resets");
     // The replay file keeps the extra values and reads back equal.
-    let path = std::env::temp_dir().join(format!("mavtrack_replay_{}_{observe_command}.bin", std::process::id()));
+    let path = std::env::temp_dir().join(format!(
+        "mavtrack_replay_{}_{observe_command}.bin",
+        std::process::id()
+    ));
     let like = ReplayBuffer::new(r.capacity, r.obs_dim, r.extra_dim, r.critic_dim);
     mavtrack::sac::checkpoint::write_replay(&path, &r).unwrap();
-    assert_eq!(mavtrack::sac::checkpoint::read_replay(&path, &like).unwrap(), r);
-    if !observe_command {
-        // Version 1 files (checkpoints from before the command state) have no extra_dim field.
-        let v2 = std::fs::read(&path).unwrap();
-        let v1 = [&b"MAVRPL1\n"[..], &v2[8..24], &v2[32..]].concat();
-        std::fs::write(&path, v1).unwrap();
-        assert_eq!(mavtrack::sac::checkpoint::read_replay(&path, &like).unwrap(), r);
-    }
+    assert_eq!(
+        mavtrack::sac::checkpoint::read_replay(&path, &like).unwrap(),
+        r
+    );
     std::fs::remove_file(&path).ok();
 }
 
@@ -123,10 +143,15 @@ fn damaged_replay_files_are_refused_naming_the_file_and_sizes() {
         let o: Vec<f32> = (0..45).map(|i| (k * 45 + i) as f32).collect();
         let mut next = o[3..].to_vec();
         next.extend([1.0, 2.0, 3.0]);
-        r.push(&o, &[0.5; 9], &[0.1; 4], 1.0, false, false, &next, &[0.25; 9]);
+        r.push(
+            &o, &[0.5; 9], &[0.1; 4], 1.0, false, false, &next, &[0.25; 9],
+        );
     }
     let like = ReplayBuffer::new(100, 45, 0, 9);
-    let path = std::env::temp_dir().join(format!("mavtrack_replay_damaged_{}.bin", std::process::id()));
+    let path = std::env::temp_dir().join(format!(
+        "mavtrack_replay_damaged_{}.bin",
+        std::process::id()
+    ));
     write_replay(&path, &r).unwrap();
     let good = std::fs::read(&path).unwrap();
     assert_eq!(read_replay(&path, &like).unwrap(), r);
@@ -137,14 +162,22 @@ fn damaged_replay_files_are_refused_naming_the_file_and_sizes() {
     let name = path.display().to_string();
     // Truncated: in the data, and inside the header.
     let err = err_of(&good[..good.len() - 100], &like);
-    assert!(err.contains(&name) && err.contains(&format!("{} bytes", good.len() - 100)) && err.contains(&good.len().to_string()), "{err}");
+    assert!(
+        err.contains(&name)
+            && err.contains(&format!("{} bytes", good.len() - 100))
+            && err.contains(&good.len().to_string()),
+        "{err}"
+    );
     let err = err_of(&good[..20], &like);
     assert!(err.contains(&name) && err.contains("truncated"), "{err}");
     // A header claiming capacity 2^63.
     let mut huge = good.clone();
     huge[8..16].copy_from_slice(&(1u64 << 63).to_le_bytes());
     let err = err_of(&huge, &like);
-    assert!(err.contains(&name) && err.contains("9223372036854775808"), "{err}");
+    assert!(
+        err.contains(&name) && err.contains("9223372036854775808"),
+        "{err}"
+    );
     // A length beyond the capacity, and a file of another run's widths.
     let mut long = good.clone();
     long[40..48].copy_from_slice(&1000u64.to_le_bytes());

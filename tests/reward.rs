@@ -46,14 +46,28 @@ fn reward_terms_match_the_equations() {
     assert!((o2.y_dot[1] + 0.65).abs() < 1e-6, "y' = {:?}", o2.y_dot);
     // An axis error beyond 1 m clips r_e to 0.
     let far = fixed_episode([0.75, 1.5, 0.0], 1.0, 0.0);
-    assert_eq!(reward(&sim, &observe(&sim, &far, &hover_state(&sim), [0.0; 3]), [0.0; 4], 1).r_e, 0.0);
+    assert_eq!(
+        reward(
+            &sim,
+            &observe(&sim, &far, &hover_state(&sim), [0.0; 3]),
+            [0.0; 4],
+            1
+        )
+        .r_e,
+        0.0
+    );
 }
 
 #[test]
 fn collision_gives_minus_c_and_terminates() {
     let sim = sim();
     let ep = fixed_episode([0.3, 0.0, 0.0], 1.0, 0.0);
-    let r = reward(&sim, &observe(&sim, &ep, &hover_state(&sim), [0.0; 3]), [0.0; 4], 3);
+    let r = reward(
+        &sim,
+        &observe(&sim, &ep, &hover_state(&sim), [0.0; 3]),
+        [0.0; 4],
+        3,
+    );
     assert_eq!(r.reward, -10.0);
     assert_eq!(r.flags, flags::TERMINATED | flags::COLLISION);
 }
@@ -89,7 +103,10 @@ fn time_limit_is_a_truncation_not_a_termination() {
         for inf in &out.info {
             if k < n {
                 assert!(!inf.done(), "ended early at step {k}");
-                assert_eq!(inf.reward, 1.0, "hovering at the set point earns full reward");
+                assert_eq!(
+                    inf.reward, 1.0,
+                    "hovering at the set point earns full reward"
+                );
             } else {
                 assert!(inf.truncated(), "the last step must truncate");
                 assert!(!inf.terminated(), "the time limit is not terminal");
@@ -108,7 +125,12 @@ fn collision_on_the_last_step_is_a_termination_only() {
     let mut sim = sim();
     sim.max_steps = 1;
     let ep = fixed_episode([0.3, 0.0, 0.0], 1.0, 0.0);
-    let r = reward(&sim, &observe(&sim, &ep, &hover_state(&sim), [0.0; 3]), [0.0; 4], 1);
+    let r = reward(
+        &sim,
+        &observe(&sim, &ep, &hover_state(&sim), [0.0; 3]),
+        [0.0; 4],
+        1,
+    );
     assert_eq!(r.flags & flags::TRUNCATED, 0);
     assert_ne!(r.flags & flags::TERMINATED, 0);
 }

@@ -12,7 +12,10 @@ use common::tiny_config;
 
 /// The trained actor's parameters (the policy file's metadata holds wall-clock provenance).
 fn actor_params(out: &Path) -> Vec<f32> {
-    Policy::load(&out.join("policy.safetensors")).unwrap().actor.params
+    Policy::load(&out.join("policy.safetensors"))
+        .unwrap()
+        .actor
+        .params
 }
 
 fn dir(name: &str) -> PathBuf {
@@ -22,14 +25,28 @@ fn dir(name: &str) -> PathBuf {
 }
 
 fn opts(out: &Path, resume: bool, session: Option<u64>) -> TrainOptions {
-    TrainOptions { out: out.to_path_buf(), resume, progress: false, session_updates: session }
+    TrainOptions {
+        out: out.to_path_buf(),
+        resume,
+        progress: false,
+        session_updates: session,
+    }
 }
 
 /// metrics.csv without the columns that measure time or memory.
 fn metrics_without_timing(out: &Path) -> Vec<String> {
     let text = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
     let timing = [3usize, 4, 5, 19];
-    text.lines().map(|l| l.split(',').enumerate().filter(|(i, _)| !timing.contains(i)).map(|(_, v)| v).collect::<Vec<_>>().join(",")).collect()
+    text.lines()
+        .map(|l| {
+            l.split(',')
+                .enumerate()
+                .filter(|(i, _)| !timing.contains(i))
+                .map(|(_, v)| v)
+                .collect::<Vec<_>>()
+                .join(",")
+        })
+        .collect()
 }
 
 #[test]
@@ -68,31 +85,64 @@ fn a_stopped_and_resumed_run_equals_an_uninterrupted_one() {
     std::fs::write(staged.join("metrics.csv"), m).unwrap();
     let s2 = train(&c, &opts(&staged, true, None), &stop).unwrap();
     assert_eq!(s2.progress.updates, 300);
-    assert_eq!(actor_params(&straight), actor_params(&staged), "resumed run must equal the straight run");
-    assert_eq!(metrics_without_timing(&straight), metrics_without_timing(&staged));
+    assert_eq!(
+        actor_params(&straight),
+        actor_params(&staged),
+        "resumed run must equal the straight run"
+    );
+    assert_eq!(
+        metrics_without_timing(&straight),
+        metrics_without_timing(&staged)
+    );
     // The policy file names every session that produced it: commit, start, command line.
-    let prov = Policy::load(&staged.join("policy.safetensors")).unwrap().meta.provenance;
+    let prov = Policy::load(&staged.join("policy.safetensors"))
+        .unwrap()
+        .meta
+        .provenance;
     let sessions: Vec<&str> = prov["sessions"].lines().collect();
     assert_eq!(sessions.len(), 2, "{sessions:?}");
-    assert!(sessions[0].starts_with("commit ") && sessions[0].contains("from update 0: "), "{}", sessions[0]);
+    assert!(
+        sessions[0].starts_with("commit ") && sessions[0].contains("from update 0: "),
+        "{}",
+        sessions[0]
+    );
     assert!(sessions[1].contains("from update 130: "), "{}", sessions[1]);
     assert!(!prov["commit"].is_empty());
     // `mavtrack export`: a checkpoint gives the policy the run shipped at that update.
-    for (kind, file) in [("latest", "policy.safetensors"), ("best", "policy_best.safetensors")] {
-        let ckpt = mavtrack::sac::checkpoint::checkpoint_dir(&staged.join("ckpt"), kind).unwrap().unwrap();
+    for (kind, file) in [
+        ("latest", "policy.safetensors"),
+        ("best", "policy_best.safetensors"),
+    ] {
+        let ckpt = mavtrack::sac::checkpoint::checkpoint_dir(&staged.join("ckpt"), kind)
+            .unwrap()
+            .unwrap();
         let exported = mavtrack::train::export_policy(&ckpt.join("model.safetensors")).unwrap();
         let shipped = Policy::load(&staged.join(file)).unwrap();
         assert_eq!(exported.actor.params, shipped.actor.params, "{kind}");
         assert_eq!(exported.meta.obs_layout, shipped.meta.obs_layout);
-        assert_eq!(exported.meta.provenance["updates"], shipped.meta.provenance["updates"], "{kind}");
-        assert_eq!(exported.meta.provenance["commit"], prov["commit"], "the session that trained it");
+        assert_eq!(
+            exported.meta.provenance["updates"], shipped.meta.provenance["updates"],
+            "{kind}"
+        );
+        assert_eq!(
+            exported.meta.provenance["commit"], prov["commit"],
+            "the session that trained it"
+        );
     }
-    let err = format!("{:#}", mavtrack::train::export_policy(&staged.join("policy.safetensors")).unwrap_err());
-    assert!(err.contains("policy.safetensors is not a training checkpoint"), "{err}");
+    let err = format!(
+        "{:#}",
+        mavtrack::train::export_policy(&staged.join("policy.safetensors")).unwrap_err()
+    );
+    assert!(
+        err.contains("policy.safetensors is not a training checkpoint"),
+        "{err}"
+    );
     // Best checkpoint and policy exist; a fresh train into a used directory is refused.
     assert!(staged.join("policy_best.safetensors").exists());
     assert!(staged.join("ckpt/best.json").exists());
-    let err = train(&c, &opts(&staged, false, None), &stop).unwrap_err().to_string();
+    let err = train(&c, &opts(&staged, false, None), &stop)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("--resume"), "{err}");
 }
 
@@ -108,50 +158,96 @@ fn policy_file_round_trips_and_checks_the_contract() {
     let mut a1 = vec![0.0; 8];
     p.act(&obs, &mut a1);
     let s = c.sac.action_scale;
-    assert_eq!(p.meta.action_scale, s.map(|x| x as f32), "the action scale travels in the policy file");
-    assert!(a1.iter().zip(s.iter().cycle()).all(|(a, s)| a.abs() <= *s as f32));
+    assert_eq!(
+        p.meta.action_scale,
+        s.map(|x| x as f32),
+        "the action scale travels in the policy file"
+    );
+    assert!(a1
+        .iter()
+        .zip(s.iter().cycle())
+        .all(|(a, s)| a.abs() <= *s as f32));
     assert_eq!(&a1[..4], &a1[4..], "deterministic and row-independent");
     let mut other = c.clone();
     other.task.history_len = 10;
-    let err = p.check_compatible(&mavtrack::env::SimParams::from_config(&other)).unwrap_err().to_string();
+    let err = p
+        .check_compatible(&mavtrack::env::SimParams::from_config(&other))
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("history_len"), "{err}");
     let mut other = c.clone();
     other.dynamics.max_body_rate = 3.0;
-    let err = p.check_compatible(&mavtrack::env::SimParams::from_config(&other)).unwrap_err().to_string();
-    assert!(err.contains("dynamics.max_body_rate = 4 rad/s but the config has 3 rad/s"), "{err}");
+    let err = p
+        .check_compatible(&mavtrack::env::SimParams::from_config(&other))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("dynamics.max_body_rate = 4 rad/s but the config has 3 rad/s"),
+        "{err}"
+    );
     let mut other = c.clone();
     other.task.observe_command = false;
-    let err = p.check_compatible(&mavtrack::env::SimParams::from_config(&other)).unwrap_err().to_string();
+    let err = p
+        .check_compatible(&mavtrack::env::SimParams::from_config(&other))
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("task.observe_command = true"), "{err}");
     // The thrust-rate mapping is part of the contract, and the evaluation gives a policy its own.
     use mavtrack::config::ThrustRateMapping;
-    use mavtrack::sac::policy::{ACTION_LAYOUT, ACTION_LAYOUT_RELATIVE, ACTION_LAYOUT_RELATIVE_ABOVE_HOVER};
+    use mavtrack::sac::policy::{
+        ACTION_LAYOUT, ACTION_LAYOUT_RELATIVE, ACTION_LAYOUT_RELATIVE_ABOVE_HOVER,
+    };
     let trained = mavtrack::env::SimParams::from_config(&c).thrust_rate_mapping;
     assert_eq!(p.thrust_rate_mapping(), Some(trained));
     let mappings = [
         (ThrustRateMapping::Absolute, ACTION_LAYOUT, "\"absolute\""),
-        (ThrustRateMapping::Relative, ACTION_LAYOUT_RELATIVE, "\"relative\""),
-        (ThrustRateMapping::RelativeAboveHover, ACTION_LAYOUT_RELATIVE_ABOVE_HOVER, "\"relative_above_hover\""),
+        (
+            ThrustRateMapping::Relative,
+            ACTION_LAYOUT_RELATIVE,
+            "\"relative\"",
+        ),
+        (
+            ThrustRateMapping::RelativeAboveHover,
+            ACTION_LAYOUT_RELATIVE_ABOVE_HOVER,
+            "\"relative_above_hover\"",
+        ),
     ];
     for (mapping, layout, name) in mappings {
         let mut other = c.clone();
         other.task.thrust_rate_mapping = mapping;
         let sim = mavtrack::env::SimParams::from_config(&other);
         // A policy made for that mapping records its layout and gets its mapping back from any config.
-        let made = Policy::new(p.actor.clone(), &sim, p.meta.action_scale, Default::default());
+        let made = Policy::new(
+            p.actor.clone(),
+            &sim,
+            p.meta.action_scale,
+            Default::default(),
+        );
         assert_eq!(made.meta.action_layout, layout);
         assert_eq!(made.thrust_rate_mapping(), Some(sim.thrust_rate_mapping));
-        assert_eq!(made.fitted_sim(&c).unwrap().thrust_rate_mapping, sim.thrust_rate_mapping);
+        assert_eq!(
+            made.fitted_sim(&c).unwrap().thrust_rate_mapping,
+            sim.thrust_rate_mapping
+        );
         assert_eq!(p.fitted_sim(&other).unwrap().thrust_rate_mapping, trained);
         if sim.thrust_rate_mapping != trained {
             let err = p.check_compatible(&sim).unwrap_err().to_string();
-            assert!(err.contains("task.thrust_rate_mapping") && err.contains(name), "{err}");
+            assert!(
+                err.contains("task.thrust_rate_mapping") && err.contains(name),
+                "{err}"
+            );
         }
     }
     let mut unknown = p.clone();
     unknown.meta.action_layout = "tanh-normalised-[wx,wy,wz,lambda*g(f)]/v9".into();
-    let err = unknown.check_compatible(&mavtrack::env::SimParams::from_config(&c)).unwrap_err().to_string();
-    assert!(err.contains("action_layout") && err.contains(ACTION_LAYOUT_RELATIVE_ABOVE_HOVER), "{err}");
+    let err = unknown
+        .check_compatible(&mavtrack::env::SimParams::from_config(&c))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("action_layout") && err.contains(ACTION_LAYOUT_RELATIVE_ABOVE_HOVER),
+        "{err}"
+    );
     assert!(Policy::load(&out.join("metrics.csv")).is_err());
 }
 
@@ -164,11 +260,17 @@ fn a_policy_is_evaluated_with_the_observation_it_was_trained_with() {
     use mavtrack::sac::policy::{OBS_LAYOUT, OBS_LAYOUT_COMMAND_WASHOUT};
     let c = tiny_config();
     assert!(c.task.observe_command, "the default");
-    assert!(c.sac.critic_observes_command, "the default: the critics read it too, and the update runs with it");
+    assert!(
+        c.sac.critic_observes_command,
+        "the default: the critics read it too, and the update runs with it"
+    );
     let out = dir("policy_command");
     train(&c, &opts(&out, false, None), &stop_flag()).unwrap();
     let with = Policy::load(&out.join("policy.safetensors")).unwrap();
-    assert_eq!(with.meta.obs_layout, OBS_LAYOUT_COMMAND_WASHOUT, "the default: the thrust washed out");
+    assert_eq!(
+        with.meta.obs_layout, OBS_LAYOUT_COMMAND_WASHOUT,
+        "the default: the thrust washed out"
+    );
     assert_eq!(with.meta.actor_sizes[0], 45 + 5);
     assert!(with.observes_command());
     let plain_out = dir("policy_plain");
@@ -183,8 +285,19 @@ fn a_policy_is_evaluated_with_the_observation_it_was_trained_with() {
     for observe in [false, true] {
         e.task.observe_command = observe;
         for p in [&with, &plain] {
-            let (r, _) = run_cell(&cell_config(&e, 1.0, 0.0), &Controller::Policy(Box::new(p.clone())), 2, None).unwrap();
-            assert_eq!(r.steps, 2 * 40, "{}: both runs go the whole 2 s", p.meta.obs_layout);
+            let (r, _) = run_cell(
+                &cell_config(&e, 1.0, 0.0),
+                &Controller::Policy(Box::new(p.clone())),
+                2,
+                None,
+            )
+            .unwrap();
+            assert_eq!(
+                r.steps,
+                2 * 40,
+                "{}: both runs go the whole 2 s",
+                p.meta.obs_layout
+            );
         }
     }
 }
@@ -208,38 +321,75 @@ fn a_trimmed_policy_is_zero_at_equilibrium_and_otherwise_unchanged() {
     use mavtrack::env::SimParams;
     let c = Config::default(); // the thrust washed out
     let sim = SimParams::from_config(&c);
-    let mut p = Policy::new(random_actor(sim.actor_obs_dim()), &sim, [0.25, 0.25, 0.25, 1.0], Default::default());
+    let mut p = Policy::new(
+        random_actor(sim.actor_obs_dim()),
+        &sim,
+        [0.25, 0.25, 0.25, 1.0],
+        Default::default(),
+    );
     let mut t = p.trimmed(&sim).unwrap();
     let trim = t.meta.action_trim;
     let mut at_eq = [0.0f32; 4];
     p.act(&p.equilibrium_observation(&sim, 9.8), &mut at_eq);
     assert_eq!(trim, at_eq);
-    assert!(trim.iter().all(|&x| x != 0.0), "an untrained actor is not zero at equilibrium: {trim:?}");
+    assert!(
+        trim.iter().all(|&x| x != 0.0),
+        "an untrained actor is not zero at equilibrium: {trim:?}"
+    );
     for f in [5.88, 9.8, 13.72] {
         let u = t.equilibrium_action(&sim, f);
         assert!(u.iter().all(|x| x.abs() < 1e-6), "thrust {f}: {u:?}");
     }
-    let obs: Vec<f32> = (0..2 * sim.actor_obs_dim()).map(|i| ((i * 37 % 11) as f32 - 5.0) * 0.02).collect();
+    let obs: Vec<f32> = (0..2 * sim.actor_obs_dim())
+        .map(|i| ((i * 37 % 11) as f32 - 5.0) * 0.02)
+        .collect();
     let (mut a, mut b) = ([0.0f32; 8], [0.0f32; 8]);
     p.act(&obs, &mut a);
     t.act(&obs, &mut b);
     for j in 0..8 {
-        assert!((b[j] - (a[j] - trim[j % 4])).abs() < 1e-7, "action {j}: {} vs {} - {}", b[j], a[j], trim[j % 4]);
+        assert!(
+            (b[j] - (a[j] - trim[j % 4])).abs() < 1e-7,
+            "action {j}: {} vs {} - {}",
+            b[j],
+            a[j],
+            trim[j % 4]
+        );
     }
     let out = dir("trim");
     std::fs::create_dir_all(&out).unwrap();
     t.save(&out.join("t.safetensors")).unwrap();
-    assert_eq!(Policy::load(&out.join("t.safetensors")).unwrap().meta.action_trim, trim);
+    assert_eq!(
+        Policy::load(&out.join("t.safetensors"))
+            .unwrap()
+            .meta
+            .action_trim,
+        trim
+    );
     assert_eq!(p.meta.action_trim, [0.0; 4], "trimming makes a copy");
     // The paper's layout can be trimmed; the absolute thrust cannot.
     let mut paper = Config::default();
     paper.task.observe_command = false;
     let ps = SimParams::from_config(&paper);
-    assert!(Policy::new(random_actor(ps.actor_obs_dim()), &ps, [1.0; 4], Default::default()).trimmed(&ps).is_ok());
+    assert!(Policy::new(
+        random_actor(ps.actor_obs_dim()),
+        &ps,
+        [1.0; 4],
+        Default::default()
+    )
+    .trimmed(&ps)
+    .is_ok());
     let mut absolute = c.clone();
     absolute.task.thrust_washout = 0.0;
     let cs = SimParams::from_config(&absolute);
-    let err = Policy::new(random_actor(cs.actor_obs_dim()), &cs, [1.0; 4], Default::default()).trimmed(&cs).unwrap_err().to_string();
+    let err = Policy::new(
+        random_actor(cs.actor_obs_dim()),
+        &cs,
+        [1.0; 4],
+        Default::default(),
+    )
+    .trimmed(&cs)
+    .unwrap_err()
+    .to_string();
     assert!(err.contains("task.thrust_washout > 0"), "{err}");
 }
 
@@ -258,7 +408,12 @@ fn a_thrust_washout_travels_with_the_policy_and_is_checked() {
     c.task.thrust_rate_mapping = mavtrack::config::ThrustRateMapping::Absolute;
     let sim = SimParams::from_config(&c);
     let actor = random_actor(sim.actor_obs_dim());
-    let p = Policy::new(actor.clone(), &sim, [0.25, 0.25, 0.25, 1.0], Default::default());
+    let p = Policy::new(
+        actor.clone(),
+        &sim,
+        [0.25, 0.25, 0.25, 1.0],
+        Default::default(),
+    );
     let out = dir("washout");
     std::fs::create_dir_all(&out).unwrap();
     p.save(&out.join("p.safetensors")).unwrap();
@@ -270,30 +425,70 @@ fn a_thrust_washout_travels_with_the_policy_and_is_checked() {
     for tau in [0.0, 2.0] {
         let mut other = c.clone();
         other.task.thrust_washout = tau;
-        let err = loaded.check_compatible(&SimParams::from_config(&other)).unwrap_err().to_string();
-        assert!(err.contains(&format!("task.thrust_washout = 0.5000 s but the environment has {tau:.4} s")), "{err}");
+        let err = loaded
+            .check_compatible(&SimParams::from_config(&other))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains(&format!(
+                "task.thrust_washout = 0.5000 s but the environment has {tau:.4} s"
+            )),
+            "{err}"
+        );
     }
     // The same actor without the washout has the plain command layout and refuses a washout.
     let mut absolute = Config::default();
     absolute.task.thrust_washout = 0.0;
     let plain_sim = SimParams::from_config(&absolute);
-    let plain = Policy::new(actor, &plain_sim, [0.25, 0.25, 0.25, 1.0], Default::default());
-    assert_eq!((plain.meta.obs_layout.as_str(), plain.meta.thrust_washout_gain), (OBS_LAYOUT_COMMAND, 0.0));
-    assert!(plain.check_compatible(&sim).unwrap_err().to_string().contains("task.thrust_washout = 0.0000 s"));
+    let plain = Policy::new(
+        actor,
+        &plain_sim,
+        [0.25, 0.25, 0.25, 1.0],
+        Default::default(),
+    );
+    assert_eq!(
+        (
+            plain.meta.obs_layout.as_str(),
+            plain.meta.thrust_washout_gain
+        ),
+        (OBS_LAYOUT_COMMAND, 0.0)
+    );
+    assert!(plain
+        .check_compatible(&sim)
+        .unwrap_err()
+        .to_string()
+        .contains("task.thrust_washout = 0.0000 s"));
     // In equilibrium the filter has settled: the washed-out policy sees the same at every
     // hover thrust, through its own sensors even when handed a config without the washout.
     let mut q = loaded.clone();
-    assert_eq!(q.equilibrium_action(&plain_sim, 5.88), q.equilibrium_action(&plain_sim, 13.72));
+    assert_eq!(
+        q.equilibrium_action(&plain_sim, 5.88),
+        q.equilibrium_action(&plain_sim, 13.72)
+    );
     let mut q = plain.clone();
-    assert_ne!(q.equilibrium_action(&sim, 5.88), q.equilibrium_action(&sim, 13.72));
+    assert_ne!(
+        q.equilibrium_action(&sim, 5.88),
+        q.equilibrium_action(&sim, 13.72)
+    );
     // The evaluation gives each policy its own filter: both run under either config.
     let mut e = Config::default();
     e.eval.duration = 1.0;
     for tau in [0.0, 3.0] {
         e.task.thrust_washout = tau;
         for q in [&loaded, &plain] {
-            let (r, _) = run_cell(&cell_config(&e, 1.0, 0.0), &Controller::Policy(Box::new(q.clone())), 2, None).unwrap();
-            assert_eq!(r.steps, 2 * 20, "{}: both runs go the whole 1 s", q.meta.obs_layout);
+            let (r, _) = run_cell(
+                &cell_config(&e, 1.0, 0.0),
+                &Controller::Policy(Box::new(q.clone())),
+                2,
+                None,
+            )
+            .unwrap();
+            assert_eq!(
+                r.steps,
+                2 * 20,
+                "{}: both runs go the whole 1 s",
+                q.meta.obs_layout
+            );
         }
     }
     // A file from before the field: no washout.
@@ -317,7 +512,13 @@ fn anchored_actor_holds_the_equilibrium_at_a_zero_history() {
         let mut rng = mavtrack::rng::CounterRng::new(9, 0);
         let mut sac = Sac::new(&c.sac, 45, &mut rng);
         // Rewarded for a constant action away from 0: pulls the free bias off zero.
-        let (rb, obs) = random_replay(&mut sac, &mut rng, 256, |a| -a.iter().map(|x| (x - 0.5) * (x - 0.5)).sum::<f32>(), true);
+        let (rb, obs) = random_replay(
+            &mut sac,
+            &mut rng,
+            256,
+            |a| -a.iter().map(|x| (x - 0.5) * (x - 0.5)).sum::<f32>(),
+            true,
+        );
         let (mut b, mut idx) = (Batch::default(), Vec::new());
         let (zero, mut m0, mut m1) = (vec![0.0f32; 45], vec![0.0f32; 4], vec![0.0f32; 4]);
         for _ in 0..50 {
@@ -328,28 +529,52 @@ fn anchored_actor_holds_the_equilibrium_at_a_zero_history() {
             sac.mean_actions(&zero, &mut m1); // the live actor
             sac.actor_avg = avg;
             if anchor {
-                assert!(m0.iter().chain(&m1).all(|x| x.abs() < 1e-5), "deployed {m0:?}, live {m1:?} at a zero history");
+                assert!(
+                    m0.iter().chain(&m1).all(|x| x.abs() < 1e-5),
+                    "deployed {m0:?}, live {m1:?} at a zero history"
+                );
             }
         }
         sac.mean_actions(&obs[..45], &mut m1);
         (m0, m1)
     };
     let (_, anchored_elsewhere) = run(true);
-    assert!(anchored_elsewhere.iter().any(|x| x.abs() > 1e-3), "the anchored actor still acts on a non-zero history");
+    assert!(
+        anchored_elsewhere.iter().any(|x| x.abs() > 1e-3),
+        "the anchored actor still acts on a non-zero history"
+    );
     let (free_at_zero, _) = run(false);
-    assert!(free_at_zero.iter().any(|x| x.abs() > 1e-3), "without the anchor the mean at a zero history is free: {free_at_zero:?}");
+    assert!(
+        free_at_zero.iter().any(|x| x.abs() > 1e-3),
+        "without the anchor the mean at a zero history is free: {free_at_zero:?}"
+    );
 }
 
 /// A replay buffer of `n` transitions with N(0, 1) observations (45 actor, 9 critic values),
 /// actions sampled from `sac` and reward `reward(action)`; returns it and the last observation
 /// row (48 values: the actor's next observation is its 3 to 48).
-fn random_replay(sac: &mut mavtrack::sac::Sac, rng: &mut mavtrack::rng::CounterRng, n: usize, reward: impl Fn(&[f32]) -> f32, terminated: bool) -> (mavtrack::sac::ReplayBuffer, Vec<f32>) {
+fn random_replay(
+    sac: &mut mavtrack::sac::Sac,
+    rng: &mut mavtrack::rng::CounterRng,
+    n: usize,
+    reward: impl Fn(&[f32]) -> f32,
+    terminated: bool,
+) -> (mavtrack::sac::ReplayBuffer, Vec<f32>) {
     let mut rb = mavtrack::sac::ReplayBuffer::new(n, 45, 0, 9);
     let (mut obs, mut a) = (vec![0.0f32; 48], vec![0.0f32; 4]);
     for _ in 0..n {
         rng.fill_normal(&mut obs);
         sac.sample_actions(&obs[..45], rng, &mut a);
-        rb.push(&obs[..45], &obs[..9], &a, reward(&a), terminated, false, &obs[3..48], &obs[..9]);
+        rb.push(
+            &obs[..45],
+            &obs[..9],
+            &a,
+            reward(&a),
+            terminated,
+            false,
+            &obs[3..48],
+            &obs[..9],
+        );
     }
     (rb, obs)
 }
@@ -363,7 +588,10 @@ fn stop_flag() -> AtomicBool {
 /// place (0.50 m) or random actions (2.9 m) reach. About 20 s of training.
 #[test]
 fn sac_learns_the_easy_setting() {
-    let mut c = Config { backend: mavtrack::gpu::Backend::Cpu, ..Config::default() }; // tests never depend on a GPU
+    let mut c = Config {
+        backend: mavtrack::gpu::Backend::Cpu,
+        ..Config::default()
+    }; // tests never depend on a GPU
     c.domain.alpha = [1.0, 1.0];
     c.domain.delay = [0.0, 0.0];
     c.sac.action_scale = [0.25; 4];
@@ -399,8 +627,15 @@ fn sac_learns_the_easy_setting() {
         a.iter_mut().for_each(|x| *x = 2.0 * *x - 1.0)
     })
     .unwrap();
-    eprintln!("mean |e|: trained {:.3} m, hover {:.3} m, random {:.3} m", trained.mean_err, hover.mean_err, random.mean_err);
-    assert!(trained.mean_err < 0.4, "trained policy error {} m", trained.mean_err);
+    eprintln!(
+        "mean |e|: trained {:.3} m, hover {:.3} m, random {:.3} m",
+        trained.mean_err, hover.mean_err, random.mean_err
+    );
+    assert!(
+        trained.mean_err < 0.4,
+        "trained policy error {} m",
+        trained.mean_err
+    );
     assert!(hover.mean_err > 0.45 && random.mean_err > 0.45);
 }
 
@@ -409,7 +644,10 @@ fn sac_learns_the_easy_setting() {
 #[test]
 fn sac_solves_a_bandit() {
     use mavtrack::sac::{Batch, ReplayBuffer, Sac};
-    let mut c = Config { backend: mavtrack::gpu::Backend::Cpu, ..Config::default() }; // tests never depend on a GPU
+    let mut c = Config {
+        backend: mavtrack::gpu::Backend::Cpu,
+        ..Config::default()
+    }; // tests never depend on a GPU
     c.sac.actor_hidden = vec![64, 64];
     c.sac.critic_hidden = vec![64, 64];
     let mut rng = mavtrack::rng::CounterRng::new(0, 0);
@@ -423,8 +661,21 @@ fn sac_solves_a_bandit() {
     for it in 0..5000 {
         rng.fill_normal(&mut obs);
         sac.sample_actions(&obs[..45], &mut rng, &mut a);
-        let r = -a.iter().zip(&target).map(|(x, t)| (x - t) * (x - t)).sum::<f32>();
-        rb.push(&obs[..45], &obs[..9], &a, r, true, false, &obs[3..48], &obs[..9]);
+        let r = -a
+            .iter()
+            .zip(&target)
+            .map(|(x, t)| (x - t) * (x - t))
+            .sum::<f32>();
+        rb.push(
+            &obs[..45],
+            &obs[..9],
+            &a,
+            r,
+            true,
+            false,
+            &obs[3..48],
+            &obs[..9],
+        );
         if it >= 256 {
             rb.sample(256, &mut rng, &mut idx, &mut b);
             sac.update(&b, &mut rng);
@@ -433,7 +684,10 @@ fn sac_solves_a_bandit() {
     let mut m = vec![0.0; 4];
     sac.mean_actions(&obs[..45], &mut m);
     for (x, t) in m.iter().zip(&target) {
-        assert!((x - t).abs() < 0.1, "mean action {m:?} vs optimum {target:?}");
+        assert!(
+            (x - t).abs() < 0.1,
+            "mean action {m:?} vs optimum {target:?}"
+        );
     }
 }
 
@@ -455,10 +709,17 @@ fn deployed_actor_is_the_polyak_average_of_the_live_actor() {
     for _ in 0..3 {
         rb.sample(32, &mut rng, &mut idx, &mut b);
         sac.update(&b, &mut rng);
-        expected.iter_mut().zip(&sac.actor.params).for_each(|(e, p)| *e += 0.25 * (p - *e));
+        expected
+            .iter_mut()
+            .zip(&sac.actor.params)
+            .for_each(|(e, p)| *e += 0.25 * (p - *e));
     }
     assert_ne!(sac.actor.params, sac.actor_avg.params);
-    let worst = expected.iter().zip(&sac.actor_avg.params).map(|(e, p)| (e - p).abs()).fold(0.0f32, f32::max);
+    let worst = expected
+        .iter()
+        .zip(&sac.actor_avg.params)
+        .map(|(e, p)| (e - p).abs())
+        .fold(0.0f32, f32::max);
     assert!(worst < 1e-6, "averaged actor off by {worst}");
     let (mut m_avg, mut m_live) = (vec![0.0; 4], vec![0.0; 4]);
     sac.mean_actions(&obs[..45], &mut m_avg);
@@ -469,7 +730,7 @@ fn deployed_actor_is_the_polyak_average_of_the_live_actor() {
 }
 
 /// `train --resume DIR` continues the run as it was configured (its own budgets and backend,
-/// not configs/paper.toml's); a different --config, --seed or an edited DIR/config.toml is
+/// not configs/default.toml's); a different --config, --seed or an edited DIR/config.toml is
 /// refused naming the keys; only the budget flags change it.
 #[test]
 fn a_resumed_run_keeps_its_config_and_refuses_changes_by_key() {
@@ -480,8 +741,17 @@ fn a_resumed_run_keeps_its_config_and_refuses_changes_by_key() {
     std::fs::write(&cfg, toml::to_string(&c).unwrap()).unwrap();
     let run = root.join("run");
     let train = |args: &[&str]| {
-        let out = std::process::Command::new(env!("CARGO_BIN_EXE_mavtrack")).arg("train").arg("--quiet").args(args).output().unwrap();
-        (out.status.code(), String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr))
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_mavtrack"))
+            .arg("train")
+            .arg("--quiet")
+            .args(args)
+            .output()
+            .unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stdout).to_string()
+                + &String::from_utf8_lossy(&out.stderr),
+        )
     };
     let (r, d, cf) = (run.to_str().unwrap(), "--resume", cfg.to_str().unwrap());
     let (code, text) = train(&["--config", cf, "--out", r]);
@@ -492,7 +762,10 @@ fn a_resumed_run_keeps_its_config_and_refuses_changes_by_key() {
     assert_eq!(code, Some(0), "{text}");
     assert!(text.contains(" 300 updates"), "{text}");
     let saved = mavtrack::config::Config::load(&run.join("config.toml")).unwrap();
-    assert_eq!((saved.backend, saved.train.budget_minutes), (mavtrack::gpu::Backend::Cpu, 0.0));
+    assert_eq!(
+        (saved.backend, saved.train.budget_minutes),
+        (mavtrack::gpu::Backend::Cpu, 0.0)
+    );
     // The same config is fine; another one, another seed, or an edited record is refused.
     assert_eq!(train(&[d, r, "--config", cf]).0, Some(0));
     let mut wider = c.clone();
@@ -502,20 +775,72 @@ fn a_resumed_run_keeps_its_config_and_refuses_changes_by_key() {
     std::fs::write(&cfg2, toml::to_string(&wider).unwrap()).unwrap();
     let (code, text) = train(&[d, r, "--config", cfg2.to_str().unwrap()]);
     assert_eq!(code, Some(2), "{text}");
-    assert!(text.contains("task.history_len = 15 in the run, 10 in") && text.contains("sac.actor_hidden = [32, 32] in the run, [64, 64] in"), "{text}");
+    assert!(
+        text.contains("task.history_len = 15 in the run, 10 in")
+            && text.contains("sac.actor_hidden = [32, 32] in the run, [64, 64] in"),
+        "{text}"
+    );
     assert!(text.contains("wider.toml"), "{text}");
     let (code, text) = train(&[d, r, "--seed", "5"]);
     assert_eq!(code, Some(2), "{text}");
     assert!(text.contains("seed = 0 in the run, 5 in"), "{text}");
     let record = std::fs::read_to_string(run.join("config.toml")).unwrap();
-    std::fs::write(run.join("config.toml"), record.replace("gamma = 0.99", "gamma = 0.95")).unwrap();
+    std::fs::write(
+        run.join("config.toml"),
+        record.replace("gamma = 0.99", "gamma = 0.95"),
+    )
+    .unwrap();
     let (code, text) = train(&[d, r]);
     assert_eq!(code, Some(2), "{text}");
-    assert!(text.contains("sac.gamma = 0.99 in the run, 0.95 in") && text.contains("config.toml"), "{text}");
+    assert!(
+        text.contains("sac.gamma = 0.99 in the run, 0.95 in") && text.contains("config.toml"),
+        "{text}"
+    );
     std::fs::write(run.join("config.toml"), &record).unwrap();
     // A budget flag extends it, and the record follows.
     let (code, text) = train(&[d, r, "--budget-updates", "400"]);
     assert_eq!(code, Some(0), "{text}");
     assert!(text.contains(" 400 updates"), "{text}");
-    assert_eq!(mavtrack::config::Config::load(&run.join("config.toml")).unwrap().train.budget_updates, 400);
+    assert_eq!(
+        mavtrack::config::Config::load(&run.join("config.toml"))
+            .unwrap()
+            .train
+            .budget_updates,
+        400
+    );
+}
+
+/// Checkpoints and policy files carry a format version; a file of another version is refused
+/// with a message that names it, instead of being read as if it were this one.
+#[test]
+fn a_checkpoint_of_another_format_version_is_refused_by_name() {
+    let c = tiny_config();
+    let out = dir("format-version");
+    train(&c, &opts(&out, false, None), &stop_flag()).unwrap();
+    let ckpt = mavtrack::sac::checkpoint::checkpoint_dir(&out.join("ckpt"), "latest")
+        .unwrap()
+        .unwrap();
+    let model = ckpt.join("model.safetensors");
+    let bytes = std::fs::read(&model).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let mut header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    assert_eq!(header["__metadata__"]["checkpoint_format"], "1");
+    header["__metadata__"]
+        .as_object_mut()
+        .unwrap()
+        .remove("checkpoint_format");
+    let h = serde_json::to_vec(&header).unwrap();
+    std::fs::write(
+        &model,
+        [&(h.len() as u64).to_le_bytes()[..], &h, &bytes[8 + n..]].concat(),
+    )
+    .unwrap();
+    let err = format!(
+        "{:#}",
+        train(&c, &opts(&out, true, None), &stop_flag()).unwrap_err()
+    );
+    assert!(
+        err.contains("checkpoint format version none") && err.contains("reads version 1"),
+        "{err}"
+    );
 }

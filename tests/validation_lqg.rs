@@ -24,7 +24,11 @@ fn rate_loop_step_response_matches_the_first_order_closed_form() {
         s = step_env(&sim, &s, &ep, [0.25, 0.0, 0.0, 0.0]).0;
         let t = 0.05 * k as f64;
         let want = 1.0 - (-t * 0.163 / 4.9e-3).exp();
-        assert!((s.w_s[0] as f64 - want).abs() < 1e-4, "t = {t}: w_s {} vs {want}", s.w_s[0]);
+        assert!(
+            (s.w_s[0] as f64 - want).abs() < 1e-4,
+            "t = {t}: w_s {} vs {want}",
+            s.w_s[0]
+        );
         assert_eq!(s.w_s[1], 0.0);
     }
 }
@@ -69,7 +73,11 @@ fn evaluation_cells_get_exactly_their_continuous_delay() {
         let sim = SimParams::from_config(&cell);
         for env in 0..5 {
             let (_, ep) = mavtrack::env::kernel::reset_env(&sim, env, 0);
-            assert!((ep.delay as f64 - d).abs() < 1e-7, "cell delay {d}: drew {}", ep.delay);
+            assert!(
+                (ep.delay as f64 - d).abs() < 1e-7,
+                "cell delay {d}: drew {}",
+                ep.delay
+            );
             assert!((ep.alpha as f64 - 0.8).abs() < 1e-7);
         }
     }
@@ -87,14 +95,21 @@ fn evaluation_runs_start_at_the_fixed_or_the_hover_thrust() {
             let sim = SimParams::from_config(&cell_config(&c, alpha, 0.0));
             for env in 0..20 {
                 let (s, _) = mavtrack::env::kernel::reset_env(&sim, env, 0);
-                assert!((s.thrust as f64 - want).abs() < 1e-5, "{start:?} at alpha {alpha}: {}", s.thrust);
+                assert!(
+                    (s.thrust as f64 - want).abs() < 1e-5,
+                    "{start:?} at alpha {alpha}: {}",
+                    s.thrust
+                );
             }
         }
     }
     // Hover for a cell outside the thrust range is refused, naming the field.
     c.eval.alphas = vec![1.0, 2.5];
     let e = c.validate().unwrap_err().to_string();
-    assert!(e.contains("eval.alphas") && e.contains("2.5") && e.contains("hover"), "{e}");
+    assert!(
+        e.contains("eval.alphas") && e.contains("2.5") && e.contains("hover"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -106,7 +121,10 @@ fn lqg_closed_loop_is_stable_at_nominal_parameters() {
     let full = mavtrack::control::riccati::spectral_radius(&d.closed_loop_matrix());
     eprintln!("LQG spectral radius {rho:.4} (6x6 closed loop {full:.4})");
     assert!(rho < 1.0 && full < 1.0);
-    assert!((rho - full).abs() < 1e-6, "separation: the 6x6 loop has the same spectrum");
+    assert!(
+        (rho - full).abs() < 1e-6,
+        "separation: the 6x6 loop has the same spectrum"
+    );
 }
 
 /// The baseline commands the thrust rate in N/s: `task.thrust_rate_mapping` (a policy's action
@@ -117,11 +135,23 @@ fn lqg_runs_do_not_depend_on_the_policy_thrust_mapping() {
     c.eval.duration = 3.0;
     c.task.thrust_rate_mapping = ThrustRateMapping::Absolute;
     let lqg = Controller::Lqg(LqgDesign::new(&c.lqg, &SimParams::from_config(&c)).unwrap());
-    let mean_cm = |c: &Config, alpha| run_cell(&cell_config(c, alpha, 0.02), &lqg, 2, Some(0)).unwrap().0.mean_cm;
+    let mean_cm = |c: &Config, alpha| {
+        run_cell(&cell_config(c, alpha, 0.02), &lqg, 2, Some(0))
+            .unwrap()
+            .0
+            .mean_cm
+    };
     let absolute = [mean_cm(&c, 0.6), mean_cm(&c, 1.4)];
-    for mapping in [ThrustRateMapping::Relative, ThrustRateMapping::RelativeAboveHover] {
+    for mapping in [
+        ThrustRateMapping::Relative,
+        ThrustRateMapping::RelativeAboveHover,
+    ] {
         c.task.thrust_rate_mapping = mapping;
-        assert_eq!([mean_cm(&c, 0.6), mean_cm(&c, 1.4)], absolute, "{mapping:?}");
+        assert_eq!(
+            [mean_cm(&c, 0.6), mean_cm(&c, 1.4)],
+            absolute,
+            "{mapping:?}"
+        );
     }
     assert!(absolute[0] > 0.0);
 }
@@ -140,7 +170,13 @@ fn lqg_error(family: &str, duration: f64) -> f64 {
     c.target.period_factor = [10.0, 15.0];
     let cell = cell_config(&c, 1.0, 0.0);
     let sim = SimParams::from_config(&cell);
-    let (r, _) = run_cell(&cell, &Controller::Lqg(LqgDesign::new(&c.lqg, &sim).unwrap()), 8, None).unwrap();
+    let (r, _) = run_cell(
+        &cell,
+        &Controller::Lqg(LqgDesign::new(&c.lqg, &sim).unwrap()),
+        8,
+        None,
+    )
+    .unwrap();
     assert_eq!(r.collisions + r.lost + r.diverged, 0);
     r.mean_cm
 }
@@ -177,7 +213,12 @@ fn tiny_grid_is_deterministic_and_the_table_marks_the_smaller_mean() {
     assert_eq!(a, b, "same seed, same numbers");
     assert_eq!(a.len(), 4);
     let mut rs = a.clone();
-    let mut other = run_grid(&c, &[Controller::Lqg(LqgDesign::new(&slow, &sim).unwrap())], false).unwrap();
+    let mut other = run_grid(
+        &c,
+        &[Controller::Lqg(LqgDesign::new(&slow, &sim).unwrap())],
+        false,
+    )
+    .unwrap();
     other.iter_mut().for_each(|r| r.method = "slow".into());
     rs.extend(other.clone());
     let table = report::markdown(&rs, &c.eval.alphas, &c.eval.delays, &["LQ", "slow"]);
@@ -189,25 +230,60 @@ fn tiny_grid_is_deterministic_and_the_table_marks_the_smaller_mean() {
         let (d, m) = (c.eval.delays[k / 2], if k % 2 == 0 { "LQ" } else { "slow" });
         for (j, &alpha) in c.eval.alphas.iter().enumerate() {
             let mu = cells[3 + 2 * j];
-            let mine = rs.iter().find(|r| r.method == m && r.alpha == alpha && r.delay == d).unwrap().mean_cm;
-            let theirs = rs.iter().find(|r| r.method != m && r.alpha == alpha && r.delay == d).unwrap().mean_cm;
-            assert_eq!(mu.starts_with("**"), mine <= theirs, "row {k}, alpha {alpha}: {mu} vs other {theirs}");
+            let mine = rs
+                .iter()
+                .find(|r| r.method == m && r.alpha == alpha && r.delay == d)
+                .unwrap()
+                .mean_cm;
+            let theirs = rs
+                .iter()
+                .find(|r| r.method != m && r.alpha == alpha && r.delay == d)
+                .unwrap()
+                .mean_cm;
+            assert_eq!(
+                mu.starts_with("**"),
+                mine <= theirs,
+                "row {k}, alpha {alpha}: {mu} vs other {theirs}"
+            );
             assert!((mu.trim_matches('*').parse::<f64>().unwrap() - mine).abs() < 0.051);
         }
     }
     // Every controller sees the same trajectories: the cells' run 0 starts identically.
     let cell = cell_config(&c, 1.0, 0.0);
     let (_, t1) = run_cell(&cell, &lqg, 1, Some(0)).unwrap();
-    let (_, t2) = run_cell(&cell, &Controller::Lqg(LqgDesign::new(&slow, &sim).unwrap()), 1, Some(0)).unwrap();
+    let (_, t2) = run_cell(
+        &cell,
+        &Controller::Lqg(LqgDesign::new(&slow, &sim).unwrap()),
+        1,
+        Some(0),
+    )
+    .unwrap();
     assert_eq!(t1.unwrap().target, t2.unwrap().target);
     // The median of per-run means: one run's own mean; for three runs, the middle one.
     let (one, _) = run_cell(&cell, &lqg, 1, None).unwrap();
     assert!((one.median_run_cm - one.mean_cm).abs() < 1e-9);
-    let means: Vec<f64> = (0..3).map(|r| run_cell(&cell, &lqg, 3, Some(r)).unwrap().1.unwrap().err.iter().map(|&e| e as f64).sum::<f64>() / 80.0 * 100.0).collect();
+    let means: Vec<f64> = (0..3)
+        .map(|r| {
+            run_cell(&cell, &lqg, 3, Some(r))
+                .unwrap()
+                .1
+                .unwrap()
+                .err
+                .iter()
+                .map(|&e| e as f64)
+                .sum::<f64>()
+                / 80.0
+                * 100.0
+        })
+        .collect();
     let (three, _) = run_cell(&cell, &lqg, 3, None).unwrap();
     let mut sorted = means.clone();
     sorted.sort_by(f64::total_cmp);
-    assert!((three.median_run_cm - sorted[1]).abs() < 1e-3, "{} vs {means:?}", three.median_run_cm);
+    assert!(
+        (three.median_run_cm - sorted[1]).abs() < 1e-3,
+        "{} vs {means:?}",
+        three.median_run_cm
+    );
 }
 
 #[test]
@@ -218,43 +294,126 @@ fn eval_and_plot_commands_write_tables_and_valid_pngs() {
     let dir = env!("CARGO_MANIFEST_DIR");
     let st = std::process::Command::new(bin)
         .current_dir(dir)
-        .args(["eval", "--baseline", "lqg", "--runs", "2", "--duration", "2", "--alphas", "0.8,1.2", "--delays", "0,0.02", "--quiet", "--out"])
+        .args([
+            "eval",
+            "--baseline",
+            "lqg",
+            "--runs",
+            "2",
+            "--duration",
+            "2",
+            "--alphas",
+            "0.8,1.2",
+            "--delays",
+            "0,0.02",
+            "--quiet",
+            "--out",
+        ])
         .arg(&out)
         .output()
         .unwrap();
-    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
     let table = std::fs::read_to_string(out.join("table.md")).unwrap();
     assert!(table.contains("| 20 ms | LQ |") && table.contains("mean and standard deviation"));
-    assert!(table.contains("2 runs x 2 s, seed 2023; validation model") && table.contains("sinusoid and ramp targets, start thrust 9.8 N"), "{table}");
+    assert!(
+        table.contains("2 runs x 2 s, seed 2023; validation model")
+            && table.contains("sinusoid and ramp targets, start thrust 9.8 N"),
+        "{table}"
+    );
     // The training distribution under another seed: a validation set that is not the test grid.
     let st = std::process::Command::new(bin)
         .current_dir(dir)
-        .args(["eval", "--baseline", "lqg", "--runs", "2", "--duration", "2", "--alphas", "1.0", "--delays", "0", "--quiet"])
+        .args([
+            "eval",
+            "--baseline",
+            "lqg",
+            "--runs",
+            "2",
+            "--duration",
+            "2",
+            "--alphas",
+            "1.0",
+            "--delays",
+            "0",
+            "--quiet",
+        ])
         .args(["--training-distribution", "--seed", "7", "--out"])
         .arg(out.join("train_dist"))
         .output()
         .unwrap();
-    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
     let t = std::fs::read_to_string(out.join("train_dist/table.md")).unwrap();
-    assert!(t.contains("seed 7; paper model") && t.contains("sinusoid targets (a stop with probability 1)"), "{t}");
-    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    assert!(
+        t.contains("seed 7; paper model")
+            && t.contains("sinusoid targets (a stop with probability 1)"),
+        "{t}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
     assert_eq!(json.as_array().unwrap().len(), 4);
-    let st = std::process::Command::new(bin).current_dir(dir).args(["plot", "episode", "--baseline", "lqg", "--alpha", "1.0", "--delay", "0.0", "--out"]).arg(&out).output().unwrap();
-    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let st = std::process::Command::new(bin)
+        .current_dir(dir)
+        .args([
+            "plot",
+            "episode",
+            "--baseline",
+            "lqg",
+            "--alpha",
+            "1.0",
+            "--delay",
+            "0.0",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
     // The episode's trace as CSV: header, one row per step of the 40 s run, e consistent with |e|.
     let trace = std::fs::read_to_string(out.join("tracking_LQ_a1.0_d0ms.csv")).unwrap();
-    let rows: Vec<Vec<f64>> = trace.lines().skip(1).map(|l| l.split(',').map(|x| x.parse().unwrap()).collect()).collect();
-    assert!(trace.starts_with("t,p_x,p_y,p_z,target_x,target_y,target_z,e_x,e_y,e_z,e_norm,dist,u_wx"));
+    let rows: Vec<Vec<f64>> = trace
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+        .collect();
+    assert!(
+        trace.starts_with("t,p_x,p_y,p_z,target_x,target_y,target_z,e_x,e_y,e_z,e_norm,dist,u_wx")
+    );
     assert_eq!(rows.len(), 800);
     for r in &rows {
         assert!(((r[7] * r[7] + r[8] * r[8] + r[9] * r[9]).sqrt() - r[10]).abs() < 1e-5);
         assert!(r[12..16].iter().all(|u| u.abs() <= 1.0));
     }
-    for f in ["heatmap_LQ.png", "trajectory_a1.0_d0ms.png", "tracking_LQ_a1.0_d0ms.png"] {
+    for f in [
+        "heatmap_LQ.png",
+        "trajectory_a1.0_d0ms.png",
+        "tracking_LQ_a1.0_d0ms.png",
+    ] {
         let bytes = std::fs::read(out.join(f)).unwrap();
-        assert!(bytes.len() > 1000 && bytes.starts_with(b"\x89PNG\r\n\x1a\n"), "{f} is not a PNG");
+        assert!(
+            bytes.len() > 1000 && bytes.starts_with(b"\x89PNG\r\n\x1a\n"),
+            "{f} is not a PNG"
+        );
         assert!(out.join(f.replace(".png", ".svg")).exists());
     }
-    let err = std::process::Command::new(bin).current_dir(dir).args(["eval", "--out"]).arg(&out).output().unwrap();
-    assert!(!err.status.success() && String::from_utf8_lossy(&err.stderr).contains("--baseline lqg"));
+    let err = std::process::Command::new(bin)
+        .current_dir(dir)
+        .args(["eval", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        !err.status.success() && String::from_utf8_lossy(&err.stderr).contains("--baseline lqg")
+    );
 }

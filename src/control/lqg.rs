@@ -40,15 +40,24 @@ impl LqgDesign {
         let a = DMatrix::from_row_slice(3, 3, &[1.0, t, t * t / 2.0, 0.0, 1.0, t, 0.0, 0.0, 1.0]);
         let b_jerk = DMatrix::from_row_slice(3, 1, &[t * t * t / 6.0, t * t / 2.0, t]);
         let b = -&b_jerk;
-        let q = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![cfg.q_pos, cfg.q_vel, cfg.q_acc]));
+        let q = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![
+            cfg.q_pos, cfg.q_vel, cfg.q_acc,
+        ]));
         let r = DMatrix::from_element(1, 1, cfg.r_jerk);
         let k = lqr_gain(&a, &b, &q, &r)?;
         // Process noise: a target jerk held over a step enters like the input does.
-        let w = &b_jerk * b_jerk.transpose() * cfg.target_jerk_std.powi(2) + DMatrix::identity(3, 3) * 1e-12;
+        let w = &b_jerk * b_jerk.transpose() * cfg.target_jerk_std.powi(2)
+            + DMatrix::identity(3, 3) * 1e-12;
         let c = DMatrix::from_row_slice(1, 3, &[1.0, 0.0, 0.0]);
         let v = DMatrix::from_element(1, 1, cfg.meas_std.powi(2));
         let l = kalman_gain(&a, &c, &w, &v)?;
-        Ok(LqgDesign { a, b, k, l, yaw_gain: cfg.yaw_gain })
+        Ok(LqgDesign {
+            a,
+            b,
+            k,
+            l,
+            yaw_gain: cfg.yaw_gain,
+        })
     }
 
     /// Spectral radius of the nominal closed loop (plant, LQR, filtered estimator) of one
@@ -92,7 +101,12 @@ pub struct Lqg {
 impl Lqg {
     /// A controller with a fresh estimate.
     pub fn new(design: LqgDesign) -> Self {
-        Lqg { design, x_hat: [[0.0; 3]; 3], last_jerk: [0.0; 3], started: false }
+        Lqg {
+            design,
+            x_hat: [[0.0; 3]; 3],
+            last_jerk: [0.0; 3],
+            started: false,
+        }
     }
 
     /// Normalised action from the noisy error measurement `e_meas` (= y_r - y + w), the true
@@ -125,8 +139,13 @@ impl Lqg {
         // Feedback linearisation at the nominal mass.
         let m0 = sim.nominal_mass as f64;
         let f = (thrust as f64).max(sim.thrust_min as f64);
-        let bj = rotate_inv(q, [jerk[0] as f32, jerk[1] as f32, jerk[2] as f32]).map(|x| x as f64 * m0);
-        let y = [sim.set_point_x - e_meas[0], sim.set_point_y - e_meas[1], sim.set_point_z - e_meas[2]];
+        let bj =
+            rotate_inv(q, [jerk[0] as f32, jerk[1] as f32, jerk[2] as f32]).map(|x| x as f64 * m0);
+        let y = [
+            sim.set_point_x - e_meas[0],
+            sim.set_point_y - e_meas[1],
+            sim.set_point_z - e_meas[2],
+        ];
         let bearing = (y[1] as f64).atan2(y[0] as f64);
         let (wr, tr) = (sim.max_body_rate as f64, sim.max_thrust_rate as f64);
         let w_x = (-bj[1] / f).clamp(-wr, wr);
@@ -134,8 +153,20 @@ impl Lqg {
         let w_z = (d.yaw_gain * bearing).clamp(-wr, wr);
         let lambda = bj[2].clamp(-tr, tr);
         // The jerk actually commanded after saturation, for the next prediction.
-        let applied = rotate(q, [(f * w_y / m0) as f32, (-f * w_x / m0) as f32, (lambda / m0) as f32]);
+        let applied = rotate(
+            q,
+            [
+                (f * w_y / m0) as f32,
+                (-f * w_x / m0) as f32,
+                (lambda / m0) as f32,
+            ],
+        );
         self.last_jerk = applied.map(|x| x as f64);
-        [(w_x / wr) as f32, (w_y / wr) as f32, (w_z / wr) as f32, (lambda / tr) as f32]
+        [
+            (w_x / wr) as f32,
+            (w_y / wr) as f32,
+            (w_z / wr) as f32,
+            (lambda / tr) as f32,
+        ]
     }
 }

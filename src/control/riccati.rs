@@ -7,12 +7,19 @@ use nalgebra::DMatrix;
 /// Solve `P = A'PA - A'PB (R + B'PB)^-1 B'PA + Q` by iterating the Riccati difference
 /// equation from `P = Q` until it stops changing (relative 1e-13). Needs (A, B) stabilisable
 /// and (A, Q^1/2) detectable; refuses to return a non-converged `P`.
-pub fn dare(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f64>) -> Result<DMatrix<f64>> {
+pub fn dare(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+) -> Result<DMatrix<f64>> {
     let mut p = q.clone();
     for _ in 0..1_000_000 {
         let btp = b.transpose() * &p;
         let s = r + &btp * b;
-        let Some(s_inv) = s.clone().try_inverse() else { bail!("Riccati iteration: R + B'PB is singular") };
+        let Some(s_inv) = s.clone().try_inverse() else {
+            bail!("Riccati iteration: R + B'PB is singular")
+        };
         let next = a.transpose() * &p * a - a.transpose() * &p * b * s_inv * &btp * a + q;
         let diff = (&next - &p).abs().max();
         let scale = next.abs().max().max(1e-300);
@@ -28,7 +35,12 @@ pub fn dare(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f6
 }
 
 /// LQR gain `K = (R + B'PB)^-1 B'PA` for `u = -K x`.
-pub fn lqr_gain(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f64>) -> Result<DMatrix<f64>> {
+pub fn lqr_gain(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+) -> Result<DMatrix<f64>> {
     let p = dare(a, b, q, r)?;
     let s = r + b.transpose() * &p * b;
     Ok(s.try_inverse().expect("checked in dare") * b.transpose() * &p * a)
@@ -37,16 +49,27 @@ pub fn lqr_gain(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatri
 /// Steady-state Kalman gain of the filtered ("current") estimator for
 /// `x+ = A x + w`, `z = C x + v`, `w ~ N(0, W)`, `v ~ N(0, V)`:
 /// `L = M C' (C M C' + V)^-1` with `M` the a-priori covariance from the dual DARE.
-pub fn kalman_gain(a: &DMatrix<f64>, c: &DMatrix<f64>, w: &DMatrix<f64>, v: &DMatrix<f64>) -> Result<DMatrix<f64>> {
+pub fn kalman_gain(
+    a: &DMatrix<f64>,
+    c: &DMatrix<f64>,
+    w: &DMatrix<f64>,
+    v: &DMatrix<f64>,
+) -> Result<DMatrix<f64>> {
     let m = dare(&a.transpose(), &c.transpose(), w, v)?;
     let s = c * &m * c.transpose() + v;
-    let Some(s_inv) = s.try_inverse() else { bail!("Kalman gain: C M C' + V is singular") };
+    let Some(s_inv) = s.try_inverse() else {
+        bail!("Kalman gain: C M C' + V is singular")
+    };
     Ok(&m * c.transpose() * s_inv)
 }
 
 /// Spectral radius of a square matrix.
 pub fn spectral_radius(m: &DMatrix<f64>) -> f64 {
-    m.clone().complex_eigenvalues().iter().map(|z| z.norm()).fold(0.0, f64::max)
+    m.clone()
+        .complex_eigenvalues()
+        .iter()
+        .map(|z| z.norm())
+        .fold(0.0, f64::max)
 }
 
 #[cfg(test)]
@@ -86,7 +109,10 @@ mod tests {
         let r = DMatrix::from_element(1, 1, 0.01);
         let p = dare(&a, &b, &q, &r).unwrap();
         let btp = b.transpose() * &p;
-        let resid = a.transpose() * &p * &a - a.transpose() * &p * &b * (&r + &btp * &b).try_inverse().unwrap() * &btp * &a + &q - &p;
+        let resid = a.transpose() * &p * &a
+            - a.transpose() * &p * &b * (&r + &btp * &b).try_inverse().unwrap() * &btp * &a
+            + &q
+            - &p;
         assert!(resid.abs().max() < 1e-9);
         let k = lqr_gain(&a, &b, &q, &r).unwrap();
         assert!(spectral_radius(&(&a - &b * k)) < 1.0);

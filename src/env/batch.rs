@@ -127,10 +127,17 @@ pub trait BatchedEnv {
 /// Check an action buffer before anything is changed.
 pub fn check_actions(num_envs: usize, actions: &[f32]) -> Result<(), EnvError> {
     if actions.len() != num_envs * ACT_DIM {
-        return Err(EnvError::ActionLength { expected: num_envs * ACT_DIM, got: actions.len() });
+        return Err(EnvError::ActionLength {
+            expected: num_envs * ACT_DIM,
+            got: actions.len(),
+        });
     }
     if let Some(i) = actions.iter().position(|a| !a.is_finite()) {
-        return Err(EnvError::NonFiniteAction { env: i / ACT_DIM, channel: i % ACT_DIM, value: actions[i] });
+        return Err(EnvError::NonFiniteAction {
+            env: i / ACT_DIM,
+            channel: i % ACT_DIM,
+            value: actions[i],
+        });
     }
     Ok(())
 }
@@ -161,7 +168,10 @@ pub fn bytes_per_env(sim: &SimParams) -> usize {
 
 /// Refuse a batch of `num_envs` environments whose host buffers exceed the available memory.
 pub fn ensure_batch_fits(num_envs: usize, sim: &SimParams) -> anyhow::Result<()> {
-    crate::memory::ensure_fits(&format!("a batch of {num_envs} environments"), num_envs as u128 * bytes_per_env(sim) as u128)
+    crate::memory::ensure_fits(
+        &format!("a batch of {num_envs} environments"),
+        num_envs as u128 * bytes_per_env(sim) as u128,
+    )
 }
 
 /// Environments per rayon task: enough to amortise scheduling.
@@ -190,7 +200,9 @@ impl CpuEnv {
 
     /// Threads this batch steps on.
     pub fn threads(&self) -> usize {
-        self.pool.as_ref().map_or_else(rayon::current_num_threads, |p| p.current_num_threads())
+        self.pool
+            .as_ref()
+            .map_or_else(rayon::current_num_threads, |p| p.current_num_threads())
     }
 
     fn install<R: Send>(pool: &Option<rayon::ThreadPool>, f: impl FnOnce() -> R + Send) -> R {
@@ -202,7 +214,10 @@ impl CpuEnv {
 
     fn check_out(&self, out: &StepOut) -> Result<(), EnvError> {
         if out.num_envs != self.num_envs() || out.actor_dim != self.sim.actor_obs_dim() {
-            return Err(EnvError::OutputShape { expected: self.num_envs(), got: out.num_envs });
+            return Err(EnvError::OutputShape {
+                expected: self.num_envs(),
+                got: out.num_envs,
+            });
         }
         Ok(())
     }
@@ -210,12 +225,20 @@ impl CpuEnv {
 
 impl BatchedEnv for CpuEnv {
     fn snapshot(&self) -> Result<EnvSnapshot, EnvError> {
-        Ok(EnvSnapshot { seed: self.sim.seed, states: self.states.clone(), episodes: self.episodes.clone(), history: self.history.clone() })
+        Ok(EnvSnapshot {
+            seed: self.sim.seed,
+            states: self.states.clone(),
+            episodes: self.episodes.clone(),
+            history: self.history.clone(),
+        })
     }
 
     fn restore(&mut self, snap: &EnvSnapshot) -> Result<(), EnvError> {
         if snap.states.len() != self.num_envs() || snap.history.len() != self.history.len() {
-            return Err(EnvError::OutputShape { expected: self.num_envs(), got: snap.states.len() });
+            return Err(EnvError::OutputShape {
+                expected: self.num_envs(),
+                got: snap.states.len(),
+            });
         }
         self.sim.seed = snap.seed;
         self.states.clone_from(&snap.states);
@@ -241,9 +264,21 @@ impl BatchedEnv for CpuEnv {
         self.sim.seed = seed;
         let sim = self.sim;
         let (hd, h) = (sim.history_dim(), sim.actor_obs_dim());
-        let CpuEnv { states, episodes, history, pool, .. } = self;
+        let CpuEnv {
+            states,
+            episodes,
+            history,
+            pool,
+            ..
+        } = self;
         Self::install(pool, || {
-            (states.par_iter_mut(), episodes.par_iter_mut(), history.par_chunks_mut(hd), out.actor_obs.par_chunks_mut(h), out.critic_obs.par_chunks_mut(CRITIC_OBS_DIM))
+            (
+                states.par_iter_mut(),
+                episodes.par_iter_mut(),
+                history.par_chunks_mut(hd),
+                out.actor_obs.par_chunks_mut(h),
+                out.critic_obs.par_chunks_mut(CRITIC_OBS_DIM),
+            )
                 .into_par_iter()
                 .with_min_len(CHUNK)
                 .enumerate()
@@ -260,8 +295,21 @@ impl BatchedEnv for CpuEnv {
         check_actions(self.num_envs(), actions)?;
         let sim = self.sim;
         let (hd, h) = (sim.history_dim(), sim.actor_obs_dim());
-        let CpuEnv { states, episodes, history, pool, .. } = self;
-        let StepOut { actor_obs, critic_obs, final_actor_obs, final_critic_obs, info, .. } = out;
+        let CpuEnv {
+            states,
+            episodes,
+            history,
+            pool,
+            ..
+        } = self;
+        let StepOut {
+            actor_obs,
+            critic_obs,
+            final_actor_obs,
+            final_critic_obs,
+            info,
+            ..
+        } = out;
         Self::install(pool, || {
             (
                 states.par_iter_mut(),
@@ -278,7 +326,13 @@ impl BatchedEnv for CpuEnv {
                 .with_min_len(CHUNK)
                 .enumerate()
                 .for_each(|(i, (s, e, hist, a, ao, co, fao, fco, inf))| {
-                    let out = EnvOut { actor_obs: ao, critic_obs: co, final_actor_obs: fao, final_critic_obs: fco, info: inf };
+                    let out = EnvOut {
+                        actor_obs: ao,
+                        critic_obs: co,
+                        final_actor_obs: fao,
+                        final_critic_obs: fco,
+                        info: inf,
+                    };
                     env_step(&sim, i as u32, s, e, hist, [a[0], a[1], a[2], a[3]], out);
                 });
         });

@@ -42,19 +42,34 @@ pub fn thrust_after(sim: &SimParams, f0: f32, lambda: f32, t: f32) -> f32 {
 pub fn action_to_command(sim: &SimParams, action: [f32; 4], thrust: f32) -> Command {
     let a = action.map(|x| x.clamp(-1.0, 1.0));
     // lambda_max a f_s / (m0 g), saturated: f_s is the thrust the relative mappings scale by.
-    let scaled = |f_s: f32| (a[3] * sim.max_thrust_rate * f_s / sim.nominal_hover_thrust()).clamp(-sim.max_thrust_rate, sim.max_thrust_rate);
+    let scaled = |f_s: f32| {
+        (a[3] * sim.max_thrust_rate * f_s / sim.nominal_hover_thrust())
+            .clamp(-sim.max_thrust_rate, sim.max_thrust_rate)
+    };
     let lambda = match sim.thrust_rate_mapping {
         thrust_rate_mapping::RELATIVE => scaled(thrust),
         thrust_rate_mapping::RELATIVE_ABOVE_HOVER => scaled(thrust.max(sim.nominal_hover_thrust())),
         _ => a[3] * sim.max_thrust_rate, // thrust_rate_mapping::ABSOLUTE
     };
-    [a[0] * sim.max_body_rate, a[1] * sim.max_body_rate, a[2] * sim.max_body_rate, lambda]
+    [
+        a[0] * sim.max_body_rate,
+        a[1] * sim.max_body_rate,
+        a[2] * sim.max_body_rate,
+        lambda,
+    ]
 }
 
 /// Integrate one segment of constant command `cmd` for `dur` seconds with `substeps` RK4
 /// sub-steps. `hold_thrust` integrates with lambda = 0 (the authors' thrust lag).
 #[inline]
-pub fn integrate_segment(sim: &SimParams, alpha: f32, s: &mut EnvState, cmd: Command, dur: f32, hold_thrust: bool) {
+pub fn integrate_segment(
+    sim: &SimParams,
+    alpha: f32,
+    s: &mut EnvState,
+    cmd: Command,
+    dur: f32,
+    hold_thrust: bool,
+) {
     if dur <= 0.0 {
         return;
     }
@@ -74,7 +89,10 @@ pub fn integrate_segment(sim: &SimParams, alpha: f32, s: &mut EnvState, cmd: Com
         let a_mid = accel_inv_mass(sim, inv_mass, q_mid, f_mid);
         let a1 = accel_inv_mass(sim, inv_mass, q1, f1);
         // RK4 with a(t) independent of (p, v).
-        let dp = add(scale(s.v, h), scale(add(a0, scale(a_mid, 2.0)), h * h / 6.0));
+        let dp = add(
+            scale(s.v, h),
+            scale(add(a0, scale(a_mid, 2.0)), h * h / 6.0),
+        );
         let dv = scale(add(add(a0, scale(a_mid, 4.0)), a1), h / 6.0);
         s.p = add(s.p, dp);
         s.v = add(s.v, dv);
@@ -87,7 +105,13 @@ pub fn integrate_segment(sim: &SimParams, alpha: f32, s: &mut EnvState, cmd: Com
 /// Validation model, one segment: RK4 on (p, v, q, w_s) with the rate loop
 /// `J w_s' = k_w (w - w_s) - w_s x J w_s` and `q' = q (0, w_s) / 2`; the thrust follows its
 /// clipped ramp exactly.
-pub fn integrate_segment_validation(sim: &SimParams, alpha: f32, s: &mut EnvState, cmd: Command, dur: f32) {
+pub fn integrate_segment_validation(
+    sim: &SimParams,
+    alpha: f32,
+    s: &mut EnvState,
+    cmd: Command,
+    dur: f32,
+) {
     if dur <= 0.0 {
         return;
     }
@@ -110,17 +134,41 @@ pub fn integrate_segment_validation(sim: &SimParams, alpha: f32, s: &mut EnvStat
         ];
         (v, a, dq, dw)
     };
-    let qadd = |q: Quat, d: Quat, k: f32| [q[0] + k * d[0], q[1] + k * d[1], q[2] + k * d[2], q[3] + k * d[3]];
+    let qadd = |q: Quat, d: Quat, k: f32| {
+        [
+            q[0] + k * d[0],
+            q[1] + k * d[1],
+            q[2] + k * d[2],
+            q[3] + k * d[3],
+        ]
+    };
     for _ in 0..n {
         let f0 = s.thrust;
         let f_mid = thrust_after(sim, f0, lambda, 0.5 * h);
         let f1 = thrust_after(sim, f0, lambda, h);
         let (p0, v0, q0, w0) = (s.p, s.v, s.q, s.w_s);
         let (k1p, k1v, k1q, k1w) = deriv(v0, q0, w0, f0);
-        let (k2p, k2v, k2q, k2w) = deriv(add(v0, scale(k1v, 0.5 * h)), qadd(q0, k1q, 0.5 * h), add(w0, scale(k1w, 0.5 * h)), f_mid);
-        let (k3p, k3v, k3q, k3w) = deriv(add(v0, scale(k2v, 0.5 * h)), qadd(q0, k2q, 0.5 * h), add(w0, scale(k2w, 0.5 * h)), f_mid);
-        let (k4p, k4v, k4q, k4w) = deriv(add(v0, scale(k3v, h)), qadd(q0, k3q, h), add(w0, scale(k3w, h)), f1);
-        let comb3 = |a: Vec3, b: Vec3, c: Vec3, d: Vec3| scale(add(add(a, scale(b, 2.0)), add(scale(c, 2.0), d)), h / 6.0);
+        let (k2p, k2v, k2q, k2w) = deriv(
+            add(v0, scale(k1v, 0.5 * h)),
+            qadd(q0, k1q, 0.5 * h),
+            add(w0, scale(k1w, 0.5 * h)),
+            f_mid,
+        );
+        let (k3p, k3v, k3q, k3w) = deriv(
+            add(v0, scale(k2v, 0.5 * h)),
+            qadd(q0, k2q, 0.5 * h),
+            add(w0, scale(k2w, 0.5 * h)),
+            f_mid,
+        );
+        let (k4p, k4v, k4q, k4w) = deriv(
+            add(v0, scale(k3v, h)),
+            qadd(q0, k3q, h),
+            add(w0, scale(k3w, h)),
+            f1,
+        );
+        let comb3 = |a: Vec3, b: Vec3, c: Vec3, d: Vec3| {
+            scale(add(add(a, scale(b, 2.0)), add(scale(c, 2.0), d)), h / 6.0)
+        };
         s.p = add(p0, comb3(k1p, k2p, k3p, k4p));
         s.v = add(v0, comb3(k1v, k2v, k3v, k4v));
         s.w_s = add(w0, comb3(k1w, k2w, k3w, k4w));
@@ -140,7 +188,12 @@ fn command_at(s: &EnvState, cmd: Command, j: u32) -> Command {
         cmd
     } else {
         let b = 4 * (j as usize - 1);
-        [s.cmd_hist[b], s.cmd_hist[b + 1], s.cmd_hist[b + 2], s.cmd_hist[b + 3]]
+        [
+            s.cmd_hist[b],
+            s.cmd_hist[b + 1],
+            s.cmd_hist[b + 2],
+            s.cmd_hist[b + 3],
+        ]
     }
 }
 
@@ -160,7 +213,12 @@ pub fn delay_split(sim: &SimParams, delay: f32) -> (u32, f32) {
 /// Advance one sampling period under the new command `cmd` (the delay picks which commands
 /// act), push `cmd` into the command history and count the step. Returns the new state and
 /// the body rate acting at the end of the step.
-pub fn advance(sim: &SimParams, ep: &EpisodeParams, state: &EnvState, cmd: Command) -> (EnvState, Vec3) {
+pub fn advance(
+    sim: &SimParams,
+    ep: &EpisodeParams,
+    state: &EnvState,
+    cmd: Command,
+) -> (EnvState, Vec3) {
     let mut s = *state;
     let active = if sim.model == 2 {
         // Validation model: the same delay split, each segment through the rate loop.
@@ -168,7 +226,13 @@ pub fn advance(sim: &SimParams, ep: &EpisodeParams, state: &EnvState, cmd: Comma
         integrate_segment_validation(sim, ep.alpha, &mut s, command_at(state, cmd, n), first_dur);
         let rest = sim.ts - first_dur;
         if n > 0 && rest > 0.0 {
-            integrate_segment_validation(sim, ep.alpha, &mut s, command_at(state, cmd, n - 1), rest);
+            integrate_segment_validation(
+                sim,
+                ep.alpha,
+                &mut s,
+                command_at(state, cmd, n - 1),
+                rest,
+            );
         }
         // The body actually turns at w_s: that is the rate in y'.
         [s.w_s[0], s.w_s[1], s.w_s[2], 0.0]

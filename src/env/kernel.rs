@@ -21,12 +21,15 @@
 //! (|y| > lost distance) terminates, or truncates when `lost_terminal` is off.
 
 use super::dynamics::{action_to_command, advance};
-use super::observe::{actor_observation, fill_history, noisy_error, observe, push_history, Observation, CRITIC_OBS_DIM};
+use super::observe::{
+    actor_observation, fill_history, noisy_error, observe, push_history, Observation,
+    CRITIC_OBS_DIM,
+};
 use super::params::{alpha_sampling, family, SimParams};
 use super::reward::reward;
-use crate::rng::{lerp, normals, uniforms, RngKey, Stream};
 use super::state::{EnvState, EpisodeParams, StepInfo};
 use crate::math::{add, norm, quat_from_yaw, rotate, scale, Vec3};
+use crate::rng::{lerp, normals, uniforms, RngKey, Stream};
 
 /// Spawn attempts before falling back to the noise-free spawn `R(0) y_r`.
 pub const MAX_SPAWN_ATTEMPTS: u32 = 16;
@@ -34,7 +37,12 @@ pub const MAX_SPAWN_ATTEMPTS: u32 = 16;
 /// The RNG key of environment `env` in episode `episode` at step `step`.
 #[inline]
 pub fn key(sim: &SimParams, env: u32, episode: u32, step: u32) -> RngKey {
-    RngKey { seed: sim.seed, env, episode, step }
+    RngKey {
+        seed: sim.seed,
+        env,
+        episode,
+        step,
+    }
 }
 
 /// Where in its range alpha falls for a uniform draw `u`: `u` itself, or for the arcsine
@@ -58,7 +66,8 @@ pub fn reset_env(sim: &SimParams, env: u32, episode: u32) -> (EnvState, EpisodeP
         sim.spawn_box * (2.0 * u[2] - 1.0),
     ];
     let q = quat_from_yaw(lerp(sim.yaw_min, sim.yaw_max, u[3]));
-    let f0 = sim.initial_thrust * (1.0 + sim.initial_thrust_spread * (2.0 * uniforms(k, Stream::TrackerInit, 1)[0] - 1.0));
+    let f0 = sim.initial_thrust
+        * (1.0 + sim.initial_thrust_spread * (2.0 * uniforms(k, Stream::TrackerInit, 1)[0] - 1.0));
     let state = EnvState::start(p, [0.0; 3], q, f0, episode);
 
     let d = uniforms(k, Stream::Domain, 0);
@@ -93,7 +102,8 @@ pub fn reset_env(sim: &SimParams, env: u32, episode: u32) -> (EnvState, EpisodeP
     };
     if d[3] < sim.stop_probability && sim.stop_duration > 0.0 {
         let horizon = sim.max_steps as f32 * sim.ts;
-        ep.stop_start = uniforms(k, Stream::TargetStop, 0)[0] * (horizon - sim.stop_duration).max(0.0);
+        ep.stop_start =
+            uniforms(k, Stream::TargetStop, 0)[0] * (horizon - sim.stop_duration).max(0.0);
         ep.stop_duration = sim.stop_duration;
     }
     if fam == family::SINUSOID {
@@ -101,17 +111,29 @@ pub fn reset_env(sim: &SimParams, env: u32, episode: u32) -> (EnvState, EpisodeP
         let uk = uniforms(k, Stream::TargetShape, 1);
         let up = uniforms(k, Stream::TargetShape, 2);
         for i in 0..3 {
-            let (lo, hi) = if i < 2 { (sim.amp_xy_min, sim.amp_xy_max) } else { (sim.amp_z_min, sim.amp_z_max) };
+            let (lo, hi) = if i < 2 {
+                (sim.amp_xy_min, sim.amp_xy_max)
+            } else {
+                (sim.amp_z_min, sim.amp_z_max)
+            };
             ep.amplitude[i] = lerp(lo, hi, ua[i]);
             ep.frequency[i] = 1.0 / (ep.amplitude[i] * lerp(sim.k_min, sim.k_max, uk[i]));
             ep.phase[i] = lerp(sim.phase_min, sim.phase_max, up[i]);
         }
     } else if fam == family::RAMP {
         let n = normals(k, Stream::TargetShape, 3);
-        let speed = lerp(sim.ramp_speed_min, sim.ramp_speed_max, uniforms(k, Stream::TargetShape, 4)[0]);
+        let speed = lerp(
+            sim.ramp_speed_min,
+            sim.ramp_speed_max,
+            uniforms(k, Stream::TargetShape, 4)[0],
+        );
         let dir = [n[0], n[1], n[2]];
         let len = norm(dir);
-        let dir = if len > 1e-6 { scale(dir, 1.0 / len) } else { [1.0, 0.0, 0.0] };
+        let dir = if len > 1e-6 {
+            scale(dir, 1.0 / len)
+        } else {
+            [1.0, 0.0, 0.0]
+        };
         ep.ramp_velocity = scale(dir, speed);
     }
 
@@ -134,7 +156,12 @@ pub fn reset_env(sim: &SimParams, env: u32, episode: u32) -> (EnvState, EpisodeP
 /// next state and the body rate acting at its end (for y'). The observed thrust's low-pass
 /// filter moves once per step towards the new thrust.
 #[inline]
-pub fn step_env(sim: &SimParams, state: &EnvState, ep: &EpisodeParams, action: [f32; 4]) -> (EnvState, Vec3) {
+pub fn step_env(
+    sim: &SimParams,
+    state: &EnvState,
+    ep: &EpisodeParams,
+    action: [f32; 4],
+) -> (EnvState, Vec3) {
     let (mut next, w) = advance(sim, ep, state, action_to_command(sim, action, state.thrust));
     next.thrust_lp = state.thrust_lp + sim.thrust_washout_gain * (next.thrust - state.thrust_lp);
     (next, w)
@@ -157,7 +184,16 @@ pub struct EnvOut<'a> {
 /// Reset one environment into `episode` and write its first observation into `hist` (the
 /// ring, 3 H), `actor_obs` and `critic_obs`.
 #[allow(clippy::too_many_arguments)]
-pub fn env_reset(sim: &SimParams, env: u32, episode: u32, state: &mut EnvState, ep: &mut EpisodeParams, hist: &mut [f32], actor_obs: &mut [f32], critic_obs: &mut [f32]) {
+pub fn env_reset(
+    sim: &SimParams,
+    env: u32,
+    episode: u32,
+    state: &mut EnvState,
+    ep: &mut EpisodeParams,
+    hist: &mut [f32],
+    actor_obs: &mut [f32],
+    critic_obs: &mut [f32],
+) {
     let (s, p) = reset_env(sim, env, episode);
     *state = s;
     *ep = p;
@@ -170,14 +206,26 @@ pub fn env_reset(sim: &SimParams, env: u32, episode: u32, state: &mut EnvState, 
 /// One batched-step element: physics, observation history, reward, termination and
 /// auto-reset (the reset happens in the same step; the pre-reset observation goes to the
 /// `final_*` outputs).
-pub fn env_step(sim: &SimParams, env: u32, state: &mut EnvState, ep: &mut EpisodeParams, hist: &mut [f32], action: [f32; 4], out: EnvOut) {
+pub fn env_step(
+    sim: &SimParams,
+    env: u32,
+    state: &mut EnvState,
+    ep: &mut EpisodeParams,
+    hist: &mut [f32],
+    action: [f32; 4],
+    out: EnvOut,
+) {
     let a = action.map(|x| x.clamp(-1.0, 1.0));
     let (next, w) = step_env(sim, state, ep, a);
     let obs: Observation = observe(sim, ep, &next, w);
     let terms = reward(sim, &obs, a, next.step);
     let err = norm(obs.e);
     *state = next;
-    state.hist_head = push_history(hist, state.hist_head, noisy_error(sim, key(sim, env, state.episode, state.step), obs.e));
+    state.hist_head = push_history(
+        hist,
+        state.hist_head,
+        noisy_error(sim, key(sim, env, state.episode, state.step), obs.e),
+    );
     state.ep_return += terms.reward;
     state.ep_err_sum += err;
 
@@ -198,7 +246,16 @@ pub fn env_step(sim: &SimParams, env: u32, state: &mut EnvState, ep: &mut Episod
         info.ep_return = state.ep_return;
         info.ep_mean_err = state.ep_err_sum / state.step as f32;
         let next_episode = state.episode.wrapping_add(1);
-        env_reset(sim, env, next_episode, state, ep, hist, out.actor_obs, out.critic_obs);
+        env_reset(
+            sim,
+            env,
+            next_episode,
+            state,
+            ep,
+            hist,
+            out.actor_obs,
+            out.critic_obs,
+        );
     } else {
         out.actor_obs.copy_from_slice(out.final_actor_obs);
         out.critic_obs.copy_from_slice(&obs.critic);

@@ -5,10 +5,10 @@
 
 use super::dynamics::acceleration;
 use super::params::SimParams;
-use crate::rng::{normals, RngKey, Stream};
 use super::state::{EnvState, EpisodeParams};
 use super::target::target_at;
 use crate::math::{cross, rotate_inv, scale, sub, Vec3};
+use crate::rng::{normals, RngKey, Stream};
 
 /// Width of the critic observation o_c.
 pub const CRITIC_OBS_DIM: usize = 9;
@@ -43,7 +43,9 @@ pub fn observe(sim: &SimParams, ep: &EpisodeParams, s: &EnvState, w: Vec3) -> Ob
         y,
         e,
         y_dot,
-        critic: [e[0], e[1], e[2], v_rel[0], v_rel[1], v_rel[2], a_rel[0], a_rel[1], a_rel[2]],
+        critic: [
+            e[0], e[1], e[2], v_rel[0], v_rel[1], v_rel[2], a_rel[0], a_rel[1], a_rel[2],
+        ],
     }
 }
 
@@ -51,7 +53,11 @@ pub fn observe(sim: &SimParams, ep: &EpisodeParams, s: &EnvState, w: Vec3) -> Ob
 #[inline]
 pub fn noisy_error(sim: &SimParams, key: RngKey, e: Vec3) -> Vec3 {
     let n = normals(key, Stream::ObsNoise, 0);
-    [e[0] + sim.noise_std * n[0], e[1] + sim.noise_std * n[1], e[2] + sim.noise_std * n[2]]
+    [
+        e[0] + sim.noise_std * n[0],
+        e[1] + sim.noise_std * n[1],
+        e[2] + sim.noise_std * n[2],
+    ]
 }
 
 /// The history is a ring of H entries of 3 values; `head` is the slot of the oldest entry.
@@ -91,7 +97,11 @@ pub fn unroll_history(hist: &[f32], head: u32, out: &mut [f32]) {
 pub fn command_features(sim: &SimParams, s: &EnvState) -> [f32; COMMAND_OBS_DIM] {
     let c = &s.cmd_hist;
     let hover = sim.nominal_hover_thrust();
-    let thrust = if sim.thrust_washout_gain > 0.0 { (s.thrust - s.thrust_lp) / hover } else { s.thrust / hover - 1.0 };
+    let thrust = if sim.thrust_washout_gain > 0.0 {
+        (s.thrust - s.thrust_lp) / hover
+    } else {
+        s.thrust / hover - 1.0
+    };
     [
         thrust,
         c[0] / sim.max_body_rate,

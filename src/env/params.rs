@@ -243,7 +243,11 @@ impl SimParams {
             initial_thrust_spread: f(c.task.initial_thrust_spread),
             observe_command: u32::from(c.task.observe_command),
             // No observed thrust, no filter: the paper's layout has the gain 0 whatever the key.
-            thrust_washout_gain: if c.task.observe_command { washout_gain(c.task.thrust_washout, c.dynamics.sampling_time) } else { 0.0 },
+            thrust_washout_gain: if c.task.observe_command {
+                washout_gain(c.task.thrust_washout, c.dynamics.sampling_time)
+            } else {
+                0.0
+            },
             alpha_sampling: match c.domain.alpha_sampling {
                 AlphaSampling::Uniform => alpha_sampling::UNIFORM,
                 AlphaSampling::Arcsine => alpha_sampling::ARCSINE,

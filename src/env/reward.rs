@@ -51,5 +51,12 @@ pub fn reward(sim: &SimParams, obs: &Observation, a: [f32; 4], step: u32) -> Rew
     if f & flags::TERMINATED == 0 && step >= sim.max_steps {
         f |= flags::TRUNCATED;
     }
-    RewardTerms { reward, r_e, r_v, r_u, dist, flags: f }
+    RewardTerms {
+        reward,
+        r_e,
+        r_v,
+        r_u,
+        dist,
+        flags: f,
+    }
 }

@@ -51,5 +51,9 @@ pub fn target_at(ep: &EpisodeParams, t: f32) -> TargetKinematics {
             v[i] = moving * ep.ramp_velocity[i];
         }
     }
-    TargetKinematics { p: add(ep.target_p0, off), v, a }
+    TargetKinematics {
+        p: add(ep.target_p0, off),
+        v,
+        a,
+    }
 }

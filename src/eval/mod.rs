@@ -92,7 +92,10 @@ impl Trace {
     /// Write the trace as CSV: t, tracker p, target p, e, |e|, |y|, u.
     pub fn write_csv(&self, path: &std::path::Path) -> Result<()> {
         let mut w = csv::Writer::from_path(path)?;
-        w.write_record(["t", "p_x", "p_y", "p_z", "target_x", "target_y", "target_z", "e_x", "e_y", "e_z", "e_norm", "dist", "u_wx", "u_wy", "u_wz", "u_lambda"])?;
+        w.write_record([
+            "t", "p_x", "p_y", "p_z", "target_x", "target_y", "target_z", "e_x", "e_y", "e_z",
+            "e_norm", "dist", "u_wx", "u_wy", "u_wz", "u_lambda",
+        ])?;
         for k in 0..self.t.len() {
             let mut row = vec![self.t[k]];
             row.extend(self.p[k]);
@@ -126,14 +129,22 @@ pub fn cell_config(base: &Config, alpha: f64, delay: f64) -> Config {
 }
 
 /// Run `runs` runs of one cell; with `trace = Some(r)`, record run `r`.
-pub fn run_cell(cfg: &Config, controller: &Controller, runs: usize, trace: Option<usize>) -> Result<(CellResult, Option<Trace>)> {
+pub fn run_cell(
+    cfg: &Config,
+    controller: &Controller,
+    runs: usize,
+    trace: Option<usize>,
+) -> Result<(CellResult, Option<Trace>)> {
     // What the actor reads is the controller's sensor set, not the plant: a policy gets the
     // observation layout it was trained with, whatever `task.observe_command` and
     // `task.thrust_washout` say. The baseline commands the thrust rate in N/s: the absolute
     // mapping whatever `task.thrust_rate_mapping` says.
     let sim = match controller {
         Controller::Policy(p) => p.fitted_sim(cfg)?,
-        Controller::Lqg(_) => SimParams { thrust_rate_mapping: thrust_rate_mapping::ABSOLUTE, ..SimParams::from_config(cfg) },
+        Controller::Lqg(_) => SimParams {
+            thrust_rate_mapping: thrust_rate_mapping::ABSOLUTE,
+            ..SimParams::from_config(cfg)
+        },
     };
     let (hd, h) = (sim.history_dim(), sim.actor_obs_dim());
     let steps = cfg.max_episode_steps();
@@ -143,9 +154,26 @@ pub fn run_cell(cfg: &Config, controller: &Controller, runs: usize, trace: Optio
     let mut obs = vec![0.0f32; runs * h];
     let mut critic = vec![0.0f32; CRITIC_OBS_DIM];
     for r in 0..runs {
-        env_reset(&sim, r as u32, 0, &mut states[r], &mut eps[r], &mut hist[r * hd..(r + 1) * hd], &mut obs[r * h..(r + 1) * h], &mut critic);
+        env_reset(
+            &sim,
+            r as u32,
+            0,
+            &mut states[r],
+            &mut eps[r],
+            &mut hist[r * hd..(r + 1) * hd],
+            &mut obs[r * h..(r + 1) * h],
+            &mut critic,
+        );
     }
-    let mut newest: Vec<Vec3> = (0..runs).map(|r| [obs[r * h + hd - 3], obs[r * h + hd - 2], obs[r * h + hd - 1]]).collect();
+    let mut newest: Vec<Vec3> = (0..runs)
+        .map(|r| {
+            [
+                obs[r * h + hd - 3],
+                obs[r * h + hd - 2],
+                obs[r * h + hd - 1],
+            ]
+        })
+        .collect();
     let mut policy = match controller {
         Controller::Policy(p) => Some(p.clone()),
         Controller::Lqg(_) => None,
@@ -154,7 +182,8 @@ pub fn run_cell(cfg: &Config, controller: &Controller, runs: usize, trace: Optio
         Controller::Lqg(d) => (0..runs).map(|_| Lqg::new(d.clone())).collect(),
         Controller::Policy(_) => Vec::new(),
     };
-    let (mut collided, mut lost, mut diverged) = (vec![false; runs], vec![false; runs], vec![false; runs]);
+    let (mut collided, mut lost, mut diverged) =
+        (vec![false; runs], vec![false; runs], vec![false; runs]);
     // Per-run sums of |e| and step counts; the cell's totals are their sums.
     let mut sum_sq = 0.0f64;
     let (mut run_sum, mut run_count) = (vec![0.0f64; runs], vec![0u64; runs]);
@@ -175,11 +204,16 @@ pub fn run_cell(cfg: &Config, controller: &Controller, runs: usize, trace: Optio
                 continue;
             }
             let a: [f32; 4] = std::array::from_fn(|j| actions[r * 4 + j]);
-            let a = if a.iter().all(|x| x.is_finite()) { a } else { [0.0; 4] };
+            let a = if a.iter().all(|x| x.is_finite()) {
+                a
+            } else {
+                [0.0; 4]
+            };
             let (next, w) = step_env(&sim, &states[r], &eps[r], a);
             let o = observe(&sim, &eps[r], &next, w);
             let d = norm(o.y);
-            if !d.is_finite() || d > 1000.0 || !next.p.iter().chain(&next.v).all(|x| x.is_finite()) {
+            if !d.is_finite() || d > 1000.0 || !next.p.iter().chain(&next.v).all(|x| x.is_finite())
+            {
                 diverged[r] = true;
                 continue;
             }
@@ -194,13 +228,19 @@ pub fn run_cell(cfg: &Config, controller: &Controller, runs: usize, trace: Optio
             newest[r] = ne;
             let s = &mut states[r];
             s.hist_head = push_history(&mut hist[r * hd..(r + 1) * hd], s.hist_head, ne);
-            actor_observation(&sim, &hist[r * hd..(r + 1) * hd], s, &mut obs[r * h..(r + 1) * h]);
+            actor_observation(
+                &sim,
+                &hist[r * hd..(r + 1) * hd],
+                s,
+                &mut obs[r * h..(r + 1) * h],
+            );
             if let (Some(t), Some(tr_r)) = (tr.as_mut(), trace) {
                 if tr_r == r {
                     let time = s.step as f32 * sim.ts;
                     t.t.push(time);
                     t.p.push(s.p);
-                    t.target.push(crate::env::target::target_at(&eps[r], time).p);
+                    t.target
+                        .push(crate::env::target::target_at(&eps[r], time).p);
                     t.err.push(e as f32);
                     t.e.push(o.e);
                     t.u.push(a.map(|x| x.clamp(-1.0, 1.0))); // the environment saturates to [-1, 1]
@@ -212,7 +252,11 @@ pub fn run_cell(cfg: &Config, controller: &Controller, runs: usize, trace: Optio
     let (sum, count) = (run_sum.iter().sum::<f64>(), run_count.iter().sum::<u64>());
     let mean = sum / count.max(1) as f64;
     // A run stopped by divergence ends at |y| > 1000 m: its mean is large, which is its rank.
-    let mut run_means: Vec<f64> = run_sum.iter().zip(&run_count).map(|(s, &n)| if n > 0 { s / n as f64 } else { f64::INFINITY }).collect();
+    let mut run_means: Vec<f64> = run_sum
+        .iter()
+        .zip(&run_count)
+        .map(|(s, &n)| if n > 0 { s / n as f64 } else { f64::INFINITY })
+        .collect();
     run_means.sort_by(f64::total_cmp);
     let median = match runs {
         0 => f64::NAN,
@@ -237,9 +281,19 @@ pub fn run_cell(cfg: &Config, controller: &Controller, runs: usize, trace: Optio
 }
 
 /// Every cell of the grid for every controller, in parallel over cells, with a progress bar.
-pub fn run_grid(base: &Config, controllers: &[Controller], progress: bool) -> Result<Vec<CellResult>> {
+pub fn run_grid(
+    base: &Config,
+    controllers: &[Controller],
+    progress: bool,
+) -> Result<Vec<CellResult>> {
     let e = &base.eval;
-    let cells: Vec<(usize, f64, f64)> = (0..controllers.len()).flat_map(|m| e.delays.iter().flat_map(move |&d| e.alphas.iter().map(move |&a| (m, a, d)))).collect();
+    let cells: Vec<(usize, f64, f64)> = (0..controllers.len())
+        .flat_map(|m| {
+            e.delays
+                .iter()
+                .flat_map(move |&d| e.alphas.iter().map(move |&a| (m, a, d)))
+        })
+        .collect();
     let bar = crate::bench::progress_bar(cells.len() as u64, "cells", progress);
     let out: Result<Vec<CellResult>> = cells
         .par_iter()
@@ -252,4 +306,3 @@ pub fn run_grid(base: &Config, controllers: &[Controller], progress: bool) -> Re
     bar.finish_and_clear();
     out
 }
-

@@ -10,7 +10,15 @@ use std::path::Path;
 /// The definition printed with every table, naming the evaluation's model, noise and targets.
 pub fn metric_note(c: &Config) -> String {
     let w = &c.eval.weights;
-    let families: Vec<&str> = [(w.fixed, "fixed"), (w.sinusoid, "sinusoid"), (w.ramp, "ramp")].iter().filter(|(x, _)| *x > 0.0).map(|(_, n)| *n).collect();
+    let families: Vec<&str> = [
+        (w.fixed, "fixed"),
+        (w.sinusoid, "sinusoid"),
+        (w.ramp, "ramp"),
+    ]
+    .iter()
+    .filter(|(x, _)| *x > 0.0)
+    .map(|(_, n)| *n)
+    .collect();
     format!(
         "mu, sigma: mean and standard deviation of the tracking error |e| in cm over all steps of all runs of a cell \
 ({runs} runs x {dur} s, seed {seed}; {model} model, measurement noise std {noise} m, {fam} targets{stops}, start thrust {start}); runs are not cut at collisions. \
@@ -30,7 +38,8 @@ coll/lost/div: runs with a collision (|y| < y_m), a lost target, a divergence. B
 }
 
 fn find<'a>(rs: &'a [CellResult], m: &str, a: f64, d: f64) -> Option<&'a CellResult> {
-    rs.iter().find(|r| r.method == m && (r.alpha - a).abs() < 1e-9 && (r.delay - d).abs() < 1e-9)
+    rs.iter()
+        .find(|r| r.method == m && (r.alpha - a).abs() < 1e-9 && (r.delay - d).abs() < 1e-9)
 }
 
 /// The table as markdown; `methods` in row order, grid from the results.
@@ -52,8 +61,15 @@ pub fn markdown(rs: &[CellResult], alphas: &[f64], delays: &[f64], methods: &[&s
             for &a in alphas {
                 match find(rs, m, a, d) {
                     Some(r) => {
-                        let best = methods.iter().filter_map(|o| find(rs, o, a, d)).all(|o| r.mean_cm <= o.mean_cm);
-                        let mu = if best && methods.len() > 1 { format!("**{:.1}**", r.mean_cm) } else { format!("{:.1}", r.mean_cm) };
+                        let best = methods
+                            .iter()
+                            .filter_map(|o| find(rs, o, a, d))
+                            .all(|o| r.mean_cm <= o.mean_cm);
+                        let mu = if best && methods.len() > 1 {
+                            format!("**{:.1}**", r.mean_cm)
+                        } else {
+                            format!("{:.1}", r.mean_cm)
+                        };
                         let _ = write!(s, " {mu} | {:.1} |", r.std_cm);
                         c += r.collisions;
                         l += r.lost;
@@ -78,7 +94,11 @@ pub fn write_all(dir: &Path, c: &Config, rs: &[CellResult], methods: &[&str]) ->
     }
     w.flush()?;
     std::fs::write(dir.join("results.json"), serde_json::to_string_pretty(rs)?)?;
-    let table = format!("{}\n\n{}\n", markdown(rs, alphas, delays, methods), metric_note(c));
+    let table = format!(
+        "{}\n\n{}\n",
+        markdown(rs, alphas, delays, methods),
+        metric_note(c)
+    );
     std::fs::write(dir.join("table.md"), &table)?;
     Ok(table)
 }

@@ -5,7 +5,10 @@
 use super::GpuContext;
 use crate::config::Config;
 use crate::env::batch::check_actions;
-use crate::env::{BatchedEnv, EnvError, EnvSnapshot, EnvState, EpisodeParams, SimParams, StepInfo, StepOut, ACT_DIM, CRITIC_OBS_DIM};
+use crate::env::{
+    BatchedEnv, EnvError, EnvSnapshot, EnvState, EpisodeParams, SimParams, StepInfo, StepOut,
+    ACT_DIM, CRITIC_OBS_DIM,
+};
 use anyhow::{bail, Result};
 use bytemuck::{Pod, Zeroable};
 use wgpu::util::DeviceExt;
@@ -51,8 +54,18 @@ pub struct GpuEnv {
     readback_buf: wgpu::Buffer,
 }
 
-fn storage(device: &wgpu::Device, label: &str, size: u64, extra: wgpu::BufferUsages) -> wgpu::Buffer {
-    device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size: size.max(16), usage: wgpu::BufferUsages::STORAGE | extra, mapped_at_creation: false })
+fn storage(
+    device: &wgpu::Device,
+    label: &str,
+    size: u64,
+    extra: wgpu::BufferUsages,
+) -> wgpu::Buffer {
+    device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: size.max(16),
+        usage: wgpu::BufferUsages::STORAGE | extra,
+        mapped_at_creation: false,
+    })
 }
 
 impl GpuEnv {
@@ -69,14 +82,22 @@ impl GpuEnv {
         let n = num_envs as u64;
         let limits = ctx.device.limits();
         let sizes = [
-            ("environment states", n * std::mem::size_of::<EnvState>() as u64),
-            ("episode parameters", n * std::mem::size_of::<EpisodeParams>() as u64),
+            (
+                "environment states",
+                n * std::mem::size_of::<EnvState>() as u64,
+            ),
+            (
+                "episode parameters",
+                n * std::mem::size_of::<EpisodeParams>() as u64,
+            ),
             ("observation histories", n * hd as u64 * 4),
             ("actions", n * (max_k.max(1) * ACT_DIM) as u64 * 4),
             ("observations", n * (2 * h + 2 * CRITIC_OBS_DIM) as u64 * 4),
             ("step infos", n * std::mem::size_of::<StepInfo>() as u64),
         ];
-        let max_bind = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
+        let max_bind = limits
+            .max_storage_buffer_binding_size
+            .min(limits.max_buffer_size);
         for (what, bytes) in sizes {
             if bytes > max_bind {
                 let per_env = bytes / n;
@@ -87,7 +108,11 @@ impl GpuEnv {
             }
         }
         if limits.max_storage_buffers_per_shader_stage < 6 {
-            bail!("adapter {} allows {} storage buffers per shader stage; the kernel needs 6", ctx.info.name, limits.max_storage_buffers_per_shader_stage);
+            bail!(
+                "adapter {} allows {} storage buffers per shader stage; the kernel needs 6",
+                ctx.info.name,
+                limits.max_storage_buffers_per_shader_stage
+            );
         }
         let groups = (num_envs as u64).div_ceil(WORKGROUP as u64);
         let max_dim = limits.max_compute_workgroups_per_dimension as u64;
@@ -99,11 +124,18 @@ impl GpuEnv {
 
         let device = &ctx.device;
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor { label: Some("env.wgsl"), source: wgpu::ShaderSource::Wgsl(ENV_WGSL.into()) });
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("env.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(ENV_WGSL.into()),
+        });
         let entry = |binding: u32, ty: wgpu::BufferBindingType| wgpu::BindGroupLayoutEntry {
             binding,
             visibility: wgpu::ShaderStages::COMPUTE,
-            ty: wgpu::BindingType::Buffer { ty, has_dynamic_offset: false, min_binding_size: None },
+            ty: wgpu::BindingType::Buffer {
+                ty,
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
             count: None,
         };
         let rw = wgpu::BufferBindingType::Storage { read_only: false };
@@ -120,7 +152,11 @@ impl GpuEnv {
                 entry(7, rw),
             ],
         });
-        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor { label: Some("env pipeline layout"), bind_group_layouts: &[Some(&bind_group_layout)], immediate_size: 0 });
+        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("env pipeline layout"),
+            bind_group_layouts: &[Some(&bind_group_layout)],
+            immediate_size: 0,
+        });
         let pipeline = |name: &str| {
             device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
                 label: Some(name),
@@ -134,13 +170,27 @@ impl GpuEnv {
         let reset_pipeline = pipeline("reset_main");
         let step_pipeline = pipeline("step_main");
 
-        let sim_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some("sim_buf"), contents: bytemuck::bytes_of(&sim), usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST });
-        let dispatch_buf = device.create_buffer(&wgpu::BufferDescriptor { label: Some("dispatch_buf"), size: 16, usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
+        let sim_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("sim_buf"),
+            contents: bytemuck::bytes_of(&sim),
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        });
+        let dispatch_buf = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("dispatch_buf"),
+            size: 16,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
         let copy = wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST;
         let state_buf = storage(device, "state_buf", sizes[0].1, copy);
         let episode_buf = storage(device, "episode_buf", sizes[1].1, copy);
         let history_buf = storage(device, "history_buf", sizes[2].1, copy);
-        let action_buf = storage(device, "action_buf", sizes[3].1, wgpu::BufferUsages::COPY_DST);
+        let action_buf = storage(
+            device,
+            "action_buf",
+            sizes[3].1,
+            wgpu::BufferUsages::COPY_DST,
+        );
         let obs_buf = storage(device, "obs_buf", sizes[4].1, copy);
         let info_buf = storage(device, "info_buf", sizes[5].1, copy);
         let readback_buf = device.create_buffer(&wgpu::BufferDescriptor {
@@ -152,14 +202,29 @@ impl GpuEnv {
         let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("env bind group"),
             layout: &bind_group_layout,
-            entries: &[&sim_buf, &dispatch_buf, &state_buf, &episode_buf, &history_buf, &action_buf, &obs_buf, &info_buf]
-                .iter()
-                .enumerate()
-                .map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32, resource: b.as_entire_binding() })
-                .collect::<Vec<_>>(),
+            entries: &[
+                &sim_buf,
+                &dispatch_buf,
+                &state_buf,
+                &episode_buf,
+                &history_buf,
+                &action_buf,
+                &obs_buf,
+                &info_buf,
+            ]
+            .iter()
+            .enumerate()
+            .map(|(i, b)| wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: b.as_entire_binding(),
+            })
+            .collect::<Vec<_>>(),
         });
         if let Some(e) = pollster::block_on(scope.pop()) {
-            bail!("creating the GPU environment on {} failed: {e:?}", ctx.info.name);
+            bail!(
+                "creating the GPU environment on {} failed: {e:?}",
+                ctx.info.name
+            );
         }
         Ok(GpuEnv {
             ctx,
@@ -188,20 +253,47 @@ impl GpuEnv {
         &self.ctx.info
     }
 
-    fn dispatch(&self, pipeline: &wgpu::ComputePipeline, k_steps: u32, readback: bool) -> wgpu::SubmissionIndex {
-        let dp = DispatchParams { num_envs: self.num_envs as u32, k_steps, row_width: self.row_width, write_obs: u32::from(readback) };
-        self.ctx.queue.write_buffer(&self.dispatch_buf, 0, bytemuck::bytes_of(&dp));
-        let mut encoder = self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("env step encoder") });
+    fn dispatch(
+        &self,
+        pipeline: &wgpu::ComputePipeline,
+        k_steps: u32,
+        readback: bool,
+    ) -> wgpu::SubmissionIndex {
+        let dp = DispatchParams {
+            num_envs: self.num_envs as u32,
+            k_steps,
+            row_width: self.row_width,
+            write_obs: u32::from(readback),
+        };
+        self.ctx
+            .queue
+            .write_buffer(&self.dispatch_buf, 0, bytemuck::bytes_of(&dp));
+        let mut encoder = self
+            .ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("env step encoder"),
+            });
         {
-            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("env pass"), timestamp_writes: None });
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("env pass"),
+                timestamp_writes: None,
+            });
             pass.set_pipeline(pipeline);
             pass.set_bind_group(0, &self.bind_group, &[]);
             pass.dispatch_workgroups(self.grid.0, self.grid.1, 1);
         }
         if readback {
-            let obs_bytes = (self.num_envs * (2 * self.sim.actor_obs_dim() + 2 * CRITIC_OBS_DIM) * 4) as u64;
+            let obs_bytes =
+                (self.num_envs * (2 * self.sim.actor_obs_dim() + 2 * CRITIC_OBS_DIM) * 4) as u64;
             encoder.copy_buffer_to_buffer(&self.obs_buf, 0, &self.readback_buf, 0, obs_bytes);
-            encoder.copy_buffer_to_buffer(&self.info_buf, 0, &self.readback_buf, obs_bytes, (self.num_envs * std::mem::size_of::<StepInfo>()) as u64);
+            encoder.copy_buffer_to_buffer(
+                &self.info_buf,
+                0,
+                &self.readback_buf,
+                obs_bytes,
+                (self.num_envs * std::mem::size_of::<StepInfo>()) as u64,
+            );
         }
         self.ctx.queue.submit([encoder.finish()])
     }
@@ -213,9 +305,16 @@ impl GpuEnv {
         slice.map_async(wgpu::MapMode::Read, move |r| {
             let _ = tx.send(r);
         });
-        self.ctx.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| anyhow::anyhow!("GPU poll failed: {e}"))?;
-        rx.recv()?.map_err(|e| anyhow::anyhow!("mapping the readback buffer failed: {e}"))?;
-        let bytes = slice.get_mapped_range().map_err(|e| anyhow::anyhow!("{e:?}"))?.to_vec();
+        self.ctx
+            .device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| anyhow::anyhow!("GPU poll failed: {e}"))?;
+        rx.recv()?
+            .map_err(|e| anyhow::anyhow!("mapping the readback buffer failed: {e}"))?;
+        let bytes = slice
+            .get_mapped_range()
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?
+            .to_vec();
         buf.unmap();
         Ok(bytes)
     }
@@ -234,7 +333,8 @@ impl GpuEnv {
         out.critic_obs.copy_from_slice(c);
         out.final_actor_obs.copy_from_slice(fa);
         out.final_critic_obs.copy_from_slice(fc);
-        out.info.copy_from_slice(bytemuck::cast_slice(&bytes[obs_floats * 4..]));
+        out.info
+            .copy_from_slice(bytemuck::cast_slice(&bytes[obs_floats * 4..]));
         Ok(())
     }
 
@@ -243,13 +343,25 @@ impl GpuEnv {
     pub fn step_k(&mut self, actions: &[f32], k: usize, out: Option<&mut StepOut>) -> Result<()> {
         let n = self.num_envs;
         let rows = actions.len() / (n * ACT_DIM);
-        anyhow::ensure!(rows >= 1 && rows * n * ACT_DIM == actions.len(), "actions must be [rows, num_envs = {n}, 4]");
-        anyhow::ensure!(rows <= self.max_k, "{rows} action rows exceed max_k = {}", self.max_k);
-        anyhow::ensure!(k == rows || rows == 1 || k.is_multiple_of(rows), "k = {k} must be a multiple of the {rows} action rows");
+        anyhow::ensure!(
+            rows >= 1 && rows * n * ACT_DIM == actions.len(),
+            "actions must be [rows, num_envs = {n}, 4]"
+        );
+        anyhow::ensure!(
+            rows <= self.max_k,
+            "{rows} action rows exceed max_k = {}",
+            self.max_k
+        );
+        anyhow::ensure!(
+            k == rows || rows == 1 || k.is_multiple_of(rows),
+            "k = {k} must be a multiple of the {rows} action rows"
+        );
         for r in 0..rows {
             check_actions(n, &actions[r * n * ACT_DIM..(r + 1) * n * ACT_DIM])?;
         }
-        self.ctx.queue.write_buffer(&self.action_buf, 0, bytemuck::cast_slice(actions));
+        self.ctx
+            .queue
+            .write_buffer(&self.action_buf, 0, bytemuck::cast_slice(actions));
         // The kernel indexes rows by step; with fewer rows than steps, repeat the dispatch.
         let per = rows.min(k) as u32;
         let reps = k.div_ceil(per as usize);
@@ -260,7 +372,10 @@ impl GpuEnv {
         match out {
             Some(o) => self.read_outputs(o),
             None => {
-                self.ctx.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| anyhow::anyhow!("GPU poll failed: {e}"))?;
+                self.ctx
+                    .device
+                    .poll(wgpu::PollType::wait_indefinitely())
+                    .map_err(|e| anyhow::anyhow!("GPU poll failed: {e}"))?;
                 Ok(())
             }
         }
@@ -280,7 +395,12 @@ impl GpuEnv {
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        let mut encoder = self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("state readback") });
+        let mut encoder = self
+            .ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("state readback"),
+            });
         let mut off = 0;
         for (b, s) in bufs.iter().zip(sizes) {
             encoder.copy_buffer_to_buffer(b, 0, &staging, off, s);
@@ -290,15 +410,35 @@ impl GpuEnv {
         let bytes = self.read_mapped(&staging, off)?;
         let (s, rest) = bytes.split_at(sizes[0] as usize);
         let (e, h) = rest.split_at(sizes[1] as usize);
-        Ok((bytemuck::allocation::pod_collect_to_vec(s), bytemuck::allocation::pod_collect_to_vec(e), bytemuck::allocation::pod_collect_to_vec(h)))
+        Ok((
+            bytemuck::allocation::pod_collect_to_vec(s),
+            bytemuck::allocation::pod_collect_to_vec(e),
+            bytemuck::allocation::pod_collect_to_vec(h),
+        ))
     }
 
     /// Overwrite the environment state (tests: step from identical states; resume).
-    pub fn write_state(&mut self, states: &[EnvState], episodes: &[EpisodeParams], history: &[f32]) -> Result<()> {
-        anyhow::ensure!(states.len() == self.num_envs && episodes.len() == self.num_envs && history.len() == self.num_envs * self.sim.history_dim(), "state arrays do not match the batch size");
-        self.ctx.queue.write_buffer(&self.state_buf, 0, bytemuck::cast_slice(states));
-        self.ctx.queue.write_buffer(&self.episode_buf, 0, bytemuck::cast_slice(episodes));
-        self.ctx.queue.write_buffer(&self.history_buf, 0, bytemuck::cast_slice(history));
+    pub fn write_state(
+        &mut self,
+        states: &[EnvState],
+        episodes: &[EpisodeParams],
+        history: &[f32],
+    ) -> Result<()> {
+        anyhow::ensure!(
+            states.len() == self.num_envs
+                && episodes.len() == self.num_envs
+                && history.len() == self.num_envs * self.sim.history_dim(),
+            "state arrays do not match the batch size"
+        );
+        self.ctx
+            .queue
+            .write_buffer(&self.state_buf, 0, bytemuck::cast_slice(states));
+        self.ctx
+            .queue
+            .write_buffer(&self.episode_buf, 0, bytemuck::cast_slice(episodes));
+        self.ctx
+            .queue
+            .write_buffer(&self.history_buf, 0, bytemuck::cast_slice(history));
         Ok(())
     }
 }
@@ -313,13 +453,24 @@ fn to_env_error(e: anyhow::Error) -> EnvError {
 impl BatchedEnv for GpuEnv {
     fn snapshot(&self) -> Result<EnvSnapshot, EnvError> {
         let (states, episodes, history) = self.read_state().map_err(to_env_error)?;
-        Ok(EnvSnapshot { seed: self.sim.seed, states, episodes, history })
+        Ok(EnvSnapshot {
+            seed: self.sim.seed,
+            states,
+            episodes,
+            history,
+        })
     }
 
     fn restore(&mut self, snap: &EnvSnapshot) -> Result<(), EnvError> {
         self.sim.seed = snap.seed;
-        self.ctx.queue.write_buffer(&self.sim_buf, 0, bytemuck::bytes_of(&self.sim));
-        self.write_state(&snap.states, &snap.episodes, &snap.history).map_err(|_| EnvError::OutputShape { expected: self.num_envs, got: snap.states.len() })
+        self.ctx
+            .queue
+            .write_buffer(&self.sim_buf, 0, bytemuck::bytes_of(&self.sim));
+        self.write_state(&snap.states, &snap.episodes, &snap.history)
+            .map_err(|_| EnvError::OutputShape {
+                expected: self.num_envs,
+                got: snap.states.len(),
+            })
     }
 
     fn backend_name(&self) -> String {
@@ -336,17 +487,25 @@ impl BatchedEnv for GpuEnv {
 
     fn reset(&mut self, seed: u32, out: &mut StepOut) -> Result<(), EnvError> {
         if out.num_envs != self.num_envs || out.actor_dim != self.sim.actor_obs_dim() {
-            return Err(EnvError::OutputShape { expected: self.num_envs, got: out.num_envs });
+            return Err(EnvError::OutputShape {
+                expected: self.num_envs,
+                got: out.num_envs,
+            });
         }
         self.sim.seed = seed;
-        self.ctx.queue.write_buffer(&self.sim_buf, 0, bytemuck::bytes_of(&self.sim));
+        self.ctx
+            .queue
+            .write_buffer(&self.sim_buf, 0, bytemuck::bytes_of(&self.sim));
         self.dispatch(&self.reset_pipeline, 0, true);
         self.read_outputs(out).map_err(to_env_error)
     }
 
     fn step(&mut self, actions: &[f32], out: &mut StepOut) -> Result<(), EnvError> {
         if out.num_envs != self.num_envs || out.actor_dim != self.sim.actor_obs_dim() {
-            return Err(EnvError::OutputShape { expected: self.num_envs, got: out.num_envs });
+            return Err(EnvError::OutputShape {
+                expected: self.num_envs,
+                got: out.num_envs,
+            });
         }
         check_actions(self.num_envs, actions)?;
         self.step_k(actions, 1, Some(out)).map_err(to_env_error)

@@ -13,7 +13,9 @@ pub use env::{DispatchParams, GpuEnv};
 use anyhow::{bail, Context, Result};
 
 /// Which backend runs the environments.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum Backend {
     /// A hardware wgpu adapter if there is one, else the CPU reference (with a notice).
@@ -45,7 +47,12 @@ impl AdapterSummary {
     pub fn line(&self) -> String {
         format!(
             "[{}] {} ({:?}, {:?}, driver {} {})",
-            self.index, self.info.name, self.info.backend, self.info.device_type, self.info.driver, self.info.driver_info
+            self.index,
+            self.info.name,
+            self.info.backend,
+            self.info.device_type,
+            self.info.driver,
+            self.info.driver_info
         )
     }
 }
@@ -73,7 +80,15 @@ pub fn enumerate() -> (wgpu::Instance, Vec<wgpu::Adapter>) {
 
 /// Summaries of every adapter.
 pub fn summaries(adapters: &[wgpu::Adapter]) -> Vec<AdapterSummary> {
-    adapters.iter().enumerate().map(|(index, a)| AdapterSummary { index, info: a.get_info(), limits: a.limits() }).collect()
+    adapters
+        .iter()
+        .enumerate()
+        .map(|(index, a)| AdapterSummary {
+            index,
+            info: a.get_info(),
+            limits: a.limits(),
+        })
+        .collect()
 }
 
 /// The preferred adapter: hardware before software, Vulkan before GL, lowest index first.
@@ -84,17 +99,31 @@ pub fn choose(list: &[AdapterSummary], selector: Option<&str>) -> Result<usize> 
             if i < list.len() {
                 return Ok(i);
             }
-            bail!("--adapter {i}: there are {} adapters (see `mavtrack info`)", list.len());
+            bail!(
+                "--adapter {i}: there are {} adapters (see `mavtrack info`)",
+                list.len()
+            );
         }
         let low = sel.to_lowercase();
         return list
             .iter()
             .find(|a| a.info.name.to_lowercase().contains(&low))
             .map(|a| a.index)
-            .with_context(|| format!("--adapter {sel:?}: no adapter name contains it (see `mavtrack info`)"));
+            .with_context(|| {
+                format!("--adapter {sel:?}: no adapter name contains it (see `mavtrack info`)")
+            });
     }
-    let rank = |a: &AdapterSummary| (u8::from(!a.is_hardware()), u8::from(a.info.backend != wgpu::Backend::Vulkan), a.index);
-    list.iter().min_by_key(|a| rank(a)).map(|a| a.index).context(NO_ADAPTER)
+    let rank = |a: &AdapterSummary| {
+        (
+            u8::from(!a.is_hardware()),
+            u8::from(a.info.backend != wgpu::Backend::Vulkan),
+            a.index,
+        )
+    };
+    list.iter()
+        .min_by_key(|a| rank(a))
+        .map(|a| a.index)
+        .context(NO_ADAPTER)
 }
 
 /// The message when no adapter exists.
@@ -125,8 +154,14 @@ impl GpuContext {
             memory_hints: wgpu::MemoryHints::Performance,
             trace: wgpu::Trace::Off,
         };
-        let (device, queue) = pollster::block_on(adapter.request_device(&desc)).with_context(|| format!("cannot open a device on {}", info.name))?;
-        Ok(GpuContext { adapter, info, device, queue })
+        let (device, queue) = pollster::block_on(adapter.request_device(&desc))
+            .with_context(|| format!("cannot open a device on {}", info.name))?;
+        Ok(GpuContext {
+            adapter,
+            info,
+            device,
+            queue,
+        })
     }
 
     /// Open the adapter `selector` picks (see [`choose`]), or the preferred one.
@@ -134,7 +169,12 @@ impl GpuContext {
         let (_inst, adapters) = enumerate();
         let list = summaries(&adapters);
         let i = choose(&list, selector)?;
-        Self::from_adapter(adapters.into_iter().nth(i).expect("index from the same list"))
+        Self::from_adapter(
+            adapters
+                .into_iter()
+                .nth(i)
+                .expect("index from the same list"),
+        )
     }
 }
 
@@ -147,12 +187,32 @@ pub fn resolve(backend: Backend, selector: Option<&str>) -> Result<Option<GpuCon
         Backend::Auto => {
             let (_inst, adapters) = enumerate();
             let list = summaries(&adapters);
-            let pick = if selector.is_some_and(|s| !s.is_empty()) { Some(choose(&list, selector)?) } else { list.iter().find(|a| a.is_hardware()).map(|a| a.index) };
+            let pick = if selector.is_some_and(|s| !s.is_empty()) {
+                Some(choose(&list, selector)?)
+            } else {
+                list.iter().find(|a| a.is_hardware()).map(|a| a.index)
+            };
             match pick {
-                Some(i) => Ok(Some(GpuContext::from_adapter(adapters.into_iter().nth(i).expect("index from the same list"))?)),
+                Some(i) => Ok(Some(GpuContext::from_adapter(
+                    adapters
+                        .into_iter()
+                        .nth(i)
+                        .expect("index from the same list"),
+                )?)),
                 None => {
-                    let soft = list.iter().find(|a| !a.is_hardware()).map(|a| format!(" (software adapter {} available with --backend wgpu)", a.info.name)).unwrap_or_default();
-                    eprintln!("notice: no hardware GPU adapter; using the CPU reference backend{soft}");
+                    let soft = list
+                        .iter()
+                        .find(|a| !a.is_hardware())
+                        .map(|a| {
+                            format!(
+                                " (software adapter {} available with --backend wgpu)",
+                                a.info.name
+                            )
+                        })
+                        .unwrap_or_default();
+                    eprintln!(
+                        "notice: no hardware GPU adapter; using the CPU reference backend{soft}"
+                    );
                     Ok(None)
                 }
             }
@@ -166,7 +226,10 @@ pub fn info_text() -> String {
     let list = summaries(&adapters);
     let mut s = String::new();
     if list.is_empty() {
-        s.push_str(&format!("{NO_ADAPTER}\nbackend auto -> cpu reference ({} threads)\n", rayon::current_num_threads()));
+        s.push_str(&format!(
+            "{NO_ADAPTER}\nbackend auto -> cpu reference ({} threads)\n",
+            rayon::current_num_threads()
+        ));
         return s;
     }
     for a in &list {
@@ -191,7 +254,10 @@ max_compute_workgroups_per_dimension {}, max_compute_invocations_per_workgroup {
 }
 
 /// The batched environment the config's `backend` (and `adapter`) asks for.
-pub fn make_env(config: &crate::config::Config, num_envs: usize) -> Result<Box<dyn crate::env::BatchedEnv>> {
+pub fn make_env(
+    config: &crate::config::Config,
+    num_envs: usize,
+) -> Result<Box<dyn crate::env::BatchedEnv>> {
     crate::env::batch::ensure_batch_fits(num_envs, &crate::env::SimParams::from_config(config))?;
     let selector = Some(config.adapter.as_str()).filter(|s| !s.is_empty());
     Ok(match resolve(config.backend, selector)? {

@@ -22,7 +22,15 @@ pub struct Adam {
 impl Adam {
     /// Fresh moments for `n` parameters (PyTorch defaults but the learning rate).
     pub fn new(n: usize, lr: f32) -> Self {
-        Adam { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, m: vec![0.0; n], v: vec![0.0; n], t: 0 }
+        Adam {
+            lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            m: vec![0.0; n],
+            v: vec![0.0; n],
+            t: 0,
+        }
     }
 
     /// One step `params -= lr m_hat / (sqrt(v_hat) + eps)`.
@@ -34,7 +42,11 @@ impl Adam {
         let bc2 = 1.0 - self.beta2.powi(self.t as i32);
         let step = self.lr / bc1;
         let (b1, b2, eps) = (self.beta1, self.beta2, self.eps);
-        for ((p, g), (m, v)) in params.iter_mut().zip(grad).zip(self.m.iter_mut().zip(self.v.iter_mut())) {
+        for ((p, g), (m, v)) in params
+            .iter_mut()
+            .zip(grad)
+            .zip(self.m.iter_mut().zip(self.v.iter_mut()))
+        {
             // Moments of parameters whose gradient stays zero (dead ReLUs) decay geometrically
             // into subnormal floats, which made this loop 10x slower after ~1e5 updates
             // (26% of a training profile): flush them to zero. Below 1e-30 they cannot move a
@@ -69,7 +81,12 @@ mod tests {
         for _ in 0..200_000 {
             a.step(&mut p, &[0.0]);
         }
-        assert!(a.m[0] == 0.0 && a.v[0] == 0.0, "m {:e}, v {:e}", a.m[0], a.v[0]);
+        assert!(
+            a.m[0] == 0.0 && a.v[0] == 0.0,
+            "m {:e}, v {:e}",
+            a.m[0],
+            a.v[0]
+        );
         assert!(a.m[0].is_normal() || a.m[0] == 0.0);
     }
 }

@@ -5,7 +5,17 @@
 /// `a_t`: `a` is stored as `[k, m]` and used transposed; `b_t`: `b` is stored as `[n, k]`.
 /// Single-threaded: the callers parallelise across networks instead.
 #[allow(clippy::too_many_arguments)] // the BLAS gemm signature: shapes, transposes, accumulate
-pub fn matmul(c: &mut [f32], a: &[f32], b: &[f32], m: usize, n: usize, k: usize, a_t: bool, b_t: bool, accumulate: bool) {
+pub fn matmul(
+    c: &mut [f32],
+    a: &[f32],
+    b: &[f32],
+    m: usize,
+    n: usize,
+    k: usize,
+    a_t: bool,
+    b_t: bool,
+    accumulate: bool,
+) {
     assert_eq!(c.len(), m * n, "matmul: c is not m x n");
     assert_eq!(a.len(), m * k, "matmul: a is not m x k");
     assert_eq!(b.len(), k * n, "matmul: b is not k x n");
@@ -19,8 +29,16 @@ pub fn matmul(c: &mut [f32], a: &[f32], b: &[f32], m: usize, n: usize, k: usize,
         return;
     }
     // (row stride, column stride) of each operand as used.
-    let (a_rs, a_cs) = if a_t { (1, m as isize) } else { (k as isize, 1) };
-    let (b_rs, b_cs) = if b_t { (1, k as isize) } else { (n as isize, 1) };
+    let (a_rs, a_cs) = if a_t {
+        (1, m as isize)
+    } else {
+        (k as isize, 1)
+    };
+    let (b_rs, b_cs) = if b_t {
+        (1, k as isize)
+    } else {
+        (n as isize, 1)
+    };
     // SAFETY: the asserts above bound every index gemm forms from these shapes and strides;
     // `c` is borrowed mutably and cannot alias `a` or `b`.
     unsafe {

@@ -31,7 +31,10 @@ pub struct Activations {
 impl Mlp {
     /// PyTorch's default initialisation: every weight and bias ~ U(-1/sqrt(in), 1/sqrt(in)).
     pub fn new(sizes: &[usize], uniform: &mut impl FnMut() -> f32) -> Self {
-        assert!(sizes.len() >= 2 && sizes.iter().all(|&s| s > 0), "an MLP needs at least 2 non-zero layer sizes");
+        assert!(
+            sizes.len() >= 2 && sizes.iter().all(|&s| s > 0),
+            "an MLP needs at least 2 non-zero layer sizes"
+        );
         let mut params = Vec::new();
         for l in 0..sizes.len() - 1 {
             let bound = 1.0 / (sizes[l] as f32).sqrt();
@@ -39,7 +42,10 @@ impl Mlp {
                 params.push(bound * (2.0 * uniform() - 1.0));
             }
         }
-        Mlp { sizes: sizes.to_vec(), params }
+        Mlp {
+            sizes: sizes.to_vec(),
+            params,
+        }
     }
 
     /// Number of linear layers.
@@ -68,7 +74,11 @@ impl Mlp {
 
     /// Forward pass of `x` (`[batch, in]`); the output is `ws.out` (`[batch, out]`).
     pub fn forward<'a>(&self, x: &[f32], batch: usize, ws: &'a mut Activations) -> &'a [f32] {
-        assert_eq!(x.len(), batch * self.input_dim(), "Mlp::forward: input is not batch x in");
+        assert_eq!(
+            x.len(),
+            batch * self.input_dim(),
+            "Mlp::forward: input is not batch x in"
+        );
         let layers = self.num_layers();
         ws.batch = batch;
         ws.h.resize(layers, Vec::new());
@@ -77,12 +87,26 @@ impl Mlp {
         for l in 0..layers {
             let (n_in, n_out) = (self.sizes[l], self.sizes[l + 1]);
             let (w, b) = self.layer_offsets(l);
-            let mut z = std::mem::take(if l + 1 < layers { &mut ws.h[l + 1] } else { &mut ws.out });
+            let mut z = std::mem::take(if l + 1 < layers {
+                &mut ws.h[l + 1]
+            } else {
+                &mut ws.out
+            });
             z.resize(batch * n_out, 0.0);
             for row in z.chunks_exact_mut(n_out) {
                 row.copy_from_slice(&self.params[b..b + n_out]);
             }
-            matmul(&mut z, &ws.h[l], &self.params[w..w + n_in * n_out], batch, n_out, n_in, false, false, true);
+            matmul(
+                &mut z,
+                &ws.h[l],
+                &self.params[w..w + n_in * n_out],
+                batch,
+                n_out,
+                n_in,
+                false,
+                false,
+                true,
+            );
             if l + 1 < layers {
                 z.iter_mut().for_each(|v| *v = v.max(0.0));
                 ws.h[l + 1] = z;
@@ -95,9 +119,19 @@ impl Mlp {
 
     /// Backward pass from `d_out = dL/d(out)` (`[batch, out]`) of the last forward pass in `ws`.
     /// Writes `dL/d(params)` into `grad` (overwriting) and `dL/d(x)` into `d_input` when given.
-    pub fn backward(&self, ws: &mut Activations, d_out: &[f32], mut grad: Option<&mut [f32]>, d_input: Option<&mut [f32]>) {
+    pub fn backward(
+        &self,
+        ws: &mut Activations,
+        d_out: &[f32],
+        mut grad: Option<&mut [f32]>,
+        d_input: Option<&mut [f32]>,
+    ) {
         let batch = ws.batch;
-        assert_eq!(d_out.len(), batch * self.output_dim(), "Mlp::backward: d_out is not batch x out");
+        assert_eq!(
+            d_out.len(),
+            batch * self.output_dim(),
+            "Mlp::backward: d_out is not batch x out"
+        );
         let layers = self.num_layers();
         let mut d = std::mem::take(&mut ws.d_a);
         let mut d_prev = std::mem::take(&mut ws.d_b);
@@ -109,7 +143,17 @@ impl Mlp {
             let (w, b) = self.layer_offsets(l);
             if let Some(g) = grad.as_deref_mut() {
                 // dW = h^T d, db = column sums of d.
-                matmul(&mut g[w..w + n_in * n_out], &ws.h[l], &d, n_in, n_out, batch, true, false, false);
+                matmul(
+                    &mut g[w..w + n_in * n_out],
+                    &ws.h[l],
+                    &d,
+                    n_in,
+                    n_out,
+                    batch,
+                    true,
+                    false,
+                    false,
+                );
                 let gb = &mut g[b..b + n_out];
                 gb.fill(0.0);
                 for row in d.chunks_exact(n_out) {
@@ -121,7 +165,17 @@ impl Mlp {
             if l > 0 || want_input {
                 // dh = d W^T, then through the ReLU that produced h (l > 0).
                 d_prev.resize(batch * n_in, 0.0);
-                matmul(&mut d_prev, &d, &self.params[w..w + n_in * n_out], batch, n_in, n_out, false, true, false);
+                matmul(
+                    &mut d_prev,
+                    &d,
+                    &self.params[w..w + n_in * n_out],
+                    batch,
+                    n_in,
+                    n_out,
+                    false,
+                    true,
+                    false,
+                );
                 if l > 0 {
                     // Branch-free so it vectorises.
                     for (g, &h) in d_prev.iter_mut().zip(&ws.h[l]) {
@@ -141,7 +195,12 @@ impl Mlp {
     /// Shift the output biases of `channels` so that the output at input `x0` is zero there:
     /// afterwards `out(x0)[j] = 0` for `j` in `channels` (up to rounding). The projection that
     /// keeps an anchored actor's mean at zero for a zero observation.
-    pub fn anchor_output(&mut self, x0: &[f32], channels: std::ops::Range<usize>, ws: &mut Activations) {
+    pub fn anchor_output(
+        &mut self,
+        x0: &[f32],
+        channels: std::ops::Range<usize>,
+        ws: &mut Activations,
+    ) {
         let out = self.forward(x0, 1, ws).to_vec();
         let (_, b) = self.layer_offsets(self.num_layers() - 1);
         for j in channels {
@@ -152,6 +211,9 @@ impl Mlp {
     /// Polyak averaging `self <- tau src + (1 - tau) self` (target networks).
     pub fn polyak_from(&mut self, src: &Mlp, tau: f32) {
         assert_eq!(self.sizes, src.sizes);
-        self.params.iter_mut().zip(&src.params).for_each(|(t, s)| *t += tau * (s - *t));
+        self.params
+            .iter_mut()
+            .zip(&src.params)
+            .for_each(|(t, s)| *t += tau * (s - *t));
     }
 }

@@ -105,7 +105,16 @@ impl Critic {
     /// A critic from saved parts (checkpoint restore).
     pub fn from_parts(net: Mlp, target: Mlp, opt: Adam) -> Self {
         let n = net.params.len();
-        Critic { net, target, opt, ws: Activations::default(), ws_target: Activations::default(), grad: vec![0.0; n], d_out: Vec::new(), d_in: Vec::new() }
+        Critic {
+            net,
+            target,
+            opt,
+            ws: Activations::default(),
+            ws_target: Activations::default(),
+            grad: vec![0.0; n],
+            d_out: Vec::new(),
+            d_in: Vec::new(),
+        }
     }
 
     /// One Adam step on L_Q = mean_b (Q(o_c, u) - y)^2; returns (loss, mean Q).
@@ -120,7 +129,8 @@ impl Critic {
             q_sum += q[i];
             self.d_out[i] = 2.0 * td / b as f32;
         }
-        self.net.backward(&mut self.ws, &self.d_out, Some(&mut self.grad), None);
+        self.net
+            .backward(&mut self.ws, &self.d_out, Some(&mut self.grad), None);
         self.opt.step(&mut self.net.params, &self.grad);
         (loss / b as f32, q_sum / b as f32)
     }
@@ -128,9 +138,11 @@ impl Critic {
     /// dQ/d(input) of the last forward pass for the rows where `use_row`, scaled by `scale`.
     fn input_grad(&mut self, use_row: &[bool], scale: f32) -> &[f32] {
         self.d_out.clear();
-        self.d_out.extend(use_row.iter().map(|&u| if u { scale } else { 0.0 }));
+        self.d_out
+            .extend(use_row.iter().map(|&u| if u { scale } else { 0.0 }));
         self.d_in.resize(use_row.len() * self.net.input_dim(), 0.0);
-        self.net.backward(&mut self.ws, &self.d_out, None, Some(&mut self.d_in));
+        self.net
+            .backward(&mut self.ws, &self.d_out, None, Some(&mut self.d_in));
         &self.d_in
     }
 }
@@ -185,20 +197,32 @@ struct Workspace {
 fn forward_halves(net: &Mlp, x: &[f32], b: usize, ws: &mut [Activations; 2], out: &mut Vec<f32>) {
     let (b0, d) = (b / 2, net.input_dim());
     let [w0, w1] = ws;
-    let (o0, o1) = rayon::join(|| net.forward(&x[..b0 * d], b0, w0).to_vec(), || net.forward(&x[b0 * d..], b - b0, w1).to_vec());
+    let (o0, o1) = rayon::join(
+        || net.forward(&x[..b0 * d], b0, w0).to_vec(),
+        || net.forward(&x[b0 * d..], b - b0, w1).to_vec(),
+    );
     out.clear();
     out.extend_from_slice(&o0);
     out.extend_from_slice(&o1);
 }
 
 /// Parameter gradient of the last [`forward_halves`] for `d_out`, summed over both halves.
-fn backward_halves(net: &Mlp, ws: &mut [Activations; 2], d_out: &[f32], grads: &mut [Vec<f32>; 2], grad: &mut Vec<f32>) {
+fn backward_halves(
+    net: &Mlp,
+    ws: &mut [Activations; 2],
+    d_out: &[f32],
+    grads: &mut [Vec<f32>; 2],
+    grad: &mut Vec<f32>,
+) {
     let split = ws[0].batch * net.output_dim();
     let [w0, w1] = ws;
     let [g0, g1] = grads;
     g0.resize(net.params.len(), 0.0);
     g1.resize(net.params.len(), 0.0);
-    rayon::join(|| net.backward(w0, &d_out[..split], Some(g0), None), || net.backward(w1, &d_out[split..], Some(g1), None));
+    rayon::join(
+        || net.backward(w0, &d_out[..split], Some(g0), None),
+        || net.backward(w1, &d_out[split..], Some(g1), None),
+    );
     grad.clear();
     grad.extend(g0.iter().zip(g1.iter()).map(|(a, b)| a + b));
 }
@@ -211,11 +235,21 @@ fn anchor_mean(actor: &mut Mlp, ws: &mut Activations) {
 }
 
 /// Rows `[o_c, o[d - extra..d], u]` for the critics (`d`: the width of a row of `obs`).
-fn critic_input(critic_obs: &[f32], obs: &[f32], extra: usize, actions: &[f32], out: &mut Vec<f32>) {
+fn critic_input(
+    critic_obs: &[f32],
+    obs: &[f32],
+    extra: usize,
+    actions: &[f32],
+    out: &mut Vec<f32>,
+) {
     out.clear();
     let b = actions.len() / ACT;
     let d = obs.len() / b;
-    for (i, (oc, a)) in critic_obs.chunks_exact(CRITIC_OBS_DIM).zip(actions.chunks_exact(ACT)).enumerate() {
+    for (i, (oc, a)) in critic_obs
+        .chunks_exact(CRITIC_OBS_DIM)
+        .zip(actions.chunks_exact(ACT))
+        .enumerate()
+    {
         out.extend_from_slice(oc);
         out.extend_from_slice(&obs[(i + 1) * d - extra..(i + 1) * d]);
         out.extend_from_slice(a);
@@ -224,7 +258,13 @@ fn critic_input(critic_obs: &[f32], obs: &[f32], extra: usize, actions: &[f32], 
 
 /// Add `lambda mean_k |tanh mu(x_k) - tanh mu(y_k)|^2` over the head rows `x` paired with the
 /// rows `y..` into `d_head` (its gradient); returns the term.
-fn smoothness_term(head: &[f32], d_head: &mut [f32], x: std::ops::Range<usize>, y: usize, lambda: f32) -> f32 {
+fn smoothness_term(
+    head: &[f32],
+    d_head: &mut [f32],
+    x: std::ops::Range<usize>,
+    y: usize,
+    lambda: f32,
+) -> f32 {
     let n = x.len() as f32;
     let mut loss = 0.0;
     for (k, i) in x.enumerate() {
@@ -247,7 +287,17 @@ fn smoothness_term(head: &[f32], d_head: &mut [f32], x: std::ops::Range<usize>, 
 /// rows paired with the first `n` observations, `[o_next (n rows); o_perturbed (n rows)]`,
 /// empty when smoothness is off.
 #[allow(clippy::too_many_arguments)]
-fn actor_loss_grad(actor: &Mlp, q1: &mut Critic, q2: &mut Critic, ws: &mut Workspace, obs: &[f32], critic_obs: &[f32], smooth_in: &[f32], hyper: &SacHyper, alpha: f32) -> (f32, f32) {
+fn actor_loss_grad(
+    actor: &Mlp,
+    q1: &mut Critic,
+    q2: &mut Critic,
+    ws: &mut Workspace,
+    obs: &[f32],
+    critic_obs: &[f32],
+    smooth_in: &[f32],
+    hyper: &SacHyper,
+    alpha: f32,
+) -> (f32, f32) {
     let (sm, log_std_range) = (hyper.smooth, hyper.log_std_range);
     let b = ws.eps.len() / ACT;
     let n = smooth_in.len() / (2 * actor.input_dim());
@@ -256,11 +306,26 @@ fn actor_loss_grad(actor: &Mlp, q1: &mut Critic, q2: &mut Critic, ws: &mut Works
     ws.actor_in.extend_from_slice(obs);
     ws.actor_in.extend_from_slice(smooth_in);
     let rows = b + 2 * n;
-    forward_halves(actor, &ws.actor_in, rows, &mut ws.actor_halves, &mut ws.head);
+    forward_halves(
+        actor,
+        &ws.actor_in,
+        rows,
+        &mut ws.actor_halves,
+        &mut ws.head,
+    );
     squash::sample(&ws.head[..b * 2 * ACT], &ws.eps, log_std_range, &mut ws.pi);
-    critic_input(critic_obs, obs, hyper.critic_extra, &ws.pi.a, &mut ws.critic_in);
+    critic_input(
+        critic_obs,
+        obs,
+        hyper.critic_extra,
+        &ws.pi.a,
+        &mut ws.critic_in,
+    );
     let pi_in = &ws.critic_in;
-    let (q1_pi, q2_pi) = rayon::join(|| q1.net.forward(pi_in, b, &mut q1.ws).to_vec(), || q2.net.forward(pi_in, b, &mut q2.ws).to_vec());
+    let (q1_pi, q2_pi) = rayon::join(
+        || q1.net.forward(pi_in, b, &mut q1.ws).to_vec(),
+        || q2.net.forward(pi_in, b, &mut q2.ws).to_vec(),
+    );
     ws.use_q1.clear();
     ws.use_q1.extend((0..b).map(|i| q1_pi[i] <= q2_pi[i]));
     ws.use_q2.clear();
@@ -273,7 +338,10 @@ fn actor_loss_grad(actor: &Mlp, q1: &mut Critic, q2: &mut Critic, ws: &mut Works
     // dL/du = -(1/B) dQ_min/du, through whichever critic is the min for each row.
     let scale = -1.0 / b as f32;
     let (use_q1, use_q2) = (&ws.use_q1, &ws.use_q2);
-    let (dq1, dq2) = rayon::join(|| q1.input_grad(use_q1, scale).to_vec(), || q2.input_grad(use_q2, scale).to_vec());
+    let (dq1, dq2) = rayon::join(
+        || q1.input_grad(use_q1, scale).to_vec(),
+        || q2.input_grad(use_q2, scale).to_vec(),
+    );
     ws.d_a.clear();
     let critic_in = q1.net.input_dim();
     for i in 0..b {
@@ -294,7 +362,13 @@ fn actor_loss_grad(actor: &Mlp, q1: &mut Critic, q2: &mut Critic, ws: &mut Works
         smooth_loss += smoothness_term(&ws.head, &mut ws.d_head, 0..n, b, sm.temporal);
         smooth_loss += smoothness_term(&ws.head, &mut ws.d_head, 0..n, b + n, sm.spatial);
     }
-    backward_halves(actor, &mut ws.actor_halves, &ws.d_head, &mut ws.actor_grads, &mut ws.actor_grad);
+    backward_halves(
+        actor,
+        &mut ws.actor_halves,
+        &ws.d_head,
+        &mut ws.actor_grads,
+        &mut ws.actor_grad,
+    );
     (actor_loss + smooth_loss, smooth_loss)
 }
 
@@ -302,21 +376,50 @@ impl Sac {
     /// The actor loss at fixed noise `eps` (`[B, 4]`) and its gradient with respect to the
     /// actor's parameters, without changing anything (gradient tests).
     /// `smooth_in` is `[o_next; o_perturbed]` for the first rows of `obs` (empty: no smoothness terms).
-    pub fn actor_loss_and_grad(&mut self, obs: &[f32], critic_obs: &[f32], eps: &[f32], smooth_in: &[f32]) -> (f32, Vec<f32>) {
+    pub fn actor_loss_and_grad(
+        &mut self,
+        obs: &[f32],
+        critic_obs: &[f32],
+        eps: &[f32],
+        smooth_in: &[f32],
+    ) -> (f32, Vec<f32>) {
         self.ws.eps.clear();
         self.ws.eps.extend_from_slice(eps);
         let alpha = self.log_alpha.exp();
-        let (loss, _) = actor_loss_grad(&self.actor, &mut self.q1, &mut self.q2, &mut self.ws, obs, critic_obs, smooth_in, &self.hyper, alpha);
+        let (loss, _) = actor_loss_grad(
+            &self.actor,
+            &mut self.q1,
+            &mut self.q2,
+            &mut self.ws,
+            obs,
+            critic_obs,
+            smooth_in,
+            &self.hyper,
+            alpha,
+        );
         (loss, self.ws.actor_grad.clone())
     }
 
     /// Fresh networks for actor observations of width `obs_dim`, initialised from `rng`.
     pub fn new(cfg: &SacConfig, obs_dim: usize, rng: &mut CounterRng) -> Self {
         let mut uniform = || rng.uniform();
-        let actor_sizes: Vec<usize> = std::iter::once(obs_dim).chain(cfg.actor_hidden.iter().copied()).chain([2 * ACT]).collect();
-        let critic_extra = if cfg.critic_observes_command { COMMAND_OBS_DIM } else { 0 };
-        assert!(obs_dim >= critic_extra + 3, "the actor observation ({obs_dim}) must hold the critics' {critic_extra} extra values");
-        let critic_sizes: Vec<usize> = std::iter::once(CRITIC_OBS_DIM + critic_extra + ACT).chain(cfg.critic_hidden.iter().copied()).chain([1]).collect();
+        let actor_sizes: Vec<usize> = std::iter::once(obs_dim)
+            .chain(cfg.actor_hidden.iter().copied())
+            .chain([2 * ACT])
+            .collect();
+        let critic_extra = if cfg.critic_observes_command {
+            COMMAND_OBS_DIM
+        } else {
+            0
+        };
+        assert!(
+            obs_dim >= critic_extra + 3,
+            "the actor observation ({obs_dim}) must hold the critics' {critic_extra} extra values"
+        );
+        let critic_sizes: Vec<usize> = std::iter::once(CRITIC_OBS_DIM + critic_extra + ACT)
+            .chain(cfg.critic_hidden.iter().copied())
+            .chain([1])
+            .collect();
         let mut actor = Mlp::new(&actor_sizes, &mut uniform);
         // Output layer: mean weights scaled, log-std weights zero and bias = initial log-std.
         let last = actor.num_layers() - 1;
@@ -325,7 +428,11 @@ impl Sac {
         for k in 0..n_in {
             for j in 0..2 * ACT {
                 let p = &mut actor.params[w + k * 2 * ACT + j];
-                *p = if j < ACT { *p * cfg.initial_mean_scale as f32 } else { 0.0 };
+                *p = if j < ACT {
+                    *p * cfg.initial_mean_scale as f32
+                } else {
+                    0.0
+                };
             }
         }
         for j in 0..ACT {
@@ -388,17 +495,48 @@ impl Sac {
     pub fn update(&mut self, batch: &Batch, rng: &mut CounterRng) -> UpdateStats {
         let b = batch.len;
         let hyper = self.hyper;
-        let SacHyper { gamma, tau, target_entropy, log_std_range, actor_avg_tau, anchor_mean: anchored, smooth, critic_extra } = hyper;
+        let SacHyper {
+            gamma,
+            tau,
+            target_entropy,
+            log_std_range,
+            actor_avg_tau,
+            anchor_mean: anchored,
+            smooth,
+            critic_extra,
+        } = hyper;
         let alpha = self.log_alpha.exp();
-        let Sac { actor, actor_avg, actor_opt, q1, q2, log_alpha, alpha_opt, ws, .. } = self;
+        let Sac {
+            actor,
+            actor_avg,
+            actor_opt,
+            q1,
+            q2,
+            log_alpha,
+            alpha_opt,
+            ws,
+            ..
+        } = self;
 
         // 1. Soft Q target, no gradients:
         //    y = r + gamma (1 - terminated) (min_k Q'_k(o_c', u') - alpha log pi(u' | o')), u' ~ pi(. | o')
         ws.eps.resize(b * ACT, 0.0);
         rng.fill_normal(&mut ws.eps);
-        forward_halves(actor, &batch.next_obs, b, &mut ws.actor_halves, &mut ws.head);
+        forward_halves(
+            actor,
+            &batch.next_obs,
+            b,
+            &mut ws.actor_halves,
+            &mut ws.head,
+        );
         squash::sample(&ws.head, &ws.eps, log_std_range, &mut ws.pi);
-        critic_input(&batch.next_critic_obs, &batch.next_obs, critic_extra, &ws.pi.a, &mut ws.critic_in);
+        critic_input(
+            &batch.next_critic_obs,
+            &batch.next_obs,
+            critic_extra,
+            &ws.pi.a,
+            &mut ws.critic_in,
+        );
         let next_in = &ws.critic_in;
         let (q1_next_target, q2_next_target) = rayon::join(
             || q1.target.forward(next_in, b, &mut q1.ws_target).to_vec(),
@@ -406,14 +544,23 @@ impl Sac {
         );
         ws.next_q_value.clear();
         for i in 0..b {
-            let min_q_next_target = q1_next_target[i].min(q2_next_target[i]) - alpha * ws.pi.log_pi[i];
-            ws.next_q_value.push(batch.rewards[i] + gamma * (1.0 - batch.terminated[i]) * min_q_next_target);
+            let min_q_next_target =
+                q1_next_target[i].min(q2_next_target[i]) - alpha * ws.pi.log_pi[i];
+            ws.next_q_value
+                .push(batch.rewards[i] + gamma * (1.0 - batch.terminated[i]) * min_q_next_target);
         }
 
         // 2. Twin-Q loss L_Q = mean (Q_k(o_c, u) - y)^2 for k = 1, 2, one Adam step each, in parallel.
-        critic_input(&batch.critic_obs, &batch.obs, critic_extra, &batch.actions, &mut ws.critic_in);
+        critic_input(
+            &batch.critic_obs,
+            &batch.obs,
+            critic_extra,
+            &batch.actions,
+            &mut ws.critic_in,
+        );
         let (input, y) = (&ws.critic_in, &ws.next_q_value);
-        let ((q1_loss, q_mean), (q2_loss, _)) = rayon::join(|| q1.td_step(input, y), || q2.td_step(input, y));
+        let ((q1_loss, q_mean), (q2_loss, _)) =
+            rayon::join(|| q1.td_step(input, y), || q2.td_step(input, y));
 
         // 3. Actor loss L_pi = mean (alpha log pi(u|o) - min_k Q_k(o_c, u)), u = tanh(mu + sigma eps),
         //    + L_T + L_S on the first n rows: o_next from the batch, o_perturbed = o + sigma_S n.
@@ -429,7 +576,17 @@ impl Sac {
                 *x = o + smooth.spatial_std * *x;
             }
         }
-        let (actor_loss, smooth_loss) = actor_loss_grad(actor, q1, q2, ws, &batch.obs, &batch.critic_obs, &smooth_in, &hyper, alpha);
+        let (actor_loss, smooth_loss) = actor_loss_grad(
+            actor,
+            q1,
+            q2,
+            ws,
+            &batch.obs,
+            &batch.critic_obs,
+            &smooth_in,
+            &hyper,
+            alpha,
+        );
         ws.smooth_in = smooth_in;
         actor_opt.step(&mut actor.params, &ws.actor_grad);
         if anchored {
@@ -453,6 +610,14 @@ impl Sac {
         }
 
         self.updates += 1;
-        UpdateStats { q1_loss, q2_loss, q_mean, actor_loss, smooth_loss, alpha, log_pi: mean_log_pi }
+        UpdateStats {
+            q1_loss,
+            q2_loss,
+            q_mean,
+            actor_loss,
+            smooth_loss,
+            alpha,
+            log_pi: mean_log_pi,
+        }
     }
 }

@@ -27,13 +27,22 @@ pub struct Tensors {
 impl Tensors {
     /// Add an `f32` tensor.
     pub fn add_f32(&mut self, name: &str, shape: &[usize], data: &[f32]) {
-        assert_eq!(shape.iter().product::<usize>(), data.len(), "tensor {name}: shape does not match data");
-        self.f32s.push((name.to_string(), shape.to_vec(), bytemuck::cast_slice(data).to_vec()));
+        assert_eq!(
+            shape.iter().product::<usize>(),
+            data.len(),
+            "tensor {name}: shape does not match data"
+        );
+        self.f32s.push((
+            name.to_string(),
+            shape.to_vec(),
+            bytemuck::cast_slice(data).to_vec(),
+        ));
     }
 
     /// Add an opaque byte tensor (Pod structs).
     pub fn add_bytes(&mut self, name: &str, data: &[u8]) {
-        self.f32s.push((format!("{name}#u8"), vec![data.len()], data.to_vec()));
+        self.f32s
+            .push((format!("{name}#u8"), vec![data.len()], data.to_vec()));
     }
 
     /// Add an MLP's layers as `prefix.l{i}.weight` (`[in, out]`) and `prefix.l{i}.bias`.
@@ -41,7 +50,11 @@ impl Tensors {
         for l in 0..mlp.num_layers() {
             let (w, b) = mlp.layer_offsets(l);
             let (i, o) = (mlp.sizes[l], mlp.sizes[l + 1]);
-            self.add_f32(&format!("{prefix}.l{l}.weight"), &[i, o], &mlp.params[w..w + i * o]);
+            self.add_f32(
+                &format!("{prefix}.l{l}.weight"),
+                &[i, o],
+                &mlp.params[w..w + i * o],
+            );
             self.add_f32(&format!("{prefix}.l{l}.bias"), &[o], &mlp.params[b..b + o]);
         }
     }
@@ -52,11 +65,20 @@ impl Tensors {
             .f32s
             .iter()
             .map(|(n, s, d)| {
-                let dtype = if n.ends_with("#u8") { Dtype::U8 } else { Dtype::F32 };
-                Ok((n.clone(), TensorView::new(dtype, s.clone(), d).map_err(|e| anyhow::anyhow!("tensor {n}: {e:?}"))?))
+                let dtype = if n.ends_with("#u8") {
+                    Dtype::U8
+                } else {
+                    Dtype::F32
+                };
+                Ok((
+                    n.clone(),
+                    TensorView::new(dtype, s.clone(), d)
+                        .map_err(|e| anyhow::anyhow!("tensor {n}: {e:?}"))?,
+                ))
             })
             .collect::<Result<_>>()?;
-        let bytes = safetensors::serialize(views, &Some(meta)).map_err(|e| anyhow::anyhow!("safetensors: {e:?}"))?;
+        let bytes = safetensors::serialize(views, &Some(meta))
+            .map_err(|e| anyhow::anyhow!("safetensors: {e:?}"))?;
         atomic_write(path, &bytes)
     }
 }
@@ -75,22 +97,48 @@ pub const MAX_LAYER_WIDTH: usize = 8192;
 impl LoadedTensors {
     /// Read a safetensors file.
     pub fn read(path: &Path) -> Result<Self> {
-        let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-        let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| anyhow::anyhow!("{}: not a safetensors file ({e:?})", path.display()))?;
-        let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| anyhow::anyhow!("{}: {e:?}", path.display()))?;
+        let bytes =
+            std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let st = safetensors::SafeTensors::deserialize(&bytes)
+            .map_err(|e| anyhow::anyhow!("{}: not a safetensors file ({e:?})", path.display()))?;
+        let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
+            .map_err(|e| anyhow::anyhow!("{}: {e:?}", path.display()))?;
         let meta = header.metadata().clone().unwrap_or_default();
-        let tensors = st.tensors().into_iter().map(|(n, v)| (n, (v.dtype(), v.shape().to_vec(), v.data().to_vec()))).collect();
-        Ok(LoadedTensors { tensors, meta, path: path.to_path_buf() })
+        let tensors = st
+            .tensors()
+            .into_iter()
+            .map(|(n, v)| (n, (v.dtype(), v.shape().to_vec(), v.data().to_vec())))
+            .collect();
+        Ok(LoadedTensors {
+            tensors,
+            meta,
+            path: path.to_path_buf(),
+        })
     }
 
     /// An `f32` tensor of the given shape, every value finite.
     pub fn f32(&self, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
-        let (dtype, s, d) = self.tensors.get(name).with_context(|| format!("{}: tensor {name} missing", self.path.display()))?;
-        ensure!(*dtype == Dtype::F32, "{}: tensor {name} is stored as {dtype:?}, expected F32", self.path.display());
-        ensure!(s == shape, "{}: tensor {name} has shape {s:?}, expected {shape:?}", self.path.display());
+        let (dtype, s, d) = self
+            .tensors
+            .get(name)
+            .with_context(|| format!("{}: tensor {name} missing", self.path.display()))?;
+        ensure!(
+            *dtype == Dtype::F32,
+            "{}: tensor {name} is stored as {dtype:?}, expected F32",
+            self.path.display()
+        );
+        ensure!(
+            s == shape,
+            "{}: tensor {name} has shape {s:?}, expected {shape:?}",
+            self.path.display()
+        );
         let v: Vec<f32> = bytemuck::allocation::pod_collect_to_vec(d);
         if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-            bail!("{}: tensor {name} holds {} at index {i}: every value must be finite", self.path.display(), v[i]);
+            bail!(
+                "{}: tensor {name} holds {} at index {i}: every value must be finite",
+                self.path.display(),
+                v[i]
+            );
         }
         Ok(v)
     }
@@ -98,14 +146,16 @@ impl LoadedTensors {
     /// A byte tensor.
     pub fn bytes(&self, name: &str) -> Result<&[u8]> {
         let key = format!("{name}#u8");
-        let (dtype, _, d) = self.tensors.get(&key).with_context(|| format!("{}: tensor {name} missing", self.path.display()))?;
-        ensure!(*dtype == Dtype::U8, "{}: tensor {name} is stored as {dtype:?}, expected U8", self.path.display());
+        let (dtype, _, d) = self
+            .tensors
+            .get(&key)
+            .with_context(|| format!("{}: tensor {name} missing", self.path.display()))?;
+        ensure!(
+            *dtype == Dtype::U8,
+            "{}: tensor {name} is stored as {dtype:?}, expected U8",
+            self.path.display()
+        );
         Ok(d)
-    }
-
-    /// Whether the file holds a tensor of this name.
-    pub fn has(&self, name: &str) -> bool {
-        self.tensors.contains_key(name)
     }
 
     /// The MLP of layer sizes `sizes` stored under `prefix`: at least an input and an output
@@ -121,7 +171,10 @@ impl LoadedTensors {
             params.extend(self.f32(&format!("{prefix}.l{l}.weight"), &[sizes[l], sizes[l + 1]])?);
             params.extend(self.f32(&format!("{prefix}.l{l}.bias"), &[sizes[l + 1]])?);
         }
-        Ok(Mlp { sizes: sizes.to_vec(), params })
+        Ok(Mlp {
+            sizes: sizes.to_vec(),
+            params,
+        })
     }
 }
 
@@ -159,17 +212,28 @@ pub fn sac_tensors(sac: &Sac, t: &mut Tensors) -> HashMap<String, String> {
 
 /// Restore a [`Sac`] saved by [`sac_tensors`] into `sac` (built from the same config).
 pub fn load_sac(t: &LoadedTensors, sac: &mut Sac) -> Result<()> {
-    let steps: serde_json::Value = serde_json::from_str(t.meta.get("sac_steps").context("checkpoint has no sac_steps metadata")?)?;
-    let get = |k: &str| steps[k].as_u64().with_context(|| format!("sac_steps.{k} missing"));
+    let steps: serde_json::Value = serde_json::from_str(
+        t.meta
+            .get("sac_steps")
+            .context("checkpoint has no sac_steps metadata")?,
+    )?;
+    let get = |k: &str| {
+        steps[k]
+            .as_u64()
+            .with_context(|| format!("sac_steps.{k} missing"))
+    };
     let lr = sac.actor_opt.lr;
     sac.actor = t.mlp("actor", &sac.actor.sizes.clone())?;
-    // Checkpoints from before the averaged actor existed deploy the live actor.
-    sac.actor_avg = if t.has("actor_avg.l0.weight") { t.mlp("actor_avg", &sac.actor.sizes.clone())? } else { sac.actor.clone() };
+    sac.actor_avg = t.mlp("actor_avg", &sac.actor.sizes.clone())?;
     sac.actor_opt = load_adam(t, "actor", sac.actor.params.len(), lr, get("actor")?)?;
     for (name, c) in [("q1", &mut sac.q1), ("q2", &mut sac.q2)] {
         let sizes = c.net.sizes.clone();
         let net = t.mlp(name, &sizes)?;
-        let mut restored = Critic::from_parts(net, t.mlp(&format!("{name}_target"), &sizes)?, load_adam(t, name, c.net.params.len(), lr, get(name)?)?);
+        let mut restored = Critic::from_parts(
+            net,
+            t.mlp(&format!("{name}_target"), &sizes)?,
+            load_adam(t, name, c.net.params.len(), lr, get(name)?)?,
+        );
         std::mem::swap(c, &mut restored);
     }
     sac.log_alpha = t.f32("log_alpha", &[1])?[0];
@@ -178,18 +242,31 @@ pub fn load_sac(t: &LoadedTensors, sac: &mut Sac) -> Result<()> {
     Ok(())
 }
 
-/// Replay file tag. Version 1 (no extra values after the history) is still read.
+/// Replay file tag and format version.
 const REPLAY_MAGIC: &[u8; 8] = b"MAVRPL2\n";
-const REPLAY_MAGIC_V1: &[u8; 8] = b"MAVRPL1\n";
 
 /// Stream a replay buffer to `path` (atomically).
 pub fn write_replay(path: &Path, r: &ReplayBuffer) -> Result<()> {
     atomic_write_with(path, |w| {
         w.write_all(REPLAY_MAGIC)?;
-        for v in [r.capacity, r.obs_dim, r.extra_dim, r.critic_dim, r.len, r.head] {
+        for v in [
+            r.capacity,
+            r.obs_dim,
+            r.extra_dim,
+            r.critic_dim,
+            r.len,
+            r.head,
+        ] {
             w.write_all(&(v as u64).to_le_bytes())?;
         }
-        for a in [&r.obs, &r.next_tail, &r.critic_obs, &r.next_critic_obs, &r.actions, &r.rewards] {
+        for a in [
+            &r.obs,
+            &r.next_tail,
+            &r.critic_obs,
+            &r.next_critic_obs,
+            &r.actions,
+            &r.rewards,
+        ] {
             w.write_all(bytemuck::cast_slice(a))?;
         }
         w.write_all(&r.flags)?;
@@ -201,15 +278,27 @@ pub fn write_replay(path: &Path, r: &ReplayBuffer) -> Result<()> {
 /// `like` (capacity and widths; its contents are ignored). A header that disagrees with it, or
 /// a file whose size is not what its header implies, is refused before anything is allocated.
 pub fn read_replay(path: &Path, like: &ReplayBuffer) -> Result<ReplayBuffer> {
-    let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
-    let actual = file.metadata().with_context(|| format!("cannot stat {}", path.display()))?.len();
+    let file =
+        std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let actual = file
+        .metadata()
+        .with_context(|| format!("cannot stat {}", path.display()))?
+        .len();
     let mut f = std::io::BufReader::new(file);
-    let truncated = |what: &str| format!("{}: truncated ({actual} bytes) in its {what}", path.display());
+    let truncated = |what: &str| {
+        format!(
+            "{}: truncated ({actual} bytes) in its {what}",
+            path.display()
+        )
+    };
     let mut magic = [0u8; 8];
     f.read_exact(&mut magic).with_context(|| truncated("tag"))?;
-    let v1 = &magic == REPLAY_MAGIC_V1;
-    if !v1 && &magic != REPLAY_MAGIC {
-        bail!("{}: not a mavtrack replay file", path.display());
+    if &magic != REPLAY_MAGIC {
+        bail!(
+            "{}: not a replay file of this build's format ({:?})",
+            path.display(),
+            String::from_utf8_lossy(REPLAY_MAGIC).trim()
+        );
     }
     let mut read_u64 = || -> Result<u64> {
         let mut b = [0u8; 8];
@@ -217,7 +306,7 @@ pub fn read_replay(path: &Path, like: &ReplayBuffer) -> Result<ReplayBuffer> {
         Ok(u64::from_le_bytes(b))
     };
     let (capacity, obs_dim) = (read_u64()?, read_u64()?);
-    let extra_dim = if v1 { 0 } else { read_u64()? };
+    let extra_dim = read_u64()?;
     let (critic_dim, len, head) = (read_u64()?, read_u64()?, read_u64()?);
     let header = [capacity, obs_dim, extra_dim, critic_dim];
     let expected = [like.capacity, like.obs_dim, like.extra_dim, like.critic_dim].map(|v| v as u64);
@@ -227,24 +316,38 @@ pub fn read_replay(path: &Path, like: &ReplayBuffer) -> Result<ReplayBuffer> {
             path.display()
         );
     }
-    let head_ok = if len < capacity { head == len } else { head < capacity };
+    let head_ok = if len < capacity {
+        head == len
+    } else {
+        head < capacity
+    };
     if len > capacity || !head_ok {
-        bail!("{}: corrupt replay header (capacity {capacity}, len {len}, head {head})", path.display());
+        bail!(
+            "{}: corrupt replay header (capacity {capacity}, len {len}, head {head})",
+            path.display()
+        );
     }
     // Every value is 4 bytes but the flags (1 byte per transition).
     let per_row = 4 * (obs_dim + 3 + extra_dim + 2 * critic_dim + 4 + 1) as u128 + 1;
-    let header_bytes = 8 + 8 * if v1 { 5 } else { 6 };
+    let header_bytes = 8 + 8 * 6;
     let want = header_bytes + len as u128 * per_row;
     if want != actual as u128 {
         bail!("{}: {actual} bytes, but its header ({len} transitions) implies {want}: the file is truncated or corrupt", path.display());
     }
-    let (capacity, obs_dim, extra_dim, critic_dim, len) = (capacity as usize, obs_dim as usize, extra_dim as usize, critic_dim as usize, len as usize);
+    let (capacity, obs_dim, extra_dim, critic_dim, len) = (
+        capacity as usize,
+        obs_dim as usize,
+        extra_dim as usize,
+        critic_dim as usize,
+        len as usize,
+    );
     let mut r = ReplayBuffer::new(capacity, obs_dim, extra_dim, critic_dim);
     r.len = len;
     r.head = head as usize;
     let mut read_f32 = |n: usize| -> Result<Vec<f32>> {
         let mut v = vec![0.0f32; n];
-        f.read_exact(bytemuck::cast_slice_mut(&mut v)).with_context(|| truncated("data"))?;
+        f.read_exact(bytemuck::cast_slice_mut(&mut v))
+            .with_context(|| truncated("data"))?;
         Ok(v)
     };
     r.obs = read_f32(len * obs_dim)?;
@@ -254,7 +357,8 @@ pub fn read_replay(path: &Path, like: &ReplayBuffer) -> Result<ReplayBuffer> {
     r.actions = read_f32(len * 4)?;
     r.rewards = read_f32(len)?;
     r.flags = vec![0u8; len];
-    f.read_exact(&mut r.flags).with_context(|| truncated("flags"))?;
+    f.read_exact(&mut r.flags)
+        .with_context(|| truncated("flags"))?;
     Ok(r)
 }
 
@@ -267,11 +371,25 @@ const STAGING_PREFIX: &str = ".staging-";
 /// `dir/<kind>.json` is pointed at it atomically and only then are the older `<kind>-*`
 /// directories deleted. A failed `fill` removes its staging directory and leaves the previous
 /// checkpoint and pointer as they were.
-pub fn commit_checkpoint(dir: &Path, kind: &str, tag: u64, fill: impl FnOnce(&Path) -> Result<()>) -> Result<PathBuf> {
+pub fn commit_checkpoint(
+    dir: &Path,
+    kind: &str,
+    tag: u64,
+    fill: impl FnOnce(&Path) -> Result<()>,
+) -> Result<PathBuf> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     remove_leftovers(dir)?;
     let base = format!("{kind}-{tag:012}");
-    let name = (0..).map(|n| if n == 0 { base.clone() } else { format!("{base}.{n}") }).find(|n| !dir.join(n).exists()).expect("an unused name");
+    let name = (0..)
+        .map(|n| {
+            if n == 0 {
+                base.clone()
+            } else {
+                format!("{base}.{n}")
+            }
+        })
+        .find(|n| !dir.join(n).exists())
+        .expect("an unused name");
     let staging = dir.join(format!("{STAGING_PREFIX}{name}"));
     let written = std::fs::create_dir(&staging)
         .map_err(|e| write_error(e.into(), &staging, 0))
@@ -282,14 +400,25 @@ pub fn commit_checkpoint(dir: &Path, kind: &str, tag: u64, fill: impl FnOnce(&Pa
         return Err(e);
     }
     let target = dir.join(&name);
-    std::fs::rename(&staging, &target).with_context(|| format!("cannot rename {} to {}", staging.display(), target.display()))?;
+    std::fs::rename(&staging, &target).with_context(|| {
+        format!(
+            "cannot rename {} to {}",
+            staging.display(),
+            target.display()
+        )
+    })?;
     sync_dir(dir)?;
-    atomic_write(&dir.join(format!("{kind}.json")), serde_json::json!({ "dir": name }).to_string().as_bytes())?;
+    atomic_write(
+        &dir.join(format!("{kind}.json")),
+        serde_json::json!({ "dir": name }).to_string().as_bytes(),
+    )?;
     for e in std::fs::read_dir(dir)? {
         let e = e?;
         let n = e.file_name().to_string_lossy().to_string();
         if n.starts_with(&format!("{kind}-")) && n != name && e.path().is_dir() {
-            std::fs::remove_dir_all(e.path()).with_context(|| format!("cannot remove the old checkpoint {}", e.path().display()))?;
+            std::fs::remove_dir_all(e.path()).with_context(|| {
+                format!("cannot remove the old checkpoint {}", e.path().display())
+            })?;
         }
     }
     sync_dir(dir)?;
@@ -299,15 +428,19 @@ pub fn commit_checkpoint(dir: &Path, kind: &str, tag: u64, fill: impl FnOnce(&Pa
 /// Delete what a crash can leave in `dir`: staging directories and temporary files (`*.tmp`),
 /// none of which any pointer names.
 pub fn remove_leftovers(dir: &Path) -> Result<()> {
-    let Ok(entries) = std::fs::read_dir(dir) else { return Ok(()) };
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(());
+    };
     for e in entries {
         let e = e?;
         let n = e.file_name().to_string_lossy().to_string();
         let path = e.path();
         if n.starts_with(STAGING_PREFIX) && path.is_dir() {
-            std::fs::remove_dir_all(&path).with_context(|| format!("cannot remove the leftover {}", path.display()))?;
+            std::fs::remove_dir_all(&path)
+                .with_context(|| format!("cannot remove the leftover {}", path.display()))?;
         } else if n.ends_with(TMP_SUFFIX) && path.is_file() {
-            std::fs::remove_file(&path).with_context(|| format!("cannot remove the leftover {}", path.display()))?;
+            std::fs::remove_file(&path)
+                .with_context(|| format!("cannot remove the leftover {}", path.display()))?;
         }
     }
     Ok(())
@@ -319,11 +452,23 @@ pub fn checkpoint_dir(dir: &Path, kind: &str) -> Result<Option<PathBuf>> {
     if !p.exists() {
         return Ok(None);
     }
-    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&p)?).with_context(|| format!("{} is corrupt", p.display()))?;
-    let name = v["dir"].as_str().with_context(|| format!("{} has no dir", p.display()))?;
-    ensure!(!name.contains(['/', '\\']) && name.starts_with(&format!("{kind}-")), "{}: {name:?} is not a {kind} checkpoint name", p.display());
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&p)?)
+        .with_context(|| format!("{} is corrupt", p.display()))?;
+    let name = v["dir"]
+        .as_str()
+        .with_context(|| format!("{} has no dir", p.display()))?;
+    ensure!(
+        !name.contains(['/', '\\']) && name.starts_with(&format!("{kind}-")),
+        "{}: {name:?} is not a {kind} checkpoint name",
+        p.display()
+    );
     let target = dir.join(name);
-    ensure!(target.is_dir(), "{} names {}, which does not exist", p.display(), target.display());
+    ensure!(
+        target.is_dir(),
+        "{} names {}, which does not exist",
+        p.display(),
+        target.display()
+    );
     Ok(Some(target))
 }
 
@@ -355,7 +500,10 @@ mod tests {
         assert_ne!(first, second);
         assert_eq!(checkpoint_dir(&d, "latest").unwrap().unwrap(), second);
         assert_eq!(std::fs::read_to_string(second.join("data")).unwrap(), "two");
-        assert!(!first.exists(), "the older one is deleted after the pointer moved");
+        assert!(
+            !first.exists(),
+            "the older one is deleted after the pointer moved"
+        );
     }
 
     #[test]
@@ -364,21 +512,36 @@ mod tests {
         let first = commit_checkpoint(&d, "latest", 10, |p| write(p, "ok")).unwrap();
         let err = commit_checkpoint(&d, "latest", 20, |p| {
             write(p, "partial")?;
-            atomic_write_with(&p.join("replay.bin"), |_| Err(std::io::Error::from_raw_os_error(28).into()))
+            atomic_write_with(&p.join("replay.bin"), |_| {
+                Err(std::io::Error::from_raw_os_error(28).into())
+            })
         })
         .unwrap_err();
         let msg = format!("{err:#}");
-        assert!(msg.contains("replay.bin") && msg.contains("disk is full"), "{msg}");
+        assert!(
+            msg.contains("replay.bin") && msg.contains("disk is full"),
+            "{msg}"
+        );
         assert_eq!(checkpoint_dir(&d, "latest").unwrap().unwrap(), first);
         assert_eq!(std::fs::read_to_string(first.join("data")).unwrap(), "ok");
-        let names: Vec<String> = std::fs::read_dir(&d).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().to_string()).collect();
-        assert_eq!(names.len(), 2, "the checkpoint and its pointer only: {names:?}");
+        let names: Vec<String> = std::fs::read_dir(&d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
+            .collect();
+        assert_eq!(
+            names.len(),
+            2,
+            "the checkpoint and its pointer only: {names:?}"
+        );
         // Leftovers of a crash (a staging directory, a temporary pointer) do not block the next save.
         std::fs::create_dir_all(d.join(".staging-latest-000000000030/x")).unwrap();
         std::fs::write(d.join("latest.json.tmp"), "{").unwrap();
         let third = commit_checkpoint(&d, "latest", 30, |p| write(p, "three")).unwrap();
         assert_eq!(checkpoint_dir(&d, "latest").unwrap().unwrap(), third);
-        let names: Vec<String> = std::fs::read_dir(&d).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().to_string()).collect();
+        let names: Vec<String> = std::fs::read_dir(&d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
+            .collect();
         assert_eq!(names.len(), 2, "{names:?}");
     }
 
@@ -387,8 +550,11 @@ mod tests {
         let d = dir("pointer");
         std::fs::create_dir_all(&d).unwrap();
         std::fs::write(d.join("latest.json"), r#"{"dir": "latest-000000000010"}"#).unwrap();
-        assert!(format!("{:#}", checkpoint_dir(&d, "latest").unwrap_err()).contains("does not exist"));
+        assert!(
+            format!("{:#}", checkpoint_dir(&d, "latest").unwrap_err()).contains("does not exist")
+        );
         std::fs::write(d.join("latest.json"), r#"{"dir": "../../etc"}"#).unwrap();
-        assert!(format!("{:#}", checkpoint_dir(&d, "latest").unwrap_err()).contains("not a latest checkpoint name"));
+        assert!(format!("{:#}", checkpoint_dir(&d, "latest").unwrap_err())
+            .contains("not a latest checkpoint name"));
     }
 }

@@ -22,7 +22,8 @@ pub const OBS_LAYOUT_COMMAND: &str = "noisy-error-history-oldest-first+thrust+la
 /// Observation layout tag with `task.observe_command` and `task.thrust_washout`: as
 /// [`OBS_LAYOUT_COMMAND`], the thrust relative to its low-pass filter
 /// ([`PolicyMeta::thrust_washout_gain`]).
-pub const OBS_LAYOUT_COMMAND_WASHOUT: &str = "noisy-error-history-oldest-first+thrust-washout+last-command/v1";
+pub const OBS_LAYOUT_COMMAND_WASHOUT: &str =
+    "noisy-error-history-oldest-first+thrust-washout+last-command/v1";
 
 /// The observation layout tag of environments built from `sim`.
 pub fn obs_layout(sim: &SimParams) -> &'static str {
@@ -49,24 +50,39 @@ pub const ACTION_LAYOUT: &str = "tanh-normalised-[wx,wy,wz,lambda]/v1";
 pub const ACTION_LAYOUT_RELATIVE: &str = "tanh-normalised-[wx,wy,wz,lambda*f/(m0g)]/v1";
 /// Action layout tag with `task.thrust_rate_mapping = "relative_above_hover"`: the thrust rate
 /// scaled by max(f / (m0 g), 1).
-pub const ACTION_LAYOUT_RELATIVE_ABOVE_HOVER: &str = "tanh-normalised-[wx,wy,wz,lambda*max(f/(m0g),1)]/v1";
+pub const ACTION_LAYOUT_RELATIVE_ABOVE_HOVER: &str =
+    "tanh-normalised-[wx,wy,wz,lambda*max(f/(m0g),1)]/v1";
 
 /// Each thrust-rate mapping: its [`thrust_rate_mapping`] code, its action layout tag and its
 /// name in `task.thrust_rate_mapping`.
 const ACTION_LAYOUTS: [(u32, &str, &str); 3] = [
     (thrust_rate_mapping::ABSOLUTE, ACTION_LAYOUT, "absolute"),
-    (thrust_rate_mapping::RELATIVE, ACTION_LAYOUT_RELATIVE, "relative"),
-    (thrust_rate_mapping::RELATIVE_ABOVE_HOVER, ACTION_LAYOUT_RELATIVE_ABOVE_HOVER, "relative_above_hover"),
+    (
+        thrust_rate_mapping::RELATIVE,
+        ACTION_LAYOUT_RELATIVE,
+        "relative",
+    ),
+    (
+        thrust_rate_mapping::RELATIVE_ABOVE_HOVER,
+        ACTION_LAYOUT_RELATIVE_ABOVE_HOVER,
+        "relative_above_hover",
+    ),
 ];
 
 /// The `task.thrust_rate_mapping` name of a [`thrust_rate_mapping`] code.
 fn mapping_name(code: u32) -> &'static str {
-    ACTION_LAYOUTS.iter().find(|l| l.0 == code).map_or("unknown", |l| l.2)
+    ACTION_LAYOUTS
+        .iter()
+        .find(|l| l.0 == code)
+        .map_or("unknown", |l| l.2)
 }
 
 /// The action layout tag of environments built from `sim`.
 pub fn action_layout(sim: &SimParams) -> &'static str {
-    ACTION_LAYOUTS.iter().find(|l| l.0 == sim.thrust_rate_mapping).map_or(ACTION_LAYOUT, |l| l.1)
+    ACTION_LAYOUTS
+        .iter()
+        .find(|l| l.0 == sim.thrust_rate_mapping)
+        .map_or(ACTION_LAYOUT, |l| l.1)
 }
 
 /// Version of the policy file format this build writes and reads (`PolicyMeta::format_version`).
@@ -124,22 +140,48 @@ impl PolicyMeta {
     pub fn validate(&self) -> Result<()> {
         let known_obs = [OBS_LAYOUT, OBS_LAYOUT_COMMAND, OBS_LAYOUT_COMMAND_WASHOUT];
         if !known_obs.contains(&self.obs_layout.as_str()) {
-            bail!("obs_layout = {:?}: must be one of {known_obs:?}", self.obs_layout);
+            bail!(
+                "obs_layout = {:?}: must be one of {known_obs:?}",
+                self.obs_layout
+            );
         }
         if !ACTION_LAYOUTS.iter().any(|l| l.1 == self.action_layout) {
             let known: Vec<&str> = ACTION_LAYOUTS.iter().map(|l| l.1).collect();
-            bail!("action_layout = {:?}: must be one of {known:?}", self.action_layout);
+            bail!(
+                "action_layout = {:?}: must be one of {known:?}",
+                self.action_layout
+            );
         }
         let in_range = |field: &str, v: f32, lo: f32, hi: f32, lo_open: bool| -> Result<()> {
             let ok = v.is_finite() && if lo_open { v > lo } else { v >= lo } && v <= hi;
-            ensure!(ok, "{field} = {v}: must be in {}{lo}, {hi}]", if lo_open { "(" } else { "[" });
+            ensure!(
+                ok,
+                "{field} = {v}: must be in {}{lo}, {hi}]",
+                if lo_open { "(" } else { "[" }
+            );
             Ok(())
         };
         let max_h = crate::config::MAX_HISTORY;
-        ensure!((1..=max_h).contains(&self.history_len), "history_len = {}: must be in [1, {max_h}]", self.history_len);
+        ensure!(
+            (1..=max_h).contains(&self.history_len),
+            "history_len = {}: must be in [1, {max_h}]",
+            self.history_len
+        );
         in_range("sampling_time", self.sampling_time, 0.0, 1.0, true)?;
-        in_range("nominal_hover_thrust", self.nominal_hover_thrust, 0.0, 1e7, true)?;
-        in_range("thrust_washout_gain", self.thrust_washout_gain, 0.0, 0.999_999, false)?;
+        in_range(
+            "nominal_hover_thrust",
+            self.nominal_hover_thrust,
+            0.0,
+            1e7,
+            true,
+        )?;
+        in_range(
+            "thrust_washout_gain",
+            self.thrust_washout_gain,
+            0.0,
+            0.999_999,
+            false,
+        )?;
         for (i, v) in self.set_point.iter().enumerate() {
             in_range(&format!("set_point[{i}]"), *v, -100.0, 100.0, false)?;
         }
@@ -155,10 +197,16 @@ impl PolicyMeta {
         let sizes = &self.actor_sizes;
         let max_w = super::checkpoint::MAX_LAYER_WIDTH;
         ensure!(
-            sizes.len() >= 2 && sizes.len() <= 18 && sizes.iter().all(|&w| (1..=max_w).contains(&w)),
+            sizes.len() >= 2
+                && sizes.len() <= 18
+                && sizes.iter().all(|&w| (1..=max_w).contains(&w)),
             "actor_sizes = {sizes:?}: must be 2 to 18 widths, each in [1, {max_w}]"
         );
-        let extra = if self.obs_layout == OBS_LAYOUT { 0 } else { COMMAND_OBS_DIM };
+        let extra = if self.obs_layout == OBS_LAYOUT {
+            0
+        } else {
+            COMMAND_OBS_DIM
+        };
         let width = 3 * self.history_len as usize + extra;
         ensure!(
             sizes[0] == width,
@@ -166,7 +214,11 @@ impl PolicyMeta {
             sizes[0],
             self.obs_layout
         );
-        ensure!(*sizes.last().unwrap() == 2 * ACT, "actor_sizes = {sizes:?}: the last width must be {} (mean and log-std of 4 actions)", 2 * ACT);
+        ensure!(
+            *sizes.last().unwrap() == 2 * ACT,
+            "actor_sizes = {sizes:?}: the last width must be {} (mean and log-std of 4 actions)",
+            2 * ACT
+        );
         Ok(())
     }
 }
@@ -191,7 +243,12 @@ pub struct Policy {
 
 impl Policy {
     /// Wrap an actor trained on `sim` with action scale `action_scale`.
-    pub fn new(actor: Mlp, sim: &SimParams, action_scale: [f32; ACT], provenance: HashMap<String, String>) -> Self {
+    pub fn new(
+        actor: Mlp,
+        sim: &SimParams,
+        action_scale: [f32; ACT],
+        provenance: HashMap<String, String>,
+    ) -> Self {
         let meta = PolicyMeta {
             format_version: POLICY_FORMAT_VERSION,
             obs_layout: obs_layout(sim).into(),
@@ -209,14 +266,24 @@ impl Policy {
             crate_version: env!("CARGO_PKG_VERSION").into(),
             provenance,
         };
-        Policy { actor, meta, ws: Activations::default() }
+        Policy {
+            actor,
+            meta,
+            ws: Activations::default(),
+        }
     }
 
     /// Write the policy file (atomically).
     pub fn save(&self, path: &Path) -> Result<()> {
         let mut t = Tensors::default();
         t.add_mlp("actor", &self.actor);
-        t.write(path, HashMap::from([("mavtrack_policy".to_string(), serde_json::to_string(&self.meta)?)]))
+        t.write(
+            path,
+            HashMap::from([(
+                "mavtrack_policy".to_string(),
+                serde_json::to_string(&self.meta)?,
+            )]),
+        )
     }
 
     /// Read a policy file: its format version, metadata (every value in its range) and actor
@@ -224,27 +291,47 @@ impl Policy {
     /// naming the field and the allowed range.
     pub fn load(path: &Path) -> Result<Self> {
         let t = LoadedTensors::read(path)?;
-        let text = t.meta.get("mavtrack_policy").with_context(|| format!("{}: not a mavtrack policy file (no metadata)", path.display()))?;
-        let version = serde_json::from_str::<serde_json::Value>(text).ok().and_then(|v| v.get("format_version").and_then(|f| f.as_u64()));
+        let text = t.meta.get("mavtrack_policy").with_context(|| {
+            format!(
+                "{}: not a mavtrack policy file (no metadata)",
+                path.display()
+            )
+        })?;
+        let version = serde_json::from_str::<serde_json::Value>(text)
+            .ok()
+            .and_then(|v| v.get("format_version").and_then(|f| f.as_u64()));
         if version != Some(u64::from(POLICY_FORMAT_VERSION)) {
-            let found = version.map_or("none (a file from before format versions)".to_string(), |v| v.to_string());
+            let found = version.map_or(
+                "none (a file from before format versions)".to_string(),
+                |v| v.to_string(),
+            );
             bail!("{}: policy format version {found}; this build reads version {POLICY_FORMAT_VERSION}", path.display());
         }
-        let meta: PolicyMeta = serde_json::from_str(text).with_context(|| format!("{}: policy metadata unreadable", path.display()))?;
-        meta.validate().with_context(|| format!("{}: invalid policy metadata", path.display()))?;
+        let meta: PolicyMeta = serde_json::from_str(text)
+            .with_context(|| format!("{}: policy metadata unreadable", path.display()))?;
+        meta.validate()
+            .with_context(|| format!("{}: invalid policy metadata", path.display()))?;
         let actor = t.mlp("actor", &meta.actor_sizes)?;
-        Ok(Policy { actor, meta, ws: Activations::default() })
+        Ok(Policy {
+            actor,
+            meta,
+            ws: Activations::default(),
+        })
     }
 
     /// Whether the policy reads the command state after the history (`task.observe_command`).
     pub fn observes_command(&self) -> bool {
-        self.meta.obs_layout == OBS_LAYOUT_COMMAND || self.meta.obs_layout == OBS_LAYOUT_COMMAND_WASHOUT
+        self.meta.obs_layout == OBS_LAYOUT_COMMAND
+            || self.meta.obs_layout == OBS_LAYOUT_COMMAND_WASHOUT
     }
 
     /// The [`thrust_rate_mapping`] code of the policy's thrust-rate action
     /// (`task.thrust_rate_mapping`); `None` for a layout this build does not know.
     pub fn thrust_rate_mapping(&self) -> Option<u32> {
-        ACTION_LAYOUTS.iter().find(|l| l.1 == self.meta.action_layout).map(|l| l.0)
+        ACTION_LAYOUTS
+            .iter()
+            .find(|l| l.1 == self.meta.action_layout)
+            .map(|l| l.0)
     }
 
     /// Give `sim` the sensor set and the action mapping this policy was trained with: whether
@@ -290,9 +377,15 @@ impl Policy {
             );
         }
         if m.obs_layout != obs_layout(sim) {
-            bail!("policy observation layout {:?} is not the environment's {:?}", m.obs_layout, obs_layout(sim));
+            bail!(
+                "policy observation layout {:?} is not the environment's {:?}",
+                m.obs_layout,
+                obs_layout(sim)
+            );
         }
-        let mapping = self.thrust_rate_mapping().expect("checked at load and construction");
+        let mapping = self
+            .thrust_rate_mapping()
+            .expect("checked at load and construction");
         if mapping != sim.thrust_rate_mapping {
             bail!(
                 "policy was trained with task.thrust_rate_mapping = {:?} but the environment has {:?} (action layout {:?})",
@@ -300,25 +393,49 @@ impl Policy {
             );
         }
         if m.sampling_time != sim.ts {
-            differs("dynamics.sampling_time", format!("{} s", m.sampling_time), format!("{} s", sim.ts))?;
+            differs(
+                "dynamics.sampling_time",
+                format!("{} s", m.sampling_time),
+                format!("{} s", sim.ts),
+            )?;
         }
         if m.history_len != sim.history_len {
-            differs("task.history_len", m.history_len.to_string(), sim.history_len.to_string())?;
+            differs(
+                "task.history_len",
+                m.history_len.to_string(),
+                sim.history_len.to_string(),
+            )?;
         }
         if m.actor_sizes[0] != sim.actor_obs_dim() {
             bail!("policy reads {} values but the config's observation has {} (3 task.history_len + the command state)", m.actor_sizes[0], sim.actor_obs_dim());
         }
         if m.set_point != sim.set_point() {
-            differs("task.set_point", format!("{:?} m", m.set_point), format!("{:?} m", sim.set_point()))?;
+            differs(
+                "task.set_point",
+                format!("{:?} m", m.set_point),
+                format!("{:?} m", sim.set_point()),
+            )?;
         }
         if m.max_body_rate != sim.max_body_rate {
-            differs("dynamics.max_body_rate", format!("{} rad/s", m.max_body_rate), format!("{} rad/s", sim.max_body_rate))?;
+            differs(
+                "dynamics.max_body_rate",
+                format!("{} rad/s", m.max_body_rate),
+                format!("{} rad/s", sim.max_body_rate),
+            )?;
         }
         if m.max_thrust_rate != sim.max_thrust_rate {
-            differs("dynamics.max_thrust_rate", format!("{} N/s", m.max_thrust_rate), format!("{} N/s", sim.max_thrust_rate))?;
+            differs(
+                "dynamics.max_thrust_rate",
+                format!("{} N/s", m.max_thrust_rate),
+                format!("{} N/s", sim.max_thrust_rate),
+            )?;
         }
         if m.nominal_hover_thrust != sim.nominal_hover_thrust() {
-            differs("m0 g (dynamics.nominal_mass x dynamics.gravity)", format!("{} N", m.nominal_hover_thrust), format!("{} N", sim.nominal_hover_thrust()))?;
+            differs(
+                "m0 g (dynamics.nominal_mass x dynamics.gravity)",
+                format!("{} N", m.nominal_hover_thrust),
+                format!("{} N", sim.nominal_hover_thrust()),
+            )?;
         }
         Ok(())
     }
@@ -332,7 +449,8 @@ impl Policy {
         self.fit_sensors(&mut sensors);
         let mut obs = vec![0.0f32; self.actor.input_dim()];
         if self.observes_command() {
-            let s = crate::env::EnvState::start([0.0; 3], [0.0; 3], [1.0, 0.0, 0.0, 0.0], thrust, 0);
+            let s =
+                crate::env::EnvState::start([0.0; 3], [0.0; 3], [1.0, 0.0, 0.0, 0.0], thrust, 0);
             let start = obs.len() - COMMAND_OBS_DIM;
             obs[start..].copy_from_slice(&command_features(&sensors, &s));
         }

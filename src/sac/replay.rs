@@ -67,7 +67,9 @@ impl ReplayBuffer {
     /// An empty buffer for observations of `obs_dim` values, the last `extra_dim` of them
     /// after the history. Memory is allocated lazily as it fills.
     pub fn new(capacity: usize, obs_dim: usize, extra_dim: usize, critic_dim: usize) -> Self {
-        assert!(capacity > 0 && obs_dim >= extra_dim + 3 && (obs_dim - extra_dim).is_multiple_of(3));
+        assert!(
+            capacity > 0 && obs_dim >= extra_dim + 3 && (obs_dim - extra_dim).is_multiple_of(3)
+        );
         ReplayBuffer {
             capacity,
             obs_dim,
@@ -92,17 +94,37 @@ impl ReplayBuffer {
 
     /// Bytes held by the stored data.
     pub fn bytes(&self) -> usize {
-        4 * (self.obs.len() + self.next_tail.len() + self.critic_obs.len() + self.next_critic_obs.len() + self.actions.len() + self.rewards.len()) + self.flags.len()
+        4 * (self.obs.len()
+            + self.next_tail.len()
+            + self.critic_obs.len()
+            + self.next_critic_obs.len()
+            + self.actions.len()
+            + self.rewards.len())
+            + self.flags.len()
     }
 
     /// Store one transition. The history of `next_obs` must be that of `obs` shifted by one
     /// entry plus a new one (what the environment's `final_actor_obs` is); only its newest
     /// entry and the extra values are kept.
     #[allow(clippy::too_many_arguments)]
-    pub fn push(&mut self, obs: &[f32], critic_obs: &[f32], action: &[f32], reward: f32, terminated: bool, truncated: bool, next_obs: &[f32], next_critic_obs: &[f32]) {
+    pub fn push(
+        &mut self,
+        obs: &[f32],
+        critic_obs: &[f32],
+        action: &[f32],
+        reward: f32,
+        terminated: bool,
+        truncated: bool,
+        next_obs: &[f32],
+        next_critic_obs: &[f32],
+    ) {
         let (h, c, t) = (self.obs_dim, self.critic_dim, self.tail_dim());
         let hd = h - self.extra_dim;
-        debug_assert_eq!(&next_obs[..hd - 3], &obs[3..hd], "next_obs's history must be obs's shifted by one entry");
+        debug_assert_eq!(
+            &next_obs[..hd - 3],
+            &obs[3..hd],
+            "next_obs's history must be obs's shifted by one entry"
+        );
         let flags = u8::from(terminated) | (u8::from(truncated) << 1);
         if self.len < self.capacity && self.head == self.len {
             self.obs.extend_from_slice(obs);
@@ -147,9 +169,12 @@ impl ReplayBuffer {
             let o = &self.obs[i * h..(i + 1) * h];
             out.obs[r * h..(r + 1) * h].copy_from_slice(o);
             out.next_obs[r * h..r * h + hd - 3].copy_from_slice(&o[3..hd]);
-            out.next_obs[(r + 1) * h - t..(r + 1) * h].copy_from_slice(&self.next_tail[i * t..(i + 1) * t]);
-            out.critic_obs[r * c..(r + 1) * c].copy_from_slice(&self.critic_obs[i * c..(i + 1) * c]);
-            out.next_critic_obs[r * c..(r + 1) * c].copy_from_slice(&self.next_critic_obs[i * c..(i + 1) * c]);
+            out.next_obs[(r + 1) * h - t..(r + 1) * h]
+                .copy_from_slice(&self.next_tail[i * t..(i + 1) * t]);
+            out.critic_obs[r * c..(r + 1) * c]
+                .copy_from_slice(&self.critic_obs[i * c..(i + 1) * c]);
+            out.next_critic_obs[r * c..(r + 1) * c]
+                .copy_from_slice(&self.next_critic_obs[i * c..(i + 1) * c]);
             out.actions[r * 4..(r + 1) * 4].copy_from_slice(&self.actions[i * 4..(i + 1) * 4]);
             out.rewards[r] = self.rewards[i];
             out.terminated[r] = f32::from(self.flags[i] & 1);
@@ -157,7 +182,13 @@ impl ReplayBuffer {
     }
 
     /// Sample `batch` rows uniformly with replacement.
-    pub fn sample(&self, batch: usize, rng: &mut CounterRng, idx: &mut Vec<usize>, out: &mut Batch) {
+    pub fn sample(
+        &self,
+        batch: usize,
+        rng: &mut CounterRng,
+        idx: &mut Vec<usize>,
+        out: &mut Batch,
+    ) {
         assert!(self.len > 0, "sampling an empty replay buffer");
         idx.resize(batch, 0);
         rng.fill_index(self.len, idx);

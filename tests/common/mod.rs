@@ -22,7 +22,13 @@ pub fn easy_config() -> Config {
 
 /// Tracker at the origin in hover, identity attitude.
 pub fn hover_state(sim: &SimParams) -> EnvState {
-    EnvState::start([0.0; 3], [0.0; 3], [1.0, 0.0, 0.0, 0.0], sim.gravity * sim.nominal_mass, 0)
+    EnvState::start(
+        [0.0; 3],
+        [0.0; 3],
+        [1.0, 0.0, 0.0, 0.0],
+        sim.gravity * sim.nominal_mass,
+        0,
+    )
 }
 
 /// Fixed target at `p0`, the given alpha and delay.
@@ -46,21 +52,32 @@ pub fn wobble_actions(n: usize, amp: f32) -> Vec<[f32; 4]> {
     (0..n)
         .map(|k| {
             let t = k as f32;
-            [amp * (0.7 * t).sin(), amp * (1.3 * t + 1.0).sin(), amp * (0.4 * t + 2.0).sin(), amp * (0.9 * t + 0.5).sin()]
+            [
+                amp * (0.7 * t).sin(),
+                amp * (1.3 * t + 1.0).sin(),
+                amp * (0.4 * t + 2.0).sin(),
+                amp * (0.9 * t + 0.5).sin(),
+            ]
         })
         .collect()
 }
 
 /// Max abs difference of two slices.
 pub fn max_diff(a: &[f32], b: &[f32]) -> f32 {
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
 }
 
 /// A training run of about a second on the CPU reference (tests never depend on a GPU): small
 /// networks, 4 environments, 2 s episodes, 300 updates, an evaluation and a checkpoint every
 /// 100 updates, a metrics row every 50.
 pub fn tiny_config() -> Config {
-    let mut c = Config { backend: mavtrack::gpu::Backend::Cpu, ..Config::default() };
+    let mut c = Config {
+        backend: mavtrack::gpu::Backend::Cpu,
+        ..Config::default()
+    };
     c.sac.actor_hidden = vec![32, 32];
     c.sac.critic_hidden = vec![32, 32];
     c.sac.batch_size = 64;
@@ -78,4 +95,3 @@ pub fn tiny_config() -> Config {
     c.target.stop_probability = 0.0;
     c
 }
-
