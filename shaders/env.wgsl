@@ -16,9 +16,7 @@ const FAMILY_FIXED: u32 = 0u;
 const FAMILY_SINUSOID: u32 = 1u;
 const FAMILY_RAMP: u32 = 2u;
 
-const ALPHA_SAMPLING_ARCSINE: u32 = 1u;
-const THRUST_RATE_RELATIVE: u32 = 1u;
-const THRUST_RATE_RELATIVE_ABOVE_HOVER: u32 = 2u;
+const THRUST_RATE_RELATIVE_ABOVE_HOVER: u32 = 1u;
 
 const FLAG_TERMINATED: u32 = 1u;
 const FLAG_TRUNCATED: u32 = 2u;
@@ -85,14 +83,10 @@ struct SimParams {
     rate_gain: f32,
     validation_substeps: u32,
     lost_terminal: u32,
-    initial_thrust_spread: f32,
     observe_command: u32,
     thrust_washout_gain: f32,
-    alpha_sampling: u32,
     thrust_rate_mapping: u32,
     _pad0: u32,
-    _pad1: u32,
-    _pad2: u32,
 }
 
 struct EnvState {
@@ -208,13 +202,6 @@ fn lerp(lo: f32, hi: f32, u: f32) -> f32 {
     return lo + (hi - lo) * u;
 }
 
-// alpha_fraction (src/env/kernel.rs): uniform, or arcsine (1 - cos(pi u)) / 2.
-fn alpha_fraction(u: f32) -> f32 {
-    if (sim.alpha_sampling == ALPHA_SAMPLING_ARCSINE) {
-        return 0.5 * (1.0 - cos(0.5 * TAU * u));
-    }
-    return u;
-}
 
 // ---- math (src/math.rs) ----
 
@@ -339,10 +326,9 @@ fn thrust_after(f0: f32, lambda: f32, t: f32) -> f32 {
 fn action_to_command(action: vec4<f32>, thrust: f32) -> vec4<f32> {
     let a = clamp(action, vec4<f32>(-1.0), vec4<f32>(1.0));
     var lambda = a.w * sim.max_thrust_rate;
-    // The relative mappings scale by f_s / (m0 g) and saturate (env::dynamics::action_to_command).
-    let above_hover = sim.thrust_rate_mapping == THRUST_RATE_RELATIVE_ABOVE_HOVER;
-    if (sim.thrust_rate_mapping == THRUST_RATE_RELATIVE || above_hover) {
-        let f_s = select(thrust, max(thrust, nominal_hover_thrust()), above_hover);
+    // Above hover: scaled by max(f, m0 g) / (m0 g) and saturated (env::dynamics::action_to_command).
+    if (sim.thrust_rate_mapping == THRUST_RATE_RELATIVE_ABOVE_HOVER) {
+        let f_s = max(thrust, nominal_hover_thrust());
         lambda = clamp(lambda * f_s / nominal_hover_thrust(), -sim.max_thrust_rate, sim.max_thrust_rate);
     }
     return vec4<f32>(a.xyz * sim.max_body_rate, lambda);
@@ -570,8 +556,7 @@ fn reset_env(i: u32, episode: u32) -> Env {
     let u = uniforms(i, episode, 0u, STREAM_TRACKER_INIT, 0u);
     let p = vec3<f32>(sim.spawn_box * (2.0 * u.x - 1.0), sim.spawn_box * (2.0 * u.y - 1.0), sim.spawn_box * (2.0 * u.z - 1.0));
     let q = quat_from_yaw(lerp(sim.yaw_min, sim.yaw_max, u.w));
-    let f0 = sim.initial_thrust * (1.0 + sim.initial_thrust_spread * (2.0 * uniforms(i, episode, 0u, STREAM_TRACKER_INIT, 1u).x - 1.0));
-    env.phys = Phys(p, vec3<f32>(0.0), q, f0);
+    env.phys = Phys(p, vec3<f32>(0.0), q, sim.initial_thrust);
     env.step = 0u;
     env.episode = episode;
     env.ep_return = 0.0;
@@ -581,11 +566,11 @@ fn reset_env(i: u32, episode: u32) -> Env {
     env.c3 = vec4<f32>(0.0);
     env.c4 = vec4<f32>(0.0);
     env.hist_head = 0u;
-    env.thrust_lp = f0;
+    env.thrust_lp = sim.initial_thrust;
 
     let d = uniforms(i, episode, 0u, STREAM_DOMAIN, 0u);
     var ep: Episode;
-    ep.alpha = lerp(sim.alpha_min, sim.alpha_max, alpha_fraction(d.x));
+    ep.alpha = lerp(sim.alpha_min, sim.alpha_max, d.x);
     if (sim.model != 1u) {
         ep.delay = lerp(sim.delay_min, sim.delay_max, d.y);
     } else {

@@ -120,18 +120,6 @@ impl DynamicsConfig {
     }
 }
 
-/// How the gain alpha is drawn over its range at each reset.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum AlphaSampling {
-    /// Uniform over the range (the paper).
-    Uniform,
-    /// Arcsine: alpha = lo + (hi - lo) (1 - cos(pi u)) / 2, u uniform. The same range, with
-    /// the density weighted toward both ends (46% of draws in the outer eighths of the range,
-    /// 23% at each end, against 25% uniformly), where the start transients cost most.
-    Arcsine,
-}
-
 /// How the thrust-rate action maps to lambda N/s (`task.thrust_rate_mapping`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -139,13 +127,9 @@ pub enum ThrustRateMapping {
     /// lambda = a lambda_max (the paper): an acceleration rate a lambda_max / (alpha m0) that
     /// falls with the mass.
     Absolute,
-    /// lambda = a lambda_max f / (m0 g), saturated at lambda_max (ours, run W): at hover
-    /// (f = alpha m0 g) an action changes the vertical acceleration at a lambda_max / m0
-    /// whatever the mass, but a light vehicle loses authority as its thrust falls.
-    Relative,
-    /// lambda = a lambda_max max(f / (m0 g), 1), saturated at lambda_max (ours, run X, the
-    /// default): the relative gain above the nominal hover thrust only, so a heavy vehicle gets
-    /// it and a light one keeps the absolute mapping's authority.
+    /// lambda = a lambda_max max(f / (m0 g), 1), saturated at lambda_max (ours, the default):
+    /// above the nominal hover thrust an action changes the vertical acceleration at the
+    /// nominal rate whatever the mass; below it, the absolute mapping's full authority.
     RelativeAboveHover,
 }
 
@@ -155,8 +139,6 @@ pub enum ThrustRateMapping {
 pub struct DomainConfig {
     /// Range of the gain alpha, m = alpha m0 (Table I: [0.6, 1.4]; authors' code: [0.4, 1.6]).
     pub alpha: [f64; 2],
-    /// Distribution of alpha over its range (paper: uniform).
-    pub alpha_sampling: AlphaSampling,
     /// Range of the control delay delta, s (Table I: [0, 0.05]), drawn uniformly.
     pub delay: [f64; 2],
 }
@@ -196,9 +178,6 @@ pub struct TaskConfig {
     pub spawn_box: f64,
     /// Tracker start yaw range, rad (authors: [0, 0], R(0) = I).
     pub initial_yaw: [f64; 2],
-    /// Training starts with thrust f0 = initial_thrust * (1 + s u), u ~ U(-1, 1) per episode
-    /// (ours; authors: s = 0, f0 = 9.8 N). The evaluation always starts at s = 0.
-    pub initial_thrust_spread: f64,
     /// Time limit, s (Table I: 40): a truncation, not a termination.
     pub episode_duration: f64,
 }
@@ -282,9 +261,6 @@ pub struct SacConfig {
     /// Initial log-std of the policy: the bias of the actor's log-std outputs, whose weights
     /// start at zero, so exploration starts at this std everywhere (SB3 starts near 0).
     pub initial_log_std: f64,
-    /// Scale of the actor's initial mean-output weights (1: PyTorch default). Small values
-    /// start the policy near u = 0, which holds attitude and thrust.
-    pub initial_mean_scale: f64,
     /// Polyak coefficient of the deployed actor, a running average of the actor's weights
     /// (ours, paper silent): 1 deploys the live actor; 0.001 averages ~1000 updates.
     pub actor_average_tau: f64,
@@ -292,12 +268,6 @@ pub struct SacConfig {
     /// fraction s of the saturation range (Table I's limits stay the environment's). 1: the
     /// paper's tanh onto the full range.
     pub action_scale: [f64; 4],
-    /// Anchor the actor's mean at the set point (ours, paper silent): after every update the
-    /// mean head's output bias is shifted so that a zero error history gives exactly u = 0,
-    /// the equilibrium of a rate-commanded vehicle at the set point (zero body rates, thrust
-    /// held) whatever its mass and delay. false: a free bias, which the policy can learn as
-    /// a steady offset.
-    pub anchor_mean: bool,
     /// Temporal smoothness weight lambda_T (ours, paper silent; CAPS, Mysore et al. 2021):
     /// the actor loss gains lambda_T mean |tanh mu(o) - tanh mu(o')|^2 over consecutive
     /// observations. 0: off.
@@ -446,7 +416,6 @@ impl Default for Config {
             },
             domain: DomainConfig {
                 alpha: [0.6, 1.4],
-                alpha_sampling: AlphaSampling::Uniform,
                 delay: [0.0, 0.05],
             },
             task: TaskConfig {
@@ -462,7 +431,6 @@ impl Default for Config {
                 spawn_std: 0.1,
                 spawn_box: 2.0,
                 initial_yaw: [0.0, 0.0],
-                initial_thrust_spread: 0.0,
                 episode_duration: 20.0,
             },
             reward: RewardConfig {
@@ -498,10 +466,8 @@ impl Default for Config {
                 initial_temperature: 1.0,
                 log_std_range: [-20.0, 2.0],
                 initial_log_std: 0.0,
-                initial_mean_scale: 1.0,
                 actor_average_tau: 0.001,
                 action_scale: [0.25, 0.25, 0.25, 1.0],
-                anchor_mean: false,
                 smooth_temporal: 5.0,
                 smooth_spatial: 5.0,
                 smooth_spatial_std: 0.01,
@@ -729,18 +695,6 @@ impl Config {
             true,
             " rad",
         )?;
-        let s = t.initial_thrust_spread;
-        let (f_lo, f_hi) = (d.initial_thrust * (1.0 - s), d.initial_thrust * (1.0 + s));
-        if !((0.0..1.0).contains(&s) && f_lo >= d.thrust_min && f_hi <= d.thrust_max) {
-            return Err(bad(
-                "task.initial_thrust_spread",
-                s,
-                format!(
-                    "in [0, 1) with initial_thrust * (1 +- s) inside [thrust_min, thrust_max] = [{}, {}] N (here [{f_lo}, {f_hi}] N)",
-                    d.thrust_min, d.thrust_max
-                ),
-            ));
-        }
         positive("task.episode_duration", t.episode_duration, 1e5, "s")?;
         let steps = t.episode_duration / d.sampling_time;
         if (steps - steps.round()).abs() > 1e-6 || steps.round() < 1.0 {
@@ -863,7 +817,6 @@ impl Config {
                 format!("inside sac.log_std_range = {:?}", a.log_std_range),
             ));
         }
-        non_negative("sac.initial_mean_scale", a.initial_mean_scale, 10.0, "")?;
 
         let tr = &self.train;
         if !(1..=1 << 22).contains(&tr.num_envs) {

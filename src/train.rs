@@ -73,7 +73,6 @@ pub struct Progress {
     /// Crate version that wrote the checkpoint.
     pub crate_version: String,
     /// One line per training session of this run: commit, starting update, command line.
-    #[serde(default)]
     pub sessions: Vec<String>,
 }
 
@@ -89,7 +88,6 @@ pub struct Window {
     updates: u64,
     q_loss: f64,
     actor_loss: f64,
-    #[serde(default)]
     smooth_loss: f64,
     alpha: f64,
     log_pi: f64,

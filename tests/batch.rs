@@ -2,7 +2,7 @@
 
 mod common;
 use common::*;
-use mavtrack::config::{AlphaSampling, Config};
+use mavtrack::config::Config;
 use mavtrack::env::kernel::reset_env;
 use mavtrack::env::params::family;
 use mavtrack::env::{BatchedEnv, CpuEnv, EnvError, SimParams, StepOut};
@@ -44,11 +44,9 @@ fn reset_draws_stay_inside_their_ranges() {
     c.target.weights.fixed = 1.0;
     c.target.weights.ramp = 1.0;
     c.task.initial_yaw = [-0.5, 0.5];
-    c.task.initial_thrust_spread = 0.4;
     let sim = SimParams::from_config(&c);
     let mut counts = [0usize; 3];
     let (mut amin, mut amax) = (f32::MAX, f32::MIN);
-    let (mut fmin, mut fmax) = (f32::MAX, f32::MIN);
     for env in 0..3000u32 {
         let (s, ep) = reset_env(&sim, env, env % 7);
         assert!(ep.alpha >= 0.6 && ep.alpha <= 1.4, "alpha {}", ep.alpha);
@@ -57,13 +55,10 @@ fn reset_draws_stay_inside_their_ranges() {
         amax = amax.max(ep.alpha);
         assert!(s.p.iter().all(|x| x.abs() <= 2.0));
         assert_eq!(s.v, [0.0; 3]);
-        assert!(
-            (9.8 * 0.6 - 1e-4..=9.8 * 1.4 + 1e-4).contains(&s.thrust),
-            "start thrust {}",
-            s.thrust
+        assert_eq!(
+            s.thrust, 9.8,
+            "every episode starts at dynamics.initial_thrust"
         );
-        fmin = fmin.min(s.thrust);
-        fmax = fmax.max(s.thrust);
         let yaw = 2.0 * s.q[3].atan2(s.q[0]);
         assert!((-0.5..=0.5).contains(&yaw), "yaw {yaw}");
         let y = rotate_inv(s.q, sub(ep.target_p0, s.p));
@@ -107,71 +102,6 @@ fn reset_draws_stay_inside_their_ranges() {
     // Each family appears about a third of the time, and alpha spans its range.
     assert!(counts.iter().all(|&n| n > 850 && n < 1150), "{counts:?}");
     assert!(amin < 0.61 && amax > 1.39);
-    assert!(
-        fmin < 9.8 * 0.61 && fmax > 9.8 * 1.39,
-        "start thrust spans its range: [{fmin}, {fmax}]"
-    );
-    // Without the spread (the evaluation's setting) every episode starts at exactly f0.
-    c.task.initial_thrust_spread = 0.0;
-    let sim = SimParams::from_config(&c);
-    assert!((0..500u32).all(|env| reset_env(&sim, env, env % 3).0.thrust == 9.8));
-}
-
-/// `domain.alpha_sampling = "arcsine"` keeps alpha in its range and puts (1 - cos(pi u)) / 2
-/// of it at the ends: 46% of draws in the outer eighths (23% each), where uniform puts 25%;
-/// the delay stays uniform.
-#[test]
-fn arcsine_alpha_sampling_weights_the_ends_of_the_same_range() {
-    let share_outer = |c: &Config| {
-        let sim = SimParams::from_config(c);
-        let n = 20_000u32;
-        let (mut outer, mut low, mut delay_low) = (0u32, 0u32, 0u32);
-        for env in 0..n {
-            let (_, ep) = reset_env(&sim, env, env % 5);
-            assert!((0.6..=1.4).contains(&ep.alpha), "alpha {}", ep.alpha);
-            let x = (ep.alpha - 0.6) / 0.8;
-            outer += u32::from(!(0.125..=0.875).contains(&x));
-            low += u32::from(x < 0.5);
-            delay_low += u32::from(ep.delay < 0.025);
-        }
-        (
-            outer as f64 / n as f64,
-            low as f64 / n as f64,
-            delay_low as f64 / n as f64,
-        )
-    };
-    let mut c = Config::default();
-    assert_eq!(
-        c.domain.alpha_sampling,
-        AlphaSampling::Uniform,
-        "the paper's uniform draw is the default"
-    );
-    let (u_outer, u_low, u_delay) = share_outer(&c);
-    c.domain.alpha_sampling = AlphaSampling::Arcsine;
-    let (a_outer, a_low, a_delay) = share_outer(&c);
-    assert!((u_outer - 0.25).abs() < 0.015, "uniform: {u_outer}");
-    let want = 2.0 * (0.75f64).acos() / std::f64::consts::PI; // P(|cos(pi u)| > 3/4)
-    assert!(
-        (want - 0.46).abs() < 0.01 && (a_outer - want).abs() < 0.015,
-        "arcsine: {a_outer}, want {want}"
-    );
-    assert!(
-        (u_low - 0.5).abs() < 0.015 && (a_low - 0.5).abs() < 0.015,
-        "both symmetric: {u_low}, {a_low}"
-    );
-    assert!(
-        (u_delay - 0.5).abs() < 0.015 && (a_delay - 0.5).abs() < 0.015,
-        "delay uniform: {u_delay}, {a_delay}"
-    );
-    // A bad value is refused by the config parser, naming the allowed ones.
-    let text = toml::to_string(&Config::default())
-        .unwrap()
-        .replace("alpha_sampling = \"uniform\"", "alpha_sampling = \"beta\"");
-    let err = Config::from_toml_str(&text).unwrap_err().to_string();
-    assert!(
-        err.contains("alpha_sampling") && err.contains("uniform") && err.contains("arcsine"),
-        "{err}"
-    );
 }
 
 #[test]

@@ -120,21 +120,8 @@ fn every_validation_error_names_field_value_and_range() {
     expect_err(|c| c.task.spawn_std = -0.1, "task.spawn_std");
     expect_err(|c| c.task.spawn_box = -1.0, "task.spawn_box");
     expect_err(|c| c.task.initial_yaw = [1.0, 0.0], "task.initial_yaw");
-    expect_err(
-        |c| c.task.initial_thrust_spread = 1.0,
-        "task.initial_thrust_spread",
-    );
-    expect_err(
-        |c| c.task.initial_thrust_spread = -0.1,
-        "task.initial_thrust_spread",
-    );
-    expect_err(
-        |c| {
-            c.task.initial_thrust_spread = 0.4;
-            c.dynamics.initial_thrust = 15.0; // 15 (1 + 0.4) N > thrust_max
-        },
-        "task.initial_thrust_spread",
-    );
+    // The absolute thrust observed (no washout) has a mass-dependent equilibrium: no trim.
+    expect_err(|c| c.task.thrust_washout = 0.0, "train.trim_policy");
     expect_err(|c| c.task.episode_duration = 0.0, "task.episode_duration");
     expect_err(|c| c.task.episode_duration = 40.01, "task.episode_duration"); // not whole steps
     expect_err(|c| c.reward.beta = 0.0, "reward.beta");

@@ -48,6 +48,16 @@ fn spawn_train(config: &Path, run: &Path) -> Child {
         .unwrap()
 }
 
+/// A child process killed when dropped, so a failing assertion leaves no training behind.
+struct KillOnDrop(Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 fn finish(config: &Path, run: &Path) {
     let out = spawn_train(config, run).wait_with_output().unwrap();
     assert!(
@@ -71,7 +81,8 @@ enum Kill {
 
 /// Run a session until `kill` fires (SIGKILL) or it ends by itself; whether it was killed.
 fn run_and_kill(config: &Path, run: &Path, kill: Kill) -> bool {
-    let mut child = spawn_train(config, run);
+    let mut guard = KillOnDrop(spawn_train(config, run));
+    let child = &mut guard.0;
     let t0 = Instant::now();
     let ckpt = run.join("ckpt");
     loop {
@@ -216,11 +227,11 @@ fn a_second_train_on_the_same_run_directory_is_refused_at_once() {
     let root = dir("lock");
     let config = write_config(&root, &tiny_config(1_000_000));
     let run = root.join("run");
-    let mut first = spawn_train(&config, &run);
+    let mut first = KillOnDrop(spawn_train(&config, &run));
     // Wait until the first holds the lock (it writes its pid there).
     let t0 = Instant::now();
     while !std::fs::read_to_string(run.join("train.lock"))
-        .is_ok_and(|s| s.contains(&first.id().to_string()))
+        .is_ok_and(|s| s.contains(&first.0.id().to_string()))
     {
         assert!(
             t0.elapsed() < Duration::from_secs(30),
@@ -246,7 +257,7 @@ fn a_second_train_on_the_same_run_directory_is_refused_at_once() {
         assert_eq!(out.status.code(), Some(2), "{err}");
         assert!(
             err.contains(&run.display().to_string())
-                && err.contains(&format!("pid {}", first.id())),
+                && err.contains(&format!("pid {}", first.0.id())),
             "{err}"
         );
         assert!(
@@ -254,8 +265,8 @@ fn a_second_train_on_the_same_run_directory_is_refused_at_once() {
             "refused at once, not after training"
         );
     }
-    first.kill().unwrap();
-    first.wait().unwrap();
+    first.0.kill().unwrap();
+    first.0.wait().unwrap();
     // The kernel released the lock with the process: the run resumes.
     let out = Command::new(env!("CARGO_BIN_EXE_mavtrack"))
         .args(["train", "--quiet", "--budget-updates", "200", "--resume"])

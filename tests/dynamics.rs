@@ -252,8 +252,8 @@ fn thrust_saturates_at_both_limits() {
     assert!((full.thrust - (9.8 + 1.0)).abs() < 1e-5);
 }
 
-/// The three thrust-rate mappings' parameters.
-fn mapped_sims() -> [SimParams; 3] {
+/// The two thrust-rate mappings' parameters: absolute, relative above hover.
+fn mapped_sims() -> [SimParams; 2] {
     let mut c = Config::default();
     assert_eq!(
         c.task.thrust_rate_mapping,
@@ -262,7 +262,6 @@ fn mapped_sims() -> [SimParams; 3] {
     );
     [
         ThrustRateMapping::Absolute,
-        ThrustRateMapping::Relative,
         ThrustRateMapping::RelativeAboveHover,
     ]
     .map(|m| {
@@ -271,73 +270,13 @@ fn mapped_sims() -> [SimParams; 3] {
     })
 }
 
-/// `task.thrust_rate_mapping = "relative"`: at each mass's hover thrust an action changes the
-/// vertical acceleration at the same rate, a lambda_max / m0 (the absolute mapping: a
-/// lambda_max / (alpha m0)); the command saturates at lambda_max; the body rates are unchanged.
-#[test]
-fn relative_thrust_rate_gives_every_mass_the_same_acceleration_rate_at_hover() {
-    let [abs, rel, _] = mapped_sims();
-    assert_eq!((rel.thrust_rate_mapping, abs.thrust_rate_mapping), (1, 0));
-    let m0 = rel.nominal_mass;
-    let a = [0.3, -0.2, 0.1, 0.5];
-    for alpha in [0.6f32, 1.0, 1.4] {
-        let hover = alpha * m0 * rel.gravity;
-        let (u_rel, u_abs) = (
-            action_to_command(&rel, a, hover),
-            action_to_command(&abs, a, hover),
-        );
-        let jerk_rel = u_rel[3] / (alpha * m0);
-        assert!(
-            (jerk_rel - 0.5 * rel.max_thrust_rate / m0).abs() < 1e-5,
-            "alpha {alpha}: {jerk_rel} m/s^3"
-        );
-        assert!(
-            (u_abs[3] - 0.5 * abs.max_thrust_rate).abs() < 1e-6,
-            "alpha {alpha}: absolute {}",
-            u_abs[3]
-        );
-        assert_eq!(
-            u_rel[..3],
-            u_abs[..3],
-            "body rates do not depend on the thrust mapping"
-        );
-    }
-    // Above the nominal hover the scaled command saturates at lambda_max, in both directions.
-    assert_eq!(
-        action_to_command(&rel, [0.0, 0.0, 0.0, 1.0], 2.0 * m0 * rel.gravity)[3],
-        rel.max_thrust_rate
-    );
-    assert_eq!(
-        action_to_command(&rel, [0.0, 0.0, 0.0, -0.9], 2.0 * m0 * rel.gravity)[3],
-        -rel.max_thrust_rate
-    );
-    // The nominal vehicle at hover sees no difference.
-    assert_eq!(
-        action_to_command(&rel, a, m0 * rel.gravity),
-        action_to_command(&abs, a, m0 * rel.gravity)
-    );
-    // And the step integrates the scaled command: half the thrust, half the thrust rate.
-    let ep = fixed_episode([0.75, 0.0, 0.0], 1.0, 0.0);
-    let s0 = mavtrack::env::EnvState {
-        thrust: 0.5 * m0 * rel.gravity,
-        ..hover_state(&rel)
-    };
-    let s1 = step_env(&rel, &s0, &ep, [0.0, 0.0, 0.0, 1.0]).0;
-    assert!(
-        (s1.thrust - s0.thrust - 0.5 * rel.max_thrust_rate * rel.ts).abs() < 1e-5,
-        "{} -> {}",
-        s0.thrust,
-        s1.thrust
-    );
-}
-
 /// `task.thrust_rate_mapping = "relative_above_hover"`: the absolute mapping at or below the
 /// nominal hover thrust m0 g, the relative one above it (the heavy end's hover), saturated at
 /// lambda_max; and the step integrates it.
 #[test]
 fn relative_above_hover_scales_the_thrust_rate_only_above_the_nominal_hover() {
-    let [abs, rel, above] = mapped_sims();
-    assert_eq!(above.thrust_rate_mapping, 2);
+    let [abs, above] = mapped_sims();
+    assert_eq!((abs.thrust_rate_mapping, above.thrust_rate_mapping), (0, 1));
     let hover0 = above.nominal_hover_thrust();
     for a in [
         [0.3, -0.2, 0.1, 0.5],
@@ -352,10 +291,18 @@ fn relative_above_hover_scales_the_thrust_rate_only_above_the_nominal_hover() {
             );
         }
         for f in [1.2 * hover0, 1.4 * hover0, 3.0 * hover0] {
-            assert_eq!(
+            // lambda_max a f / (m0 g), saturated at lambda_max; the body rates as absolute.
+            let (u, u_abs) = (
                 action_to_command(&above, a, f),
-                action_to_command(&rel, a, f),
-                "above hover at {f} N, action {a:?}"
+                action_to_command(&abs, a, f),
+            );
+            let want = (a[3] * above.max_thrust_rate * f / hover0)
+                .clamp(-above.max_thrust_rate, above.max_thrust_rate);
+            assert_eq!(u[3], want, "above hover at {f} N, action {a:?}");
+            assert_eq!(
+                u[..3],
+                u_abs[..3],
+                "body rates do not depend on the thrust mapping"
             );
         }
     }

@@ -139,14 +139,10 @@ fn shared_structs_have_identical_layouts() {
             rate_gain,
             validation_substeps,
             lost_terminal,
-            initial_thrust_spread,
             observe_command,
             thrust_washout_gain,
-            alpha_sampling,
             thrust_rate_mapping,
             _pad0,
-            _pad1,
-            _pad2,
         ]
     );
     // Uniform buffers need a multiple of 16 bytes.
@@ -195,14 +191,6 @@ fn shared_constants_agree() {
         format!(
             "const FAMILY_RAMP: u32 = {}u;",
             mavtrack::env::params::family::RAMP
-        ),
-        format!(
-            "const ALPHA_SAMPLING_ARCSINE: u32 = {}u;",
-            mavtrack::env::params::alpha_sampling::ARCSINE
-        ),
-        format!(
-            "const THRUST_RATE_RELATIVE: u32 = {}u;",
-            mavtrack::env::params::thrust_rate_mapping::RELATIVE
         ),
         format!(
             "const THRUST_RATE_RELATIVE_ABOVE_HOVER: u32 = {}u;",

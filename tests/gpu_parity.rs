@@ -143,13 +143,6 @@ fn same_seed_gives_the_same_reset_draws() {
     same_reset_draws(&c);
 }
 
-#[test]
-fn same_seed_gives_the_same_reset_draws_with_arcsine_alpha() {
-    let mut c = Config::default();
-    c.domain.alpha_sampling = mavtrack::config::AlphaSampling::Arcsine;
-    same_reset_draws(&c);
-}
-
 fn same_reset_draws(c: &Config) {
     let Some(ctx) = context() else { return };
     let n = 4096;
@@ -207,13 +200,6 @@ fn one_step_agrees_with_the_absolute_thrust_observed() {
         "the default washes the thrust out"
     );
     c.task.thrust_washout = 0.0;
-    one_step_agrees(&c);
-}
-
-#[test]
-fn one_step_agrees_with_the_relative_thrust_rate() {
-    let mut c = Config::default();
-    c.task.thrust_rate_mapping = mavtrack::config::ThrustRateMapping::Relative;
     one_step_agrees(&c);
 }
 

@@ -194,18 +194,11 @@ fn policy_file_round_trips_and_checks_the_contract() {
     assert!(err.contains("task.observe_command = true"), "{err}");
     // The thrust-rate mapping is part of the contract, and the evaluation gives a policy its own.
     use mavtrack::config::ThrustRateMapping;
-    use mavtrack::sac::policy::{
-        ACTION_LAYOUT, ACTION_LAYOUT_RELATIVE, ACTION_LAYOUT_RELATIVE_ABOVE_HOVER,
-    };
+    use mavtrack::sac::policy::{ACTION_LAYOUT, ACTION_LAYOUT_RELATIVE_ABOVE_HOVER};
     let trained = mavtrack::env::SimParams::from_config(&c).thrust_rate_mapping;
     assert_eq!(p.thrust_rate_mapping(), Some(trained));
     let mappings = [
         (ThrustRateMapping::Absolute, ACTION_LAYOUT, "\"absolute\""),
-        (
-            ThrustRateMapping::Relative,
-            ACTION_LAYOUT_RELATIVE,
-            "\"relative\"",
-        ),
         (
             ThrustRateMapping::RelativeAboveHover,
             ACTION_LAYOUT_RELATIVE_ABOVE_HOVER,
@@ -491,63 +484,6 @@ fn a_thrust_washout_travels_with_the_policy_and_is_checked() {
             );
         }
     }
-    // A file from before the field: no washout.
-    let mut meta: serde_json::Value = serde_json::to_value(&plain.meta).unwrap();
-    meta.as_object_mut().unwrap().remove("thrust_washout_gain");
-    let old: mavtrack::sac::policy::PolicyMeta = serde_json::from_value(meta).unwrap();
-    assert_eq!(old.thrust_washout_gain, 0.0);
-}
-
-/// `sac.anchor_mean`: after every update both the live and the deployed actor give u = 0 for a
-/// zero error history and still act on other histories; without it the mean there drifts.
-#[test]
-fn anchored_actor_holds_the_equilibrium_at_a_zero_history() {
-    use mavtrack::sac::{Batch, Sac};
-    let run = |anchor: bool| {
-        let mut c = Config::default();
-        c.sac.actor_hidden = vec![32, 32];
-        c.sac.critic_hidden = vec![32];
-        c.sac.actor_average_tau = 0.1;
-        c.sac.anchor_mean = anchor;
-        let mut rng = mavtrack::rng::CounterRng::new(9, 0);
-        let mut sac = Sac::new(&c.sac, 45, &mut rng);
-        // Rewarded for a constant action away from 0: pulls the free bias off zero.
-        let (rb, obs) = random_replay(
-            &mut sac,
-            &mut rng,
-            256,
-            |a| -a.iter().map(|x| (x - 0.5) * (x - 0.5)).sum::<f32>(),
-            true,
-        );
-        let (mut b, mut idx) = (Batch::default(), Vec::new());
-        let (zero, mut m0, mut m1) = (vec![0.0f32; 45], vec![0.0f32; 4], vec![0.0f32; 4]);
-        for _ in 0..50 {
-            rb.sample(64, &mut rng, &mut idx, &mut b);
-            sac.update(&b, &mut rng);
-            sac.mean_actions(&zero, &mut m0);
-            let avg = std::mem::replace(&mut sac.actor_avg, sac.actor.clone());
-            sac.mean_actions(&zero, &mut m1); // the live actor
-            sac.actor_avg = avg;
-            if anchor {
-                assert!(
-                    m0.iter().chain(&m1).all(|x| x.abs() < 1e-5),
-                    "deployed {m0:?}, live {m1:?} at a zero history"
-                );
-            }
-        }
-        sac.mean_actions(&obs[..45], &mut m1);
-        (m0, m1)
-    };
-    let (_, anchored_elsewhere) = run(true);
-    assert!(
-        anchored_elsewhere.iter().any(|x| x.abs() > 1e-3),
-        "the anchored actor still acts on a non-zero history"
-    );
-    let (free_at_zero, _) = run(false);
-    assert!(
-        free_at_zero.iter().any(|x| x.abs() > 1e-3),
-        "without the anchor the mean at a zero history is free: {free_at_zero:?}"
-    );
 }
 
 /// A replay buffer of `n` transitions with N(0, 1) observations (45 actor, 9 critic values),
@@ -598,7 +534,6 @@ fn sac_learns_the_easy_setting() {
     c.task.noise_std = 0.0;
     c.task.spawn_std = 0.3;
     c.task.episode_duration = 5.0;
-    c.task.initial_thrust_spread = 0.0; // starts in hover
     c.target.weights.fixed = 1.0;
     c.target.weights.sinusoid = 0.0;
     c.target.stop_probability = 0.0;
@@ -652,7 +587,6 @@ fn sac_solves_a_bandit() {
     c.sac.critic_hidden = vec![64, 64];
     let mut rng = mavtrack::rng::CounterRng::new(0, 0);
     c.sac.actor_average_tau = 1.0; // deploy the live actor: this checks the update itself
-    c.sac.anchor_mean = false; // and the unconstrained update
     let mut sac = Sac::new(&c.sac, 45, &mut rng);
     let mut rb = ReplayBuffer::new(10_000, 45, 0, 9);
     let target = [0.5f32, -0.3, 0.1, 0.7];
@@ -700,7 +634,6 @@ fn deployed_actor_is_the_polyak_average_of_the_live_actor() {
     c.sac.actor_hidden = vec![16];
     c.sac.critic_hidden = vec![16];
     c.sac.actor_average_tau = 0.25;
-    c.sac.anchor_mean = false; // the plain average (the anchored one is tested below)
     let mut rng = mavtrack::rng::CounterRng::new(4, 0);
     let mut sac = Sac::new(&c.sac, 45, &mut rng);
     let (rb, obs) = random_replay(&mut sac, &mut rng, 64, |_| 1.0, false);

@@ -83,12 +83,11 @@ fn evaluation_cells_get_exactly_their_continuous_delay() {
     }
 }
 
-/// Evaluation runs never get the training start-thrust spread: they start at 9.8 N in every
-/// cell (`fixed`, the authors' start) or in hover for the cell's mass (`hover`).
+/// Evaluation runs start at 9.8 N in every cell (`fixed`, the authors' start) or in hover for
+/// the cell's mass (`hover`).
 #[test]
 fn evaluation_runs_start_at_the_fixed_or_the_hover_thrust() {
     let mut c = Config::default();
-    c.task.initial_thrust_spread = 0.4; // a training spread does not reach the evaluation
     for alpha in [0.6, 1.0, 1.4] {
         for (start, want) in [(StartThrust::Fixed, 9.8), (StartThrust::Hover, alpha * 9.8)] {
             c.eval.start_thrust = start;
@@ -142,17 +141,8 @@ fn lqg_runs_do_not_depend_on_the_policy_thrust_mapping() {
             .mean_cm
     };
     let absolute = [mean_cm(&c, 0.6), mean_cm(&c, 1.4)];
-    for mapping in [
-        ThrustRateMapping::Relative,
-        ThrustRateMapping::RelativeAboveHover,
-    ] {
-        c.task.thrust_rate_mapping = mapping;
-        assert_eq!(
-            [mean_cm(&c, 0.6), mean_cm(&c, 1.4)],
-            absolute,
-            "{mapping:?}"
-        );
-    }
+    c.task.thrust_rate_mapping = ThrustRateMapping::RelativeAboveHover;
+    assert_eq!([mean_cm(&c, 0.6), mean_cm(&c, 1.4)], absolute);
     assert!(absolute[0] > 0.0);
 }
 

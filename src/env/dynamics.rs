@@ -36,20 +36,18 @@ pub fn thrust_after(sim: &SimParams, f0: f32, lambda: f32, t: f32) -> f32 {
 
 /// Map a normalised action in `[-1, 1]^4` to a command at thrust `thrust` N, saturating at
 /// the actuator limits: `a w_max` rad/s and `a lambda_max s` N/s saturated at `lambda_max`,
-/// with the thrust-rate mapping's scale `s`: 1 (absolute), `f / (m0 g)` (relative) or
-/// `max(f / (m0 g), 1)` (relative above hover). The caller has checked the action is finite.
+/// with the thrust-rate mapping's scale `s`: 1 (absolute) or `max(f / (m0 g), 1)` (relative
+/// above hover). The caller has checked the action is finite.
 #[inline]
 pub fn action_to_command(sim: &SimParams, action: [f32; 4], thrust: f32) -> Command {
     let a = action.map(|x| x.clamp(-1.0, 1.0));
-    // lambda_max a f_s / (m0 g), saturated: f_s is the thrust the relative mappings scale by.
-    let scaled = |f_s: f32| {
+    let lambda = if sim.thrust_rate_mapping == thrust_rate_mapping::RELATIVE_ABOVE_HOVER {
+        // lambda_max a f_s / (m0 g), saturated, with f_s = max(f, m0 g).
+        let f_s = thrust.max(sim.nominal_hover_thrust());
         (a[3] * sim.max_thrust_rate * f_s / sim.nominal_hover_thrust())
             .clamp(-sim.max_thrust_rate, sim.max_thrust_rate)
-    };
-    let lambda = match sim.thrust_rate_mapping {
-        thrust_rate_mapping::RELATIVE => scaled(thrust),
-        thrust_rate_mapping::RELATIVE_ABOVE_HOVER => scaled(thrust.max(sim.nominal_hover_thrust())),
-        _ => a[3] * sim.max_thrust_rate, // thrust_rate_mapping::ABSOLUTE
+    } else {
+        a[3] * sim.max_thrust_rate // thrust_rate_mapping::ABSOLUTE
     };
     [
         a[0] * sim.max_body_rate,

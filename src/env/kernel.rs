@@ -25,7 +25,7 @@ use super::observe::{
     actor_observation, fill_history, noisy_error, observe, push_history, Observation,
     CRITIC_OBS_DIM,
 };
-use super::params::{alpha_sampling, family, SimParams};
+use super::params::{family, SimParams};
 use super::reward::reward;
 use super::state::{EnvState, EpisodeParams, StepInfo};
 use crate::math::{add, norm, quat_from_yaw, rotate, scale, Vec3};
@@ -45,17 +45,6 @@ pub fn key(sim: &SimParams, env: u32, episode: u32, step: u32) -> RngKey {
     }
 }
 
-/// Where in its range alpha falls for a uniform draw `u`: `u` itself, or for the arcsine
-/// sampling `(1 - cos(pi u)) / 2` (`domain.alpha_sampling`).
-#[inline]
-pub fn alpha_fraction(sim: &SimParams, u: f32) -> f32 {
-    if sim.alpha_sampling == alpha_sampling::ARCSINE {
-        0.5 * (1.0 - (std::f32::consts::PI * u).cos())
-    } else {
-        u
-    }
-}
-
 /// Draw a fresh episode: tracker at rest, its start thrust, domain parameters, target trajectory.
 pub fn reset_env(sim: &SimParams, env: u32, episode: u32) -> (EnvState, EpisodeParams) {
     let k = key(sim, env, episode, 0);
@@ -66,12 +55,10 @@ pub fn reset_env(sim: &SimParams, env: u32, episode: u32) -> (EnvState, EpisodeP
         sim.spawn_box * (2.0 * u[2] - 1.0),
     ];
     let q = quat_from_yaw(lerp(sim.yaw_min, sim.yaw_max, u[3]));
-    let f0 = sim.initial_thrust
-        * (1.0 + sim.initial_thrust_spread * (2.0 * uniforms(k, Stream::TrackerInit, 1)[0] - 1.0));
-    let state = EnvState::start(p, [0.0; 3], q, f0, episode);
+    let state = EnvState::start(p, [0.0; 3], q, sim.initial_thrust, episode);
 
     let d = uniforms(k, Stream::Domain, 0);
-    let alpha = lerp(sim.alpha_min, sim.alpha_max, alpha_fraction(sim, d[0]));
+    let alpha = lerp(sim.alpha_min, sim.alpha_max, d[0]);
     let delay = if sim.model != 1 {
         lerp(sim.delay_min, sim.delay_max, d[1])
     } else {

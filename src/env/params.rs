@@ -2,7 +2,7 @@
 //! GPU), derived once from the validated [`Config`].
 
 use super::observe::COMMAND_OBS_DIM;
-use crate::config::{AlphaSampling, Config, ModelVariant, ThrustRateMapping};
+use crate::config::{Config, ModelVariant, ThrustRateMapping};
 use bytemuck::{Pod, Zeroable};
 
 /// Shared simulation constants, in SI units, `f32` as the kernels use them.
@@ -117,8 +117,6 @@ pub struct SimParams {
     /// 1: a lost target terminates the episode with -lost_penalty; 0: it truncates it
     /// (bootstrapped, the shaped reward as usual).
     pub lost_terminal: u32,
-    /// Relative spread s of the thrust at reset: f0 = initial_thrust (1 + s u), u ~ U(-1, 1).
-    pub initial_thrust_spread: f32,
     /// 1: the actor observation ends with [`COMMAND_OBS_DIM`] command-state values
     /// (thrust, last command; `task.observe_command`), 0: the error history alone.
     pub observe_command: u32,
@@ -126,17 +124,11 @@ pub struct SimParams {
     /// step: `1 - exp(-t_s / tau)` for `task.thrust_washout = tau`; 0: the thrust is observed
     /// as it is (no washout), or not at all (`observe_command` 0).
     pub thrust_washout_gain: f32,
-    /// How alpha is drawn over its range: an [`alpha_sampling`] code (`domain.alpha_sampling`).
-    pub alpha_sampling: u32,
     /// How the thrust-rate action maps to N/s: a [`thrust_rate_mapping`] code
     /// (`task.thrust_rate_mapping`).
     pub thrust_rate_mapping: u32,
     /// Padding to a multiple of 16 bytes.
     pub _pad0: u32,
-    /// Padding.
-    pub _pad1: u32,
-    /// Padding.
-    pub _pad2: u32,
 }
 
 /// The per-step gain of a first-order low-pass filter with time constant `tau` s sampled
@@ -149,22 +141,12 @@ pub fn washout_gain(tau: f64, ts: f64) -> f32 {
     }
 }
 
-/// Codes of `SimParams::alpha_sampling` (`domain.alpha_sampling`).
-pub mod alpha_sampling {
-    /// Alpha uniform over its range.
-    pub const UNIFORM: u32 = 0;
-    /// Alpha = lo + (hi - lo) (1 - cos(pi u)) / 2.
-    pub const ARCSINE: u32 = 1;
-}
-
 /// Codes of `SimParams::thrust_rate_mapping` (`task.thrust_rate_mapping`).
 pub mod thrust_rate_mapping {
     /// lambda = a lambda_max.
     pub const ABSOLUTE: u32 = 0;
-    /// lambda = a lambda_max f / (m0 g), saturated at lambda_max.
-    pub const RELATIVE: u32 = 1;
     /// lambda = a lambda_max max(f / (m0 g), 1), saturated at lambda_max.
-    pub const RELATIVE_ABOVE_HOVER: u32 = 2;
+    pub const RELATIVE_ABOVE_HOVER: u32 = 1;
 }
 
 /// Trajectory family codes stored in [`crate::env::EpisodeParams::family`].
@@ -240,7 +222,6 @@ impl SimParams {
             rate_gain: f(c.dynamics.rate_gain),
             validation_substeps: c.dynamics.validation_substeps,
             lost_terminal: u32::from(c.task.lost_terminal),
-            initial_thrust_spread: f(c.task.initial_thrust_spread),
             observe_command: u32::from(c.task.observe_command),
             // No observed thrust, no filter: the paper's layout has the gain 0 whatever the key.
             thrust_washout_gain: if c.task.observe_command {
@@ -248,18 +229,11 @@ impl SimParams {
             } else {
                 0.0
             },
-            alpha_sampling: match c.domain.alpha_sampling {
-                AlphaSampling::Uniform => alpha_sampling::UNIFORM,
-                AlphaSampling::Arcsine => alpha_sampling::ARCSINE,
-            },
             thrust_rate_mapping: match c.task.thrust_rate_mapping {
                 ThrustRateMapping::Absolute => thrust_rate_mapping::ABSOLUTE,
-                ThrustRateMapping::Relative => thrust_rate_mapping::RELATIVE,
                 ThrustRateMapping::RelativeAboveHover => thrust_rate_mapping::RELATIVE_ABOVE_HOVER,
             },
             _pad0: 0,
-            _pad1: 0,
-            _pad2: 0,
         }
     }
 

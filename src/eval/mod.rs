@@ -120,7 +120,6 @@ pub fn cell_config(base: &Config, alpha: f64, delay: f64) -> Config {
     c.target.weights = base.eval.weights.clone();
     c.target.stop_probability = base.eval.stop_probability;
     c.task.episode_duration = base.eval.duration;
-    c.task.initial_thrust_spread = 0.0;
     if base.eval.start_thrust == StartThrust::Hover {
         c.dynamics.initial_thrust = base.dynamics.hover_thrust(alpha);
     }

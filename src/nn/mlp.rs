@@ -192,22 +192,6 @@ impl Mlp {
         ws.d_b = d_prev;
     }
 
-    /// Shift the output biases of `channels` so that the output at input `x0` is zero there:
-    /// afterwards `out(x0)[j] = 0` for `j` in `channels` (up to rounding). The projection that
-    /// keeps an anchored actor's mean at zero for a zero observation.
-    pub fn anchor_output(
-        &mut self,
-        x0: &[f32],
-        channels: std::ops::Range<usize>,
-        ws: &mut Activations,
-    ) {
-        let out = self.forward(x0, 1, ws).to_vec();
-        let (_, b) = self.layer_offsets(self.num_layers() - 1);
-        for j in channels {
-            self.params[b + j] -= out[j];
-        }
-    }
-
     /// Polyak averaging `self <- tau src + (1 - tau) self` (target networks).
     pub fn polyak_from(&mut self, src: &Mlp, tau: f32) {
         assert_eq!(self.sizes, src.sizes);

@@ -29,8 +29,6 @@ pub struct SacHyper {
     pub log_std_range: [f32; 2],
     /// Polyak coefficient of the deployed (averaged) actor; 1 deploys the live actor.
     pub actor_avg_tau: f32,
-    /// Keep both actors' mean at zero for a zero observation (`sac.anchor_mean`).
-    pub anchor_mean: bool,
     /// Smoothness weights lambda_T, lambda_S and the perturbation sigma_S (`sac.smooth_*`).
     pub smooth: Smoothness,
     /// Values at the end of each actor observation the critics also read (the command
@@ -227,13 +225,6 @@ fn backward_halves(
     grad.extend(g0.iter().zip(g1.iter()).map(|(a, b)| a + b));
 }
 
-/// Project `actor` onto the anchored set: its mean is zero for the all-zero observation (a zero
-/// error history), so at the set point it holds body rates at zero and the thrust constant.
-fn anchor_mean(actor: &mut Mlp, ws: &mut Activations) {
-    let zero_history = vec![0.0; actor.input_dim()];
-    actor.anchor_output(&zero_history, 0..ACT, ws);
-}
-
 /// Rows `[o_c, o[d - extra..d], u]` for the critics (`d`: the width of a row of `obs`).
 fn critic_input(
     critic_obs: &[f32],
@@ -421,26 +412,15 @@ impl Sac {
             .chain([1])
             .collect();
         let mut actor = Mlp::new(&actor_sizes, &mut uniform);
-        // Output layer: mean weights scaled, log-std weights zero and bias = initial log-std.
+        // Output layer: log-std weights zero and bias = initial log-std, so exploration
+        // starts at that std everywhere.
         let last = actor.num_layers() - 1;
         let (w, b) = actor.layer_offsets(last);
-        let n_in = actor.sizes[last];
-        for k in 0..n_in {
-            for j in 0..2 * ACT {
-                let p = &mut actor.params[w + k * 2 * ACT + j];
-                *p = if j < ACT {
-                    *p * cfg.initial_mean_scale as f32
-                } else {
-                    0.0
-                };
-            }
+        for row in actor.params[w..b].chunks_exact_mut(2 * ACT) {
+            row[ACT..].fill(0.0);
         }
         for j in 0..ACT {
-            actor.params[b + j] *= cfg.initial_mean_scale as f32;
             actor.params[b + ACT + j] = cfg.initial_log_std as f32;
-        }
-        if cfg.anchor_mean {
-            anchor_mean(&mut actor, &mut Activations::default());
         }
         let q1 = Mlp::new(&critic_sizes, &mut uniform);
         let q2 = Mlp::new(&critic_sizes, &mut uniform);
@@ -452,7 +432,6 @@ impl Sac {
                 target_entropy: cfg.target_entropy as f32,
                 log_std_range: [cfg.log_std_range[0] as f32, cfg.log_std_range[1] as f32],
                 actor_avg_tau: cfg.actor_average_tau as f32,
-                anchor_mean: cfg.anchor_mean,
                 smooth: Smoothness {
                     temporal: cfg.smooth_temporal as f32,
                     spatial: cfg.smooth_spatial as f32,
@@ -501,7 +480,6 @@ impl Sac {
             target_entropy,
             log_std_range,
             actor_avg_tau,
-            anchor_mean: anchored,
             smooth,
             critic_extra,
         } = hyper;
@@ -589,10 +567,6 @@ impl Sac {
         );
         ws.smooth_in = smooth_in;
         actor_opt.step(&mut actor.params, &ws.actor_grad);
-        if anchored {
-            // Projected gradient step: back onto mu(0) = 0 (`sac.anchor_mean`).
-            anchor_mean(actor, &mut ws.actor);
-        }
 
         // 4. Temperature: L_alpha = -log(alpha) mean(log pi + target_entropy).
         let mean_log_pi = ws.pi.log_pi.iter().sum::<f32>() / b as f32;
@@ -605,9 +579,6 @@ impl Sac {
         q1.target.polyak_from(&q1.net, tau);
         q2.target.polyak_from(&q2.net, tau);
         actor_avg.polyak_from(actor, actor_avg_tau);
-        if anchored {
-            anchor_mean(actor_avg, &mut ws.actor);
-        }
 
         self.updates += 1;
         UpdateStats {

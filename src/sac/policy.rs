@@ -45,9 +45,6 @@ fn washout_tau(g: f32, ts: f32) -> f64 {
 }
 /// Action layout tag: tanh(mu) in [-1, 1]^4, scaled to [w_x, w_y, w_z] rad/s and lambda N/s.
 pub const ACTION_LAYOUT: &str = "tanh-normalised-[wx,wy,wz,lambda]/v1";
-/// Action layout tag with `task.thrust_rate_mapping = "relative"`: as [`ACTION_LAYOUT`], the
-/// thrust rate scaled by f / (m0 g) (`env::dynamics::action_to_command`).
-pub const ACTION_LAYOUT_RELATIVE: &str = "tanh-normalised-[wx,wy,wz,lambda*f/(m0g)]/v1";
 /// Action layout tag with `task.thrust_rate_mapping = "relative_above_hover"`: the thrust rate
 /// scaled by max(f / (m0 g), 1).
 pub const ACTION_LAYOUT_RELATIVE_ABOVE_HOVER: &str =
@@ -55,13 +52,8 @@ pub const ACTION_LAYOUT_RELATIVE_ABOVE_HOVER: &str =
 
 /// Each thrust-rate mapping: its [`thrust_rate_mapping`] code, its action layout tag and its
 /// name in `task.thrust_rate_mapping`.
-const ACTION_LAYOUTS: [(u32, &str, &str); 3] = [
+const ACTION_LAYOUTS: [(u32, &str, &str); 2] = [
     (thrust_rate_mapping::ABSOLUTE, ACTION_LAYOUT, "absolute"),
-    (
-        thrust_rate_mapping::RELATIVE,
-        ACTION_LAYOUT_RELATIVE,
-        "relative",
-    ),
     (
         thrust_rate_mapping::RELATIVE_ABOVE_HOVER,
         ACTION_LAYOUT_RELATIVE_ABOVE_HOVER,
@@ -96,11 +88,10 @@ pub struct PolicyMeta {
     /// [`OBS_LAYOUT`], [`OBS_LAYOUT_COMMAND`] or [`OBS_LAYOUT_COMMAND_WASHOUT`]: the training
     /// environment's.
     pub obs_layout: String,
-    /// The observed thrust's low-pass gain per step (`SimParams::thrust_washout_gain`; 0, and
-    /// absent in files from before it: no washout).
-    #[serde(default)]
+    /// The observed thrust's low-pass gain per step (`SimParams::thrust_washout_gain`; 0: no
+    /// washout).
     pub thrust_washout_gain: f32,
-    /// [`ACTION_LAYOUT`], [`ACTION_LAYOUT_RELATIVE`] or [`ACTION_LAYOUT_RELATIVE_ABOVE_HOVER`]:
+    /// [`ACTION_LAYOUT`] or [`ACTION_LAYOUT_RELATIVE_ABOVE_HOVER`]:
     /// the training environment's.
     pub action_layout: String,
     /// History length H.
@@ -115,12 +106,10 @@ pub struct PolicyMeta {
     pub max_body_rate: f32,
     /// Thrust-rate scale of an action of 1, N/s.
     pub max_thrust_rate: f32,
-    /// The policy's output is `action_scale * tanh(mu)` (files from before it: 1).
-    #[serde(default = "unit_scale")]
+    /// The policy's output is `action_scale * tanh(mu)`.
     pub action_scale: [f32; ACT],
     /// Subtracted from every scaled action: the trim that makes the equilibrium observation's
-    /// action zero ([`Policy::trimmed`]; zero, and absent in files from before it: untrimmed).
-    #[serde(default)]
+    /// action zero ([`Policy::trimmed`]; zero: untrimmed).
     pub action_trim: [f32; ACT],
     /// Actor layer sizes.
     pub actor_sizes: Vec<usize>,
@@ -128,10 +117,6 @@ pub struct PolicyMeta {
     pub crate_version: String,
     /// Training provenance: seed, env steps, updates, wall-clock minutes, config (TOML).
     pub provenance: HashMap<String, String>,
-}
-
-fn unit_scale() -> [f32; ACT] {
-    [1.0; ACT]
 }
 
 impl PolicyMeta {

@@ -16,7 +16,6 @@ pub fn easy_config() -> Config {
     c.target.weights.fixed = 1.0;
     c.target.weights.sinusoid = 0.0;
     c.target.stop_probability = 0.0;
-    c.task.initial_thrust_spread = 0.0;
     c
 }
 
