@@ -214,8 +214,20 @@ pub fn error_and_distance(path_stem: &Path, title: &str, trace: &Trace, y_m: f32
     })
 }
 
-/// Training curves from a run's `metrics.csv`: episode return and tracking error against
-/// environment steps (and the evaluation points where present).
+/// A count for an axis label: 200k, 1.5M.
+fn count_label(x: f64) -> String {
+    if x.abs() >= 1e6 {
+        format!("{}M", (x / 1e5).round() / 10.0)
+    } else if x.abs() >= 1e3 {
+        format!("{}k", (x / 1e2).round() / 10.0)
+    } else {
+        format!("{x}")
+    }
+}
+
+/// Training curves from a run's `metrics.csv`, its columns read by name: the episode return
+/// and the tracking error of training episodes (blue) and of the deterministic evaluations
+/// (red) against environment steps, and the evaluation error against wall-clock minutes.
 pub fn training_curves(path_stem: &Path, metrics_csv: &Path) -> Result<()> {
     let mut rdr = csv::Reader::from_path(metrics_csv)
         .with_context(|| format!("cannot read {}", metrics_csv.display()))?;
@@ -225,14 +237,15 @@ pub fn training_curves(path_stem: &Path, metrics_csv: &Path) -> Result<()> {
             .position(|h| h == name)
             .with_context(|| format!("{}: no column {name}", metrics_csv.display()))
     };
-    let (ci, cr, ce, cer, cee) = (
+    let cols = [
         col("env_steps")?,
         col("ep_return")?,
         col("ep_mean_err")?,
         col("eval_return")?,
         col("eval_err")?,
-    );
-    let mut rows: Vec<[f64; 5]> = Vec::new();
+        col("wall_s")?,
+    ];
+    let mut rows: Vec<[f64; 6]> = Vec::new();
     for rec in rdr.records() {
         let rec = rec?;
         let v = |i: usize| {
@@ -240,19 +253,25 @@ pub fn training_curves(path_stem: &Path, metrics_csv: &Path) -> Result<()> {
                 .and_then(|x| x.parse::<f64>().ok())
                 .unwrap_or(f64::NAN)
         };
-        rows.push([v(ci), v(cr), v(ce), v(cer), v(cee)]);
+        rows.push(cols.map(v));
     }
     anyhow::ensure!(!rows.is_empty(), "{}: no rows yet", metrics_csv.display());
     let x_max = rows.iter().map(|r| r[0]).fold(1.0, f64::max);
+    let t_max = rows
+        .iter()
+        .map(|r| r[5] / 60.0)
+        .filter(|t| t.is_finite())
+        .fold(0.1, f64::max);
     let finite = |k: usize| rows.iter().map(move |r| r[k]).filter(|x| x.is_finite());
     let (r_lo, r_hi) = (
         finite(1).chain(finite(3)).fold(0.0, f64::min),
         finite(1).chain(finite(3)).fold(1.0, f64::max),
     );
     let e_hi = finite(2).chain(finite(4)).fold(0.01, f64::max);
-    twice!(path_stem, (900, 640), |root| {
-        let (top, bottom) = root.split_vertically(320);
-        let mut c1 = ChartBuilder::on(&top)
+    let steps_label = |x: &f64| count_label(*x);
+    twice!(path_stem, (900, 900), |root| {
+        let panels = root.split_evenly((3, 1));
+        let mut c1 = ChartBuilder::on(&panels[0])
             .caption("training", ("sans-serif", 22))
             .margin(10)
             .x_label_area_size(30)
@@ -261,6 +280,7 @@ pub fn training_curves(path_stem: &Path, metrics_csv: &Path) -> Result<()> {
         c1.configure_mesh()
             .x_desc("env steps")
             .y_desc("episode return")
+            .x_label_formatter(&steps_label)
             .draw()?;
         c1.draw_series(LineSeries::new(
             rows.iter()
@@ -281,7 +301,7 @@ pub fn training_curves(path_stem: &Path, metrics_csv: &Path) -> Result<()> {
             .background_style(WHITE.mix(0.8))
             .border_style(BLACK)
             .draw()?;
-        let mut c2 = ChartBuilder::on(&bottom)
+        let mut c2 = ChartBuilder::on(&panels[1])
             .margin(10)
             .x_label_area_size(30)
             .y_label_area_size(60)
@@ -289,6 +309,7 @@ pub fn training_curves(path_stem: &Path, metrics_csv: &Path) -> Result<()> {
         c2.configure_mesh()
             .x_desc("env steps")
             .y_desc("mean |e| [m]")
+            .x_label_formatter(&steps_label)
             .draw()?;
         c2.draw_series(LineSeries::new(
             rows.iter()
@@ -301,6 +322,21 @@ pub fn training_curves(path_stem: &Path, metrics_csv: &Path) -> Result<()> {
                 .filter(|r| r[4].is_finite() && r[4] > 0.0)
                 .map(|r| Circle::new((r[0], r[4]), 4, RED.filled())),
         )?;
+        let mut c3 = ChartBuilder::on(&panels[2])
+            .margin(10)
+            .x_label_area_size(30)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..t_max, (0.001..e_hi).log_scale())?;
+        c3.configure_mesh()
+            .x_desc("training wall-clock [min]")
+            .y_desc("evaluation |e| [m]")
+            .draw()?;
+        c3.draw_series(LineSeries::new(
+            rows.iter()
+                .filter(|r| r[4].is_finite() && r[4] > 0.0 && r[5].is_finite())
+                .map(|r| (r[5] / 60.0, r[4])),
+            RED,
+        ))?;
         Ok(())
     })
 }

@@ -119,22 +119,6 @@ fn run_and_kill(config: &Path, run: &Path, kill: Kill) -> bool {
     }
 }
 
-/// metrics.csv without the columns that measure time or memory.
-fn metrics_without_timing(run: &Path) -> Vec<String> {
-    let text = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
-    let timing = [3usize, 4, 5, 19];
-    text.lines()
-        .map(|l| {
-            l.split(',')
-                .enumerate()
-                .filter(|(i, _)| !timing.contains(i))
-                .map(|(_, v)| v)
-                .collect::<Vec<_>>()
-                .join(",")
-        })
-        .collect()
-}
-
 /// A policy file's actor and metadata, without the provenance (which records wall-clock time).
 fn policy_without_provenance(path: &Path) -> (Vec<f32>, String) {
     let mut p = Policy::load(path).unwrap();
@@ -194,8 +178,8 @@ fn a_run_killed_at_any_moment_resumes_to_the_uninterrupted_result() {
         );
     }
     let (a, b) = (
-        metrics_without_timing(&straight),
-        metrics_without_timing(&killed),
+        common::metrics_without_timing(&straight),
+        common::metrics_without_timing(&killed),
     );
     assert_eq!(a.len(), 1 + 1500 / 50);
     assert_eq!(a, b, "metrics rows duplicated, missing or different");

@@ -33,22 +33,6 @@ fn opts(out: &Path, resume: bool, session: Option<u64>) -> TrainOptions {
     }
 }
 
-/// metrics.csv without the columns that measure time or memory.
-fn metrics_without_timing(out: &Path) -> Vec<String> {
-    let text = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
-    let timing = [3usize, 4, 5, 19];
-    text.lines()
-        .map(|l| {
-            l.split(',')
-                .enumerate()
-                .filter(|(i, _)| !timing.contains(i))
-                .map(|(_, v)| v)
-                .collect::<Vec<_>>()
-                .join(",")
-        })
-        .collect()
-}
-
 #[test]
 fn seeded_runs_are_bit_for_bit_reproducible() {
     let c = tiny_config();
@@ -59,7 +43,10 @@ fn seeded_runs_are_bit_for_bit_reproducible() {
     assert_eq!(sa.progress.updates, 300);
     assert_eq!(sa.progress.env_steps, sb.progress.env_steps);
     assert_eq!(actor_params(&a), actor_params(&b));
-    let (ma, mb) = (metrics_without_timing(&a), metrics_without_timing(&b));
+    let (ma, mb) = (
+        common::metrics_without_timing(&a),
+        common::metrics_without_timing(&b),
+    );
     assert_eq!(ma, mb);
     assert_eq!(ma.len(), 1 + 300 / 50);
     // Another seed trains another policy.
@@ -81,7 +68,10 @@ fn a_stopped_and_resumed_run_equals_an_uninterrupted_one() {
     assert_eq!(s1.progress.updates, 130);
     // A killed session may have logged rows past its checkpoint: simulate one.
     let mut m = std::fs::read_to_string(staged.join("metrics.csv")).unwrap();
-    m.push_str("999999,150,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0\n");
+    m.push_str(&format!(
+        "999999,150{}\n",
+        ",0".repeat(m.lines().next().unwrap().split(',').count() - 2)
+    ));
     std::fs::write(staged.join("metrics.csv"), m).unwrap();
     let s2 = train(&c, &opts(&staged, true, None), &stop).unwrap();
     assert_eq!(s2.progress.updates, 300);
@@ -91,8 +81,8 @@ fn a_stopped_and_resumed_run_equals_an_uninterrupted_one() {
         "resumed run must equal the straight run"
     );
     assert_eq!(
-        metrics_without_timing(&straight),
-        metrics_without_timing(&staged)
+        common::metrics_without_timing(&straight),
+        common::metrics_without_timing(&staged)
     );
     // The policy file names every session that produced it: commit, start, command line.
     let prov = Policy::load(&staged.join("policy.safetensors"))

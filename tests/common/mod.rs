@@ -94,3 +94,27 @@ pub fn tiny_config() -> Config {
     c.target.stop_probability = 0.0;
     c
 }
+
+/// A run's `metrics.csv`, one string per line, without the columns that measure time or memory
+/// (found by name): what two runs of the same seed share bit for bit.
+pub fn metrics_without_timing(run: &std::path::Path) -> Vec<String> {
+    let text = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+    let timing = ["wall_s", "env_steps_per_s", "updates_per_s", "peak_rss_mb"];
+    let keep: Vec<bool> = header.iter().map(|h| !timing.contains(h)).collect();
+    assert_eq!(
+        keep.iter().filter(|k| !**k).count(),
+        timing.len(),
+        "every timing column is in the header"
+    );
+    text.lines()
+        .map(|l| {
+            l.split(',')
+                .zip(&keep)
+                .filter(|(_, k)| **k)
+                .map(|(v, _)| v)
+                .collect::<Vec<_>>()
+                .join(",")
+        })
+        .collect()
+}

@@ -1,0 +1,393 @@
+//! `mavtrack train`: the training loop. Collect transitions from the batched environment,
+//! store them, run SAC updates, log metrics, evaluate deterministically, checkpoint, resume.
+//!
+//! A run directory holds `config.toml` (resolved), `metrics.csv` ([`metrics`]), `ckpt/`
+//! (latest and best, [`run`] and [`crate::sac::checkpoint`]) and `policy.safetensors` /
+//! `policy_best.safetensors` (the deployable policy, [`provenance`]). Seeded CPU runs are
+//! bit-for-bit reproducible, across resumes too: every random draw comes from a counter-based
+//! generator whose counter is checkpointed.
+
+pub mod evaluate;
+pub mod metrics;
+pub mod provenance;
+mod resume;
+mod run;
+
+pub use evaluate::{evaluate, EvalResult};
+pub use metrics::peak_rss_mb;
+pub use provenance::source_commit;
+pub use resume::check_resume_config;
+pub use run::{export_policy, run_config, CHECKPOINT_FORMAT_VERSION};
+
+use crate::config::Config;
+use crate::env::{ACT_DIM, CRITIC_OBS_DIM};
+use crate::rng::CounterRng;
+use crate::rundir::RunLock;
+use crate::sac::checkpoint::{checkpoint_dir, remove_leftovers};
+use crate::sac::policy::scale_actions;
+use crate::sac::Batch;
+use crate::store::atomic_write;
+use anyhow::{bail, Context, Result};
+use metrics::Window;
+use provenance::session_line;
+use resume::{refuse_changes, SESSION_KEYS};
+use run::Run;
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+/// Streams of the learner's generators.
+pub(crate) mod stream {
+    pub const INIT: u32 = 1;
+    pub const ACT: u32 = 2;
+    pub const REPLAY: u32 = 3;
+    pub const UPDATE: u32 = 4;
+}
+
+/// How to run a training session.
+#[derive(Clone, Debug)]
+pub struct TrainOptions {
+    /// Run directory.
+    pub out: PathBuf,
+    /// Continue the run in `out` from its latest checkpoint.
+    pub resume: bool,
+    /// Show a progress bar.
+    pub progress: bool,
+    /// Stop this session (with a checkpoint) after this many updates in it (tests, staged runs).
+    pub session_updates: Option<u64>,
+}
+
+/// Counters and generator states saved with every checkpoint.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Progress {
+    /// Environment steps taken (transitions collected).
+    pub env_steps: u64,
+    /// Gradient updates done.
+    pub updates: u64,
+    /// Episodes finished.
+    pub episodes: u64,
+    /// Training wall-clock seconds over all sessions.
+    pub wall_secs: f64,
+    /// Best evaluation return so far.
+    pub best_eval_return: Option<f64>,
+    /// Generator of exploration actions.
+    pub rng_act: Option<CounterRng>,
+    /// Generator of replay indices.
+    pub rng_replay: Option<CounterRng>,
+    /// Generator of the update's noise.
+    pub rng_update: Option<CounterRng>,
+    /// Metrics accumulated since the last row.
+    pub window: Window,
+    /// Crate version that wrote the checkpoint.
+    pub crate_version: String,
+    /// One line per training session of this run: commit, starting update, command line.
+    pub sessions: Vec<String>,
+}
+
+/// Summary of a finished session.
+#[derive(Clone, Debug)]
+pub struct TrainSummary {
+    /// Final counters.
+    pub progress: Progress,
+    /// Last evaluation, if any ran.
+    pub last_eval: Option<EvalResult>,
+    /// Run directory.
+    pub out: PathBuf,
+}
+
+/// Fraction of the budget used, in [0, 1].
+fn budget_fraction(c: &Config, p: &Progress) -> f64 {
+    let t = &c.train;
+    let mut f: f64 = 0.0;
+    if t.budget_env_steps > 0 {
+        f = f.max(p.env_steps as f64 / t.budget_env_steps as f64);
+    }
+    if t.budget_updates > 0 {
+        f = f.max(p.updates as f64 / t.budget_updates as f64);
+    }
+    if t.budget_minutes > 0.0 {
+        f = f.max(p.wall_secs / (60.0 * t.budget_minutes));
+    }
+    f.min(1.0)
+}
+
+/// Train, or continue training, in `opts.out`. `stop` (Ctrl-C) ends the session with a
+/// checkpoint.
+pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> {
+    config.validate()?;
+    let ckpt = opts.out.join("ckpt");
+    let lock;
+    let mut run = if opts.resume {
+        anyhow::ensure!(
+            opts.out.is_dir(),
+            "--resume: {} is not a run directory",
+            opts.out.display()
+        );
+        lock = RunLock::acquire(&opts.out)?;
+        remove_leftovers(&opts.out)?;
+        let dir = checkpoint_dir(&ckpt, "latest")?
+            .with_context(|| format!("--resume: {} has no checkpoint", opts.out.display()))?;
+        let mut r = Run::load(&dir, config)?;
+        refuse_changes(&r.config, config, "the session's config", |key| {
+            SESSION_KEYS.contains(&key)
+        })?;
+        // The run's config.toml is a record of it: an edit is refused, not silently ignored.
+        // Its budgets may be the run's or this session's (a session writes it as it starts).
+        let mut extended = r.config.clone();
+        extended.train.budget_env_steps = config.train.budget_env_steps;
+        extended.train.budget_updates = config.train.budget_updates;
+        extended.train.budget_minutes = config.train.budget_minutes;
+        let saved_path = opts.out.join("config.toml");
+        if saved_path.exists() {
+            let saved = Config::load(&saved_path).with_context(|| {
+                format!(
+                    "--resume: {} is the run's record of its config",
+                    saved_path.display()
+                )
+            })?;
+            let also_session = extended.diff(&saved);
+            let excused = |key: &str| match key {
+                "backend" | "adapter" => true,
+                k if k.starts_with("train.budget_") => !also_session.iter().any(|d| d.key == k),
+                _ => false,
+            };
+            refuse_changes(
+                &r.config,
+                &saved,
+                &saved_path.display().to_string(),
+                excused,
+            )?;
+        }
+        // The caller may extend the budget of a resumed run; nothing else changes.
+        r.config = extended;
+        r.config.validate()?;
+        r
+    } else {
+        std::fs::create_dir_all(&opts.out)
+            .with_context(|| format!("cannot create {}", opts.out.display()))?;
+        lock = RunLock::acquire(&opts.out)?;
+        if ckpt.join("latest.json").exists() {
+            bail!(
+                "{} already holds a run: pass --resume to continue it, or choose another --out",
+                opts.out.display()
+            );
+        }
+        remove_leftovers(&opts.out)?;
+        Run::fresh(config)?
+    };
+    let replay_bytes =
+        run.config.sac.buffer_size as u128 * run.replay.bytes_per_transition() as u128;
+    crate::memory::ensure_fits(
+        &format!(
+            "the replay buffer (sac.buffer_size = {} transitions)",
+            run.config.sac.buffer_size
+        ),
+        replay_bytes,
+    )?;
+    let c = run.config.clone();
+    atomic_write(
+        &opts.out.join("config.toml"),
+        toml::to_string(&c)?.as_bytes(),
+    )?;
+    let metrics_path = opts.out.join("metrics.csv");
+    if opts.resume {
+        metrics::truncate(&metrics_path, run.p.updates)?;
+    } else {
+        metrics::create(&metrics_path)?;
+    }
+    let mut metrics = std::fs::OpenOptions::new()
+        .append(true)
+        .open(&metrics_path)
+        .with_context(|| format!("cannot open {}", metrics_path.display()))?;
+
+    let n = c.train.num_envs;
+    let (h, cd) = (run.sim.actor_obs_dim(), CRITIC_OBS_DIM);
+    // Actions in policy units (tanh's range: replay, critics) and in environment units.
+    let mut actions = vec![0.0f32; n * ACT_DIM];
+    let mut env_actions = vec![0.0f32; n * ACT_DIM];
+    let action_scale = c.sac.action_scale.map(|x| x as f32);
+    let mut prev_obs = vec![0.0f32; n * h];
+    let mut prev_critic = vec![0.0f32; n * cd];
+    let mut batch = Batch::default();
+    let mut idx = Vec::new();
+    let mut rng_act = run.p.rng_act.take().context("checkpoint lacks rng_act")?;
+    let mut rng_replay = run
+        .p
+        .rng_replay
+        .take()
+        .context("checkpoint lacks rng_replay")?;
+    let mut rng_update = run
+        .p
+        .rng_update
+        .take()
+        .context("checkpoint lacks rng_update")?;
+    let mut last_eval = None;
+
+    // Position in permille of the budget; the message carries the rates and metrics.
+    let bar = if opts.progress {
+        let b = indicatif::ProgressBar::new(1000);
+        b.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{elapsed_precise} [{bar:25}] {percent:>3}% ETA {eta} {msg}",
+            )?
+            .progress_chars("=> "),
+        );
+        b
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    let argv: Vec<String> = std::env::args().collect();
+    run.p
+        .sessions
+        .push(session_line(&source_commit(), run.p.updates, &argv));
+    let session_start = Instant::now();
+    let wall0 = run.p.wall_secs;
+    let start_updates = run.p.updates;
+    let mut window_t = Instant::now();
+    // The update of this session's last checkpoint: the final one is not written twice.
+    let mut saved_at = None;
+
+    loop {
+        run.p.wall_secs = wall0 + session_start.elapsed().as_secs_f64();
+        let frac = budget_fraction(&c, &run.p);
+        let session_done = opts
+            .session_updates
+            .is_some_and(|s| run.p.updates >= start_updates + s);
+        if frac >= 1.0 || session_done || stop.load(Ordering::Relaxed) {
+            break;
+        }
+
+        // Act: uniform random during warm-up, then the stochastic policy.
+        if run.p.env_steps < c.train.warmup_steps {
+            rng_act.fill_uniform(&mut actions);
+            actions.iter_mut().for_each(|a| *a = 2.0 * *a - 1.0);
+        } else {
+            run.sac
+                .sample_actions(&run.out.actor_obs, &mut rng_act, &mut actions);
+        }
+        prev_obs.copy_from_slice(&run.out.actor_obs);
+        prev_critic.copy_from_slice(&run.out.critic_obs);
+        env_actions.copy_from_slice(&actions);
+        scale_actions(&mut env_actions, action_scale);
+        run.env.step(&env_actions, &mut run.out)?;
+        for i in 0..n {
+            let inf = run.out.info[i];
+            run.p.window.record_step(&inf);
+            run.replay.push(
+                &prev_obs[i * h..(i + 1) * h],
+                &prev_critic[i * cd..(i + 1) * cd],
+                &actions[i * ACT_DIM..(i + 1) * ACT_DIM],
+                inf.reward,
+                inf.terminated(),
+                inf.truncated(),
+                &run.out.final_actor_obs[i * h..(i + 1) * h],
+                &run.out.final_critic_obs[i * cd..(i + 1) * cd],
+            );
+            run.p.episodes += u64::from(inf.done());
+        }
+        run.p.env_steps += n as u64;
+        if run.p.env_steps < c.train.warmup_steps {
+            continue;
+        }
+
+        for _ in 0..c.train.updates_per_step {
+            if c.train.budget_updates > 0 && run.p.updates >= c.train.budget_updates {
+                break; // the update budget is exact, whatever updates_per_step
+            }
+            run.replay
+                .sample(c.sac.batch_size, &mut rng_replay, &mut idx, &mut batch);
+            let stats = run.sac.update(&batch, &mut rng_update);
+            run.p.updates += 1;
+            run.p.window.record_update(&stats);
+            let u = run.p.updates;
+
+            let mut eval = None;
+            if c.train.eval_every_updates > 0 && u % c.train.eval_every_updates == 0 {
+                // Evaluate the policy exactly as it would be shipped.
+                let mut deployed = run.policy();
+                let e = evaluate(&c, c.train.eval_episodes, c.train.eval_seed, |o, a| {
+                    deployed.act(o, a)
+                })?;
+                if run.p.best_eval_return.is_none_or(|b| e.mean_return > b) {
+                    run.p.best_eval_return = Some(e.mean_return);
+                    run.save(&ckpt, "best", false)?;
+                    deployed.save(&opts.out.join("policy_best.safetensors"))?;
+                }
+                eval = Some(e);
+                last_eval = Some(e);
+            }
+            if u % c.train.log_every_updates == 0 || eval.is_some() {
+                let w = std::mem::take(&mut run.p.window);
+                let secs = w.secs + window_t.elapsed().as_secs_f64();
+                window_t = Instant::now();
+                let p = &run.p;
+                let row = w.row(p.env_steps, u, p.episodes, p.wall_secs, secs, eval);
+                metrics
+                    .write_all(&metrics::line(&row)?)
+                    .with_context(|| format!("cannot append to {}", metrics_path.display()))?;
+                bar.set_message(format!(
+                    "{:.0} env-steps/s {:.0} upd/s | ep {} return {:.1} |e| {:.3} m | eval |e| {:.3}",
+                    row.env_steps_per_s,
+                    row.updates_per_s,
+                    p.episodes,
+                    row.ep_return,
+                    row.ep_mean_err,
+                    last_eval.map_or(f64::NAN, |e: EvalResult| e.mean_err)
+                ));
+            }
+            if c.train.checkpoint_every_updates > 0 && u % c.train.checkpoint_every_updates == 0 {
+                run.p.window.secs += window_t.elapsed().as_secs_f64();
+                window_t = Instant::now();
+                save_latest(
+                    &mut run,
+                    &ckpt,
+                    &opts.out,
+                    &rng_act,
+                    &rng_replay,
+                    &rng_update,
+                )?;
+                saved_at = Some(u);
+            }
+        }
+        bar.set_position((budget_fraction(&c, &run.p) * 1000.0) as u64);
+    }
+    bar.finish_and_clear();
+    run.p.wall_secs = wall0 + session_start.elapsed().as_secs_f64();
+    run.p.window.secs += window_t.elapsed().as_secs_f64();
+    if saved_at != Some(run.p.updates) {
+        save_latest(
+            &mut run,
+            &ckpt,
+            &opts.out,
+            &rng_act,
+            &rng_replay,
+            &rng_update,
+        )?;
+    }
+    drop(lock);
+    Ok(TrainSummary {
+        progress: run.p.clone(),
+        last_eval,
+        out: opts.out.clone(),
+    })
+}
+
+fn save_latest(
+    run: &mut Run,
+    ckpt: &Path,
+    out: &Path,
+    a: &CounterRng,
+    r: &CounterRng,
+    u: &CounterRng,
+) -> Result<()> {
+    run.p.rng_act = Some(*a);
+    run.p.rng_replay = Some(*r);
+    run.p.rng_update = Some(*u);
+    run.save(ckpt, "latest", true)?;
+    run.p.rng_act = None;
+    run.p.rng_replay = None;
+    run.p.rng_update = None;
+    run.policy().save(&out.join("policy.safetensors"))
+}
