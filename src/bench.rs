@@ -1,30 +1,13 @@
-//! Throughput benchmarks (`mavtrack bench env`, `cargo bench`) and the shared progress bar.
+//! Throughput benchmarks (`mavtrack bench env`, `mavtrack bench sac`, `cargo bench`).
 //!
 //! Figures are environment steps per second, measured side by side in one run so ratios
 //! between rows are meaningful.
 
 use crate::config::Config;
 use crate::env::{BatchedEnv, CpuEnv, StepOut, ACT_DIM};
+use crate::progress::progress_bar;
 use anyhow::Result;
-use indicatif::{ProgressBar, ProgressStyle};
 use std::time::{Duration, Instant};
-
-/// A progress bar with rate and ETA (hidden when `visible` is false).
-pub fn progress_bar(len: u64, unit: &str, visible: bool) -> ProgressBar {
-    if !visible {
-        return ProgressBar::hidden();
-    }
-    let bar = ProgressBar::new(len);
-    let template = format!(
-        "{{elapsed_precise}} [{{bar:30}}] {{pos}}/{{len}} {unit} {{per_sec}} ETA {{eta}} {{msg}}"
-    );
-    bar.set_style(
-        ProgressStyle::with_template(&template)
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-    );
-    bar
-}
 
 /// Environment steps per second of the CPU reference with `num_envs` environments on
 /// `threads` threads, stepping random actions for at least `min_time`.

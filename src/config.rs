@@ -7,6 +7,7 @@
 //! Every load goes through [`Config::validate`], which names the field, the value and the
 //! allowed range of the first bad entry it finds.
 
+use crate::limits::{CMD_BUF_LEN, MAX_HISTORY};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -51,6 +52,18 @@ fn bad(field: &str, value: impl std::fmt::Display, allowed: impl Into<String>) -
         value: value.to_string(),
         allowed: allowed.into(),
     }
+}
+
+/// Which backend runs the environments.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Backend {
+    /// A hardware wgpu adapter if there is one, else the CPU reference (with a notice).
+    Auto,
+    /// The wgpu backend (software adapters such as lavapipe included); an error if none.
+    Wgpu,
+    /// The CPU reference kernel.
+    Cpu,
 }
 
 /// Which transition model the environment integrates.
@@ -368,7 +381,7 @@ pub struct Config {
     pub seed: u32,
     /// Where environments run: `auto` (a hardware GPU if any, else the CPU reference),
     /// `wgpu` (any wgpu adapter, software ones included) or `cpu`.
-    pub backend: crate::gpu::Backend,
+    pub backend: Backend,
     /// wgpu adapter by index or name substring (`mavtrack info`); empty: the preferred one.
     pub adapter: String,
     /// Rigid-body model and limits.
@@ -397,7 +410,7 @@ impl Default for Config {
         let g = 9.8;
         Config {
             seed: 0,
-            backend: crate::gpu::Backend::Auto,
+            backend: Backend::Auto,
             adapter: String::new(),
             dynamics: DynamicsConfig {
                 gravity: g,
@@ -515,12 +528,6 @@ impl Default for Config {
         }
     }
 }
-
-/// Past commands each environment keeps for the control delay: delays up to
-/// `CMD_BUF_LEN * t_s` are representable.
-pub const CMD_BUF_LEN: usize = 4;
-/// Largest history length H the kernel supports.
-pub const MAX_HISTORY: u32 = 256;
 
 impl Config {
     /// Point the evaluation at the training distribution: the training model, families and

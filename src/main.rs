@@ -112,7 +112,7 @@ enum Command {
         budget_env_steps: Option<u64>,
         /// Where environments run (overrides the config's `backend`).
         #[arg(long, value_enum)]
-        backend: Option<mavtrack::gpu::Backend>,
+        backend: Option<mavtrack::config::Backend>,
         /// wgpu adapter index or name substring (overrides the config's `adapter`).
         #[arg(long)]
         adapter: Option<String>,
@@ -377,22 +377,8 @@ fn run(cli: Cli) -> Result<()> {
         Command::Probe { policy, config } => {
             let c = load(&config)?;
             let mut p = mavtrack::sac::policy::Policy::load(&policy)?;
-            let sim = p.fitted_sim(&c)?;
-            println!(
-                "equilibrium action of {} (observation layout {}):",
-                policy.display(),
-                p.meta.obs_layout
-            );
-            println!("| alpha | hover thrust (N) | w_x (rad/s) | w_y (rad/s) | w_z (rad/s) | lambda (N/s) |");
-            println!("|---:|---:|---:|---:|---:|---:|");
-            for &alpha in &c.eval.alphas {
-                let f = c.dynamics.hover_thrust(alpha);
-                let u = p.equilibrium_action(&sim, f as f32);
-                println!(
-                    "| {alpha:.2} | {f:.2} | {:.3} | {:.3} | {:.3} | {:.2} |",
-                    u[0], u[1], u[2], u[3]
-                );
-            }
+            println!("equilibrium action of {}:", policy.display());
+            print!("{}", p.equilibrium_table(&c)?);
         }
         Command::Config { config } => {
             let c = load(&config)?;
@@ -442,15 +428,18 @@ fn run(cli: Cli) -> Result<()> {
             let (mut c, dir, is_resume) = match resume {
                 Some(dir) => {
                     // The run goes on as it was configured; a --config given is only checked.
-                    let run = mavtrack::train::run_config(&dir)?;
-                    if let Some(path) = &config {
-                        mavtrack::train::check_resume_config(
-                            &run,
-                            &load(path)?,
-                            &path.display().to_string(),
-                        )?;
-                    }
-                    (run, dir, true)
+                    let given = config
+                        .as_ref()
+                        .map(|p| Ok::<_, anyhow::Error>((load(p)?, p.display().to_string())))
+                        .transpose()?;
+                    (
+                        mavtrack::train::resumed_config(
+                            &dir,
+                            given.as_ref().map(|(c, n)| (c, n.as_str())),
+                        )?,
+                        dir,
+                        true,
+                    )
                 }
                 None => {
                     let path = config.unwrap_or_else(|| PathBuf::from(DEFAULT_CONFIG));
@@ -534,27 +523,9 @@ fn run(cli: Cli) -> Result<()> {
             set(&mut c.eval.delays, delays);
             c.validate()?;
             let ctrls = controllers.build(&c)?;
-            let t0 = std::time::Instant::now();
-            let results = mavtrack::eval::run_grid(&c, &ctrls, !quiet)?;
-            let methods: Vec<&str> = ctrls.iter().map(|k| k.name()).collect();
-            let table = mavtrack::eval::report::write_all(&out, &c, &results, &methods)?;
-            for m in &methods {
-                mavtrack::plot::heatmap(
-                    &out.join(format!("heatmap_{m}")),
-                    &results,
-                    m,
-                    &c.eval.alphas,
-                    &c.eval.delays,
-                )?;
-            }
-            println!("{table}");
             println!(
-                "{} cells x {} runs x {} s in {:.1} s -> {}",
-                results.len(),
-                c.eval.runs,
-                c.eval.duration,
-                t0.elapsed().as_secs_f64(),
-                out.display()
+                "{}",
+                mavtrack::eval::report::evaluate_and_report(&c, &ctrls, &out, !quiet)?
             );
         }
         Command::Plot {
@@ -572,45 +543,9 @@ fn run(cli: Cli) -> Result<()> {
             let mut c = load(&config)?;
             set(&mut c.eval.start_thrust, start_thrust);
             let ctrls = controllers.build(&c)?;
-            let cell = mavtrack::eval::cell_config(&c, alpha, delay);
-            cell.validate()?;
-            std::fs::create_dir_all(&out)?;
-            let mut traces = Vec::new();
-            for k in &ctrls {
-                let (res, tr) = mavtrack::eval::run_cell(&cell, k, run + 1, Some(run))?;
-                let tr = tr.expect("a trace was requested");
-                let stem = out.join(format!(
-                    "tracking_{}_a{alpha:.1}_d{:.0}ms",
-                    k.name(),
-                    delay * 1000.0
-                ));
-                mavtrack::plot::error_and_distance(
-                    &stem,
-                    &format!(
-                        "{}: alpha {alpha:.1}, delay {:.0} ms",
-                        k.name(),
-                        delay * 1000.0
-                    ),
-                    &tr,
-                    c.task.min_distance as f32,
-                )?;
-                tr.write_csv(&std::path::PathBuf::from(format!("{}.csv", stem.display())))?;
-                println!(
-                    "{}: mean |e| {:.2} cm over runs 0..={run}",
-                    k.name(),
-                    res.mean_cm
-                );
-                traces.push((k.name(), tr));
+            for line in mavtrack::plot::episode_figures(&c, &ctrls, alpha, delay, run, &out)? {
+                println!("{line}");
             }
-            let refs: Vec<(&str, &mavtrack::eval::Trace)> =
-                traces.iter().map(|(n, t)| (*n, t)).collect();
-            let stem = out.join(format!("trajectory_a{alpha:.1}_d{:.0}ms", delay * 1000.0));
-            mavtrack::plot::trajectories_3d(
-                &stem,
-                &format!("alpha {alpha:.1}, delay {:.0} ms", delay * 1000.0),
-                &refs,
-            )?;
-            println!("figures in {}", out.display());
         }
         Command::Plot {
             what: PlotWhat::Training { run, out },

@@ -1,6 +1,7 @@
 //! Figures with plotters, each as PNG and SVG: evaluation heat maps, one episode's 3-D
 //! trajectories and its error/distance curves (paper Figs. 2-5), and training curves.
 
+use crate::config::Config;
 use crate::eval::{CellResult, Trace};
 use anyhow::{Context, Result};
 use plotters::coord::Shift;
@@ -339,4 +340,48 @@ pub fn training_curves(path_stem: &Path, metrics_csv: &Path) -> Result<()> {
         ))?;
         Ok(())
     })
+}
+
+/// `mavtrack plot episode`: run `run` of the cell (alpha, delay) of `c`'s evaluation for each
+/// controller; writes each one's error-and-distance figure and trace (CSV) and one 3-D figure
+/// of all paths into `out`. Returns a line per controller and one naming the folder.
+pub fn episode_figures(
+    c: &Config,
+    ctrls: &[crate::eval::Controller],
+    alpha: f64,
+    delay: f64,
+    run: usize,
+    out: &Path,
+) -> Result<Vec<String>> {
+    let cell = crate::eval::cell_config(c, alpha, delay);
+    cell.validate()?;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let ms = delay * 1000.0;
+    let (mut traces, mut lines) = (Vec::new(), Vec::new());
+    for k in ctrls {
+        let (res, tr) = crate::eval::run_cell(&cell, k, run + 1, Some(run))?;
+        let tr = tr.context("run_cell returns the trace it was asked for")?;
+        let stem = out.join(format!("tracking_{}_a{alpha:.1}_d{ms:.0}ms", k.name()));
+        error_and_distance(
+            &stem,
+            &format!("{}: alpha {alpha:.1}, delay {ms:.0} ms", k.name()),
+            &tr,
+            c.task.min_distance as f32,
+        )?;
+        tr.write_csv(&std::path::PathBuf::from(format!("{}.csv", stem.display())))?;
+        lines.push(format!(
+            "{}: mean |e| {:.2} cm over runs 0..={run}",
+            k.name(),
+            res.mean_cm
+        ));
+        traces.push((k.name(), tr));
+    }
+    let refs: Vec<(&str, &crate::eval::Trace)> = traces.iter().map(|(n, t)| (*n, t)).collect();
+    trajectories_3d(
+        &out.join(format!("trajectory_a{alpha:.1}_d{ms:.0}ms")),
+        &format!("alpha {alpha:.1}, delay {ms:.0} ms"),
+        &refs,
+    )?;
+    lines.push(format!("figures in {}", out.display()));
+    Ok(lines)
 }

@@ -2,13 +2,14 @@
 //! (debugging, system identification, cross-checks against other simulators), and a smoke
 //! run of a scripted policy on a batch.
 
-use crate::config::{Config, CMD_BUF_LEN};
+use crate::config::Config;
 use crate::env::kernel::step_env;
 use crate::env::observe::observe;
 use crate::env::params::family;
 use crate::env::reward::reward;
 use crate::env::target::target_at;
 use crate::env::{flags, BatchedEnv, CpuEnv, EnvState, EpisodeParams, SimParams, StepOut, ACT_DIM};
+use crate::limits::CMD_BUF_LEN;
 use crate::math::{body_z, cross, matrix_to_quat, norm, quat_normalize, rotate_inv, Vec3};
 use anyhow::{bail, Context, Result};
 use serde::Deserialize;
@@ -423,7 +424,7 @@ pub fn run_smoke(
     env.reset(config.seed, &mut out)?;
     let mut rng = rand::rngs::StdRng::seed_from_u64(config.seed as u64);
     let mut actions = vec![0.0f32; num_envs * ACT_DIM];
-    let bar = crate::bench::progress_bar(steps as u64, "steps", progress);
+    let bar = crate::progress::progress_bar(steps as u64, "steps", progress);
     let mut sum = SmokeSummary::default();
     let (mut ret_sum, mut err_sum) = (0.0f64, 0.0f64);
     let t0 = std::time::Instant::now();

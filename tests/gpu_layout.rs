@@ -157,7 +157,7 @@ fn shared_constants_agree() {
     let want = [
         format!(
             "const CMD_BUF_LEN: u32 = {}u;",
-            mavtrack::config::CMD_BUF_LEN
+            mavtrack::limits::CMD_BUF_LEN
         ),
         format!(
             "const CRITIC_OBS_DIM: u32 = {}u;",

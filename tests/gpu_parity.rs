@@ -423,7 +423,7 @@ fn too_many_environments_is_a_clear_error() {
 fn training_runs_on_the_wgpu_backend_and_resumes() {
     let Some(_ctx) = context() else { return };
     let mut c = Config {
-        backend: mavtrack::gpu::Backend::Wgpu,
+        backend: mavtrack::config::Backend::Wgpu,
         ..Config::default()
     };
     c.sac.actor_hidden = vec![16];

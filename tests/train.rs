@@ -515,7 +515,7 @@ fn stop_flag() -> AtomicBool {
 #[test]
 fn sac_learns_the_easy_setting() {
     let mut c = Config {
-        backend: mavtrack::gpu::Backend::Cpu,
+        backend: mavtrack::config::Backend::Cpu,
         ..Config::default()
     }; // tests never depend on a GPU
     c.domain.alpha = [1.0, 1.0];
@@ -570,7 +570,7 @@ fn sac_learns_the_easy_setting() {
 fn sac_solves_a_bandit() {
     use mavtrack::sac::{Batch, ReplayBuffer, Sac};
     let mut c = Config {
-        backend: mavtrack::gpu::Backend::Cpu,
+        backend: mavtrack::config::Backend::Cpu,
         ..Config::default()
     }; // tests never depend on a GPU
     c.sac.actor_hidden = vec![64, 64];
@@ -687,7 +687,7 @@ fn a_resumed_run_keeps_its_config_and_refuses_changes_by_key() {
     let saved = mavtrack::config::Config::load(&run.join("config.toml")).unwrap();
     assert_eq!(
         (saved.backend, saved.train.budget_minutes),
-        (mavtrack::gpu::Backend::Cpu, 0.0)
+        (mavtrack::config::Backend::Cpu, 0.0)
     );
     // The same config is fine; another one, another seed, or an edited record is refused.
     assert_eq!(train(&[d, r, "--config", cf]).0, Some(0));

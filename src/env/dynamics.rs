@@ -9,7 +9,7 @@
 
 use super::params::{thrust_rate_mapping, SimParams};
 use super::state::{EnvState, EpisodeParams};
-use crate::config::CMD_BUF_LEN;
+use crate::limits::CMD_BUF_LEN;
 use crate::math::{add, body_z, quat_exp_rate, quat_mul, quat_normalize, scale, Quat, Vec3};
 
 /// A command `[w_x, w_y, w_z, lambda]` in rad/s and N/s.

@@ -2,11 +2,11 @@
 //! observation history, reward and auto-reset. This is the CPU reference the WGSL kernel
 //! (`shaders/env.wgsl`, same function names, same order) is tested against.
 //!
-//! | index | actor observation (3 H values)                   |
+//! | index | actor observation (3 H values, then 5 with `observe_command`) |
 //! |-------|--------------------------------------------------|
 //! | 3 j .. 3 j + 3 | e + w of step k - H + 1 + j (oldest first) |
 //! | 3 H            | f / (m0 g) - 1, or (f - f_lp) / (m0 g) with `thrust_washout` (only with `observe_command`) |
-//! | 3 H + 1 .. + 5 | u(k - 1) / saturation (only with `observe_command`) |
+//! | 3 H + 1 .. 3 H + 5 | u(k - 1) / saturation (only with `observe_command`) |
 //!
 //! | index | critic observation (9 values, noise-free)  |
 //! |-------|--------------------------------------------|
@@ -14,7 +14,9 @@
 //! | 3..6  | R^T (v - v_r)                              |
 //! | 6..9  | R^T (a - a_r)                              |
 //!
-//! Action: `[-1, 1]^4`, scaled to `w = 4 a[0..3]` rad/s and `lambda = 20 a[3]` N/s.
+//! Action: `[-1, 1]^4` (the policy's `s tanh(mu)`), mapped by `dynamics::action_to_command` to
+//! `w = w_max a[0..3]` rad/s and `lambda = lambda_max a[3]` N/s, scaled by `max(f / (m0 g), 1)`
+//! with `thrust_rate_mapping = "relative_above_hover"` and saturated at `lambda_max`.
 //! Start: hover at rest, `f = f0`, yaw in the configured range; the target spawns at
 //! `p(0) + R(0) y_r + w_s`, redrawn until `y_m < |y(0)| < lost distance`.
 //! End: terminated on collision (|y| < y_m); truncated at the time limit; a lost target

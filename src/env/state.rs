@@ -5,7 +5,7 @@
 //! WGSL mirror in `shaders/env.wgsl` has the same size and offsets (arrays of scalars have a
 //! 4-byte stride in storage buffers).
 
-use crate::config::CMD_BUF_LEN;
+use crate::limits::CMD_BUF_LEN;
 use bytemuck::{Pod, Zeroable};
 
 /// Dynamic state of one environment.

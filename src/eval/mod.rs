@@ -293,7 +293,7 @@ pub fn run_grid(
                 .flat_map(move |&d| e.alphas.iter().map(move |&a| (m, a, d)))
         })
         .collect();
-    let bar = crate::bench::progress_bar(cells.len() as u64, "cells", progress);
+    let bar = crate::progress::progress_bar(cells.len() as u64, "cells", progress);
     let out: Result<Vec<CellResult>> = cells
         .par_iter()
         .map(|&(m, a, d)| {

@@ -102,3 +102,34 @@ pub fn write_all(dir: &Path, c: &Config, rs: &[CellResult], methods: &[&str]) ->
     std::fs::write(dir.join("table.md"), &table)?;
     Ok(table)
 }
+
+/// `mavtrack eval`: the grid of `c` for every controller, its reports (markdown, CSV, JSON) and
+/// one heat map per controller in `out`; returns the table and a one-line summary.
+pub fn evaluate_and_report(
+    c: &Config,
+    ctrls: &[super::Controller],
+    out: &Path,
+    progress: bool,
+) -> Result<String> {
+    let t0 = std::time::Instant::now();
+    let results = super::run_grid(c, ctrls, progress)?;
+    let methods: Vec<&str> = ctrls.iter().map(|k| k.name()).collect();
+    let table = write_all(out, c, &results, &methods)?;
+    for m in &methods {
+        crate::plot::heatmap(
+            &out.join(format!("heatmap_{m}")),
+            &results,
+            m,
+            &c.eval.alphas,
+            &c.eval.delays,
+        )?;
+    }
+    Ok(format!(
+        "{table}\n{} cells x {} runs x {} s in {:.1} s -> {}",
+        results.len(),
+        c.eval.runs,
+        c.eval.duration,
+        t0.elapsed().as_secs_f64(),
+        out.display()
+    ))
+}

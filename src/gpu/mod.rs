@@ -12,19 +12,7 @@ pub use env::{DispatchParams, GpuEnv};
 
 use anyhow::{bail, Context, Result};
 
-/// Which backend runs the environments.
-#[derive(
-    Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
-)]
-#[serde(rename_all = "snake_case")]
-pub enum Backend {
-    /// A hardware wgpu adapter if there is one, else the CPU reference (with a notice).
-    Auto,
-    /// The wgpu backend (software adapters such as lavapipe included); an error if none.
-    Wgpu,
-    /// The CPU reference kernel.
-    Cpu,
-}
+pub use crate::config::Backend;
 
 /// What `mavtrack info` shows of one adapter.
 #[derive(Clone, Debug)]

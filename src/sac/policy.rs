@@ -146,7 +146,7 @@ impl PolicyMeta {
             );
             Ok(())
         };
-        let max_h = crate::config::MAX_HISTORY;
+        let max_h = crate::limits::MAX_HISTORY;
         ensure!(
             (1..=max_h).contains(&self.history_len),
             "history_len = {}: must be in [1, {max_h}]",
@@ -452,6 +452,23 @@ impl Policy {
         let mut actuator = *sim;
         self.fit_sensors(&mut actuator);
         action_to_command(&actuator, a, thrust)
+    }
+
+    /// The equilibrium action for the hover thrust of each alpha of `c`'s evaluation grid, as
+    /// a markdown table (`mavtrack probe`): what the policy holds a steady offset against.
+    pub fn equilibrium_table(&mut self, c: &crate::config::Config) -> Result<String> {
+        let sim = self.fitted_sim(c)?;
+        let mut t = format!("observation layout {}\n", self.meta.obs_layout);
+        t.push_str("| alpha | hover thrust (N) | w_x (rad/s) | w_y (rad/s) | w_z (rad/s) | lambda (N/s) |\n|---:|---:|---:|---:|---:|---:|\n");
+        for &alpha in &c.eval.alphas {
+            let f = c.dynamics.hover_thrust(alpha);
+            let u = self.equilibrium_action(&sim, f as f32);
+            t.push_str(&format!(
+                "| {alpha:.2} | {f:.2} | {:.3} | {:.3} | {:.3} | {:.2} |\n",
+                u[0], u[1], u[2], u[3]
+            ));
+        }
+        Ok(t)
     }
 
     /// This policy trimmed: `action_trim` is set to its untrimmed action at the equilibrium

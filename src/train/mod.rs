@@ -16,7 +16,7 @@ mod run;
 pub use evaluate::{evaluate, EvalResult};
 pub use metrics::peak_rss_mb;
 pub use provenance::source_commit;
-pub use resume::check_resume_config;
+pub use resume::{check_resume_config, resumed_config};
 pub use run::{export_policy, run_config, CHECKPOINT_FORMAT_VERSION};
 
 use crate::config::Config;
@@ -60,7 +60,7 @@ pub struct TrainOptions {
 }
 
 /// Counters and generator states saved with every checkpoint.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Progress {
     /// Environment steps taken (transitions collected).
     pub env_steps: u64,
@@ -73,11 +73,11 @@ pub struct Progress {
     /// Best evaluation return so far.
     pub best_eval_return: Option<f64>,
     /// Generator of exploration actions.
-    pub rng_act: Option<CounterRng>,
+    pub rng_act: CounterRng,
     /// Generator of replay indices.
-    pub rng_replay: Option<CounterRng>,
+    pub rng_replay: CounterRng,
     /// Generator of the update's noise.
-    pub rng_update: Option<CounterRng>,
+    pub rng_update: CounterRng,
     /// Metrics accumulated since the last row.
     pub window: Window,
     /// Crate version that wrote the checkpoint.
@@ -212,17 +212,6 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
     let mut prev_critic = vec![0.0f32; n * cd];
     let mut batch = Batch::default();
     let mut idx = Vec::new();
-    let mut rng_act = run.p.rng_act.take().context("checkpoint lacks rng_act")?;
-    let mut rng_replay = run
-        .p
-        .rng_replay
-        .take()
-        .context("checkpoint lacks rng_replay")?;
-    let mut rng_update = run
-        .p
-        .rng_update
-        .take()
-        .context("checkpoint lacks rng_update")?;
     let mut last_eval = None;
 
     // Position in permille of the budget; the message carries the rates and metrics.
@@ -261,11 +250,11 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
 
         // Act: uniform random during warm-up, then the stochastic policy.
         if run.p.env_steps < c.train.warmup_steps {
-            rng_act.fill_uniform(&mut actions);
+            run.p.rng_act.fill_uniform(&mut actions);
             actions.iter_mut().for_each(|a| *a = 2.0 * *a - 1.0);
         } else {
             run.sac
-                .sample_actions(&run.out.actor_obs, &mut rng_act, &mut actions);
+                .sample_actions(&run.out.actor_obs, &mut run.p.rng_act, &mut actions);
         }
         prev_obs.copy_from_slice(&run.out.actor_obs);
         prev_critic.copy_from_slice(&run.out.critic_obs);
@@ -296,9 +285,13 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
             if c.train.budget_updates > 0 && run.p.updates >= c.train.budget_updates {
                 break; // the update budget is exact, whatever updates_per_step
             }
-            run.replay
-                .sample(c.sac.batch_size, &mut rng_replay, &mut idx, &mut batch);
-            let stats = run.sac.update(&batch, &mut rng_update);
+            run.replay.sample(
+                c.sac.batch_size,
+                &mut run.p.rng_replay,
+                &mut idx,
+                &mut batch,
+            );
+            let stats = run.sac.update(&batch, &mut run.p.rng_update);
             run.p.updates += 1;
             run.p.window.record_update(&stats);
             let u = run.p.updates;
@@ -340,14 +333,7 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
             if c.train.checkpoint_every_updates > 0 && u % c.train.checkpoint_every_updates == 0 {
                 run.p.window.secs += window_t.elapsed().as_secs_f64();
                 window_t = Instant::now();
-                save_latest(
-                    &mut run,
-                    &ckpt,
-                    &opts.out,
-                    &rng_act,
-                    &rng_replay,
-                    &rng_update,
-                )?;
+                save_latest(&mut run, &ckpt, &opts.out)?;
                 saved_at = Some(u);
             }
         }
@@ -357,14 +343,7 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
     run.p.wall_secs = wall0 + session_start.elapsed().as_secs_f64();
     run.p.window.secs += window_t.elapsed().as_secs_f64();
     if saved_at != Some(run.p.updates) {
-        save_latest(
-            &mut run,
-            &ckpt,
-            &opts.out,
-            &rng_act,
-            &rng_replay,
-            &rng_update,
-        )?;
+        save_latest(&mut run, &ckpt, &opts.out)?;
     }
     drop(lock);
     Ok(TrainSummary {
@@ -374,20 +353,8 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
     })
 }
 
-fn save_latest(
-    run: &mut Run,
-    ckpt: &Path,
-    out: &Path,
-    a: &CounterRng,
-    r: &CounterRng,
-    u: &CounterRng,
-) -> Result<()> {
-    run.p.rng_act = Some(*a);
-    run.p.rng_replay = Some(*r);
-    run.p.rng_update = Some(*u);
+/// The latest checkpoint, then the deployable policy it holds.
+fn save_latest(run: &mut Run, ckpt: &Path, out: &Path) -> Result<()> {
     run.save(ckpt, "latest", true)?;
-    run.p.rng_act = None;
-    run.p.rng_replay = None;
-    run.p.rng_update = None;
     run.policy().save(&out.join("policy.safetensors"))
 }

@@ -63,11 +63,17 @@ impl Run {
             CRITIC_OBS_DIM,
         );
         let p = Progress {
-            rng_act: Some(CounterRng::new(config.seed, stream::ACT)),
-            rng_replay: Some(CounterRng::new(config.seed, stream::REPLAY)),
-            rng_update: Some(CounterRng::new(config.seed, stream::UPDATE)),
+            env_steps: 0,
+            updates: 0,
+            episodes: 0,
+            wall_secs: 0.0,
+            best_eval_return: None,
+            rng_act: CounterRng::new(config.seed, stream::ACT),
+            rng_replay: CounterRng::new(config.seed, stream::REPLAY),
+            rng_update: CounterRng::new(config.seed, stream::UPDATE),
+            window: Default::default(),
             crate_version: env!("CARGO_PKG_VERSION").into(),
-            ..Progress::default()
+            sessions: Vec::new(),
         };
         Ok(Run {
             config: config.clone(),

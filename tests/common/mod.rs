@@ -74,7 +74,7 @@ pub fn max_diff(a: &[f32], b: &[f32]) -> f32 {
 /// 100 updates, a metrics row every 50.
 pub fn tiny_config() -> Config {
     let mut c = Config {
-        backend: mavtrack::gpu::Backend::Cpu,
+        backend: mavtrack::config::Backend::Cpu,
         ..Config::default()
     };
     c.sac.actor_hidden = vec![32, 32];
