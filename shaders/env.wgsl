@@ -1,146 +1,13 @@
 // The environment kernel on the GPU: one invocation per environment.
 //
 // Mirrors the CPU reference function by function and in the same order (src/rng.rs,
-// src/math.rs, src/env/{dynamics,target,observe,reward,kernel}.rs); the structs mirror
-// src/env/{params,state}.rs field by field (tests/gpu_layout.rs checks the offsets).
+// src/math.rs, src/env/{dynamics,target,observe,reward,kernel}.rs). The shared structs and
+// constants are not declared here: they are generated from the Rust definitions into
+// shaders/shared.wgsl, which is compiled before this file (src/wgsl.rs, tests/gpu_layout.rs).
 // Entry points: `reset_main` (episode 0 of every environment) and `step_main` (K steps per
 // dispatch, state kept in registers between them).
 
-const CMD_BUF_LEN: u32 = 4u;
-const CRITIC_OBS_DIM: u32 = 9u;
-const COMMAND_OBS_DIM: u32 = 5u;
-const MAX_SPAWN_ATTEMPTS: u32 = 16u;
 const TAU: f32 = 6.28318530717958647692;
-
-const FAMILY_FIXED: u32 = 0u;
-const FAMILY_SINUSOID: u32 = 1u;
-const FAMILY_RAMP: u32 = 2u;
-
-const THRUST_RATE_RELATIVE_ABOVE_HOVER: u32 = 1u;
-
-const FLAG_TERMINATED: u32 = 1u;
-const FLAG_TRUNCATED: u32 = 2u;
-const FLAG_COLLISION: u32 = 4u;
-const FLAG_LOST: u32 = 8u;
-
-const STREAM_TRACKER_INIT: u32 = 0u;
-const STREAM_DOMAIN: u32 = 1u;
-const STREAM_TARGET_STOP: u32 = 2u;
-const STREAM_TARGET_SHAPE: u32 = 3u;
-const STREAM_SPAWN: u32 = 4u;
-const STREAM_OBS_NOISE: u32 = 5u;
-
-struct SimParams {
-    gravity: f32,
-    nominal_mass: f32,
-    ts: f32,
-    substeps: u32,
-    thrust_min: f32,
-    thrust_max: f32,
-    initial_thrust: f32,
-    max_body_rate: f32,
-    max_thrust_rate: f32,
-    model: u32,
-    set_point_x: f32,
-    set_point_y: f32,
-    set_point_z: f32,
-    min_distance: f32,
-    lost_distance: f32,
-    history_len: u32,
-    noise_std: f32,
-    spawn_std: f32,
-    spawn_box: f32,
-    yaw_min: f32,
-    yaw_max: f32,
-    max_steps: u32,
-    beta: f32,
-    k_v: f32,
-    k_u: f32,
-    collision_penalty: f32,
-    lost_penalty: f32,
-    alpha_min: f32,
-    alpha_max: f32,
-    delay_min: f32,
-    delay_max: f32,
-    cdf_fixed: f32,
-    cdf_sinusoid: f32,
-    amp_xy_min: f32,
-    amp_xy_max: f32,
-    amp_z_min: f32,
-    amp_z_max: f32,
-    k_min: f32,
-    k_max: f32,
-    phase_min: f32,
-    phase_max: f32,
-    ramp_speed_min: f32,
-    ramp_speed_max: f32,
-    stop_probability: f32,
-    stop_duration: f32,
-    seed: u32,
-    inertia_x: f32,
-    inertia_y: f32,
-    inertia_z: f32,
-    rate_gain: f32,
-    validation_substeps: u32,
-    lost_terminal: u32,
-    observe_command: u32,
-    thrust_washout_gain: f32,
-    thrust_rate_mapping: u32,
-    _pad0: u32,
-}
-
-struct EnvState {
-    p: array<f32, 3>,
-    v: array<f32, 3>,
-    q: array<f32, 4>,
-    thrust: f32,
-    step: u32,
-    episode: u32,
-    ep_return: f32,
-    ep_err_sum: f32,
-    cmd_hist: array<f32, 16>,
-    hist_head: u32,
-    // The validation model's body rate (CPU only; carried through unchanged here).
-    w_s: array<f32, 3>,
-    thrust_lp: f32,
-}
-
-struct EpisodeParams {
-    alpha: f32,
-    delay: f32,
-    family: u32,
-    stop_start: f32,
-    stop_duration: f32,
-    target_p0: array<f32, 3>,
-    amplitude: array<f32, 3>,
-    frequency: array<f32, 3>,
-    phase: array<f32, 3>,
-    ramp_velocity: array<f32, 3>,
-}
-
-struct StepInfo {
-    reward: f32,
-    r_e: f32,
-    r_v: f32,
-    r_u: f32,
-    track_err: f32,
-    dist: f32,
-    flags: u32,
-    ep_len: u32,
-    ep_return: f32,
-    ep_mean_err: f32,
-    _pad: array<u32, 2>,
-}
-
-// Per-dispatch constants (mirrors `gpu::DispatchParams`).
-struct DispatchParams {
-    num_envs: u32,
-    k_steps: u32,
-    // Invocations per row of the 2-D dispatch grid (workgroups_x * 64).
-    row_width: u32,
-    // 1: write the final and post-reset observations after the last step.
-    write_obs: u32,
-}
 
 @group(0) @binding(0) var<uniform> sim: SimParams;
 @group(0) @binding(1) var<uniform> dp: DispatchParams;
@@ -201,7 +68,6 @@ fn normals(env: u32, episode: u32, step: u32, stream: u32, block: u32) -> vec4<f
 fn lerp(lo: f32, hi: f32, u: f32) -> f32 {
     return lo + (hi - lo) * u;
 }
-
 
 // ---- math (src/math.rs) ----
 

@@ -23,3 +23,4 @@ pub mod rundir;
 pub mod sac;
 pub mod store;
 pub mod train;
+pub mod wgsl;

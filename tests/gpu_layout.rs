@@ -1,18 +1,19 @@
-//! Every GPU-shared struct has the same size and field offsets in Rust and in the WGSL the
-//! kernel is compiled from (naga's layouter on `shaders/env.wgsl`).
+//! One source for what Rust and WGSL share: `shaders/shared.wgsl` is exactly what the
+//! generator writes from the Rust definitions (`mavtrack::wgsl`), and every shared struct has
+//! the same size and field offsets in Rust and in the WGSL the kernel is compiled from (naga's
+//! layouter on the whole kernel source). `UPDATE_WGSL=1` rewrites the checked-in file.
 
 use mavtrack::env::{EnvState, EpisodeParams, SimParams, StepInfo};
 use mavtrack::gpu::DispatchParams;
-use std::mem::{offset_of, size_of};
+use mavtrack::wgsl::WgslStruct;
+use std::mem::size_of;
 
-fn wgsl_layout(name: &str) -> (u32, Vec<(String, u32)>) {
-    let module = naga::front::wgsl::parse_str(mavtrack::gpu::ENV_WGSL).expect("env.wgsl parses");
+fn wgsl_layout(module: &naga::Module, name: &str) -> (u32, Vec<(String, u32)>) {
     let mut layouter = naga::proc::Layouter::default();
     layouter.update(module.to_ctx()).expect("layout");
-    for (handle, ty) in module.types.iter() {
+    for (_, ty) in module.types.iter() {
         if ty.name.as_deref() == Some(name) {
             if let naga::TypeInner::Struct { members, span } = &ty.inner {
-                let _ = handle;
                 return (
                     *span,
                     members
@@ -23,193 +24,57 @@ fn wgsl_layout(name: &str) -> (u32, Vec<(String, u32)>) {
             }
         }
     }
-    panic!("struct {name} not in env.wgsl");
+    panic!("struct {name} not in the kernel source");
 }
 
-macro_rules! check_layout {
-    ($ty:ty, $wgsl:literal, [$($field:ident),* $(,)?]) => {{
-        let (span, members) = wgsl_layout($wgsl);
-        assert_eq!(span as usize, size_of::<$ty>(), "{}: WGSL size {} vs Rust {}", $wgsl, span, size_of::<$ty>());
-        let rust: Vec<(String, u32)> = vec![$((stringify!($field).to_string(), offset_of!($ty, $field) as u32)),*];
-        assert_eq!(members, rust, "{}: field names and offsets must match", $wgsl);
-    }};
+fn check<T: WgslStruct>(module: &naga::Module) {
+    let (span, members) = wgsl_layout(module, T::NAME);
+    assert_eq!(
+        span as usize,
+        size_of::<T>(),
+        "{}: WGSL size {span} vs Rust {}",
+        T::NAME,
+        size_of::<T>()
+    );
+    let rust: Vec<(String, u32)> = T::fields()
+        .into_iter()
+        .map(|(n, _, off)| (n.to_string(), off as u32))
+        .collect();
+    assert_eq!(
+        members,
+        rust,
+        "{}: field names and offsets must match",
+        T::NAME
+    );
+}
+
+#[test]
+fn the_checked_in_shared_wgsl_is_the_generators_output() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders/shared.wgsl");
+    let want = mavtrack::wgsl::shared_declarations();
+    if std::env::var_os("UPDATE_WGSL").is_some() {
+        std::fs::write(&path, &want).unwrap();
+    }
+    let have = std::fs::read_to_string(&path).unwrap_or_default();
+    assert!(
+        have == want,
+        "shaders/shared.wgsl is stale: run `UPDATE_WGSL=1 cargo test --release --test gpu_layout`\n--- generated ---\n{want}"
+    );
+    assert!(
+        mavtrack::gpu::ENV_WGSL.starts_with(&want),
+        "the kernel is compiled with the shared declarations first"
+    );
 }
 
 #[test]
 fn shared_structs_have_identical_layouts() {
-    check_layout!(
-        EnvState,
-        "EnvState",
-        [
-            p, v, q, thrust, step, episode, ep_return, ep_err_sum, cmd_hist, hist_head, w_s,
-            thrust_lp
-        ]
-    );
-    check_layout!(
-        EpisodeParams,
-        "EpisodeParams",
-        [
-            alpha,
-            delay,
-            family,
-            stop_start,
-            stop_duration,
-            target_p0,
-            amplitude,
-            frequency,
-            phase,
-            ramp_velocity
-        ]
-    );
-    check_layout!(
-        StepInfo,
-        "StepInfo",
-        [
-            reward,
-            r_e,
-            r_v,
-            r_u,
-            track_err,
-            dist,
-            flags,
-            ep_len,
-            ep_return,
-            ep_mean_err,
-            _pad
-        ]
-    );
-    check_layout!(
-        DispatchParams,
-        "DispatchParams",
-        [num_envs, k_steps, row_width, write_obs]
-    );
-    check_layout!(
-        SimParams,
-        "SimParams",
-        [
-            gravity,
-            nominal_mass,
-            ts,
-            substeps,
-            thrust_min,
-            thrust_max,
-            initial_thrust,
-            max_body_rate,
-            max_thrust_rate,
-            model,
-            set_point_x,
-            set_point_y,
-            set_point_z,
-            min_distance,
-            lost_distance,
-            history_len,
-            noise_std,
-            spawn_std,
-            spawn_box,
-            yaw_min,
-            yaw_max,
-            max_steps,
-            beta,
-            k_v,
-            k_u,
-            collision_penalty,
-            lost_penalty,
-            alpha_min,
-            alpha_max,
-            delay_min,
-            delay_max,
-            cdf_fixed,
-            cdf_sinusoid,
-            amp_xy_min,
-            amp_xy_max,
-            amp_z_min,
-            amp_z_max,
-            k_min,
-            k_max,
-            phase_min,
-            phase_max,
-            ramp_speed_min,
-            ramp_speed_max,
-            stop_probability,
-            stop_duration,
-            seed,
-            inertia_x,
-            inertia_y,
-            inertia_z,
-            rate_gain,
-            validation_substeps,
-            lost_terminal,
-            observe_command,
-            thrust_washout_gain,
-            thrust_rate_mapping,
-            _pad0,
-        ]
-    );
+    let module = naga::front::wgsl::parse_str(mavtrack::gpu::ENV_WGSL).expect("the kernel parses");
+    check::<SimParams>(&module);
+    check::<EnvState>(&module);
+    check::<EpisodeParams>(&module);
+    check::<StepInfo>(&module);
+    check::<DispatchParams>(&module);
     // Uniform buffers need a multiple of 16 bytes.
     assert_eq!(size_of::<SimParams>() % 16, 0);
     assert_eq!(size_of::<DispatchParams>() % 16, 0);
-}
-
-/// The WGSL constants that must equal Rust ones.
-#[test]
-fn shared_constants_agree() {
-    let src = mavtrack::gpu::ENV_WGSL;
-    let want = [
-        format!(
-            "const CMD_BUF_LEN: u32 = {}u;",
-            mavtrack::limits::CMD_BUF_LEN
-        ),
-        format!(
-            "const CRITIC_OBS_DIM: u32 = {}u;",
-            mavtrack::env::CRITIC_OBS_DIM
-        ),
-        format!(
-            "const COMMAND_OBS_DIM: u32 = {}u;",
-            mavtrack::env::observe::COMMAND_OBS_DIM
-        ),
-        format!(
-            "const MAX_SPAWN_ATTEMPTS: u32 = {}u;",
-            mavtrack::env::kernel::MAX_SPAWN_ATTEMPTS
-        ),
-        format!(
-            "const FLAG_TERMINATED: u32 = {}u;",
-            mavtrack::env::flags::TERMINATED
-        ),
-        format!(
-            "const FLAG_TRUNCATED: u32 = {}u;",
-            mavtrack::env::flags::TRUNCATED
-        ),
-        format!(
-            "const FLAG_COLLISION: u32 = {}u;",
-            mavtrack::env::flags::COLLISION
-        ),
-        format!("const FLAG_LOST: u32 = {}u;", mavtrack::env::flags::LOST),
-        format!(
-            "const FAMILY_SINUSOID: u32 = {}u;",
-            mavtrack::env::params::family::SINUSOID
-        ),
-        format!(
-            "const FAMILY_RAMP: u32 = {}u;",
-            mavtrack::env::params::family::RAMP
-        ),
-        format!(
-            "const THRUST_RATE_RELATIVE_ABOVE_HOVER: u32 = {}u;",
-            mavtrack::env::params::thrust_rate_mapping::RELATIVE_ABOVE_HOVER
-        ),
-        format!(
-            "const STREAM_OBS_NOISE: u32 = {}u;",
-            mavtrack::rng::Stream::ObsNoise as u32
-        ),
-        format!(
-            "const STREAM_SPAWN: u32 = {}u;",
-            mavtrack::rng::Stream::Spawn as u32
-        ),
-        format!(
-            "const STREAM_TARGET_SHAPE: u32 = {}u;",
-            mavtrack::rng::Stream::TargetShape as u32
-        ),
-    ];
-    for w in want {
-        assert!(src.contains(&w), "env.wgsl lacks `{w}`");
-    }
 }

@@ -46,33 +46,36 @@ fn worst_rel(a: &[f32], b: &[f32]) -> (f32, usize) {
     worst
 }
 
+/// Every `f32` of every record, found from the shared field table (`mavtrack::wgsl`): a new
+/// float field of a shared struct is compared without an edit here.
+fn floats<T: mavtrack::wgsl::WgslStruct + bytemuck::Pod>(xs: &[T]) -> Vec<f32> {
+    let fields = T::fields();
+    let mut out = Vec::new();
+    for x in xs {
+        let bytes = bytemuck::bytes_of(x);
+        for (_, ty, off) in &fields {
+            let n = match ty.as_str() {
+                "f32" => 1,
+                t if t.starts_with("array<f32, ") => {
+                    t["array<f32, ".len()..t.len() - 1].parse().unwrap()
+                }
+                _ => 0,
+            };
+            for k in 0..n {
+                let at = off + 4 * k;
+                out.push(f32::from_le_bytes(bytes[at..at + 4].try_into().unwrap()));
+            }
+        }
+    }
+    out
+}
+
 fn state_floats(s: &[EnvState]) -> Vec<f32> {
-    s.iter()
-        .flat_map(|x| {
-            x.p.iter()
-                .chain(&x.v)
-                .chain(&x.q)
-                .chain([&x.thrust, &x.ep_return, &x.ep_err_sum])
-                .chain(&x.cmd_hist)
-                .copied()
-                .collect::<Vec<_>>()
-        })
-        .collect()
+    floats(s)
 }
 
 fn episode_floats(e: &[EpisodeParams]) -> Vec<f32> {
-    e.iter()
-        .flat_map(|x| {
-            [x.alpha, x.delay, x.stop_start, x.stop_duration]
-                .into_iter()
-                .chain(x.target_p0)
-                .chain(x.amplitude)
-                .chain(x.frequency)
-                .chain(x.phase)
-                .chain(x.ramp_velocity)
-                .collect::<Vec<_>>()
-        })
-        .collect()
+    floats(e)
 }
 
 /// CPU and GPU outputs of one step agree within `tol`, the reward relative to its conditioning

@@ -5,130 +5,132 @@ use super::observe::COMMAND_OBS_DIM;
 use crate::config::{Config, ModelVariant, ThrustRateMapping};
 use bytemuck::{Pod, Zeroable};
 
-/// Shared simulation constants, in SI units, `f32` as the kernels use them.
-///
-/// Scalars only (no arrays), so the layout is the same in a WGSL uniform buffer; the size is
-/// a multiple of 16 bytes. Mirrored by `struct SimParams` in `shaders/env.wgsl`.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
-pub struct SimParams {
-    /// Gravity g, m/s^2.
-    pub gravity: f32,
-    /// Nominal mass m0, kg.
-    pub nominal_mass: f32,
-    /// Sampling time t_s, s.
-    pub ts: f32,
-    /// RK4 sub-steps per constant-input segment.
-    pub substeps: u32,
-    /// Thrust limits, N.
-    pub thrust_min: f32,
-    /// Thrust limits, N.
-    pub thrust_max: f32,
-    /// Thrust at reset, N.
-    pub initial_thrust: f32,
-    /// Body-rate saturation, rad/s.
-    pub max_body_rate: f32,
-    /// Thrust-rate saturation, N/s.
-    pub max_thrust_rate: f32,
-    /// 0: paper model, 1: authors' model, 2: validation model (see [`ModelVariant`]).
-    pub model: u32,
-    /// Set point y_r, m.
-    pub set_point_x: f32,
-    /// Set point y_r, m.
-    pub set_point_y: f32,
-    /// Set point y_r, m.
-    pub set_point_z: f32,
-    /// Keep-out radius y_m, m.
-    pub min_distance: f32,
-    /// Lost-target distance, m.
-    pub lost_distance: f32,
-    /// History length H.
-    pub history_len: u32,
-    /// Measurement noise std, m.
-    pub noise_std: f32,
-    /// Spawn noise std, m.
-    pub spawn_std: f32,
-    /// Tracker start box half-width, m.
-    pub spawn_box: f32,
-    /// Start yaw range, rad.
-    pub yaw_min: f32,
-    /// Start yaw range, rad.
-    pub yaw_max: f32,
-    /// Steps per episode (time limit).
-    pub max_steps: u32,
-    /// Reward exponent beta.
-    pub beta: f32,
-    /// Velocity penalty weight.
-    pub k_v: f32,
-    /// Effort penalty weight.
-    pub k_u: f32,
-    /// Collision penalty c.
-    pub collision_penalty: f32,
-    /// Lost-target penalty.
-    pub lost_penalty: f32,
-    /// Alpha range.
-    pub alpha_min: f32,
-    /// Alpha range.
-    pub alpha_max: f32,
-    /// Delay range, s.
-    pub delay_min: f32,
-    /// Delay range, s.
-    pub delay_max: f32,
-    /// Cumulative family probability: fixed.
-    pub cdf_fixed: f32,
-    /// Cumulative family probability: fixed + sinusoid.
-    pub cdf_sinusoid: f32,
-    /// Sinusoid amplitude range x, y, m.
-    pub amp_xy_min: f32,
-    /// Sinusoid amplitude range x, y, m.
-    pub amp_xy_max: f32,
-    /// Sinusoid amplitude range z, m.
-    pub amp_z_min: f32,
-    /// Sinusoid amplitude range z, m.
-    pub amp_z_max: f32,
-    /// Range of k in f = 1 / (A k).
-    pub k_min: f32,
-    /// Range of k in f = 1 / (A k).
-    pub k_max: f32,
-    /// Phase range, rad.
-    pub phase_min: f32,
-    /// Phase range, rad.
-    pub phase_max: f32,
-    /// Ramp speed range, m/s.
-    pub ramp_speed_min: f32,
-    /// Ramp speed range, m/s.
-    pub ramp_speed_max: f32,
-    /// Probability of a stop per episode.
-    pub stop_probability: f32,
-    /// Stop duration, s.
-    pub stop_duration: f32,
-    /// Run seed.
-    pub seed: u32,
-    /// Validation model: inertia J, kg m^2.
-    pub inertia_x: f32,
-    /// Validation model: inertia J, kg m^2.
-    pub inertia_y: f32,
-    /// Validation model: inertia J, kg m^2.
-    pub inertia_z: f32,
-    /// Validation model: rate-loop gain k_w.
-    pub rate_gain: f32,
-    /// Validation model: RK4 sub-steps per segment.
-    pub validation_substeps: u32,
-    /// 1: a lost target terminates the episode with -lost_penalty; 0: it truncates it
-    /// (bootstrapped, the shaped reward as usual).
-    pub lost_terminal: u32,
-    /// 1: the actor observation ends with [`COMMAND_OBS_DIM`] command-state values
-    /// (thrust, last command; `task.observe_command`), 0: the error history alone.
-    pub observe_command: u32,
-    /// Gain g of the observed thrust's low-pass filter, f_lp <- f_lp + g (f - f_lp) once per
-    /// step: `1 - exp(-t_s / tau)` for `task.thrust_washout = tau`; 0: the thrust is observed
-    /// as it is (no washout), or not at all (`observe_command` 0).
-    pub thrust_washout_gain: f32,
-    /// How the thrust-rate action maps to N/s: a [`thrust_rate_mapping`] code
-    /// (`task.thrust_rate_mapping`).
-    pub thrust_rate_mapping: u32,
-    /// Padding to a multiple of 16 bytes.
-    pub _pad0: u32,
+crate::gpu_shared! {
+    /// Shared simulation constants, in SI units, `f32` as the kernels use them.
+    ///
+    /// Scalars only (no arrays), so the layout is the same in a WGSL uniform buffer; the size is
+    /// a multiple of 16 bytes. Its WGSL declaration is generated from it (`shaders/shared.wgsl`).
+    #[repr(C)]
+    #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+    pub struct SimParams {
+        /// Gravity g, m/s^2.
+        pub gravity: f32,
+        /// Nominal mass m0, kg.
+        pub nominal_mass: f32,
+        /// Sampling time t_s, s.
+        pub ts: f32,
+        /// RK4 sub-steps per constant-input segment.
+        pub substeps: u32,
+        /// Thrust limits, N.
+        pub thrust_min: f32,
+        /// Thrust limits, N.
+        pub thrust_max: f32,
+        /// Thrust at reset, N.
+        pub initial_thrust: f32,
+        /// Body-rate saturation, rad/s.
+        pub max_body_rate: f32,
+        /// Thrust-rate saturation, N/s.
+        pub max_thrust_rate: f32,
+        /// 0: paper model, 1: authors' model, 2: validation model (see [`ModelVariant`]).
+        pub model: u32,
+        /// Set point y_r, m.
+        pub set_point_x: f32,
+        /// Set point y_r, m.
+        pub set_point_y: f32,
+        /// Set point y_r, m.
+        pub set_point_z: f32,
+        /// Keep-out radius y_m, m.
+        pub min_distance: f32,
+        /// Lost-target distance, m.
+        pub lost_distance: f32,
+        /// History length H.
+        pub history_len: u32,
+        /// Measurement noise std, m.
+        pub noise_std: f32,
+        /// Spawn noise std, m.
+        pub spawn_std: f32,
+        /// Tracker start box half-width, m.
+        pub spawn_box: f32,
+        /// Start yaw range, rad.
+        pub yaw_min: f32,
+        /// Start yaw range, rad.
+        pub yaw_max: f32,
+        /// Steps per episode (time limit).
+        pub max_steps: u32,
+        /// Reward exponent beta.
+        pub beta: f32,
+        /// Velocity penalty weight.
+        pub k_v: f32,
+        /// Effort penalty weight.
+        pub k_u: f32,
+        /// Collision penalty c.
+        pub collision_penalty: f32,
+        /// Lost-target penalty.
+        pub lost_penalty: f32,
+        /// Alpha range.
+        pub alpha_min: f32,
+        /// Alpha range.
+        pub alpha_max: f32,
+        /// Delay range, s.
+        pub delay_min: f32,
+        /// Delay range, s.
+        pub delay_max: f32,
+        /// Cumulative family probability: fixed.
+        pub cdf_fixed: f32,
+        /// Cumulative family probability: fixed + sinusoid.
+        pub cdf_sinusoid: f32,
+        /// Sinusoid amplitude range x, y, m.
+        pub amp_xy_min: f32,
+        /// Sinusoid amplitude range x, y, m.
+        pub amp_xy_max: f32,
+        /// Sinusoid amplitude range z, m.
+        pub amp_z_min: f32,
+        /// Sinusoid amplitude range z, m.
+        pub amp_z_max: f32,
+        /// Range of k in f = 1 / (A k).
+        pub k_min: f32,
+        /// Range of k in f = 1 / (A k).
+        pub k_max: f32,
+        /// Phase range, rad.
+        pub phase_min: f32,
+        /// Phase range, rad.
+        pub phase_max: f32,
+        /// Ramp speed range, m/s.
+        pub ramp_speed_min: f32,
+        /// Ramp speed range, m/s.
+        pub ramp_speed_max: f32,
+        /// Probability of a stop per episode.
+        pub stop_probability: f32,
+        /// Stop duration, s.
+        pub stop_duration: f32,
+        /// Run seed.
+        pub seed: u32,
+        /// Validation model: inertia J, kg m^2.
+        pub inertia_x: f32,
+        /// Validation model: inertia J, kg m^2.
+        pub inertia_y: f32,
+        /// Validation model: inertia J, kg m^2.
+        pub inertia_z: f32,
+        /// Validation model: rate-loop gain k_w.
+        pub rate_gain: f32,
+        /// Validation model: RK4 sub-steps per segment.
+        pub validation_substeps: u32,
+        /// 1: a lost target terminates the episode with -lost_penalty; 0: it truncates it
+        /// (bootstrapped, the shaped reward as usual).
+        pub lost_terminal: u32,
+        /// 1: the actor observation ends with [`COMMAND_OBS_DIM`] command-state values
+        /// (thrust, last command; `task.observe_command`), 0: the error history alone.
+        pub observe_command: u32,
+        /// Gain g of the observed thrust's low-pass filter, f_lp <- f_lp + g (f - f_lp) once per
+        /// step: `1 - exp(-t_s / tau)` for `task.thrust_washout = tau`; 0: the thrust is observed
+        /// as it is (no washout), or not at all (`observe_command` 0).
+        pub thrust_washout_gain: f32,
+        /// How the thrust-rate action maps to N/s: a [`thrust_rate_mapping`] code
+        /// (`task.thrust_rate_mapping`).
+        pub thrust_rate_mapping: u32,
+        /// Padding to a multiple of 16 bytes.
+        pub _pad0: u32,
+    }
 }
 
 /// The per-step gain of a first-order low-pass filter with time constant `tau` s sampled

@@ -13,22 +13,28 @@ use anyhow::{bail, Result};
 use bytemuck::{Pod, Zeroable};
 use wgpu::util::DeviceExt;
 
-/// Per-dispatch constants, mirrored by `struct DispatchParams` in `shaders/env.wgsl`.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
-pub struct DispatchParams {
-    /// Environments.
-    pub num_envs: u32,
-    /// Steps this dispatch runs.
-    pub k_steps: u32,
-    /// Invocations per row of the 2-D dispatch grid.
-    pub row_width: u32,
-    /// 1: write observations after the last step.
-    pub write_obs: u32,
+crate::gpu_shared! {
+    /// Per-dispatch constants (its WGSL declaration is generated, `shaders/shared.wgsl`).
+    #[repr(C)]
+    #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+    pub struct DispatchParams {
+        /// Environments.
+        pub num_envs: u32,
+        /// Steps this dispatch runs.
+        pub k_steps: u32,
+        /// Invocations per row of the 2-D dispatch grid.
+        pub row_width: u32,
+        /// 1: write observations after the last step.
+        pub write_obs: u32,
+    }
 }
 
-/// The WGSL source of the environment kernel.
-pub const ENV_WGSL: &str = include_str!("../../shaders/env.wgsl");
+/// The WGSL source of the environment kernel: the declarations generated from the Rust
+/// definitions (`shaders/shared.wgsl`, see [`crate::wgsl`]), then the kernel.
+pub const ENV_WGSL: &str = concat!(
+    include_str!("../../shaders/shared.wgsl"),
+    include_str!("../../shaders/env.wgsl")
+);
 
 const WORKGROUP: u32 = 64;
 
