@@ -3,10 +3,9 @@
 //! run of a scripted policy on a batch.
 
 use crate::config::Config;
-use crate::env::kernel::step_env;
+use crate::env::kernel::{observe_step, Stepped};
 use crate::env::observe::observe;
 use crate::env::params::family;
-use crate::env::reward::reward;
 use crate::env::target::target_at;
 use crate::env::{flags, BatchedEnv, CpuEnv, EnvState, EpisodeParams, SimParams, StepOut, ACT_DIM};
 use crate::limits::CMD_BUF_LEN;
@@ -264,15 +263,19 @@ pub fn replay(
         flags: 0,
     });
     let mut s = state;
+    // The kernel's history and actor observation (not reported by a replay).
+    let (mut hist, mut actor_obs) = (
+        vec![0.0f32; sim.history_dim()],
+        vec![0.0f32; sim.actor_obs_dim()],
+    );
     for &a in actions {
         debug_assert!(
             a.iter().all(|x| (-1.0..=1.0).contains(x)),
             "read_actions checks the range"
         );
-        let (next, w) = step_env(sim, &s, ep, a);
-        let o = observe(sim, ep, &next, w);
-        let r = reward(sim, &o, a, next.step);
-        s = next;
+        let Stepped {
+            obs: o, terms: r, ..
+        } = observe_step(sim, 0, &mut s, ep, &mut hist, a, &mut actor_obs);
         let t = s.step as f32 * sim.ts;
         rows.push(ReplayRow {
             step: s.step,

@@ -28,7 +28,7 @@ use super::observe::{
     CRITIC_OBS_DIM,
 };
 use super::params::{family, SimParams};
-use super::reward::reward;
+use super::reward::{reward, RewardTerms};
 use super::state::{EnvState, EpisodeParams, StepInfo};
 use crate::math::{add, norm, quat_from_yaw, rotate, scale, Vec3};
 use crate::rng::{lerp, normals, uniforms, RngKey, Stream};
@@ -192,9 +192,47 @@ pub fn env_reset(
     critic_obs.copy_from_slice(&obs.critic);
 }
 
-/// One batched-step element: physics, observation history, reward, termination and
-/// auto-reset (the reset happens in the same step; the pre-reset observation goes to the
-/// `final_*` outputs).
+/// What one step of one environment gives before any termination or reset.
+#[derive(Clone, Copy, Debug)]
+pub struct Stepped {
+    /// The noise-free observation of the state reached (y, e, y', the critic's o_c).
+    pub obs: Observation,
+    /// The noisy error e + w pushed into the history (what a sensor reported).
+    pub noisy_error: Vec3,
+    /// The reward terms and the termination flags of the state reached.
+    pub terms: RewardTerms,
+}
+
+/// One step of one environment, without termination or reset: the physics (`step_env`), the
+/// observation, the noisy error pushed into the history ring `hist`, the reward, and the new
+/// actor observation written into `actor_obs`. The batched step ([`env_step`]), the Monte Carlo
+/// evaluation and the open-loop replay all step through it.
+pub fn observe_step(
+    sim: &SimParams,
+    env: u32,
+    state: &mut EnvState,
+    ep: &EpisodeParams,
+    hist: &mut [f32],
+    action: [f32; 4],
+    actor_obs: &mut [f32],
+) -> Stepped {
+    let (next, w) = step_env(sim, state, ep, action);
+    let obs = observe(sim, ep, &next, w);
+    let terms = reward(sim, &obs, action, next.step);
+    *state = next;
+    let noisy = noisy_error(sim, key(sim, env, state.episode, state.step), obs.e);
+    state.hist_head = push_history(hist, state.hist_head, noisy);
+    actor_observation(sim, hist, state, actor_obs);
+    Stepped {
+        obs,
+        noisy_error: noisy,
+        terms,
+    }
+}
+
+/// One batched-step element: [`observe_step`] on the saturated action, the episode's sums,
+/// termination and auto-reset (the reset happens in the same step; the pre-reset observation
+/// goes to the `final_*` outputs).
 pub fn env_step(
     sim: &SimParams,
     env: u32,
@@ -205,20 +243,11 @@ pub fn env_step(
     out: EnvOut,
 ) {
     let a = action.map(|x| x.clamp(-1.0, 1.0));
-    let (next, w) = step_env(sim, state, ep, a);
-    let obs: Observation = observe(sim, ep, &next, w);
-    let terms = reward(sim, &obs, a, next.step);
+    let Stepped { obs, terms, .. } =
+        observe_step(sim, env, state, ep, hist, a, out.final_actor_obs);
     let err = norm(obs.e);
-    *state = next;
-    state.hist_head = push_history(
-        hist,
-        state.hist_head,
-        noisy_error(sim, key(sim, env, state.episode, state.step), obs.e),
-    );
     state.ep_return += terms.reward;
     state.ep_err_sum += err;
-
-    actor_observation(sim, hist, state, out.final_actor_obs);
     out.final_critic_obs.copy_from_slice(&obs.critic);
     let mut info = StepInfo {
         reward: terms.reward,

@@ -12,8 +12,8 @@ pub mod report;
 
 use crate::config::{Config, StartThrust};
 use crate::control::{Lqg, LqgDesign};
-use crate::env::kernel::{env_reset, key, step_env};
-use crate::env::observe::{actor_observation, noisy_error, observe, push_history, CRITIC_OBS_DIM};
+use crate::env::kernel::{env_reset, observe_step};
+use crate::env::observe::CRITIC_OBS_DIM;
 use crate::env::params::thrust_rate_mapping;
 use crate::env::{EnvState, EpisodeParams, SimParams};
 use crate::math::{norm, Vec3};
@@ -208,31 +208,24 @@ pub fn run_cell(
             } else {
                 [0.0; 4]
             };
-            let (next, w) = step_env(&sim, &states[r], &eps[r], a);
-            let o = observe(&sim, &eps[r], &next, w);
+            let (hist_r, obs_r) = (
+                &mut hist[r * hd..(r + 1) * hd],
+                &mut obs[r * h..(r + 1) * h],
+            );
+            let stepped = observe_step(&sim, r as u32, &mut states[r], &eps[r], hist_r, a, obs_r);
+            let (o, s) = (stepped.obs, &states[r]);
             let d = norm(o.y);
-            if !d.is_finite() || d > 1000.0 || !next.p.iter().chain(&next.v).all(|x| x.is_finite())
-            {
+            if !d.is_finite() || d > 1000.0 || !s.p.iter().chain(&s.v).all(|x| x.is_finite()) {
                 diverged[r] = true;
                 continue;
             }
-            states[r] = next;
             let e = norm(o.e) as f64;
             sum_sq += e * e;
             run_sum[r] += e;
             run_count[r] += 1;
             collided[r] |= d < sim.min_distance;
             lost[r] |= d > sim.lost_distance;
-            let ne = noisy_error(&sim, key(&sim, r as u32, 0, states[r].step), o.e);
-            newest[r] = ne;
-            let s = &mut states[r];
-            s.hist_head = push_history(&mut hist[r * hd..(r + 1) * hd], s.hist_head, ne);
-            actor_observation(
-                &sim,
-                &hist[r * hd..(r + 1) * hd],
-                s,
-                &mut obs[r * h..(r + 1) * h],
-            );
+            newest[r] = stepped.noisy_error;
             if let (Some(t), Some(tr_r)) = (tr.as_mut(), trace) {
                 if tr_r == r {
                     let time = s.step as f32 * sim.ts;
