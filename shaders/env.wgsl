@@ -611,6 +611,65 @@ fn reset_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     infos[i] = StepInfo(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0u, 0u, 0.0, 0.0, array<u32, 2>(0u, 0u));
 }
 
+// advance (src/env/dynamics.rs): the delay picks which commands act; integrate them, shift the
+// command history, count the step. Returns the command acting at the end of the step. The
+// paper's continuous delay (model 0) and the authors' whole-step delay with thrust lag
+// (model 1); the host refuses the validation model (CPU reference only).
+fn advance(env: ptr<function, Env>, cmd: vec4<f32>) -> vec4<f32> {
+    let prev_thrust = (*env).phys.thrust;
+    var acting: vec4<f32>;
+    if (sim.model == 0u) {
+        let split = delay_split((*env).ep.delay);
+        let n = u32(split.x);
+        let first_dur = split.y;
+        let first = command_at(*env, cmd, n);
+        (*env).phys = integrate_segment((*env).ep.alpha, (*env).phys, first, first_dur, false);
+        let rest = sim.ts - first_dur;
+        acting = first;
+        if (n > 0u && rest > 0.0) {
+            let second = command_at(*env, cmd, n - 1u);
+            (*env).phys = integrate_segment((*env).ep.alpha, (*env).phys, second, rest, false);
+            acting = second;
+        }
+    } else {
+        let n = min(u32(floor((*env).ep.delay / sim.ts + 0.5)), CMD_BUF_LEN);
+        let c = command_at(*env, cmd, n);
+        (*env).phys = integrate_segment((*env).ep.alpha, (*env).phys, c, sim.ts, true);
+        (*env).phys.thrust = thrust_after(prev_thrust, c.w, sim.ts);
+        acting = c;
+    }
+    (*env).c4 = (*env).c3;
+    (*env).c3 = (*env).c2;
+    (*env).c2 = (*env).c1;
+    (*env).c1 = cmd;
+    (*env).step += 1u;
+    return acting;
+}
+
+// step_env (src/env/kernel.rs): the command of action `a`, the physics, the thrust's low-pass.
+// Returns the body rate acting at the end of the step.
+fn step_env(env: ptr<function, Env>, a: vec4<f32>) -> vec3<f32> {
+    let acting = advance(env, action_to_command(a, (*env).phys.thrust));
+    (*env).thrust_lp += sim.thrust_washout_gain * ((*env).phys.thrust - (*env).thrust_lp);
+    return acting.xyz;
+}
+
+struct Stepped {
+    obs: Observation,
+    terms: RewardTerms,
+}
+
+// observe_step (src/env/kernel.rs): one step without termination or reset: the physics, the
+// observation, the reward, the noisy error pushed into the history. (The actor observation is
+// written once after the last of the dispatch's K steps, not after every step.)
+fn observe_step(i: u32, env: ptr<function, Env>, a: vec4<f32>) -> Stepped {
+    let w = step_env(env, a);
+    let obs = observe((*env).ep, (*env).phys, (*env).step, w);
+    let terms = reward(obs, a, (*env).step);
+    (*env).hist_head = push_history(i, (*env).hist_head, noisy_error(i, (*env).episode, (*env).step, obs.e));
+    return Stepped(obs, terms);
+}
+
 @compute @workgroup_size(64)
 fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = env_index(gid);
@@ -625,42 +684,10 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     for (var k = 0u; k < dp.k_steps; k++) {
         let ab = 4u * (k * dp.num_envs + i);
         let a = clamp(vec4<f32>(actions[ab], actions[ab + 1u], actions[ab + 2u], actions[ab + 3u]), vec4<f32>(-1.0), vec4<f32>(1.0));
-        // step_env / advance
-        let cmd = action_to_command(a, env.phys.thrust);
-        let prev_phys = env.phys;
-        var acting: vec4<f32>;
-        if (sim.model == 0u) {
-            let split = delay_split(env.ep.delay);
-            let n = u32(split.x);
-            let first_dur = split.y;
-            let first = command_at(env, cmd, n);
-            env.phys = integrate_segment(env.ep.alpha, env.phys, first, first_dur, false);
-            let rest = sim.ts - first_dur;
-            acting = first;
-            if (n > 0u && rest > 0.0) {
-                let second = command_at(env, cmd, n - 1u);
-                env.phys = integrate_segment(env.ep.alpha, env.phys, second, rest, false);
-                acting = second;
-            }
-        } else {
-            let n = min(u32(floor(env.ep.delay / sim.ts + 0.5)), CMD_BUF_LEN);
-            let c = command_at(env, cmd, n);
-            env.phys = integrate_segment(env.ep.alpha, env.phys, c, sim.ts, true);
-            env.phys.thrust = thrust_after(prev_phys.thrust, c.w, sim.ts);
-            acting = c;
-        }
-        env.thrust_lp += sim.thrust_washout_gain * (env.phys.thrust - env.thrust_lp);
-        env.c4 = env.c3;
-        env.c3 = env.c2;
-        env.c2 = env.c1;
-        env.c1 = cmd;
-        env.step += 1u;
-
-        // env_step: observe, reward, history, auto-reset
-        let obs = observe(env.ep, env.phys, env.step, acting.xyz);
-        let terms = reward(obs, a, env.step);
+        let stepped = observe_step(i, &env, a);
+        let obs = stepped.obs;
+        let terms = stepped.terms;
         let err = sqrt(dot(obs.e, obs.e));
-        env.hist_head = push_history(i, env.hist_head, noisy_error(i, env.episode, env.step, obs.e));
         env.ep_return += terms.reward;
         env.ep_err_sum += err;
         info = StepInfo(terms.reward, terms.r_e, terms.r_v, terms.r_u, err, terms.dist, terms.flags, 0u, 0.0, 0.0, array<u32, 2>(0u, 0u));
