@@ -3,7 +3,7 @@
 //! run of a scripted policy on a batch.
 
 use crate::config::Config;
-use crate::env::kernel::{observe_step, Stepped};
+use crate::env::kernel::{observe_step, EnvSlot, Stepped};
 use crate::env::observe::observe;
 use crate::env::params::family;
 use crate::env::target::target_at;
@@ -262,7 +262,7 @@ pub fn replay(
         reward: [0.0; 4],
         flags: 0,
     });
-    let mut s = state;
+    let (mut s, mut ep_mut) = (state, *ep);
     // The kernel's history and actor observation (not reported by a replay).
     let (mut hist, mut actor_obs) = (
         vec![0.0f32; sim.history_dim()],
@@ -273,9 +273,14 @@ pub fn replay(
             a.iter().all(|x| (-1.0..=1.0).contains(x)),
             "read_actions checks the range"
         );
+        let mut slot = EnvSlot {
+            state: &mut s,
+            ep: &mut ep_mut,
+            hist: &mut hist,
+        };
         let Stepped {
             obs: o, terms: r, ..
-        } = observe_step(sim, 0, &mut s, ep, &mut hist, a, &mut actor_obs);
+        } = observe_step(sim, 0, &mut slot, a, &mut actor_obs);
         let t = s.step as f32 * sim.ts;
         rows.push(ReplayRow {
             step: s.step,

@@ -4,7 +4,7 @@
 //! Buffers are flat structure-of-arrays `f32` (row `i` is environment `i`), owned by the
 //! caller in a [`StepOut`] so a step allocates nothing.
 
-use super::kernel::{env_reset, env_step, EnvOut};
+use super::kernel::{env_reset, env_step, EnvOut, EnvSlot};
 use super::observe::CRITIC_OBS_DIM;
 use super::params::SimParams;
 use super::state::{EnvState, EpisodeParams, StepInfo};
@@ -282,7 +282,9 @@ impl BatchedEnv for CpuEnv {
                 .into_par_iter()
                 .with_min_len(CHUNK)
                 .enumerate()
-                .for_each(|(i, (s, e, hist, a, c))| env_reset(&sim, i as u32, 0, s, e, hist, a, c));
+                .for_each(|(i, (state, ep, hist, a, c))| {
+                    env_reset(&sim, i as u32, 0, &mut EnvSlot { state, ep, hist }, a, c)
+                });
         });
         out.final_actor_obs.copy_from_slice(&out.actor_obs);
         out.final_critic_obs.copy_from_slice(&out.critic_obs);
@@ -325,7 +327,7 @@ impl BatchedEnv for CpuEnv {
                 .into_par_iter()
                 .with_min_len(CHUNK)
                 .enumerate()
-                .for_each(|(i, (s, e, hist, a, ao, co, fao, fco, inf))| {
+                .for_each(|(i, (state, ep, hist, a, ao, co, fao, fco, inf))| {
                     let out = EnvOut {
                         actor_obs: ao,
                         critic_obs: co,
@@ -333,7 +335,13 @@ impl BatchedEnv for CpuEnv {
                         final_critic_obs: fco,
                         info: inf,
                     };
-                    env_step(&sim, i as u32, s, e, hist, [a[0], a[1], a[2], a[3]], out);
+                    env_step(
+                        &sim,
+                        i as u32,
+                        EnvSlot { state, ep, hist },
+                        [a[0], a[1], a[2], a[3]],
+                        out,
+                    );
                 });
         });
         Ok(())

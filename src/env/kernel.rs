@@ -170,25 +170,36 @@ pub struct EnvOut<'a> {
     pub info: &'a mut StepInfo,
 }
 
-/// Reset one environment into `episode` and write its first observation into `hist` (the
-/// ring, 3 H), `actor_obs` and `critic_obs`.
-#[allow(clippy::too_many_arguments)]
+/// One environment's part of a batch: its state, its episode and its observation history
+/// (the ring of 3 H values whose oldest entry is at `state.hist_head`).
+pub struct EnvSlot<'a> {
+    /// Dynamic state.
+    pub state: &'a mut EnvState,
+    /// The episode's draws.
+    pub ep: &'a mut EpisodeParams,
+    /// The noisy error history ring.
+    pub hist: &'a mut [f32],
+}
+
+/// Reset one environment into `episode` and write its first observation into its history,
+/// `actor_obs` and `critic_obs`.
 pub fn env_reset(
     sim: &SimParams,
     env: u32,
     episode: u32,
-    state: &mut EnvState,
-    ep: &mut EpisodeParams,
-    hist: &mut [f32],
+    slot: &mut EnvSlot,
     actor_obs: &mut [f32],
     critic_obs: &mut [f32],
 ) {
     let (s, p) = reset_env(sim, env, episode);
-    *state = s;
-    *ep = p;
-    let obs = observe(sim, ep, state, [0.0; 3]);
-    state.hist_head = fill_history(hist, noisy_error(sim, key(sim, env, episode, 0), obs.e));
-    actor_observation(sim, hist, state, actor_obs);
+    *slot.state = s;
+    *slot.ep = p;
+    let obs = observe(sim, slot.ep, slot.state, [0.0; 3]);
+    slot.state.hist_head = fill_history(
+        slot.hist,
+        noisy_error(sim, key(sim, env, episode, 0), obs.e),
+    );
+    actor_observation(sim, slot.hist, slot.state, actor_obs);
     critic_obs.copy_from_slice(&obs.critic);
 }
 
@@ -210,19 +221,18 @@ pub struct Stepped {
 pub fn observe_step(
     sim: &SimParams,
     env: u32,
-    state: &mut EnvState,
-    ep: &EpisodeParams,
-    hist: &mut [f32],
+    slot: &mut EnvSlot,
     action: [f32; 4],
     actor_obs: &mut [f32],
 ) -> Stepped {
-    let (next, w) = step_env(sim, state, ep, action);
-    let obs = observe(sim, ep, &next, w);
+    let (next, w) = step_env(sim, slot.state, slot.ep, action);
+    let obs = observe(sim, slot.ep, &next, w);
     let terms = reward(sim, &obs, action, next.step);
+    let state = &mut *slot.state;
     *state = next;
     let noisy = noisy_error(sim, key(sim, env, state.episode, state.step), obs.e);
-    state.hist_head = push_history(hist, state.hist_head, noisy);
-    actor_observation(sim, hist, state, actor_obs);
+    state.hist_head = push_history(slot.hist, state.hist_head, noisy);
+    actor_observation(sim, slot.hist, state, actor_obs);
     Stepped {
         obs,
         noisy_error: noisy,
@@ -233,19 +243,11 @@ pub fn observe_step(
 /// One batched-step element: [`observe_step`] on the saturated action, the episode's sums,
 /// termination and auto-reset (the reset happens in the same step; the pre-reset observation
 /// goes to the `final_*` outputs).
-pub fn env_step(
-    sim: &SimParams,
-    env: u32,
-    state: &mut EnvState,
-    ep: &mut EpisodeParams,
-    hist: &mut [f32],
-    action: [f32; 4],
-    out: EnvOut,
-) {
+pub fn env_step(sim: &SimParams, env: u32, mut slot: EnvSlot, action: [f32; 4], out: EnvOut) {
     let a = action.map(|x| x.clamp(-1.0, 1.0));
-    let Stepped { obs, terms, .. } =
-        observe_step(sim, env, state, ep, hist, a, out.final_actor_obs);
+    let Stepped { obs, terms, .. } = observe_step(sim, env, &mut slot, a, out.final_actor_obs);
     let err = norm(obs.e);
+    let state = &mut *slot.state;
     state.ep_return += terms.reward;
     state.ep_err_sum += err;
     out.final_critic_obs.copy_from_slice(&obs.critic);
@@ -268,9 +270,7 @@ pub fn env_step(
             sim,
             env,
             next_episode,
-            state,
-            ep,
-            hist,
+            &mut slot,
             out.actor_obs,
             out.critic_obs,
         );

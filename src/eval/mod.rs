@@ -12,7 +12,7 @@ pub mod report;
 
 use crate::config::{Config, StartThrust};
 use crate::control::{Lqg, LqgDesign};
-use crate::env::kernel::{env_reset, observe_step};
+use crate::env::kernel::{env_reset, observe_step, EnvSlot};
 use crate::env::observe::CRITIC_OBS_DIM;
 use crate::env::params::thrust_rate_mapping;
 use crate::env::{EnvState, EpisodeParams, SimParams};
@@ -153,13 +153,16 @@ pub fn run_cell(
     let mut obs = vec![0.0f32; runs * h];
     let mut critic = vec![0.0f32; CRITIC_OBS_DIM];
     for r in 0..runs {
+        let mut slot = EnvSlot {
+            state: &mut states[r],
+            ep: &mut eps[r],
+            hist: &mut hist[r * hd..(r + 1) * hd],
+        };
         env_reset(
             &sim,
             r as u32,
             0,
-            &mut states[r],
-            &mut eps[r],
-            &mut hist[r * hd..(r + 1) * hd],
+            &mut slot,
             &mut obs[r * h..(r + 1) * h],
             &mut critic,
         );
@@ -208,11 +211,12 @@ pub fn run_cell(
             } else {
                 [0.0; 4]
             };
-            let (hist_r, obs_r) = (
-                &mut hist[r * hd..(r + 1) * hd],
-                &mut obs[r * h..(r + 1) * h],
-            );
-            let stepped = observe_step(&sim, r as u32, &mut states[r], &eps[r], hist_r, a, obs_r);
+            let mut slot = EnvSlot {
+                state: &mut states[r],
+                ep: &mut eps[r],
+                hist: &mut hist[r * hd..(r + 1) * hd],
+            };
+            let stepped = observe_step(&sim, r as u32, &mut slot, a, &mut obs[r * h..(r + 1) * h]);
             let (o, s) = (stepped.obs, &states[r]);
             let d = norm(o.y);
             if !d.is_finite() || d > 1000.0 || !s.p.iter().chain(&s.v).all(|x| x.is_finite()) {
