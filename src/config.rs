@@ -177,11 +177,11 @@ pub struct TaskConfig {
     pub observe_command: bool,
     /// With `observe_command`: 0 observes the thrust as `f / (m0 g) - 1`; tau > 0 observes it
     /// relative to its own low-pass filter with time constant tau s, `(f - f_lp) / (m0 g)`, a
-    /// washout that is zero in every steady state whatever the mass (ours, the default: 0.5 s; 2 s up to run O).
+    /// washout that is zero in every steady state whatever the mass (ours, the default: 0.5 s).
     /// Without `observe_command` there is no observed thrust and it has no effect.
     pub thrust_washout: f64,
     /// How the thrust-rate action maps to N/s: the paper's absolute mapping or one scaled by
-    /// the thrust ([`ThrustRateMapping`]; ours, the default: relative above hover, run X).
+    /// the thrust ([`ThrustRateMapping`]; ours, the default: relative above hover).
     pub thrust_rate_mapping: ThrustRateMapping,
     /// Measurement noise std sigma_w on the actor's errors, m (Table I: 0.003).
     pub noise_std: f64,
@@ -297,7 +297,7 @@ pub struct SacConfig {
     pub critic_observes_command: bool,
 }
 
-/// Training-loop settings the paper leaves open (issue 6 tunes them for this machine).
+/// Training-loop settings the paper leaves open.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {

@@ -64,7 +64,7 @@ fn observed_command_state_is_the_thrust_and_the_last_applied_action() {
     base.task.thrust_rate_mapping = mavtrack::config::ThrustRateMapping::Absolute;
     let mut c = base.clone();
     c.task.observe_command = true;
-    c.task.thrust_washout = 0.0; // the absolute thrust (run J's layout; the washout has its own test)
+    c.task.thrust_washout = 0.0; // the absolute thrust (the washout has its own test)
     let n = 3;
     let mut env = CpuEnv::new(&c, n, Some(1)).unwrap();
     let sim = *env.sim();
