@@ -352,7 +352,11 @@ fn reward(obs: Observation, a: vec4<f32>, step: u32) -> RewardTerms {
 
 // ---- kernel (src/env/kernel.rs) ----
 
+// One environment in registers: the fields the step's arithmetic uses in vector form, and
+// `raw`, the state as stored, which carries every other EnvState field through a dispatch
+// unchanged (a new field is read and written as `env.raw.<field>`, with no edit here).
 struct Env {
+    raw: EnvState,
     phys: Phys,
     step: u32,
     episode: u32,
@@ -382,6 +386,7 @@ fn command_at(env: Env, cmd: vec4<f32>, j: u32) -> vec4<f32> {
 fn load_env(i: u32) -> Env {
     let s = states[i];
     var env: Env;
+    env.raw = s;
     env.phys = Phys(vec3<f32>(s.p[0], s.p[1], s.p[2]), vec3<f32>(s.v[0], s.v[1], s.v[2]),
         vec4<f32>(s.q[0], s.q[1], s.q[2], s.q[3]), s.thrust);
     env.step = s.step;
@@ -399,7 +404,7 @@ fn load_env(i: u32) -> Env {
 }
 
 fn store_env(i: u32, env: Env) {
-    var s: EnvState;
+    var s = env.raw;
     s.p = array<f32, 3>(env.phys.p.x, env.phys.p.y, env.phys.p.z);
     s.v = array<f32, 3>(env.phys.v.x, env.phys.v.y, env.phys.v.z);
     s.q = array<f32, 4>(env.phys.q.x, env.phys.q.y, env.phys.q.z, env.phys.q.w);
@@ -411,7 +416,6 @@ fn store_env(i: u32, env: Env) {
     s.cmd_hist = array<f32, 16>(env.c1.x, env.c1.y, env.c1.z, env.c1.w, env.c2.x, env.c2.y, env.c2.z, env.c2.w,
         env.c3.x, env.c3.y, env.c3.z, env.c3.w, env.c4.x, env.c4.y, env.c4.z, env.c4.w);
     s.hist_head = env.hist_head;
-    s.w_s = array<f32, 3>(0.0, 0.0, 0.0);
     s.thrust_lp = env.thrust_lp;
     states[i] = s;
     store_episode(i, env.ep);
