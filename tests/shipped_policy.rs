@@ -152,3 +152,35 @@ const BOUNDS: [(f64, f64, f64); 4] = [
     (0.8, 0.05, 7.5),
     (0.6, 0.05, 11.6),
 ];
+
+/// The paper recipe's policy (`policies/paper.safetensors`, configs/paper.toml, 200 k updates):
+/// it fits the paper's contract (the error history alone, tanh onto the full rate range,
+/// untrimmed) and tracks as its 4-run measurement says: 71.3 and 79.5 cm at alpha 1.0 and 0.8
+/// without delay, no run diverging (the whole grid: docs/RESULTS.md). A broken contract sends
+/// it to metres or divergence.
+#[test]
+fn paper_recipe_policy_fits_the_paper_config_and_tracks_as_measured() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/paper.toml");
+    let paper = Config::load(&path).unwrap();
+    let p = load("paper.safetensors");
+    p.check_compatible(&mavtrack::env::SimParams::from_config(&paper))
+        .unwrap();
+    assert_eq!(p.meta.obs_layout, mavtrack::sac::policy::OBS_LAYOUT);
+    assert_eq!(p.meta.actor_sizes, vec![45, 256, 256, 256, 8]);
+    assert_eq!(
+        (p.meta.action_scale, p.meta.action_trim),
+        ([1.0; 4], [0.0; 4])
+    );
+    let mut c = paper.clone();
+    c.eval.runs = 4;
+    let policy = Controller::Policy(Box::new(p));
+    for (alpha, bound_cm) in [(1.0, 90.0), (0.8, 100.0)] {
+        let (r, _) = run_cell(&cell_config(&c, alpha, 0.0), &policy, c.eval.runs, None).unwrap();
+        assert!(
+            r.mean_cm < bound_cm && r.diverged == 0,
+            "alpha {alpha}: {:.1} cm, {} diverged",
+            r.mean_cm,
+            r.diverged
+        );
+    }
+}
