@@ -153,6 +153,10 @@ enum Command {
         /// Output directory (table.md, results.csv, results.json, heat maps).
         #[arg(long, default_value = "runs/eval")]
         out: PathBuf,
+        /// Run a suite of grids instead of the config's: `stress` (masses, delays and target
+        /// speeds outside the training box; one folder per block and summary.md).
+        #[arg(long, value_enum, conflicts_with_all = ["alphas", "delays"])]
+        suite: Option<Suite>,
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
@@ -167,6 +171,12 @@ enum Command {
         #[command(subcommand)]
         what: BenchWhat,
     },
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum Suite {
+    /// `eval::suite::stress_blocks`.
+    Stress,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -510,6 +520,7 @@ fn run(cli: Cli) -> Result<()> {
             training_distribution,
             out,
             quiet,
+            suite,
         } => {
             let mut c = load(&config)?;
             set(&mut c.eval.start_thrust, start_thrust);
@@ -523,10 +534,16 @@ fn run(cli: Cli) -> Result<()> {
             set(&mut c.eval.delays, delays);
             c.validate()?;
             let ctrls = controllers.build(&c)?;
-            println!(
-                "{}",
-                mavtrack::eval::report::evaluate_and_report(&c, &ctrls, &out, !quiet)?
-            );
+            match suite {
+                Some(Suite::Stress) => println!(
+                    "{}",
+                    mavtrack::eval::suite::run_suite(&c, &ctrls, &out, !quiet)?
+                ),
+                None => println!(
+                    "{}",
+                    mavtrack::eval::report::evaluate_and_report(&c, &ctrls, &out, !quiet)?
+                ),
+            }
         }
         Command::Plot {
             what:

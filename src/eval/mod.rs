@@ -9,6 +9,7 @@
 //! state or |y| > 1000 m, after which the run stops) are counted per cell.
 
 pub mod report;
+pub mod suite;
 
 use crate::config::{Config, StartThrust};
 use crate::control::{Lqg, LqgDesign};

@@ -103,15 +103,14 @@ pub fn write_all(dir: &Path, c: &Config, rs: &[CellResult], methods: &[&str]) ->
     Ok(table)
 }
 
-/// `mavtrack eval`: the grid of `c` for every controller, its reports (markdown, CSV, JSON) and
-/// one heat map per controller in `out`; returns the table and a one-line summary.
-pub fn evaluate_and_report(
+/// The grid of `c` for every controller, its reports (markdown, CSV, JSON) and one heat map
+/// per controller written to `out`: the results and the markdown table.
+pub fn grid_and_report(
     c: &Config,
     ctrls: &[super::Controller],
     out: &Path,
     progress: bool,
-) -> Result<String> {
-    let t0 = std::time::Instant::now();
+) -> Result<(Vec<CellResult>, String)> {
     let results = super::run_grid(c, ctrls, progress)?;
     let methods: Vec<&str> = ctrls.iter().map(|k| k.name()).collect();
     let table = write_all(out, c, &results, &methods)?;
@@ -124,6 +123,18 @@ pub fn evaluate_and_report(
             &c.eval.delays,
         )?;
     }
+    Ok((results, table))
+}
+
+/// `mavtrack eval`: [`grid_and_report`], then the table and a one-line summary.
+pub fn evaluate_and_report(
+    c: &Config,
+    ctrls: &[super::Controller],
+    out: &Path,
+    progress: bool,
+) -> Result<String> {
+    let t0 = std::time::Instant::now();
+    let (results, table) = grid_and_report(c, ctrls, out, progress)?;
     Ok(format!(
         "{table}\n{} cells x {} runs x {} s in {:.1} s -> {}",
         results.len(),

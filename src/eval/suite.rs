@@ -1,0 +1,131 @@
+//! The stress suite (`mavtrack eval --suite stress`): cells just outside the training box, where
+//! a controller that only interpolates may fly away. Three blocks, each a grid run like Table
+//! II on the validation model and reported the same way, then summarised side by side.
+
+use super::report::grid_and_report;
+use super::{CellResult, Controller};
+use crate::config::Config;
+use anyhow::Result;
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// One grid of the suite.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Block {
+    /// Folder and row name.
+    pub name: &'static str,
+    /// Gains of the grid.
+    pub alphas: Vec<f64>,
+    /// Delays of the grid, s.
+    pub delays: Vec<f64>,
+    /// Fast targets: sinusoids with k in [`FAST_PERIOD_FACTOR`] and ramps at [`FAST_RAMP_SPEED`].
+    pub fast_targets: bool,
+}
+
+/// Period factor k of the fast sinusoids: per-axis peak speed 2 pi / k from 1.26 m/s (the
+/// training range's fastest) to 3.0 m/s.
+pub const FAST_PERIOD_FACTOR: [f64; 2] = [std::f64::consts::TAU / 3.0, 5.0];
+/// Speed range of the fast ramps, m/s.
+pub const FAST_RAMP_SPEED: [f64; 2] = [1.2, 3.0];
+
+/// The blocks: masses outside [0.6, 1.4] under delays up to 100 ms; the trained masses under
+/// 60-100 ms; fast targets at the trained masses and delays.
+pub fn stress_blocks() -> Vec<Block> {
+    vec![
+        Block {
+            name: "mass",
+            alphas: vec![0.4, 0.5, 1.5, 1.6],
+            delays: vec![0.0, 0.05, 0.08, 0.1],
+            fast_targets: false,
+        },
+        Block {
+            name: "delay",
+            alphas: vec![0.6, 1.0, 1.4],
+            delays: vec![0.06, 0.08, 0.1],
+            fast_targets: false,
+        },
+        Block {
+            name: "fast_targets",
+            alphas: vec![0.6, 1.0, 1.4],
+            delays: vec![0.0, 0.05],
+            fast_targets: true,
+        },
+    ]
+}
+
+/// `base` with the block's grid (and target speeds); everything else as in `base.eval`.
+pub fn block_config(base: &Config, b: &Block) -> Config {
+    let mut c = base.clone();
+    c.eval.alphas.clone_from(&b.alphas);
+    c.eval.delays.clone_from(&b.delays);
+    if b.fast_targets {
+        c.target.period_factor = FAST_PERIOD_FACTOR;
+        c.target.ramp_speed = FAST_RAMP_SPEED;
+    }
+    c
+}
+
+/// Run every block for every controller; each block's tables and heat maps go to
+/// `out/<block>`, and the summary (per block and controller: diverging runs, collisions, lost
+/// targets; cells where the first controller's mean is below the second's) is returned.
+pub fn run_suite(
+    base: &Config,
+    ctrls: &[Controller],
+    out: &Path,
+    progress: bool,
+) -> Result<String> {
+    let methods: Vec<&str> = ctrls.iter().map(|k| k.name()).collect();
+    let mut s = String::from("| block | cells |");
+    for m in &methods {
+        let _ = write!(s, " {m} div / coll / lost |");
+    }
+    if methods.len() == 2 {
+        let _ = write!(s, " cells {} < {} |", methods[0], methods[1]);
+    }
+    s.push_str(&format!(
+        "\n|---|---:|{}\n",
+        "---:|".repeat(methods.len() + usize::from(methods.len() == 2))
+    ));
+    for b in stress_blocks() {
+        let c = block_config(base, &b);
+        c.validate()?;
+        let (results, _) = grid_and_report(&c, ctrls, &out.join(b.name), progress)?;
+        let cells = b.alphas.len() * b.delays.len();
+        let _ = write!(s, "| {} | {cells} |", b.name);
+        for m in &methods {
+            let of = |f: fn(&CellResult) -> usize| {
+                results
+                    .iter()
+                    .filter(|r| r.method == *m)
+                    .map(f)
+                    .sum::<usize>()
+            };
+            let _ = write!(
+                s,
+                " {} / {} / {} |",
+                of(|r| r.diverged),
+                of(|r| r.collisions),
+                of(|r| r.lost)
+            );
+        }
+        if methods.len() == 2 {
+            let mean = |m: &str, a: f64, d: f64| {
+                results
+                    .iter()
+                    .find(|r| r.method == m && r.alpha == a && r.delay == d)
+                    .map_or(f64::NAN, |r| r.mean_cm)
+            };
+            let below = b
+                .delays
+                .iter()
+                .flat_map(|&d| b.alphas.iter().map(move |&a| (a, d)))
+                .filter(|&(a, d)| mean(methods[0], a, d) < mean(methods[1], a, d))
+                .count();
+            let _ = write!(s, " {below} of {cells} |");
+        }
+        s.push('\n');
+    }
+    std::fs::create_dir_all(out)?;
+    std::fs::write(out.join("summary.md"), &s)?;
+    Ok(s)
+}
