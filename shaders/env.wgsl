@@ -352,24 +352,18 @@ fn reward(obs: Observation, a: vec4<f32>, step: u32) -> RewardTerms {
 
 // ---- kernel (src/env/kernel.rs) ----
 
-// One environment in registers: the fields the step's arithmetic uses in vector form, and
-// `raw`, the state as stored, which carries every other EnvState field through a dispatch
-// unchanged (a new field is read and written as `env.raw.<field>`, with no edit here).
+// One environment in registers: `raw`, the state as stored, whose scalar fields the kernel
+// reads and writes in place (a new EnvState field is `env.raw.<field>`, with no edit here),
+// and vector copies of the fields the arithmetic uses as vectors: position, velocity,
+// attitude and thrust (`phys`), the command history (`c1`..`c4`), the episode (`ep`).
 struct Env {
     raw: EnvState,
     phys: Phys,
-    step: u32,
-    episode: u32,
-    ep_return: f32,
-    ep_err_sum: f32,
     // u(k-1) .. u(k-4): named slots, not an array, so they stay in registers.
     c1: vec4<f32>,
     c2: vec4<f32>,
     c3: vec4<f32>,
     c4: vec4<f32>,
-    hist_head: u32,
-    // The observed thrust's low-pass filter (f_lp), N.
-    thrust_lp: f32,
     ep: Episode,
 }
 
@@ -389,16 +383,10 @@ fn load_env(i: u32) -> Env {
     env.raw = s;
     env.phys = Phys(vec3<f32>(s.p[0], s.p[1], s.p[2]), vec3<f32>(s.v[0], s.v[1], s.v[2]),
         vec4<f32>(s.q[0], s.q[1], s.q[2], s.q[3]), s.thrust);
-    env.step = s.step;
-    env.episode = s.episode;
-    env.ep_return = s.ep_return;
-    env.ep_err_sum = s.ep_err_sum;
     env.c1 = vec4<f32>(s.cmd_hist[0], s.cmd_hist[1], s.cmd_hist[2], s.cmd_hist[3]);
     env.c2 = vec4<f32>(s.cmd_hist[4], s.cmd_hist[5], s.cmd_hist[6], s.cmd_hist[7]);
     env.c3 = vec4<f32>(s.cmd_hist[8], s.cmd_hist[9], s.cmd_hist[10], s.cmd_hist[11]);
     env.c4 = vec4<f32>(s.cmd_hist[12], s.cmd_hist[13], s.cmd_hist[14], s.cmd_hist[15]);
-    env.hist_head = s.hist_head;
-    env.thrust_lp = s.thrust_lp;
     env.ep = load_episode(i);
     return env;
 }
@@ -409,14 +397,8 @@ fn store_env(i: u32, env: Env) {
     s.v = array<f32, 3>(env.phys.v.x, env.phys.v.y, env.phys.v.z);
     s.q = array<f32, 4>(env.phys.q.x, env.phys.q.y, env.phys.q.z, env.phys.q.w);
     s.thrust = env.phys.thrust;
-    s.step = env.step;
-    s.episode = env.episode;
-    s.ep_return = env.ep_return;
-    s.ep_err_sum = env.ep_err_sum;
     s.cmd_hist = array<f32, 16>(env.c1.x, env.c1.y, env.c1.z, env.c1.w, env.c2.x, env.c2.y, env.c2.z, env.c2.w,
         env.c3.x, env.c3.y, env.c3.z, env.c3.w, env.c4.x, env.c4.y, env.c4.z, env.c4.w);
-    s.hist_head = env.hist_head;
-    s.thrust_lp = env.thrust_lp;
     states[i] = s;
     store_episode(i, env.ep);
 }
@@ -427,16 +409,16 @@ fn reset_env(i: u32, episode: u32) -> Env {
     let p = vec3<f32>(sim.spawn_box * (2.0 * u.x - 1.0), sim.spawn_box * (2.0 * u.y - 1.0), sim.spawn_box * (2.0 * u.z - 1.0));
     let q = quat_from_yaw(lerp(sim.yaw_min, sim.yaw_max, u.w));
     env.phys = Phys(p, vec3<f32>(0.0), q, sim.initial_thrust);
-    env.step = 0u;
-    env.episode = episode;
-    env.ep_return = 0.0;
-    env.ep_err_sum = 0.0;
+    env.raw.step = 0u;
+    env.raw.episode = episode;
+    env.raw.ep_return = 0.0;
+    env.raw.ep_err_sum = 0.0;
     env.c1 = vec4<f32>(0.0);
     env.c2 = vec4<f32>(0.0);
     env.c3 = vec4<f32>(0.0);
     env.c4 = vec4<f32>(0.0);
-    env.hist_head = 0u;
-    env.thrust_lp = sim.initial_thrust;
+    env.raw.hist_head = 0u;
+    env.raw.thrust_lp = sim.initial_thrust;
 
     let d = uniforms(i, episode, 0u, STREAM_DOMAIN, 0u);
     var ep: Episode;
@@ -540,11 +522,11 @@ fn unroll_history(i: u32, head: u32, base: u32) {
 // actor_observation: the unrolled history, then with observe_command the command state
 // (thrust over nominal hover, or over its low-pass with a washout; u(k-1) over the saturation).
 fn write_actor(i: u32, env: Env, base: u32) {
-    unroll_history(i, env.hist_head, base);
+    unroll_history(i, env.raw.hist_head, base);
     if (sim.observe_command != 0u) {
         let b = base + 3u * sim.history_len;
         let hover = nominal_hover_thrust();
-        obs_out[b] = select(env.phys.thrust / hover - 1.0, (env.phys.thrust - env.thrust_lp) / hover, sim.thrust_washout_gain > 0.0);
+        obs_out[b] = select(env.phys.thrust / hover - 1.0, (env.phys.thrust - env.raw.thrust_lp) / hover, sim.thrust_washout_gain > 0.0);
         obs_out[b + 1u] = env.c1.x / sim.max_body_rate;
         obs_out[b + 2u] = env.c1.y / sim.max_body_rate;
         obs_out[b + 3u] = env.c1.z / sim.max_body_rate;
@@ -646,7 +628,7 @@ fn advance(env: ptr<function, Env>, cmd: vec4<f32>) -> vec4<f32> {
     (*env).c3 = (*env).c2;
     (*env).c2 = (*env).c1;
     (*env).c1 = cmd;
-    (*env).step += 1u;
+    (*env).raw.step += 1u;
     return acting;
 }
 
@@ -654,7 +636,7 @@ fn advance(env: ptr<function, Env>, cmd: vec4<f32>) -> vec4<f32> {
 // Returns the body rate acting at the end of the step.
 fn step_env(env: ptr<function, Env>, a: vec4<f32>) -> vec3<f32> {
     let acting = advance(env, action_to_command(a, (*env).phys.thrust));
-    (*env).thrust_lp += sim.thrust_washout_gain * ((*env).phys.thrust - (*env).thrust_lp);
+    (*env).raw.thrust_lp += sim.thrust_washout_gain * ((*env).phys.thrust - (*env).raw.thrust_lp);
     return acting.xyz;
 }
 
@@ -668,9 +650,9 @@ struct Stepped {
 // written once after the last of the dispatch's K steps, not after every step.)
 fn observe_step(i: u32, env: ptr<function, Env>, a: vec4<f32>) -> Stepped {
     let w = step_env(env, a);
-    let obs = observe((*env).ep, (*env).phys, (*env).step, w);
-    let terms = reward(obs, a, (*env).step);
-    (*env).hist_head = push_history(i, (*env).hist_head, noisy_error(i, (*env).episode, (*env).step, obs.e));
+    let obs = observe((*env).ep, (*env).phys, (*env).raw.step, w);
+    let terms = reward(obs, a, (*env).raw.step);
+    (*env).raw.hist_head = push_history(i, (*env).raw.hist_head, noisy_error(i, (*env).raw.episode, (*env).raw.step, obs.e));
     return Stepped(obs, terms);
 }
 
@@ -692,20 +674,20 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
         let obs = stepped.obs;
         let terms = stepped.terms;
         let err = sqrt(dot(obs.e, obs.e));
-        env.ep_return += terms.reward;
-        env.ep_err_sum += err;
+        env.raw.ep_return += terms.reward;
+        env.raw.ep_err_sum += err;
         info = StepInfo(terms.reward, terms.r_e, terms.r_v, terms.r_u, err, terms.dist, terms.flags, 0u, 0.0, 0.0, array<u32, 2>(0u, 0u));
         last_obs = obs;
         done = (terms.flags & (FLAG_TERMINATED | FLAG_TRUNCATED)) != 0u;
         if (done) {
-            info.ep_len = env.step;
-            info.ep_return = env.ep_return;
-            info.ep_mean_err = env.ep_err_sum / f32(env.step);
+            info.ep_len = env.raw.step;
+            info.ep_return = env.raw.ep_return;
+            info.ep_mean_err = env.raw.ep_err_sum / f32(env.raw.step);
             if (dp.write_obs == 1u && k + 1u == dp.k_steps) {
                 write_actor(i, env, final_actor_base(i));
                 write_critic(final_critic_base(i), obs);
             }
-            let r = env_reset(i, env.episode + 1u);
+            let r = env_reset(i, env.raw.episode + 1u);
             env = r.env;
             reset_obs = r.obs;
         }
