@@ -11,7 +11,7 @@
 mod common;
 use common::*;
 use mavtrack::config::Config;
-use mavtrack::env::{flags, BatchedEnv, CpuEnv, EnvState, EpisodeParams, StepOut};
+use mavtrack::env::{flags, BatchedEnv, CpuEnv, EpisodeParams, StepOut};
 use mavtrack::gpu::{GpuContext, GpuEnv};
 use mavtrack::rng::CounterRng;
 
@@ -68,14 +68,6 @@ fn floats<T: mavtrack::wgsl::WgslStruct + bytemuck::Pod>(xs: &[T]) -> Vec<f32> {
         }
     }
     out
-}
-
-fn state_floats(s: &[EnvState]) -> Vec<f32> {
-    floats(s)
-}
-
-fn episode_floats(e: &[EpisodeParams]) -> Vec<f32> {
-    floats(e)
 }
 
 /// CPU and GPU outputs of one step agree within `tol`, the reward relative to its conditioning
@@ -162,10 +154,10 @@ fn same_reset_draws(c: &Config) {
         .filter(|(a, b)| a.family != b.family)
         .count();
     assert_eq!(fam_mismatch, 0, "trajectory families must agree");
-    let (r, i) = worst_rel(&episode_floats(&cpu.episodes), &episode_floats(&eg));
+    let (r, i) = worst_rel(&floats(&cpu.episodes), &floats(&eg));
     eprintln!("reset: episode parameters worst relative difference {r:.2e}");
     assert!(r <= TOL, "episode float {i}");
-    let (r, _) = worst_rel(&state_floats(&cpu.states), &state_floats(&sg));
+    let (r, _) = worst_rel(&floats(&cpu.states), &floats(&sg));
     assert!(r <= TOL, "reset states differ by {r}");
     let (r, _) = worst_rel(&cpu.history, &hg);
     assert!(r <= TOL, "reset noise differs by {r}");
@@ -267,7 +259,7 @@ fn one_step_agrees(c: &Config) {
         }
         eprintln!("after {target} steps: {near} flag disagreements at thresholds");
         let (sg, _, hg) = gpu.read_state().unwrap();
-        let (r, i) = worst_rel(&state_floats(&cpu2.states), &state_floats(&sg));
+        let (r, i) = worst_rel(&floats(&cpu2.states), &floats(&sg));
         assert!(r <= TOL, "state float {i}: rel {r}");
         let (rh, _) = worst_rel(&cpu2.history, &hg);
         assert!(rh <= TOL);
@@ -323,7 +315,7 @@ fn whole_episodes_under_a_fixed_action_sequence_stay_close() {
         }
     }
     let (sg, _, _) = gpu.read_state().unwrap();
-    let (r, i) = worst_rel(&state_floats(&cpu.states), &state_floats(&sg));
+    let (r, i) = worst_rel(&floats(&cpu.states), &floats(&sg));
     eprintln!("800 steps: worst state relative difference {r:.2e}, worst reward relative difference {worst_reward:.2e}, {flag_mismatch} flag and {reward_mismatch} reward disagreements");
     assert!(r < 1e-3, "state float {i} drifted by {r}");
     assert!(flag_mismatch <= 2 && reward_mismatch <= 2 * flag_mismatch + 2);
@@ -379,7 +371,7 @@ fn auto_reset_keeps_episode_counters_and_draws_in_lockstep() {
         .collect();
     let ec: Vec<EpisodeParams> = same.iter().map(|&i| cpu.episodes[i]).collect();
     let egs: Vec<EpisodeParams> = same.iter().map(|&i| eg[i]).collect();
-    let (r, _) = worst_rel(&episode_floats(&ec), &episode_floats(&egs));
+    let (r, _) = worst_rel(&floats(&ec), &floats(&egs));
     assert!(r <= TOL, "reset draws differ by {r}");
 }
 
@@ -404,7 +396,7 @@ fn k_steps_per_submission_equals_k_single_steps() {
         cpu.step(&rows[r * n * 4..(r + 1) * n * 4], &mut oc)
             .unwrap();
     }
-    let (r, _) = worst_rel(&state_floats(&cpu.states), &state_floats(&s_k));
+    let (r, _) = worst_rel(&floats(&cpu.states), &floats(&s_k));
     eprintln!("8 steps in one submission: worst state relative difference {r:.2e}");
     assert!(r < 1e-4);
     check_out(&oc, &o, cpu.sim().beta, 1e-4, "k-step");

@@ -84,6 +84,7 @@ impl GpuEnv {
             bail!("dynamics.model = \"validation\" runs on the CPU reference only: use --backend cpu (evaluation always does)");
         }
         let sim = SimParams::from_config(config);
+        crate::env::batch::ensure_batch_fits(num_envs, &sim)?; // the host's StepOut and snapshots
         let (hd, h) = (sim.history_dim(), sim.actor_obs_dim());
         let n = num_envs as u64;
         let limits = ctx.device.limits();

@@ -246,7 +246,6 @@ pub fn make_env(
     config: &crate::config::Config,
     num_envs: usize,
 ) -> Result<Box<dyn crate::env::BatchedEnv>> {
-    crate::env::batch::ensure_batch_fits(num_envs, &crate::env::SimParams::from_config(config))?;
     let selector = Some(config.adapter.as_str()).filter(|s| !s.is_empty());
     Ok(match resolve(config.backend, selector)? {
         Some(ctx) => Box::new(GpuEnv::new(ctx, config, num_envs, 1)?),

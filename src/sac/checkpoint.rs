@@ -94,6 +94,17 @@ pub struct LoadedTensors {
 /// Largest layer width a stored network may have (`sac.actor_hidden`'s bound).
 pub const MAX_LAYER_WIDTH: usize = 8192;
 
+/// Refuse layer sizes `sizes` (named `what` in the error) that are not 2 to 18 widths, each in
+/// [1, [`MAX_LAYER_WIDTH`]]: what a stored network may have.
+pub fn check_layer_sizes(what: &str, sizes: &[usize]) -> Result<()> {
+    ensure!(
+        (2..=18).contains(&sizes.len())
+            && sizes.iter().all(|&w| (1..=MAX_LAYER_WIDTH).contains(&w)),
+        "{what} = {sizes:?}: must be 2 to 18 widths, each in [1, {MAX_LAYER_WIDTH}]"
+    );
+    Ok(())
+}
+
 impl LoadedTensors {
     /// Read a safetensors file.
     pub fn read(path: &Path) -> Result<Self> {
@@ -161,11 +172,10 @@ impl LoadedTensors {
     /// The MLP of layer sizes `sizes` stored under `prefix`: at least an input and an output
     /// width, each in [1, [`MAX_LAYER_WIDTH`]].
     pub fn mlp(&self, prefix: &str, sizes: &[usize]) -> Result<Mlp> {
-        ensure!(
-            sizes.len() >= 2 && sizes.len() <= 18 && sizes.iter().all(|&w| (1..=MAX_LAYER_WIDTH).contains(&w)),
-            "{}: {prefix} layer sizes {sizes:?}: must be 2 to 18 widths, each in [1, {MAX_LAYER_WIDTH}]",
-            self.path.display()
-        );
+        check_layer_sizes(
+            &format!("{}: {prefix} layer sizes", self.path.display()),
+            sizes,
+        )?;
         let mut params = Vec::new();
         for l in 0..sizes.len() - 1 {
             params.extend(self.f32(&format!("{prefix}.l{l}.weight"), &[sizes[l], sizes[l + 1]])?);

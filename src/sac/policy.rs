@@ -180,13 +180,7 @@ impl PolicyMeta {
             in_range(&format!("action_trim[{i}]"), *t, -s, s, false)?;
         }
         let sizes = &self.actor_sizes;
-        let max_w = super::checkpoint::MAX_LAYER_WIDTH;
-        ensure!(
-            sizes.len() >= 2
-                && sizes.len() <= 18
-                && sizes.iter().all(|&w| (1..=max_w).contains(&w)),
-            "actor_sizes = {sizes:?}: must be 2 to 18 widths, each in [1, {max_w}]"
-        );
+        super::checkpoint::check_layer_sizes("actor_sizes", sizes)?;
         let extra = if self.obs_layout == OBS_LAYOUT {
             0
         } else {
@@ -346,8 +340,10 @@ impl Policy {
     pub fn check_compatible(&self, sim: &SimParams) -> Result<()> {
         self.meta.validate()?;
         let m = &self.meta;
-        let differs = |key: &str, policy: String, config: String| -> Result<()> {
-            bail!("policy was trained with {key} = {policy} but the config has {config}")
+        // One scalar of the contract: its config key, the policy's value, the config's, the unit.
+        let same = |key: &str, policy: f32, config: f32, unit: &str| -> Result<()> {
+            ensure!(policy == config, "policy was trained with {key} = {policy} {unit} but the config has {config} {unit}");
+            Ok(())
         };
         if self.observes_command() != (sim.observe_command != 0) {
             bail!(
@@ -377,51 +373,46 @@ impl Policy {
                 mapping_name(mapping), mapping_name(sim.thrust_rate_mapping), m.action_layout
             );
         }
-        if m.sampling_time != sim.ts {
-            differs(
-                "dynamics.sampling_time",
-                format!("{} s", m.sampling_time),
-                format!("{} s", sim.ts),
-            )?;
-        }
+        same("dynamics.sampling_time", m.sampling_time, sim.ts, "s")?;
         if m.history_len != sim.history_len {
-            differs(
-                "task.history_len",
-                m.history_len.to_string(),
-                sim.history_len.to_string(),
-            )?;
+            bail!(
+                "policy was trained with task.history_len = {} but the config has {}",
+                m.history_len,
+                sim.history_len
+            );
         }
         if m.actor_sizes[0] != sim.actor_obs_dim() {
-            bail!("policy reads {} values but the config's observation has {} (3 task.history_len + the command state)", m.actor_sizes[0], sim.actor_obs_dim());
+            bail!(
+                "policy reads {} values but the config's observation has {} (3 task.history_len + the command state)",
+                m.actor_sizes[0],
+                sim.actor_obs_dim()
+            );
         }
         if m.set_point != sim.set_point() {
-            differs(
-                "task.set_point",
-                format!("{:?} m", m.set_point),
-                format!("{:?} m", sim.set_point()),
-            )?;
+            bail!(
+                "policy was trained with task.set_point = {:?} m but the config has {:?} m",
+                m.set_point,
+                sim.set_point()
+            );
         }
-        if m.max_body_rate != sim.max_body_rate {
-            differs(
-                "dynamics.max_body_rate",
-                format!("{} rad/s", m.max_body_rate),
-                format!("{} rad/s", sim.max_body_rate),
-            )?;
-        }
-        if m.max_thrust_rate != sim.max_thrust_rate {
-            differs(
-                "dynamics.max_thrust_rate",
-                format!("{} N/s", m.max_thrust_rate),
-                format!("{} N/s", sim.max_thrust_rate),
-            )?;
-        }
-        if m.nominal_hover_thrust != sim.nominal_hover_thrust() {
-            differs(
-                "m0 g (dynamics.nominal_mass x dynamics.gravity)",
-                format!("{} N", m.nominal_hover_thrust),
-                format!("{} N", sim.nominal_hover_thrust()),
-            )?;
-        }
+        same(
+            "dynamics.max_body_rate",
+            m.max_body_rate,
+            sim.max_body_rate,
+            "rad/s",
+        )?;
+        same(
+            "dynamics.max_thrust_rate",
+            m.max_thrust_rate,
+            sim.max_thrust_rate,
+            "N/s",
+        )?;
+        same(
+            "m0 g (dynamics.nominal_mass x dynamics.gravity)",
+            m.nominal_hover_thrust,
+            sim.nominal_hover_thrust(),
+            "N",
+        )?;
         Ok(())
     }
 
