@@ -438,18 +438,15 @@ fn run(cli: Cli) -> Result<()> {
             let (mut c, dir, is_resume) = match resume {
                 Some(dir) => {
                     // The run goes on as it was configured; a --config given is only checked.
-                    let given = config
-                        .as_ref()
-                        .map(|p| Ok::<_, anyhow::Error>((load(p)?, p.display().to_string())))
-                        .transpose()?;
-                    (
-                        mavtrack::train::resumed_config(
-                            &dir,
-                            given.as_ref().map(|(c, n)| (c, n.as_str())),
-                        )?,
-                        dir,
-                        true,
-                    )
+                    let run = mavtrack::train::run_config(&dir)?;
+                    if let Some(path) = &config {
+                        mavtrack::train::check_resume_config(
+                            &run,
+                            &load(path)?,
+                            &path.display().to_string(),
+                        )?;
+                    }
+                    (run, dir, true)
                 }
                 None => {
                     let path = config.unwrap_or_else(|| PathBuf::from(DEFAULT_CONFIG));

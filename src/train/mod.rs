@@ -16,7 +16,7 @@ mod run;
 pub use evaluate::{evaluate, EvalResult};
 pub use metrics::peak_rss_mb;
 pub use provenance::source_commit;
-pub use resume::{check_resume_config, resumed_config};
+pub use resume::check_resume_config;
 pub use run::{export_policy, run_config, CHECKPOINT_FORMAT_VERSION};
 
 use crate::config::Config;

@@ -44,13 +44,3 @@ pub fn refuse_changes(
 pub fn check_resume_config(run: &Config, given: &Config, what: &str) -> Result<()> {
     refuse_changes(run, given, what, |key| key == "backend" || key == "adapter")
 }
-
-/// The config a resumed run continues with: its latest checkpoint's. A config `given` with the
-/// command (and its name) must agree with it but for where the environments run.
-pub fn resumed_config(out: &std::path::Path, given: Option<(&Config, &str)>) -> Result<Config> {
-    let run = super::run_config(out)?;
-    if let Some((c, name)) = given {
-        check_resume_config(&run, c, name)?;
-    }
-    Ok(run)
-}
