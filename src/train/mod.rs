@@ -23,14 +23,13 @@ use crate::config::Config;
 use crate::env::{ACT_DIM, CRITIC_OBS_DIM};
 use crate::rng::CounterRng;
 use crate::rundir::RunLock;
-use crate::sac::checkpoint::{checkpoint_dir, remove_leftovers};
+use crate::sac::checkpoint::remove_leftovers;
 use crate::sac::policy::scale_actions;
 use crate::sac::Batch;
 use crate::store::atomic_write;
 use anyhow::{bail, Context, Result};
 use metrics::Window;
 use provenance::session_line;
-use resume::{refuse_changes, SESSION_KEYS};
 use run::Run;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
@@ -127,43 +126,7 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
         );
         lock = RunLock::acquire(&opts.out)?;
         remove_leftovers(&opts.out)?;
-        let dir = checkpoint_dir(&ckpt, "latest")?
-            .with_context(|| format!("--resume: {} has no checkpoint", opts.out.display()))?;
-        let mut r = Run::load(&dir, config)?;
-        refuse_changes(&r.config, config, "the session's config", |key| {
-            SESSION_KEYS.contains(&key)
-        })?;
-        // The run's config.toml is a record of it: an edit is refused, not silently ignored.
-        // Its budgets may be the run's or this session's (a session writes it as it starts).
-        let mut extended = r.config.clone();
-        extended.train.budget_env_steps = config.train.budget_env_steps;
-        extended.train.budget_updates = config.train.budget_updates;
-        extended.train.budget_minutes = config.train.budget_minutes;
-        let saved_path = opts.out.join("config.toml");
-        if saved_path.exists() {
-            let saved = Config::load(&saved_path).with_context(|| {
-                format!(
-                    "--resume: {} is the run's record of its config",
-                    saved_path.display()
-                )
-            })?;
-            let also_session = extended.diff(&saved);
-            let excused = |key: &str| match key {
-                "backend" | "adapter" => true,
-                k if k.starts_with("train.budget_") => !also_session.iter().any(|d| d.key == k),
-                _ => false,
-            };
-            refuse_changes(
-                &r.config,
-                &saved,
-                &saved_path.display().to_string(),
-                excused,
-            )?;
-        }
-        // The caller may extend the budget of a resumed run; nothing else changes.
-        r.config = extended;
-        r.config.validate()?;
-        r
+        resume::resumed_run(&opts.out, config)?
     } else {
         std::fs::create_dir_all(&opts.out)
             .with_context(|| format!("cannot create {}", opts.out.display()))?;

@@ -1,8 +1,11 @@
 //! What a resumed session may change: the budgets (by flags) and where the environments run;
 //! any other difference from the run's config is refused, naming the keys.
 
+use super::run::Run;
 use crate::config::Config;
-use anyhow::{bail, Result};
+use crate::sac::checkpoint::checkpoint_dir;
+use anyhow::{bail, Context, Result};
+use std::path::Path;
 
 /// Keys a resumed session may give values other than its run's: the budgets (extended by
 /// flags) and where the environments run.
@@ -43,4 +46,41 @@ pub fn refuse_changes(
 /// continues as it was configured, and its budgets change by flags only.
 pub fn check_resume_config(run: &Config, given: &Config, what: &str) -> Result<()> {
     refuse_changes(run, given, what, |key| key == "backend" || key == "adapter")
+}
+
+/// The run in `out` loaded from its latest checkpoint to continue under `config`, which may
+/// differ from the run's only in [`SESSION_KEYS`]. The run's `config.toml` is a record of it: an
+/// edit is refused too, its budgets excused where they are the run's or this session's (a
+/// session writes the record as it starts).
+pub fn resumed_run(out: &Path, config: &Config) -> Result<Run> {
+    let dir = checkpoint_dir(&out.join("ckpt"), "latest")?
+        .with_context(|| format!("--resume: {} has no checkpoint", out.display()))?;
+    let mut r = Run::load(&dir, config)?;
+    refuse_changes(&r.config, config, "the session's config", |key| {
+        SESSION_KEYS.contains(&key)
+    })?;
+    let saved_path = out.join("config.toml");
+    if saved_path.exists() {
+        let saved = Config::load(&saved_path).with_context(|| {
+            format!(
+                "--resume: {} is the run's record of its config",
+                saved_path.display()
+            )
+        })?;
+        let also_session = config.diff(&saved);
+        let excused = |key: &str| match key {
+            "backend" | "adapter" => true,
+            k if k.starts_with("train.budget_") => !also_session.iter().any(|d| d.key == k),
+            _ => false,
+        };
+        refuse_changes(
+            &r.config,
+            &saved,
+            &saved_path.display().to_string(),
+            excused,
+        )?;
+    }
+    // The checks above leave `config` equal to the run's but for the budgets and where it runs.
+    r.config = config.clone();
+    Ok(r)
 }
