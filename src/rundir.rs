@@ -8,7 +8,7 @@
 
 use anyhow::{bail, Context, Result};
 use std::io::{Read, Seek, Write};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// Name of the lock file inside a run directory.
 pub const LOCK_FILE: &str = "train.lock";
@@ -17,7 +17,6 @@ pub const LOCK_FILE: &str = "train.lock";
 #[derive(Debug)]
 pub struct RunLock {
     file: std::fs::File,
-    path: PathBuf,
 }
 
 impl RunLock {
@@ -57,12 +56,7 @@ impl RunLock {
         file.rewind()?;
         write!(file, "pid {}", std::process::id())?;
         file.flush()?;
-        Ok(RunLock { file, path })
-    }
-
-    /// The lock file.
-    pub fn path(&self) -> &Path {
-        &self.path
+        Ok(RunLock { file })
     }
 }
 

@@ -219,16 +219,6 @@ pub fn truncate(path: &Path, updates: u64) -> Result<()> {
     atomic_write(path, kept.as_bytes())
 }
 
-/// Read every row of a `metrics.csv`.
-pub fn read(path: &Path) -> Result<Vec<MetricsRow>> {
-    let mut rdr =
-        csv::Reader::from_path(path).with_context(|| format!("cannot read {}", path.display()))?;
-    rdr.deserialize()
-        .enumerate()
-        .map(|(i, r)| r.with_context(|| format!("{}: row {}", path.display(), i + 2)))
-        .collect()
-}
-
 /// Peak resident set size of this process, MiB (Linux; 0 elsewhere).
 pub fn peak_rss_mb() -> f64 {
     std::fs::read_to_string("/proc/self/status")
@@ -294,7 +284,11 @@ mod tests {
         text.push_str("999,20,0,1"); // a row cut short by a kill
         std::fs::write(&path, text).unwrap();
         truncate(&path, 10).unwrap();
-        let back = read(&path).unwrap();
+        let back: Vec<MetricsRow> = csv::Reader::from_path(&path)
+            .unwrap()
+            .deserialize()
+            .map(|r| r.unwrap())
+            .collect();
         assert_eq!(back.len(), 1);
         assert_eq!((back[0].r_e, back[0].updates), (row.r_e, 10));
         assert!(back[0].q_loss.is_nan());
