@@ -341,10 +341,15 @@ pub struct LqgConfig {
     pub q_acc: f64,
     /// LQR weight on the commanded jerk.
     pub r_jerk: f64,
-    /// Kalman process noise: std of the target's jerk per step, m/s^3 (random-jerk model).
-    pub target_jerk_std: f64,
+    /// Kalman process noise: std of the jerk, held over a step, of the relative acceleration
+    /// the own-acceleration model does not explain (target acceleration, mass error), m/s^3.
+    pub accel_jerk_std: f64,
     /// Kalman measurement noise std, m (the sensor's sigma_w).
     pub meas_std: f64,
+    /// Kalman prior at the first measurement: std of the relative velocity, m/s.
+    pub initial_velocity_std: f64,
+    /// Kalman prior at the first measurement: std of the unexplained relative acceleration, m/s^2.
+    pub initial_accel_std: f64,
     /// Heading loop: yaw rate per radian of target bearing, 1/s.
     pub yaw_gain: f64,
 }
@@ -505,10 +510,12 @@ impl Default for Config {
                 q_pos: 1.0,
                 q_vel: 0.1,
                 q_acc: 0.001,
-                r_jerk: 0.3,
-                target_jerk_std: 20.0,
+                r_jerk: 0.003,
+                accel_jerk_std: 1.0,
                 meas_std: 0.003,
-                yaw_gain: 2.0,
+                initial_velocity_std: 0.5,
+                initial_accel_std: 10.0,
+                yaw_gain: 4.0,
             },
             eval: EvalConfig {
                 alphas: vec![0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3, 1.4],
@@ -873,8 +880,15 @@ impl Config {
         non_negative("lqg.q_vel", l.q_vel, 1e9, "")?;
         non_negative("lqg.q_acc", l.q_acc, 1e9, "")?;
         positive("lqg.r_jerk", l.r_jerk, 1e9, "")?;
-        positive("lqg.target_jerk_std", l.target_jerk_std, 1e4, "m/s^3")?;
+        positive("lqg.accel_jerk_std", l.accel_jerk_std, 1e4, "m/s^3")?;
         positive("lqg.meas_std", l.meas_std, 10.0, "m")?;
+        positive(
+            "lqg.initial_velocity_std",
+            l.initial_velocity_std,
+            1e3,
+            "m/s",
+        )?;
+        positive("lqg.initial_accel_std", l.initial_accel_std, 1e3, "m/s^2")?;
         non_negative("lqg.yaw_gain", l.yaw_gain, 1e3, "1/s")?;
 
         let e = &self.eval;

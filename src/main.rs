@@ -247,9 +247,9 @@ impl ControllerArgs {
         }
         if self.baseline.is_some() {
             let sim = mavtrack::env::SimParams::from_config(c);
-            v.push(Controller::Lqg(mavtrack::control::LqgDesign::new(
-                &c.lqg, &sim,
-            )?));
+            v.push(Controller::Lqg(Box::new(
+                mavtrack::control::LqgDesign::new(&c.lqg, &sim)?,
+            )));
         }
         anyhow::ensure!(
             !v.is_empty(),

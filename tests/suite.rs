@@ -47,7 +47,9 @@ fn a_suite_run_writes_every_block_and_a_summary() {
     let mut c = Config::default();
     c.eval.runs = 2;
     c.eval.duration = 4.0;
-    let lqg = Controller::Lqg(LqgDesign::new(&c.lqg, &SimParams::from_config(&c)).unwrap());
+    let lqg = Controller::Lqg(Box::new(
+        LqgDesign::new(&c.lqg, &SimParams::from_config(&c)).unwrap(),
+    ));
     let out = std::env::temp_dir().join(format!("mavtrack-suite-{}", std::process::id()));
     let summary = run_suite(&c, &[lqg], &out, false).unwrap();
     let rows: Vec<&str> = summary.lines().skip(2).collect();

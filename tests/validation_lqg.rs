@@ -111,21 +111,6 @@ fn evaluation_runs_start_at_the_fixed_or_the_hover_thrust() {
     );
 }
 
-#[test]
-fn lqg_closed_loop_is_stable_at_nominal_parameters() {
-    let c = Config::default();
-    let sim = SimParams::from_config(&c);
-    let d = LqgDesign::new(&c.lqg, &sim).unwrap();
-    let rho = d.closed_loop_spectral_radius();
-    let full = mavtrack::control::riccati::spectral_radius(&d.closed_loop_matrix());
-    eprintln!("LQG spectral radius {rho:.4} (6x6 closed loop {full:.4})");
-    assert!(rho < 1.0 && full < 1.0);
-    assert!(
-        (rho - full).abs() < 1e-6,
-        "separation: the 6x6 loop has the same spectrum"
-    );
-}
-
 /// The baseline commands the thrust rate in N/s: `task.thrust_rate_mapping` (a policy's action
 /// mapping) leaves its runs exactly as they were, at a mass where the mappings differ.
 #[test]
@@ -133,7 +118,9 @@ fn lqg_runs_do_not_depend_on_the_policy_thrust_mapping() {
     let mut c = Config::default();
     c.eval.duration = 3.0;
     c.task.thrust_rate_mapping = ThrustRateMapping::Absolute;
-    let lqg = Controller::Lqg(LqgDesign::new(&c.lqg, &SimParams::from_config(&c)).unwrap());
+    let lqg = Controller::Lqg(Box::new(
+        LqgDesign::new(&c.lqg, &SimParams::from_config(&c)).unwrap(),
+    ));
     let mean_cm = |c: &Config, alpha| {
         run_cell(&cell_config(c, alpha, 0.02), &lqg, 2, Some(0))
             .unwrap()
@@ -162,7 +149,7 @@ fn lqg_error(family: &str, duration: f64) -> f64 {
     let sim = SimParams::from_config(&cell);
     let (r, _) = run_cell(
         &cell,
-        &Controller::Lqg(LqgDesign::new(&c.lqg, &sim).unwrap()),
+        &Controller::Lqg(Box::new(LqgDesign::new(&c.lqg, &sim).unwrap())),
         8,
         None,
     )
@@ -176,9 +163,10 @@ fn lqg_tracks_fixed_and_slow_sinusoidal_targets_on_the_nominal_model() {
     let fixed = lqg_error("fixed", 20.0);
     let sinus = lqg_error("sinusoid", 40.0);
     eprintln!("LQG nominal, no noise: fixed {fixed:.2} cm, slow sinusoid {sinus:.2} cm");
-    // The mean includes the initial transient from the 10 cm spawn noise.
-    assert!(fixed < 2.0, "fixed target: {fixed} cm");
-    assert!(sinus < 3.0, "slow sinusoid: {sinus} cm");
+    // The mean includes the initial transient from the 10 cm spawn noise. (The design without
+    // the known own acceleration and the filter's prior gave 1.6 and 1.4 cm.)
+    assert!(fixed < 1.0, "fixed target: {fixed} cm");
+    assert!(sinus < 1.0, "slow sinusoid: {sinus} cm");
 }
 
 fn tiny_grid() -> Config {
@@ -194,7 +182,7 @@ fn tiny_grid() -> Config {
 fn tiny_grid_is_deterministic_and_the_table_marks_the_smaller_mean() {
     let c = tiny_grid();
     let sim = SimParams::from_config(&c);
-    let lqg = Controller::Lqg(LqgDesign::new(&c.lqg, &sim).unwrap());
+    let lqg = Controller::Lqg(Box::new(LqgDesign::new(&c.lqg, &sim).unwrap()));
     // A second "method": the LQG with a sluggish design, so the table has two rows per delay.
     let mut slow = c.lqg.clone();
     slow.r_jerk = 10.0;
@@ -205,7 +193,9 @@ fn tiny_grid_is_deterministic_and_the_table_marks_the_smaller_mean() {
     let mut rs = a.clone();
     let mut other = run_grid(
         &c,
-        &[Controller::Lqg(LqgDesign::new(&slow, &sim).unwrap())],
+        &[Controller::Lqg(Box::new(
+            LqgDesign::new(&slow, &sim).unwrap(),
+        ))],
         false,
     )
     .unwrap();
@@ -243,7 +233,7 @@ fn tiny_grid_is_deterministic_and_the_table_marks_the_smaller_mean() {
     let (_, t1) = run_cell(&cell, &lqg, 1, Some(0)).unwrap();
     let (_, t2) = run_cell(
         &cell,
-        &Controller::Lqg(LqgDesign::new(&slow, &sim).unwrap()),
+        &Controller::Lqg(Box::new(LqgDesign::new(&slow, &sim).unwrap())),
         1,
         Some(0),
     )

@@ -1,33 +1,58 @@
 //! The model-based baseline: feedback linearisation of the tracker's translation into a
-//! triple integrator, LQR on the relative state, a steady-state Kalman filter on the noisy
-//! relative position, and a separate heading loop (paper section IV-B). Like the paper's, it
-//! is given the true attitude.
+//! triple integrator, LQR on the relative state, a Kalman filter on the noisy relative
+//! position, and a separate heading loop (paper section IV-B). Like the paper's, it is given
+//! the true attitude; it also reads its own thrust, so it knows its own acceleration at the
+//! nominal mass.
 //!
-//! Relative error in the world frame: `eps = (p_r - p) - R y_r = -R e`, measured as
-//! `-R (e + w)`. Per axis `x = [eps, eps', eps'']` obeys `eps''' = j_r - j` (target jerk
-//! `j_r` as process noise, tracker jerk `j` as input), discretised exactly at t_s. The jerk
-//! `j = -K x_hat` is realised by feedback linearisation at the nominal mass: with
-//! `p''' = (f/m0) R [w_y, -w_x, 0]' + (lambda/m0) R e3`, `b = m0 R' j` gives
-//! `w_x = -b_y / f`, `w_y = b_x / f`, `lambda = b_z`. The yaw rate turns the body x axis
-//! toward the target: `w_z = k_psi atan2(y_y, y_x)`. Commands saturate like the policy's.
+//! Relative position in the world frame `d = p_r - p = R y`, measured as `R (y_r - e - w)`;
+//! the error is `eps = d - R y_r = -R e`. Per axis:
+//!
+//! - Estimator state `x = [d, d', b]` with `d'' = b - a`, where `a = (f / m0) R e3 - g e3` is
+//!   the tracker's acceleration at the nominal mass (known from `R` and `f`) and `b` is the
+//!   relative acceleration it does not explain: the target's acceleration plus the error of
+//!   `a` when the mass is not `m0`. `b` is a random walk driven by a jerk held over each step.
+//!   Between samples `a` is taken linear from `a_k` to `a_{k+1}`, which gives the exact
+//!   discretisation `x+ = A x + G0 a_k + G1 a_{k+1}`. The filter is time-varying from a prior
+//!   at the first measurement (the relative velocity and `b` unknown) and converges to the
+//!   steady-state gain of the dual Riccati equation.
+//! - Control state `s = [eps, eps', eps''] = [d - R y_r, d', b - a]`, `eps''' = j_r - j`
+//!   (target jerk as disturbance, tracker jerk `j` as input), LQR `j = -K s_hat`.
+//! - Feedback linearisation at the nominal mass: with
+//!   `p''' = (f/m0) R [w_y, -w_x, 0]' + (lambda/m0) R e3`, `b_j = m0 R' j` gives
+//!   `w_x = -b_j,y / f`, `w_y = b_j,x / f`, `lambda = b_j,z`.
+//! - Heading: the yaw rate turns the body x axis toward the target, `w_z = k_psi atan2(y_y, y_x)`.
+//!
+//! Commands saturate like the policy's.
 
 use super::riccati::{kalman_gain, lqr_gain, spectral_radius};
 use crate::config::LqgConfig;
 use crate::env::SimParams;
 use crate::math::{rotate, rotate_inv, Quat, Vec3};
 use anyhow::Result;
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, Matrix3, RowVector3, Vector3};
 
 /// The designed gains (the same for the three axes).
 #[derive(Clone, Debug, PartialEq)]
 pub struct LqgDesign {
-    /// Discrete triple integrator `A`.
+    /// Discrete triple integrator `A` (control and estimator models alike).
     pub a: DMatrix<f64>,
-    /// Input matrix for the tracker jerk (`eps''' = -j`).
+    /// Input matrix of the tracker jerk in the control model (`eps''' = -j`).
     pub b: DMatrix<f64>,
-    /// LQR gain, `j = -K x_hat`.
+    /// LQR weights `Q` (diagonal) and `R`.
+    pub q: DMatrix<f64>,
+    /// LQR weight on the jerk.
+    pub r: DMatrix<f64>,
+    /// LQR gain, `j = -K s_hat`.
     pub k: DMatrix<f64>,
-    /// Kalman gain of the filtered estimate.
+    /// Kalman process noise covariance per step.
+    pub w: DMatrix<f64>,
+    /// Measurement noise variance of one axis, m^2.
+    pub v: DMatrix<f64>,
+    /// Measurement matrix `C = [1, 0, 0]`.
+    pub c: DMatrix<f64>,
+    /// Estimator covariance after the first measurement.
+    pub p0: DMatrix<f64>,
+    /// Steady-state Kalman gain (the limit of the time-varying filter's gain).
     pub l: DMatrix<f64>,
     /// Heading gain.
     pub yaw_gain: f64,
@@ -45,123 +70,150 @@ impl LqgDesign {
         ]));
         let r = DMatrix::from_element(1, 1, cfg.r_jerk);
         let k = lqr_gain(&a, &b, &q, &r)?;
-        // Process noise: a target jerk held over a step enters like the input does.
-        let w = &b_jerk * b_jerk.transpose() * cfg.target_jerk_std.powi(2)
-            + DMatrix::identity(3, 3) * 1e-12;
+        // Process noise: the jerk of `b`, held over a step, enters like the input does.
+        let w = &b_jerk * b_jerk.transpose() * cfg.accel_jerk_std.powi(2);
         let c = DMatrix::from_row_slice(1, 3, &[1.0, 0.0, 0.0]);
         let v = DMatrix::from_element(1, 1, cfg.meas_std.powi(2));
         let l = kalman_gain(&a, &c, &w, &v)?;
+        let p0 = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![
+            cfg.meas_std.powi(2),
+            cfg.initial_velocity_std.powi(2),
+            cfg.initial_accel_std.powi(2),
+        ]));
         Ok(LqgDesign {
             a,
             b,
+            q,
+            r,
             k,
+            w,
+            v,
+            c,
+            p0,
             l,
             yaw_gain: cfg.yaw_gain,
         })
     }
 
-    /// Spectral radius of the nominal closed loop (plant, LQR, filtered estimator) of one
-    /// axis: by separation, the larger of those of `A - B K` and `(I - L C) A`.
-    pub fn closed_loop_spectral_radius(&self) -> f64 {
-        let c = DMatrix::from_row_slice(1, 3, &[1.0, 0.0, 0.0]);
-        let ctrl = &self.a - &self.b * &self.k;
-        let est = (DMatrix::identity(3, 3) - &self.l * c) * &self.a;
-        spectral_radius(&ctrl).max(spectral_radius(&est))
+    /// The LQR closed loop `A - B K` of one axis.
+    pub fn controller_matrix(&self) -> DMatrix<f64> {
+        &self.a - &self.b * &self.k
     }
 
-    /// The full 6x6 closed loop of one axis in (x, x_hat) coordinates, for tests.
-    pub fn closed_loop_matrix(&self) -> DMatrix<f64> {
-        // x+ = A x - B K x_hat;  x_hat+ = (I - L C)(A x_hat - B K x_hat) + L C x+.
-        let c = DMatrix::from_row_slice(1, 3, &[1.0, 0.0, 0.0]);
-        let i = DMatrix::identity(3, 3);
-        let bk = &self.b * &self.k;
-        let top_l = self.a.clone();
-        let top_r = -&bk;
-        let lc = &self.l * &c;
-        let bot_l = &lc * &self.a;
-        let bot_r = (&i - &lc) * (&self.a - &bk) - &lc * &bk;
-        let mut m = DMatrix::zeros(6, 6);
-        m.view_mut((0, 0), (3, 3)).copy_from(&top_l);
-        m.view_mut((0, 3), (3, 3)).copy_from(&top_r);
-        m.view_mut((3, 0), (3, 3)).copy_from(&bot_l);
-        m.view_mut((3, 3), (3, 3)).copy_from(&bot_r);
-        m
+    /// The steady-state estimation-error dynamics `(I - L C) A` of one axis.
+    pub fn estimator_matrix(&self) -> DMatrix<f64> {
+        (DMatrix::identity(3, 3) - &self.l * &self.c) * &self.a
+    }
+
+    /// Spectral radius of the nominal closed loop of one axis: by separation, the larger of
+    /// those of the controller and of the estimator.
+    pub fn closed_loop_spectral_radius(&self) -> f64 {
+        spectral_radius(&self.controller_matrix()).max(spectral_radius(&self.estimator_matrix()))
     }
 }
 
-/// One LQG controller instance (its estimate and last jerk), per environment.
+fn mat3(m: &DMatrix<f64>) -> Matrix3<f64> {
+    Matrix3::from_fn(|r, c| m[(r, c)])
+}
+
+/// One LQG controller instance (its estimates and covariance), per environment.
 #[derive(Clone, Debug)]
 pub struct Lqg {
-    design: LqgDesign,
-    x_hat: [[f64; 3]; 3],
-    last_jerk: [f64; 3],
+    yaw_gain: f64,
+    a: Matrix3<f64>,
+    /// Inputs of `a_k` and `a_{k+1}` in the estimator's prediction.
+    g0: Vector3<f64>,
+    g1: Vector3<f64>,
+    w: Matrix3<f64>,
+    v: f64,
+    p0: Matrix3<f64>,
+    k: RowVector3<f64>,
+    /// `[d, d', b]` per world axis.
+    x_hat: [Vector3<f64>; 3],
+    /// Estimate covariance (the same for the three axes: same model, same noise).
+    p: Matrix3<f64>,
+    /// Own acceleration at the previous sample, m/s^2.
+    last_acc: [f64; 3],
     started: bool,
 }
 
 impl Lqg {
-    /// A controller with a fresh estimate.
-    pub fn new(design: LqgDesign) -> Self {
+    /// A controller with no measurement yet.
+    pub fn new(design: &LqgDesign, sim: &SimParams) -> Self {
+        let t = sim.ts as f64;
         Lqg {
-            design,
-            x_hat: [[0.0; 3]; 3],
-            last_jerk: [0.0; 3],
+            yaw_gain: design.yaw_gain,
+            a: mat3(&design.a),
+            g0: -Vector3::new(t * t / 3.0, t / 2.0, 0.0),
+            g1: -Vector3::new(t * t / 6.0, t / 2.0, 0.0),
+            w: mat3(&design.w),
+            v: design.v[(0, 0)],
+            p0: mat3(&design.p0),
+            k: RowVector3::new(design.k[(0, 0)], design.k[(0, 1)], design.k[(0, 2)]),
+            x_hat: [Vector3::zeros(); 3],
+            p: Matrix3::zeros(),
+            last_acc: [0.0; 3],
             started: false,
         }
+    }
+
+    /// The estimate `[d, d', b]` of each world axis (zero before the first measurement).
+    pub fn estimate(&self) -> [[f64; 3]; 3] {
+        self.x_hat.map(|x| [x[0], x[1], x[2]])
+    }
+
+    /// The current Kalman gain: the covariance after the last update times `C' / V`.
+    pub fn kalman_gain(&self) -> Vector3<f64> {
+        self.p.column(0) / self.v
     }
 
     /// Normalised action from the noisy error measurement `e_meas` (= y_r - y + w), the true
     /// attitude `q` and the current thrust `thrust`.
     pub fn act(&mut self, sim: &SimParams, e_meas: Vec3, q: Quat, thrust: f32) -> [f32; 4] {
-        let d = &self.design;
-        let z = rotate(q, e_meas).map(|x| -(x as f64)); // eps measured in the world frame
-        let (k, l, a) = (&d.k, &d.l, &d.a);
-        let mut jerk = [0.0f64; 3];
-        for ax in 0..3 {
-            let x = &mut self.x_hat[ax];
-            if !self.started {
-                *x = [z[ax], 0.0, 0.0];
-            } else {
-                // Predict with the jerk applied last step, then correct with the measurement.
-                let u = self.last_jerk[ax];
-                let mut pr = [0.0; 3];
-                for r in 0..3 {
-                    pr[r] = (0..3).map(|c| a[(r, c)] * x[c]).sum::<f64>() + d.b[(r, 0)] * u;
-                }
-                let innov = z[ax] - pr[0];
-                for r in 0..3 {
-                    x[r] = pr[r] + l[(r, 0)] * innov;
-                }
+        let y_r = sim.set_point();
+        let y_meas: Vec3 = std::array::from_fn(|i| y_r[i] - e_meas[i]);
+        let z = rotate(q, y_meas).map(|x| x as f64); // d measured
+        let ry = rotate(q, y_r).map(|x| x as f64);
+        let m0 = sim.nominal_mass as f64;
+        let f = thrust as f64;
+        let acc_dir = rotate(q, [0.0, 0.0, 1.0]);
+        let acc: [f64; 3] = std::array::from_fn(|i| {
+            f / m0 * acc_dir[i] as f64 - if i == 2 { sim.gravity as f64 } else { 0.0 }
+        });
+
+        if !self.started {
+            self.p = self.p0;
+            self.x_hat = z.map(|d| Vector3::new(d, 0.0, 0.0));
+            self.started = true;
+        } else {
+            // Predict over the step with the own acceleration at both ends, then correct.
+            let p_pred = self.a * self.p * self.a.transpose() + self.w;
+            let gain = p_pred.column(0) / (p_pred[(0, 0)] + self.v);
+            self.p = p_pred - gain * p_pred.row(0);
+            for ax in 0..3 {
+                let pred =
+                    self.a * self.x_hat[ax] + self.g0 * self.last_acc[ax] + self.g1 * acc[ax];
+                self.x_hat[ax] = pred + gain * (z[ax] - pred[0]);
             }
-            jerk[ax] = -(0..3).map(|c| k[(0, c)] * x[c]).sum::<f64>();
         }
-        self.started = true;
+        self.last_acc = acc;
+
+        let jerk: [f64; 3] = std::array::from_fn(|ax| {
+            let x = &self.x_hat[ax];
+            let s = Vector3::new(x[0] - ry[ax], x[1], x[2] - acc[ax]);
+            -(self.k * s)[0]
+        });
 
         // Feedback linearisation at the nominal mass.
-        let m0 = sim.nominal_mass as f64;
-        let f = (thrust as f64).max(sim.thrust_min as f64);
+        let f = f.max(sim.thrust_min as f64);
         let bj =
             rotate_inv(q, [jerk[0] as f32, jerk[1] as f32, jerk[2] as f32]).map(|x| x as f64 * m0);
-        let y = [
-            sim.set_point_x - e_meas[0],
-            sim.set_point_y - e_meas[1],
-            sim.set_point_z - e_meas[2],
-        ];
-        let bearing = (y[1] as f64).atan2(y[0] as f64);
+        let bearing = (y_meas[1] as f64).atan2(y_meas[0] as f64);
         let (wr, tr) = (sim.max_body_rate as f64, sim.max_thrust_rate as f64);
         let w_x = (-bj[1] / f).clamp(-wr, wr);
         let w_y = (bj[0] / f).clamp(-wr, wr);
-        let w_z = (d.yaw_gain * bearing).clamp(-wr, wr);
+        let w_z = (self.yaw_gain * bearing).clamp(-wr, wr);
         let lambda = bj[2].clamp(-tr, tr);
-        // The jerk actually commanded after saturation, for the next prediction.
-        let applied = rotate(
-            q,
-            [
-                (f * w_y / m0) as f32,
-                (-f * w_x / m0) as f32,
-                (lambda / m0) as f32,
-            ],
-        );
-        self.last_jerk = applied.map(|x| x as f64);
         [
             (w_x / wr) as f32,
             (w_y / wr) as f32,

@@ -29,7 +29,7 @@ pub enum Controller {
     /// A trained policy (deterministic actions).
     Policy(Box<Policy>),
     /// The LQG baseline.
-    Lqg(LqgDesign),
+    Lqg(Box<LqgDesign>),
 }
 
 impl Controller {
@@ -182,7 +182,7 @@ pub fn run_cell(
         Controller::Lqg(_) => None,
     };
     let mut lqgs: Vec<Lqg> = match controller {
-        Controller::Lqg(d) => (0..runs).map(|_| Lqg::new(d.clone())).collect(),
+        Controller::Lqg(d) => (0..runs).map(|_| Lqg::new(d, &sim)).collect(),
         Controller::Policy(_) => Vec::new(),
     };
     let (mut collided, mut lost, mut diverged) =
