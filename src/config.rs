@@ -305,6 +305,9 @@ pub struct TrainConfig {
     pub num_envs: usize,
     /// Gradient updates after each batched environment step (SB3 with 8 envs: 1).
     pub updates_per_step: usize,
+    /// Threads of the training session (learner and CPU environments); 0: every core. The
+    /// update splits its work the same way whatever the count, so results do not depend on it.
+    pub threads: usize,
     /// Environment steps collected with uniform random actions before learning starts.
     pub warmup_steps: u64,
     /// Stop after this many environment steps (0: no limit).
@@ -376,6 +379,11 @@ pub struct EvalConfig {
     pub model: ModelVariant,
     /// Start thrust of every run (paper silent; authors' code: `fixed`, 9.8 N).
     pub start_thrust: StartThrust,
+    /// Sinusoid period factors k of the test set (the training range `target.period_factor`
+    /// may differ: the test set stays the paper's).
+    pub period_factor: [f64; 2],
+    /// Ramp speeds of the test set, m/s.
+    pub ramp_speed: [f64; 2],
 }
 
 /// The whole configuration.
@@ -433,8 +441,8 @@ impl Default for Config {
                 validation_substeps: 8,
             },
             domain: DomainConfig {
-                alpha: [0.6, 1.4],
-                delay: [0.0, 0.05],
+                alpha: [0.4, 1.6],
+                delay: [0.0, 0.1],
             },
             task: TaskConfig {
                 set_point: [0.75, 0.0, 0.0],
@@ -466,17 +474,17 @@ impl Default for Config {
                 },
                 amplitude_xy: [1.0, 30.0],
                 amplitude_z: [1.0, 30.0],
-                period_factor: [5.0, 15.0],
+                period_factor: [2.0944, 15.0],
                 phase: [0.0, std::f64::consts::TAU],
                 ramp_speed: [0.2, 1.2],
                 stop_probability: 1.0,
                 stop_duration: 5.0,
             },
             sac: SacConfig {
-                actor_hidden: vec![256, 256, 256],
-                critic_hidden: vec![256, 256, 256],
+                actor_hidden: vec![128, 128],
+                critic_hidden: vec![128, 128],
                 learning_rate: 3e-4,
-                batch_size: 256,
+                batch_size: 128,
                 buffer_size: 1_000_000,
                 gamma: 0.99,
                 tau: 0.005,
@@ -495,9 +503,10 @@ impl Default for Config {
             train: TrainConfig {
                 num_envs: 16,
                 updates_per_step: 2,
+                threads: 0,
                 warmup_steps: 10_000,
                 budget_env_steps: 0,
-                budget_updates: 200_000,
+                budget_updates: 300_000,
                 budget_minutes: 0.0,
                 eval_every_updates: 10_000,
                 eval_episodes: 32,
@@ -531,6 +540,8 @@ impl Default for Config {
                 stop_probability: 0.0,
                 model: ModelVariant::Validation,
                 start_thrust: StartThrust::Fixed,
+                period_factor: [5.0, 15.0],
+                ramp_speed: [0.2, 1.2],
             },
         }
     }
@@ -543,6 +554,8 @@ impl Config {
         self.eval.model = self.dynamics.model;
         self.eval.weights = self.target.weights.clone();
         self.eval.stop_probability = self.target.stop_probability;
+        self.eval.period_factor = self.target.period_factor;
+        self.eval.ramp_speed = self.target.ramp_speed;
     }
 
     /// Parse TOML text and validate it.
@@ -843,6 +856,13 @@ impl Config {
                 "in [1, 1024]",
             ));
         }
+        if tr.threads > 1024 {
+            return Err(bad(
+                "train.threads",
+                tr.threads,
+                "in [0, 1024] (0: every core)",
+            ));
+        }
         if tr.warmup_steps < a.batch_size as u64 || tr.warmup_steps > a.buffer_size as u64 {
             return Err(bad(
                 "train.warmup_steps",
@@ -910,6 +930,8 @@ impl Config {
             return Err(bad("eval.runs", e.runs, "in [1, 100000]"));
         }
         positive("eval.duration", e.duration, 1e5, "s")?;
+        interval("eval.period_factor", e.period_factor, 1e-3, 1e4, true, "")?;
+        interval("eval.ramp_speed", e.ramp_speed, 0.0, 100.0, true, " m/s")?;
         let steps = e.duration / d.sampling_time;
         if (steps - steps.round()).abs() > 1e-6 {
             return Err(bad(

@@ -219,6 +219,16 @@ enum PlotWhat {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Several runs' evaluation error against training wall-clock, in one figure
+    /// (learning_curves.png and .svg)
+    Curves {
+        /// Run directories, each labelled by its folder name
+        #[arg(long, required = true)]
+        run: Vec<PathBuf>,
+        /// Output directory
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 /// The controllers an evaluation or a figure compares: a policy, the baseline, or both.
@@ -571,6 +581,23 @@ fn run(cli: Cli) -> Result<()> {
                 &run.join("metrics.csv"),
             )?;
             println!("{}", out.join("training_curves.png").display());
+        }
+        Command::Plot {
+            what: PlotWhat::Curves { run, out },
+        } => {
+            std::fs::create_dir_all(&out)?;
+            let runs: Vec<(String, PathBuf)> = run
+                .into_iter()
+                .map(|d| {
+                    let name = d.file_name().map_or_else(
+                        || d.display().to_string(),
+                        |n| n.to_string_lossy().into_owned(),
+                    );
+                    (name, d)
+                })
+                .collect();
+            mavtrack::plot::learning_curves(&out.join("learning_curves"), &runs)?;
+            println!("{}", out.join("learning_curves.png").display());
         }
         Command::Bench {
             what: BenchWhat::Sac { config, seconds },

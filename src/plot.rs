@@ -226,36 +226,103 @@ fn count_label(x: f64) -> String {
     }
 }
 
+/// The named columns of a run's `metrics.csv`, one array per row (NaN where a row has no
+/// value, e.g. the evaluation columns between evaluations).
+fn read_columns<const N: usize>(metrics_csv: &Path, names: [&str; N]) -> Result<Vec<[f64; N]>> {
+    let mut rdr = csv::Reader::from_path(metrics_csv)
+        .with_context(|| format!("cannot read {}", metrics_csv.display()))?;
+    let hdr = rdr.headers()?.clone();
+    let mut cols = [0usize; N];
+    for (c, name) in cols.iter_mut().zip(names) {
+        *c = hdr
+            .iter()
+            .position(|h| h == name)
+            .with_context(|| format!("{}: no column {name}", metrics_csv.display()))?;
+    }
+    let mut rows = Vec::new();
+    for rec in rdr.records() {
+        let rec = rec?;
+        rows.push(cols.map(|i| {
+            rec.get(i)
+                .and_then(|x| x.parse::<f64>().ok())
+                .unwrap_or(f64::NAN)
+        }));
+    }
+    Ok(rows)
+}
+
+/// Learning curves of several runs in one figure: each run's evaluation error (its fixed
+/// evaluation episodes) against training wall-clock minutes, one colour per run.
+pub fn learning_curves(path_stem: &Path, runs: &[(String, std::path::PathBuf)]) -> Result<()> {
+    let mut curves = Vec::new();
+    for (label, dir) in runs {
+        let rows = read_columns(&dir.join("metrics.csv"), ["wall_s", "eval_err"])?;
+        let pts: Vec<(f64, f64)> = rows
+            .iter()
+            .filter(|r| r[0].is_finite() && r[1].is_finite() && r[1] > 0.0)
+            .map(|r| (r[0] / 60.0, r[1]))
+            .collect();
+        anyhow::ensure!(!pts.is_empty(), "{}: no evaluation yet", dir.display());
+        curves.push((label.clone(), pts));
+    }
+    let t_max = curves
+        .iter()
+        .flat_map(|(_, p)| p.iter().map(|x| x.0))
+        .fold(0.1, f64::max);
+    let e_hi = curves
+        .iter()
+        .flat_map(|(_, p)| p.iter().map(|x| x.1))
+        .fold(0.01, f64::max);
+    let e_lo = curves
+        .iter()
+        .flat_map(|(_, p)| p.iter().map(|x| x.1))
+        .fold(e_hi, f64::min);
+    twice!(path_stem, (900, 450), |root| {
+        let mut c = ChartBuilder::on(root)
+            .caption("evaluation error during training", ("sans-serif", 22))
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(60)
+            .build_cartesian_2d(
+                0.0..t_max,
+                (0.5 * e_lo..e_hi)
+                    .log_scale()
+                    .with_key_points(vec![0.01, 0.02, 0.05, 0.1, 0.2, 0.3, 0.5, 1.0, 2.0, 5.0]),
+            )?;
+        c.configure_mesh()
+            .x_desc("training wall-clock [min]")
+            .y_desc("evaluation mean |e| [m]")
+            .y_label_formatter(&|y| format!("{y:.2}"))
+            .draw()?;
+        for (k, (label, pts)) in curves.iter().enumerate() {
+            let colour = Palette99::pick(k).to_rgba();
+            c.draw_series(LineSeries::new(pts.iter().copied(), colour.stroke_width(2)))?
+                .label(label.as_str())
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 18, y)], colour));
+        }
+        c.configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()?;
+        Ok(())
+    })
+}
+
 /// Training curves from a run's `metrics.csv`, its columns read by name: the episode return
 /// and the tracking error of training episodes (blue) and of the deterministic evaluations
 /// (red) against environment steps, and the evaluation error against wall-clock minutes.
 pub fn training_curves(path_stem: &Path, metrics_csv: &Path) -> Result<()> {
-    let mut rdr = csv::Reader::from_path(metrics_csv)
-        .with_context(|| format!("cannot read {}", metrics_csv.display()))?;
-    let hdr = rdr.headers()?.clone();
-    let col = |name: &str| {
-        hdr.iter()
-            .position(|h| h == name)
-            .with_context(|| format!("{}: no column {name}", metrics_csv.display()))
-    };
-    let cols = [
-        col("env_steps")?,
-        col("ep_return")?,
-        col("ep_mean_err")?,
-        col("eval_return")?,
-        col("eval_err")?,
-        col("wall_s")?,
-    ];
-    let mut rows: Vec<[f64; 6]> = Vec::new();
-    for rec in rdr.records() {
-        let rec = rec?;
-        let v = |i: usize| {
-            rec.get(i)
-                .and_then(|x| x.parse::<f64>().ok())
-                .unwrap_or(f64::NAN)
-        };
-        rows.push(cols.map(v));
-    }
+    let rows: Vec<[f64; 6]> = read_columns(
+        metrics_csv,
+        [
+            "env_steps",
+            "ep_return",
+            "ep_mean_err",
+            "eval_return",
+            "eval_err",
+            "wall_s",
+        ],
+    )?;
     anyhow::ensure!(!rows.is_empty(), "{}: no rows yet", metrics_csv.display());
     let x_max = rows.iter().map(|r| r[0]).fold(1.0, f64::max);
     let t_max = rows

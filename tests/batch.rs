@@ -47,10 +47,23 @@ fn reset_draws_stay_inside_their_ranges() {
     let sim = SimParams::from_config(&c);
     let mut counts = [0usize; 3];
     let (mut amin, mut amax) = (f32::MAX, f32::MIN);
+    let (alpha, delay) = (
+        c.domain.alpha.map(|x| x as f32),
+        c.domain.delay.map(|x| x as f32),
+    );
+    let k_range = c.target.period_factor.map(|x| x as f32);
     for env in 0..3000u32 {
         let (s, ep) = reset_env(&sim, env, env % 7);
-        assert!(ep.alpha >= 0.6 && ep.alpha <= 1.4, "alpha {}", ep.alpha);
-        assert!(ep.delay >= 0.0 && ep.delay <= 0.05, "delay {}", ep.delay);
+        assert!(
+            ep.alpha >= alpha[0] && ep.alpha <= alpha[1],
+            "alpha {}",
+            ep.alpha
+        );
+        assert!(
+            ep.delay >= delay[0] && ep.delay <= delay[1],
+            "delay {}",
+            ep.delay
+        );
         amin = amin.min(ep.alpha);
         amax = amax.max(ep.alpha);
         assert!(s.p.iter().all(|x| x.abs() <= 2.0));
@@ -85,11 +98,18 @@ fn reset_draws_stay_inside_their_ranges() {
                     let a = ep.amplitude[i];
                     assert!((1.0..=30.0).contains(&a));
                     let k = 1.0 / (a * ep.frequency[i]);
-                    assert!((5.0 - 1e-3..=15.0 + 1e-3).contains(&k), "k {k}");
-                    assert!(ep.frequency[i] >= 0.002 && ep.frequency[i] <= 0.2 + 1e-6);
+                    assert!(
+                        (k_range[0] - 1e-3..=k_range[1] + 1e-3).contains(&k),
+                        "k {k}"
+                    );
+                    // f = 1 / (A k) between 1 / (31 k_max) and 1 / (1 k_min).
+                    let f = ep.frequency[i];
+                    assert!(f >= 1.0 / (31.0 * k_range[1]) && f <= 1e-6 + 1.0 / k_range[0]);
                     assert!((0.0..=std::f32::consts::TAU).contains(&ep.phase[i]));
-                    // Peak speed per axis: 2 pi A f = 2 pi / k <= 1.26 m/s.
-                    assert!(std::f32::consts::TAU * a * ep.frequency[i] <= 1.2567);
+                    // Peak speed per axis: 2 pi A f = 2 pi / k <= 2 pi / k_min.
+                    assert!(
+                        std::f32::consts::TAU * a * f <= 1e-4 + std::f32::consts::TAU / k_range[0]
+                    );
                 }
             }
             family::RAMP => {
@@ -101,7 +121,7 @@ fn reset_draws_stay_inside_their_ranges() {
     }
     // Each family appears about a third of the time, and alpha spans its range.
     assert!(counts.iter().all(|&n| n > 850 && n < 1150), "{counts:?}");
-    assert!(amin < 0.61 && amax > 1.39);
+    assert!(amin < alpha[0] + 0.01 && amax > alpha[1] - 0.01);
 }
 
 #[test]

@@ -48,6 +48,13 @@ fn paper_toml_is_the_default_recipe_less_our_changes() {
         "sac.critic_observes_command",
         "train.warmup_steps",
         "train.trim_policy",
+        "domain.alpha",
+        "domain.delay",
+        "target.period_factor",
+        "sac.actor_hidden",
+        "sac.critic_hidden",
+        "sac.batch_size",
+        "train.budget_updates",
     ];
     let mut sorted_keys = keys.clone();
     sorted_keys.sort();
@@ -144,8 +151,8 @@ fn every_validation_error_names_field_value_and_range() {
     expect_err(|c| c.sac.smooth_temporal = -1.0, "sac.smooth_temporal");
     expect_err(|c| c.sac.smooth_spatial_std = 0.0, "sac.smooth_spatial_std");
     expect_err(
-        |c| c.sac.smooth_rows = 257,
-        "sac.smooth_rows = 257: must be in [1, batch_size = 256]",
+        |c| c.sac.smooth_rows = 129,
+        "sac.smooth_rows = 129: must be in [1, batch_size = 128]",
     );
     expect_err(
         |c| c.task.thrust_washout = -1.0,

@@ -49,11 +49,22 @@ fn worst_rel(a: &[f32], b: &[f32]) -> (f32, usize) {
 /// Every `f32` of every record, found from the shared field table (`mavtrack::wgsl`): a new
 /// float field of a shared struct is compared without an edit here.
 fn floats<T: mavtrack::wgsl::WgslStruct + bytemuck::Pod>(xs: &[T]) -> Vec<f32> {
+    floats_except(xs, &[])
+}
+
+/// [`floats`] without the fields named in `skip`.
+fn floats_except<T: mavtrack::wgsl::WgslStruct + bytemuck::Pod>(
+    xs: &[T],
+    skip: &[&str],
+) -> Vec<f32> {
     let fields = T::fields();
     let mut out = Vec::new();
     for x in xs {
         let bytes = bytemuck::bytes_of(x);
-        for (_, ty, off) in &fields {
+        for (name, ty, off) in &fields {
+            if skip.contains(name) {
+                continue;
+            }
             let n = match ty.as_str() {
                 "f32" => 1,
                 t if t.starts_with("array<f32, ") => {
@@ -259,8 +270,23 @@ fn one_step_agrees(c: &Config) {
         }
         eprintln!("after {target} steps: {near} flag disagreements at thresholds");
         let (sg, _, hg) = gpu.read_state().unwrap();
-        let (r, i) = worst_rel(&floats(&cpu2.states), &floats(&sg));
-        assert!(r <= TOL, "state float {i}: rel {r}");
+        // The return adds this step's reward, whose difference `check_out` bounds by the
+        // reward's conditioning; every other state float within TOL.
+        let (r, i) = worst_rel(
+            &floats_except(&cpu2.states, &["ep_return"]),
+            &floats_except(&sg, &["ep_return"]),
+        );
+        assert!(r <= TOL, "state float {i} (ep_return skipped): rel {r}");
+        for (k, (c, g)) in cpu2.states.iter().zip(&sg).enumerate() {
+            let step_diff = (oc2.info[k].reward - og.info[k].reward).abs();
+            let diff = (c.ep_return - g.ep_return).abs();
+            assert!(
+                diff <= step_diff + TOL * c.ep_return.abs().max(1.0),
+                "env {k}: return {} vs {}, this step's rewards differ by {step_diff}",
+                c.ep_return,
+                g.ep_return
+            );
+        }
         let (rh, _) = worst_rel(&cpu2.history, &hg);
         assert!(rh <= TOL);
         check_out(

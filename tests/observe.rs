@@ -126,6 +126,7 @@ fn observed_command_state_is_the_thrust_and_the_last_applied_action() {
 fn washed_out_thrust_decays_to_zero_at_any_constant_thrust() {
     let mut c = Config::default();
     c.domain.delay = [0.0, 0.0];
+    c.domain.alpha = [0.6, 1.4]; // Table I's masses: the 30 steps below end no episode
     c.task.thrust_washout = 2.0;
     c.task.thrust_rate_mapping = mavtrack::config::ThrustRateMapping::Absolute; // the ramps' N/s below
     let n = 2;

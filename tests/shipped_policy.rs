@@ -1,4 +1,5 @@
-//! The shipped policy (`policies/default.safetensors`, trained with configs/default.toml):
+//! The shipped policy (`policies/default.safetensors`, trained with configs/default.toml) and
+//! the hour recipe's (`policies/hour.safetensors`):
 //! it loads, fits the default config's observation/action contract, is at rest in equilibrium,
 //! and tracks as well as docs/RESULTS.md says (a small seeded evaluation of a few cells,
 //! against bounds set from the full table with margin). A broken policy file, or a change that
@@ -19,13 +20,26 @@ fn shipped() -> Policy {
     load("default.safetensors")
 }
 
+/// `policies/<file>`, checked against the contract of `config` and its actor's layer sizes.
+fn load_fitting(file: &str, config: &Config, actor_sizes: &[usize]) -> Policy {
+    let p = load(file);
+    p.check_compatible(&mavtrack::env::SimParams::from_config(config))
+        .unwrap();
+    assert_eq!(p.meta.actor_sizes, actor_sizes, "{file}");
+    p
+}
+
 #[test]
 fn shipped_policy_fits_the_default_config() {
     let c = Config::default();
     shipped()
         .check_compatible(&mavtrack::env::SimParams::from_config(&c))
         .unwrap();
-    assert_eq!(shipped().meta.actor_sizes, vec![45 + 5, 256, 256, 256, 8]);
+    assert_eq!(
+        shipped().meta.actor_sizes,
+        [&[45 + 5][..], &c.sac.actor_hidden, &[8]].concat(),
+        "the default recipe's actor"
+    );
     assert!(
         shipped().observes_command(),
         "trained with task.observe_command, the default"
@@ -142,16 +156,41 @@ fn shipped_policy_tracks_within_its_documented_error() {
 }
 
 /// (alpha, delay, bound in cm) for 4 runs of 40 s: the nominal cell, the light corner at no
-/// delay, (0.8, 50 ms) and the worst corner (0.6, 50 ms). docs/RESULTS.md (20 runs) has 2.4,
-/// 4.9, 4.2 and 7.1 cm there (no run diverging in 2160); these 4 runs (harder than the cells'
-/// average) measured 3.93, 6.68, 5.97 and 9.25 cm. About 25% margin; a broken contract sends
-/// the error to metres.
-const BOUNDS: [(f64, f64, f64); 4] = [
-    (1.0, 0.0, 4.9),
-    (0.6, 0.0, 8.4),
-    (0.8, 0.05, 7.5),
-    (0.6, 0.05, 11.6),
+/// delay, (0.8, 50 ms), the worst corner (0.6, 50 ms), and from the stress suite alpha 1.0
+/// under 80 ms and alpha 1.5 under 50 ms. The full tables (20 runs, docs/eval_default) have
+/// 3.9, 6.8, 5.3, 8.4, 12.0 and 8.4 cm there; these 4 runs measured 5.51, 7.48,
+/// 6.56, 8.79, 12.65 and 10.16 cm. About 25% margin; a broken contract sends the error to
+/// metres.
+const BOUNDS: [(f64, f64, f64); 6] = [
+    (1.0, 0.0, 6.9),
+    (0.6, 0.0, 9.4),
+    (0.8, 0.05, 8.2),
+    (0.6, 0.05, 11.0),
+    (1.0, 0.08, 15.8),
+    (1.5, 0.05, 12.7),
 ];
+
+/// The hour recipe's policy (`policies/hour.safetensors`, 3 x 256, 200 k updates) fits the
+/// default config's contract and tracks as docs/RESULTS.md says: (alpha, delay, bound) as for
+/// the shipped policy; its full table has 2.4, 4.9, 4.2 and 7.1 cm there, these 4 runs
+/// measured 3.93, 6.68, 5.97 and 9.25 cm.
+#[test]
+fn hour_recipe_policy_tracks_within_its_documented_error() {
+    let p = load_fitting(
+        "hour.safetensors",
+        &Config::default(),
+        &[50, 256, 256, 256, 8],
+    );
+    tracks_within(
+        p,
+        &[
+            (1.0, 0.0, 4.9),
+            (0.6, 0.0, 8.4),
+            (0.8, 0.05, 7.5),
+            (0.6, 0.05, 11.6),
+        ],
+    );
+}
 
 /// The paper recipe's policy (`policies/paper.safetensors`, configs/paper.toml, 200 k updates):
 /// it fits the paper's contract (the error history alone, tanh onto the full rate range,
@@ -162,11 +201,8 @@ const BOUNDS: [(f64, f64, f64); 4] = [
 fn paper_recipe_policy_fits_the_paper_config_and_tracks_as_measured() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/paper.toml");
     let paper = Config::load(&path).unwrap();
-    let p = load("paper.safetensors");
-    p.check_compatible(&mavtrack::env::SimParams::from_config(&paper))
-        .unwrap();
+    let p = load_fitting("paper.safetensors", &paper, &[45, 256, 256, 256, 8]);
     assert_eq!(p.meta.obs_layout, mavtrack::sac::policy::OBS_LAYOUT);
-    assert_eq!(p.meta.actor_sizes, vec![45, 256, 256, 256, 8]);
     assert_eq!(
         (p.meta.action_scale, p.meta.action_trim),
         ([1.0; 4], [0.0; 4])

@@ -1,6 +1,6 @@
-//! The stress suite: its blocks are the cells outside the training box that the robustness
-//! targets name, the fast block's targets are faster than any trained one, and a run writes
-//! every block's tables and the summary.
+//! The stress suite: its blocks are the cells outside Table I's box (the paper's training
+//! range and the test grid's) that the robustness targets name, the fast block's targets are
+//! faster than the test grid's, and a run writes every block's tables and the summary.
 
 use mavtrack::config::Config;
 use mavtrack::control::LqgDesign;
@@ -9,7 +9,7 @@ use mavtrack::eval::suite::{block_config, run_suite, stress_blocks, FAST_PERIOD_
 use mavtrack::eval::Controller;
 
 #[test]
-fn the_stress_blocks_are_the_cells_outside_the_training_box() {
+fn the_stress_blocks_are_the_cells_outside_table_one() {
     let blocks = stress_blocks();
     let cells: Vec<(f64, f64, bool)> = blocks
         .iter()
@@ -21,25 +21,32 @@ fn the_stress_blocks_are_the_cells_outside_the_training_box() {
         .collect();
     assert_eq!(cells.len(), 4 * 4 + 3 * 3 + 3 * 2);
     let c = Config::default();
-    let (lo, hi) = (c.domain.alpha, c.domain.delay);
+    let paper =
+        Config::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/paper.toml"))
+            .unwrap();
+    let (lo, hi) = (paper.domain.alpha, paper.domain.delay);
     for &(a, d, fast) in &cells {
-        // Each cell is outside the training box in mass, delay or target speed.
+        // Each cell is outside Table I's box in mass, delay or target speed.
         assert!(
             fast || a < lo[0] || a > lo[1] || d > hi[1],
-            "({a}, {d}) is inside the training box"
+            "({a}, {d}) is inside Table I's box"
         );
     }
     let fast = block_config(&c, blocks.iter().find(|b| b.fast_targets).unwrap());
     let peak = |k: f64| std::f64::consts::TAU / k; // per-axis peak speed of a sinusoid, m/s
     assert!(
-        (peak(fast.target.period_factor[0]) - 3.0).abs() < 1e-9
-            && fast.target.period_factor == FAST_PERIOD_FACTOR
+        (peak(fast.eval.period_factor[0]) - 3.0).abs() < 1e-9
+            && fast.eval.period_factor == FAST_PERIOD_FACTOR
     );
     assert!(
-        peak(fast.target.period_factor[0]) > peak(c.target.period_factor[0]) * 2.0,
-        "faster than any trained target"
+        peak(fast.eval.period_factor[0]) > peak(paper.target.period_factor[0]) * 2.0,
+        "faster than any target of Table I and of the test grid"
     );
-    assert!(fast.target.ramp_speed[1] == 3.0 && fast.validate().is_ok());
+    assert_eq!(c.eval.period_factor, paper.target.period_factor);
+    assert!(fast.eval.ramp_speed[1] == 3.0 && fast.validate().is_ok());
+    // The fast block's runs fly its targets: the cell config carries them to the episodes.
+    let cell = mavtrack::eval::cell_config(&fast, 1.0, 0.0);
+    assert_eq!(cell.target.period_factor, FAST_PERIOD_FACTOR);
 }
 
 #[test]

@@ -57,6 +57,22 @@ fn seeded_runs_are_bit_for_bit_reproducible() {
     assert_ne!(actor_params(&a), actor_params(&d));
 }
 
+/// `train.threads` says where a session runs, not what it computes: one thread and two give
+/// the same run bit for bit.
+#[test]
+fn the_thread_count_does_not_change_a_run() {
+    let mut c = tiny_config();
+    let stop = AtomicBool::new(false);
+    let mut params = Vec::new();
+    for threads in [1, 2] {
+        c.train.threads = threads;
+        let out = dir(&format!("threads-{threads}"));
+        train(&c, &opts(&out, false, None), &stop).unwrap();
+        params.push((actor_params(&out), common::metrics_without_timing(&out)));
+    }
+    assert_eq!(params[0], params[1]);
+}
+
 #[test]
 fn a_stopped_and_resumed_run_equals_an_uninterrupted_one() {
     let c = tiny_config();
@@ -509,6 +525,22 @@ fn stop_flag() -> AtomicBool {
     AtomicBool::new(false)
 }
 
+/// Train `c` in a fresh directory `name`, then evaluate its policy and the hovering policy
+/// (zero action) on `episodes` episodes of `seed`.
+fn train_then_evaluate(
+    c: &Config,
+    name: &str,
+    episodes: usize,
+    seed: u32,
+) -> (mavtrack::train::EvalResult, mavtrack::train::EvalResult) {
+    let out = dir(name);
+    train(c, &opts(&out, false, None), &stop_flag()).unwrap();
+    let mut p = Policy::load(&out.join("policy.safetensors")).unwrap();
+    let trained = evaluate(c, episodes, seed, |o, a| p.act(o, a)).unwrap();
+    let hover = evaluate(c, episodes, seed, |_, a| a.fill(0.0)).unwrap();
+    (trained, hover)
+}
+
 /// SAC learns to hold a fixed target at the set point (alpha 1, no delay, no noise, spawn
 /// noise 0.3 m, action scale 1/4: 1 rad/s and 5 N/s): far below what hovering in
 /// place (0.50 m) or random actions (2.9 m) reach. About 20 s of training.
@@ -541,11 +573,7 @@ fn sac_learns_the_easy_setting() {
     c.train.eval_every_updates = 0;
     c.train.checkpoint_every_updates = 0;
     c.train.log_every_updates = 2000;
-    let out = dir("learn");
-    train(&c, &opts(&out, false, None), &stop_flag()).unwrap();
-    let mut p = Policy::load(&out.join("policy.safetensors")).unwrap();
-    let trained = evaluate(&c, 32, 77, |o, a| p.act(o, a)).unwrap();
-    let hover = evaluate(&c, 32, 77, |_, a| a.fill(0.0)).unwrap();
+    let (trained, hover) = train_then_evaluate(&c, "learn", 32, 77);
     let mut rng = mavtrack::rng::CounterRng::new(0, 9);
     let random = evaluate(&c, 32, 77, |_, a| {
         rng.fill_uniform(a);
@@ -562,6 +590,33 @@ fn sac_learns_the_easy_setting() {
         trained.mean_err
     );
     assert!(hover.mean_err > 0.45 && random.mean_err > 0.45);
+}
+
+/// The default recipe itself (`Config::default`, only its budget cut to 40 k updates, about a
+/// minute, and no checkpoints): its policy's error on the run's evaluation episodes is under
+/// 0.3 of what hovering in place reaches there (measured: 0.40 m against 3.73). An untrained
+/// or broken learner stays at the hover level or above.
+#[test]
+fn the_default_recipe_learns_in_a_short_budget() {
+    let mut c = Config {
+        backend: mavtrack::config::Backend::Cpu,
+        ..Config::default()
+    };
+    c.train.budget_updates = 40_000;
+    c.train.checkpoint_every_updates = 0;
+    c.train.eval_every_updates = 0;
+    let (n, seed) = (c.train.eval_episodes, c.train.eval_seed);
+    let (trained, hover) = train_then_evaluate(&c, "default-short", n, seed);
+    eprintln!(
+        "default recipe, 40 k updates: mean |e| {:.3} m (hovering: {:.3} m)",
+        trained.mean_err, hover.mean_err
+    );
+    assert!(
+        trained.mean_err < 0.3 * hover.mean_err,
+        "trained {} m, hover {} m",
+        trained.mean_err,
+        hover.mean_err
+    );
 }
 
 /// The update itself, on a one-step problem: the deterministic action converges to the

@@ -59,8 +59,8 @@ pub fn block_config(base: &Config, b: &Block) -> Config {
     c.eval.alphas.clone_from(&b.alphas);
     c.eval.delays.clone_from(&b.delays);
     if b.fast_targets {
-        c.target.period_factor = FAST_PERIOD_FACTOR;
-        c.target.ramp_speed = FAST_RAMP_SPEED;
+        c.eval.period_factor = FAST_PERIOD_FACTOR;
+        c.eval.ramp_speed = FAST_RAMP_SPEED;
     }
     c
 }

@@ -116,6 +116,17 @@ fn budget_fraction(c: &Config, p: &Progress) -> f64 {
 /// checkpoint.
 pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> {
     config.validate()?;
+    match config.train.threads {
+        0 => train_session(config, opts, stop),
+        t => rayon::ThreadPoolBuilder::new()
+            .num_threads(t)
+            .build()?
+            .install(|| train_session(config, opts, stop)),
+    }
+}
+
+/// [`train`] on the current thread pool.
+fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> {
     let ckpt = opts.out.join("ckpt");
     let lock;
     let mut run = if opts.resume {

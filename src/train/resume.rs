@@ -8,14 +8,20 @@ use anyhow::{bail, Context, Result};
 use std::path::Path;
 
 /// Keys a resumed session may give values other than its run's: the budgets (extended by
-/// flags) and where the environments run.
-pub const SESSION_KEYS: [&str; 5] = [
+/// flags) and where and on how many threads it runs.
+pub const SESSION_KEYS: [&str; 6] = [
     "train.budget_env_steps",
     "train.budget_updates",
     "train.budget_minutes",
     "backend",
     "adapter",
+    "train.threads",
 ];
+
+/// Keys that say where a session runs, not what it computes.
+fn is_placement(key: &str) -> bool {
+    matches!(key, "backend" | "adapter" | "train.threads")
+}
 
 /// Refuse a resumed session whose `other` config (named `what`) differs from the run's `run`
 /// in a key that `excused` does not excuse; the error names every such key with both values.
@@ -45,7 +51,7 @@ pub fn refuse_changes(
 /// that differs from the run's in any key but where the environments run: a resumed run
 /// continues as it was configured, and its budgets change by flags only.
 pub fn check_resume_config(run: &Config, given: &Config, what: &str) -> Result<()> {
-    refuse_changes(run, given, what, |key| key == "backend" || key == "adapter")
+    refuse_changes(run, given, what, is_placement)
 }
 
 /// The run in `out` loaded from its latest checkpoint to continue under `config`, which may
@@ -69,7 +75,7 @@ pub fn resumed_run(out: &Path, config: &Config) -> Result<Run> {
         })?;
         let also_session = config.diff(&saved);
         let excused = |key: &str| match key {
-            "backend" | "adapter" => true,
+            k if is_placement(k) => true,
             k if k.starts_with("train.budget_") => !also_session.iter().any(|d| d.key == k),
             _ => false,
         };
