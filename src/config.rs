@@ -511,7 +511,7 @@ impl Default for Config {
                 eval_every_updates: 10_000,
                 eval_episodes: 32,
                 eval_seed: 1_000_003,
-                checkpoint_every_updates: 10_000,
+                checkpoint_every_updates: 50_000,
                 log_every_updates: 1_000,
                 trim_policy: true,
             },

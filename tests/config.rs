@@ -55,6 +55,7 @@ fn paper_toml_is_the_default_recipe_less_our_changes() {
         "sac.critic_hidden",
         "sac.batch_size",
         "train.budget_updates",
+        "train.checkpoint_every_updates",
     ];
     let mut sorted_keys = keys.clone();
     sorted_keys.sort();
