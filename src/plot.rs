@@ -265,18 +265,10 @@ pub fn learning_curves(path_stem: &Path, runs: &[(String, std::path::PathBuf)]) 
         anyhow::ensure!(!pts.is_empty(), "{}: no evaluation yet", dir.display());
         curves.push((label.clone(), pts));
     }
-    let t_max = curves
-        .iter()
-        .flat_map(|(_, p)| p.iter().map(|x| x.0))
-        .fold(0.1, f64::max);
-    let e_hi = curves
-        .iter()
-        .flat_map(|(_, p)| p.iter().map(|x| x.1))
-        .fold(0.01, f64::max);
-    let e_lo = curves
-        .iter()
-        .flat_map(|(_, p)| p.iter().map(|x| x.1))
-        .fold(e_hi, f64::min);
+    let all = || curves.iter().flat_map(|(_, p)| p.iter().copied());
+    let t_max = all().map(|x| x.0).fold(0.1, f64::max);
+    let e_hi = all().map(|x| x.1).fold(0.01, f64::max);
+    let e_lo = all().map(|x| x.1).fold(e_hi, f64::min);
     twice!(path_stem, (900, 450), |root| {
         let mut c = ChartBuilder::on(root)
             .caption("evaluation error during training", ("sans-serif", 22))

@@ -181,16 +181,15 @@ fn hour_recipe_policy_tracks_within_its_documented_error() {
         &Config::default(),
         &[50, 256, 256, 256, 8],
     );
-    tracks_within(
-        p,
-        &[
-            (1.0, 0.0, 4.9),
-            (0.6, 0.0, 8.4),
-            (0.8, 0.05, 7.5),
-            (0.6, 0.05, 11.6),
-        ],
-    );
+    tracks_within(p, &HOUR_BOUNDS);
 }
+
+const HOUR_BOUNDS: [(f64, f64, f64); 4] = [
+    (1.0, 0.0, 4.9),
+    (0.6, 0.0, 8.4),
+    (0.8, 0.05, 7.5),
+    (0.6, 0.05, 11.6),
+];
 
 /// The paper recipe's policy (`policies/paper.safetensors`, configs/paper.toml, 200 k updates):
 /// it fits the paper's contract (the error history alone, tanh onto the full rate range,

@@ -163,8 +163,8 @@ fn lqg_tracks_fixed_and_slow_sinusoidal_targets_on_the_nominal_model() {
     let fixed = lqg_error("fixed", 20.0);
     let sinus = lqg_error("sinusoid", 40.0);
     eprintln!("LQG nominal, no noise: fixed {fixed:.2} cm, slow sinusoid {sinus:.2} cm");
-    // The mean includes the initial transient from the 10 cm spawn noise. (The design without
-    // the known own acceleration and the filter's prior gave 1.6 and 1.4 cm.)
+    // The mean includes the initial transient from the 10 cm spawn noise; a filter that
+    // mispredicts the own acceleration or starts slowly exceeds 1 cm here.
     assert!(fixed < 1.0, "fixed target: {fixed} cm");
     assert!(sinus < 1.0, "slow sinusoid: {sinus} cm");
 }

@@ -176,6 +176,7 @@ impl Lqg {
         let ry = rotate(q, y_r).map(|x| x as f64);
         let m0 = sim.nominal_mass as f64;
         let f = thrust as f64;
+        // `dynamics::acceleration` at alpha = 1, in f64 like the rest of the estimator.
         let acc_dir = rotate(q, [0.0, 0.0, 1.0]);
         let acc: [f64; 3] = std::array::from_fn(|i| {
             f / m0 * acc_dir[i] as f64 - if i == 2 { sim.gravity as f64 } else { 0.0 }

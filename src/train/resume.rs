@@ -7,20 +7,17 @@ use crate::sac::checkpoint::checkpoint_dir;
 use anyhow::{bail, Context, Result};
 use std::path::Path;
 
-/// Keys a resumed session may give values other than its run's: the budgets (extended by
-/// flags) and where and on how many threads it runs.
-pub const SESSION_KEYS: [&str; 6] = [
-    "train.budget_env_steps",
-    "train.budget_updates",
-    "train.budget_minutes",
-    "backend",
-    "adapter",
-    "train.threads",
-];
+/// Keys that say where and on how many threads a session runs, not what it computes.
+const PLACEMENT_KEYS: [&str; 3] = ["backend", "adapter", "train.threads"];
 
-/// Keys that say where a session runs, not what it computes.
 fn is_placement(key: &str) -> bool {
-    matches!(key, "backend" | "adapter" | "train.threads")
+    PLACEMENT_KEYS.contains(&key)
+}
+
+/// Keys a resumed session may give values other than its run's: the budgets (extended by
+/// flags) and its placement.
+fn is_session_key(key: &str) -> bool {
+    key.starts_with("train.budget_") || is_placement(key)
 }
 
 /// Refuse a resumed session whose `other` config (named `what`) differs from the run's `run`
@@ -55,16 +52,14 @@ pub fn check_resume_config(run: &Config, given: &Config, what: &str) -> Result<(
 }
 
 /// The run in `out` loaded from its latest checkpoint to continue under `config`, which may
-/// differ from the run's only in [`SESSION_KEYS`]. The run's `config.toml` is a record of it: an
+/// differ from the run's only in its budgets and placement. The run's `config.toml` is a record of it: an
 /// edit is refused too, its budgets excused where they are the run's or this session's (a
 /// session writes the record as it starts).
 pub fn resumed_run(out: &Path, config: &Config) -> Result<Run> {
     let dir = checkpoint_dir(&out.join("ckpt"), "latest")?
         .with_context(|| format!("--resume: {} has no checkpoint", out.display()))?;
     let mut r = Run::load(&dir, config)?;
-    refuse_changes(&r.config, config, "the session's config", |key| {
-        SESSION_KEYS.contains(&key)
-    })?;
+    refuse_changes(&r.config, config, "the session's config", is_session_key)?;
     let saved_path = out.join("config.toml");
     if saved_path.exists() {
         let saved = Config::load(&saved_path).with_context(|| {
