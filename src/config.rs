@@ -330,6 +330,18 @@ pub struct TrainConfig {
     /// observation is subtracted, so a still target at the set point is held at zero error.
     /// Needs an observation whose equilibrium is the same at every mass (not the absolute thrust).
     pub trim_policy: bool,
+    /// The run's own choice of policy: every this many updates the deployed policy flies the
+    /// selection cells, and the best measured so far is the run's `policy.safetensors`
+    /// ([`crate::train::select`]); 0: the run's policy is its latest.
+    pub select_every_updates: u64,
+    /// Gains alpha of the selection cells.
+    pub select_alphas: Vec<f64>,
+    /// Delays of the selection cells, s.
+    pub select_delays: Vec<f64>,
+    /// Runs per selection cell (the test conditions of `eval`, `eval.duration` long).
+    pub select_runs: usize,
+    /// Seed of the selection runs; never the test grid's `eval.seed`.
+    pub select_seed: u32,
 }
 
 /// The feedback-linearisation + LQG baseline (paper section IV-B; weights are ours).
@@ -514,6 +526,11 @@ impl Default for Config {
                 checkpoint_every_updates: 50_000,
                 log_every_updates: 1_000,
                 trim_policy: true,
+                select_every_updates: 10_000,
+                select_alphas: vec![0.4, 0.6, 0.8, 1.0, 1.2, 1.4, 1.6],
+                select_delays: vec![0.0, 0.05, 0.1],
+                select_runs: 8,
+                select_seed: 11,
             },
             lqg: LqgConfig {
                 q_pos: 1.0,
@@ -887,6 +904,17 @@ impl Config {
         if tr.log_every_updates == 0 {
             return Err(bad("train.log_every_updates", 0, ">= 1"));
         }
+        if tr.select_every_updates > 0 {
+            grid_lists(
+                "train.select",
+                &tr.select_alphas,
+                &tr.select_delays,
+                max_delay,
+            )?;
+            if !(1..=100_000).contains(&tr.select_runs) {
+                return Err(bad("train.select_runs", tr.select_runs, "in [1, 100000]"));
+            }
+        }
         if tr.trim_policy && self.task.observe_command && self.task.thrust_washout == 0.0 {
             return Err(bad(
                 "train.trim_policy",
@@ -912,20 +940,7 @@ impl Config {
         non_negative("lqg.yaw_gain", l.yaw_gain, 1e3, "1/s")?;
 
         let e = &self.eval;
-        if e.alphas.is_empty() || e.alphas.iter().any(|a| !(*a > 0.0 && *a <= 10.0)) {
-            return Err(bad(
-                "eval.alphas",
-                format!("{:?}", e.alphas),
-                "a non-empty list of values in (0, 10]",
-            ));
-        }
-        if e.delays.is_empty() || e.delays.iter().any(|d| !(*d >= 0.0 && *d <= max_delay)) {
-            return Err(bad(
-                "eval.delays",
-                format!("{:?}", e.delays),
-                format!("a non-empty list of values in [0, {max_delay}] s"),
-            ));
-        }
+        grid_lists("eval", &e.alphas, &e.delays, max_delay)?;
         if !(1..=100_000).contains(&e.runs) {
             return Err(bad("eval.runs", e.runs, "in [1, 100000]"));
         }
@@ -976,6 +991,32 @@ impl Config {
         }
         Ok(())
     }
+}
+
+/// The gains and delays of a grid (`eval` or `train.select`): non-empty lists of gains in
+/// (0, 10] and of delays in [0, `max_delay`] s, named `{prefix}_alphas` / `{prefix}.alphas`.
+fn grid_lists(
+    prefix: &str,
+    alphas: &[f64],
+    delays: &[f64],
+    max_delay: f64,
+) -> Result<(), ConfigError> {
+    let sep = if prefix.contains('.') { "_" } else { "." };
+    if alphas.is_empty() || alphas.iter().any(|a| !(*a > 0.0 && *a <= 10.0)) {
+        return Err(bad(
+            &format!("{prefix}{sep}alphas"),
+            format!("{alphas:?}"),
+            "a non-empty list of values in (0, 10]",
+        ));
+    }
+    if delays.is_empty() || delays.iter().any(|d| !(*d >= 0.0 && *d <= max_delay)) {
+        return Err(bad(
+            &format!("{prefix}{sep}delays"),
+            format!("{delays:?}"),
+            format!("a non-empty list of values in [0, {max_delay}] s"),
+        ));
+    }
+    Ok(())
 }
 
 fn positive(field: &str, v: f64, max: f64, unit: &str) -> Result<(), ConfigError> {

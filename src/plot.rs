@@ -251,40 +251,61 @@ fn read_columns<const N: usize>(metrics_csv: &Path, names: [&str; N]) -> Result<
     Ok(rows)
 }
 
-/// Learning curves of several runs in one figure: each run's evaluation error (its fixed
-/// evaluation episodes) against training wall-clock minutes, one colour per run.
+/// Learning curves of several runs in one figure, against training wall-clock minutes, one
+/// colour per run: the geometric mean error on the runs' selection cells where every run has
+/// them (`train.select_*`), else each run's training-evaluation error (its fixed episodes).
 pub fn learning_curves(path_stem: &Path, runs: &[(String, std::path::PathBuf)]) -> Result<()> {
+    let mut tables = Vec::new();
+    for (_, dir) in runs {
+        let csv = dir.join("metrics.csv");
+        let [a, b] = ["select_cm", "eval_err"].map(|col| read_columns(&csv, ["wall_s", col]));
+        // Runs from before the selection columns have no select_cm: they take the evaluation's.
+        tables.push((a.unwrap_or_default(), b?));
+    }
+    let finite = |rows: &[[f64; 2]]| rows.iter().any(|r| r[1].is_finite());
+    let selection = tables.iter().all(|(s, _)| finite(s));
     let mut curves = Vec::new();
-    for (label, dir) in runs {
-        let rows = read_columns(&dir.join("metrics.csv"), ["wall_s", "eval_err"])?;
+    for ((label, dir), (sel, ev)) in runs.iter().zip(&tables) {
+        let (rows, to_cm) = if selection { (sel, 1.0) } else { (ev, 100.0) };
         let pts: Vec<(f64, f64)> = rows
             .iter()
             .filter(|r| r[0].is_finite() && r[1].is_finite() && r[1] > 0.0)
-            .map(|r| (r[0] / 60.0, r[1]))
+            .map(|r| (r[0] / 60.0, to_cm * r[1]))
             .collect();
         anyhow::ensure!(!pts.is_empty(), "{}: no evaluation yet", dir.display());
         curves.push((label.clone(), pts));
     }
+    let (caption, y_desc) = if selection {
+        (
+            "selection cells during training",
+            "geometric mean over the cells of mean |e| [cm]",
+        )
+    } else {
+        (
+            "evaluation error during training",
+            "evaluation mean |e| [cm]",
+        )
+    };
     let all = || curves.iter().flat_map(|(_, p)| p.iter().copied());
     let t_max = all().map(|x| x.0).fold(0.1, f64::max);
-    let e_hi = all().map(|x| x.1).fold(0.01, f64::max);
+    let e_hi = all().map(|x| x.1).fold(1.0, f64::max);
     let e_lo = all().map(|x| x.1).fold(e_hi, f64::min);
     twice!(path_stem, (900, 450), |root| {
         let mut c = ChartBuilder::on(root)
-            .caption("evaluation error during training", ("sans-serif", 22))
+            .caption(caption, ("sans-serif", 22))
             .margin(10)
             .x_label_area_size(35)
             .y_label_area_size(60)
             .build_cartesian_2d(
                 0.0..t_max,
-                (0.5 * e_lo..e_hi)
-                    .log_scale()
-                    .with_key_points(vec![0.01, 0.02, 0.05, 0.1, 0.2, 0.3, 0.5, 1.0, 2.0, 5.0]),
+                (0.5 * e_lo..e_hi).log_scale().with_key_points(vec![
+                    1.0, 2.0, 3.0, 5.0, 10.0, 20.0, 30.0, 50.0, 100.0, 200.0, 500.0, 1e3, 1e4,
+                ]),
             )?;
         c.configure_mesh()
             .x_desc("training wall-clock [min]")
-            .y_desc("evaluation mean |e| [m]")
-            .y_label_formatter(&|y| format!("{y:.2}"))
+            .y_desc(y_desc)
+            .y_label_formatter(&|y| format!("{y:.0}"))
             .draw()?;
         for (k, (label, pts)) in curves.iter().enumerate() {
             let colour = Palette99::pick(k).to_rgba();

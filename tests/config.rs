@@ -56,6 +56,7 @@ fn paper_toml_is_the_default_recipe_less_our_changes() {
         "sac.batch_size",
         "train.budget_updates",
         "train.checkpoint_every_updates",
+        "train.select_every_updates",
     ];
     let mut sorted_keys = keys.clone();
     sorted_keys.sort();
@@ -179,6 +180,14 @@ fn every_validation_error_names_field_value_and_range() {
     );
     expect_err(|c| c.target.phase = [0.0, 100.0], "target.phase");
     expect_err(|c| c.target.ramp_speed = [1.0, 0.5], "target.ramp_speed");
+    expect_err(|c| c.eval.alphas = vec![], "eval.alphas");
+    expect_err(|c| c.eval.delays = vec![0.0, 0.5], "eval.delays");
+    expect_err(
+        |c| c.train.select_alphas = vec![-1.0],
+        "train.select_alphas",
+    );
+    expect_err(|c| c.train.select_delays = vec![], "train.select_delays");
+    expect_err(|c| c.train.select_runs = 0, "train.select_runs");
     expect_err(
         |c| c.target.stop_probability = 1.5,
         "target.stop_probability",

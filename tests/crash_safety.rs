@@ -170,7 +170,11 @@ fn a_run_killed_at_any_moment_resumes_to_the_uninterrupted_result() {
         "only {kills} sessions were killed: the schedule no longer hits the run"
     );
 
-    for file in ["policy.safetensors", "policy_best.safetensors"] {
+    for file in [
+        "policy.safetensors",
+        "policy_latest.safetensors",
+        "policy_best.safetensors",
+    ] {
         assert!(
             policy_without_provenance(&straight.join(file))
                 == policy_without_provenance(&killed.join(file)),

@@ -3,6 +3,7 @@
 
 use mavtrack::config::Config;
 use mavtrack::sac::policy::Policy;
+use mavtrack::train::metrics::MetricsRow;
 use mavtrack::train::{evaluate, train, TrainOptions};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
@@ -101,7 +102,7 @@ fn a_stopped_and_resumed_run_equals_an_uninterrupted_one() {
         common::metrics_without_timing(&staged)
     );
     // The policy file names every session that produced it: commit, start, command line.
-    let prov = Policy::load(&staged.join("policy.safetensors"))
+    let prov = Policy::load(&staged.join("policy_latest.safetensors"))
         .unwrap()
         .meta
         .provenance;
@@ -116,7 +117,7 @@ fn a_stopped_and_resumed_run_equals_an_uninterrupted_one() {
     assert!(!prov["commit"].is_empty());
     // `mavtrack export`: a checkpoint gives the policy the run shipped at that update.
     for (kind, file) in [
-        ("latest", "policy.safetensors"),
+        ("latest", "policy_latest.safetensors"),
         ("best", "policy_best.safetensors"),
     ] {
         let ckpt = mavtrack::sac::checkpoint::checkpoint_dir(&staged.join("ckpt"), kind)
@@ -802,7 +803,10 @@ fn a_checkpoint_of_another_format_version_is_refused_by_name() {
     let bytes = std::fs::read(&model).unwrap();
     let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
     let mut header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
-    assert_eq!(header["__metadata__"]["checkpoint_format"], "1");
+    assert_eq!(
+        header["__metadata__"]["checkpoint_format"],
+        mavtrack::train::CHECKPOINT_FORMAT_VERSION.to_string()
+    );
     header["__metadata__"]
         .as_object_mut()
         .unwrap()
@@ -818,7 +822,75 @@ fn a_checkpoint_of_another_format_version_is_refused_by_name() {
         train(&c, &opts(&out, true, None), &stop_flag()).unwrap_err()
     );
     assert!(
-        err.contains("checkpoint format version none") && err.contains("reads version 1"),
+        err.contains("checkpoint format version none")
+            && err.contains(&format!(
+                "reads version {}",
+                mavtrack::train::CHECKPOINT_FORMAT_VERSION
+            )),
+        "{err}"
+    );
+}
+
+/// The run's `policy.safetensors` is the policy its selection cells chose among those measured
+/// (`metrics.csv`'s selection columns): the fewest diverging runs, then the smallest geometric
+/// mean error, the earlier on a tie; measured again it scores the same. Without selection cells
+/// it is the latest policy; a selection seed equal to the test grid's is refused.
+#[test]
+fn the_run_ships_the_policy_its_selection_cells_chose() {
+    let c = tiny_config();
+    let out = dir("select");
+    train(&c, &opts(&out, false, None), &stop_flag()).unwrap();
+    let mut rdr = csv::Reader::from_path(out.join("metrics.csv")).unwrap();
+    let rows: Vec<MetricsRow> = rdr.deserialize().map(|r| r.unwrap()).collect();
+    let measured: Vec<(u64, f64, f64)> = rows
+        .iter()
+        .filter(|r| r.select_cm.is_finite())
+        .map(|r| (r.updates, r.select_diverged, r.select_cm))
+        .collect();
+    assert_eq!(
+        measured.iter().map(|m| m.0).collect::<Vec<_>>(),
+        [100, 200, 300]
+    );
+    let best = measured
+        .iter()
+        .copied()
+        .reduce(|b, m| if (m.1, m.2) < (b.1, b.2) { m } else { b })
+        .unwrap();
+    let p = Policy::load(&out.join("policy.safetensors")).unwrap();
+    assert_eq!(p.meta.provenance["updates"], best.0.to_string());
+    assert!(
+        p.meta.provenance["selected"].contains(&format!("at update {}:", best.0)),
+        "{}",
+        p.meta.provenance["selected"]
+    );
+    let again = mavtrack::train::select::select_score(&c, &p, best.0).unwrap();
+    assert_eq!((again.diverged as f64, again.geo_mean_cm), (best.1, best.2));
+    let latest = Policy::load(&out.join("policy_latest.safetensors")).unwrap();
+    assert_eq!(latest.meta.provenance["updates"], "300");
+
+    let mut off = c.clone();
+    off.train.select_every_updates = 0;
+    let out_off = dir("select-off");
+    train(&off, &opts(&out_off, false, None), &stop_flag()).unwrap();
+    assert_eq!(
+        actor_params(&out_off),
+        Policy::load(&out_off.join("policy_latest.safetensors"))
+            .unwrap()
+            .actor
+            .params
+    );
+
+    let mut test_seed = c.clone();
+    test_seed.train.select_seed = test_seed.eval.seed;
+    let err = train(
+        &test_seed,
+        &opts(&dir("select-seed"), false, None),
+        &stop_flag(),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("train.select_seed") && err.contains("eval.seed"),
         "{err}"
     );
 }

@@ -2,6 +2,7 @@
 //! [`MetricsRow`] (written by serde, read back by name), and the running sums a row is made of.
 
 use super::evaluate::EvalResult;
+use super::select::SelectScore;
 use crate::env::{flags, StepInfo};
 use crate::sac::UpdateStats;
 use crate::store::atomic_write;
@@ -62,6 +63,12 @@ pub struct MetricsRow {
     pub eval_collisions: f64,
     /// Evaluation episodes ended by losing the target.
     pub eval_lost: f64,
+    /// Geometric mean over the selection cells of the cell's mean |e|, cm ([`super::select`]).
+    pub select_cm: f64,
+    /// Diverging runs in the selection cells.
+    pub select_diverged: f64,
+    /// Runs with a collision in the selection cells.
+    pub select_collisions: f64,
     /// Peak resident memory of the process, MiB.
     pub peak_rss_mb: f64,
 }
@@ -156,8 +163,23 @@ impl Window {
             eval_err: eval.map_or(nan, |e| e.mean_err),
             eval_collisions: eval.map_or(nan, |e| e.collisions as f64),
             eval_lost: eval.map_or(nan, |e| e.lost as f64),
+            select_cm: nan,
+            select_diverged: nan,
+            select_collisions: nan,
             peak_rss_mb: peak_rss_mb(),
         }
+    }
+}
+
+impl MetricsRow {
+    /// The row with the selection cells' measure, when one was taken.
+    pub fn with_select(mut self, select: Option<SelectScore>) -> Self {
+        if let Some(s) = select {
+            self.select_cm = s.geo_mean_cm;
+            self.select_diverged = s.diverged as f64;
+            self.select_collisions = s.collisions as f64;
+        }
+        self
     }
 }
 
@@ -272,7 +294,7 @@ mod tests {
             (0.375, 0.125, 1, 12.0, 4.0)
         );
         assert!(
-            row.q_loss.is_nan() && row.eval_err.is_nan(),
+            row.q_loss.is_nan() && row.eval_err.is_nan() && row.select_cm.is_nan(),
             "no update, no evaluation: NaN"
         );
         let dir = std::env::temp_dir().join(format!("mavtrack-metrics-{}", std::process::id()));

@@ -2,8 +2,10 @@
 //! store them, run SAC updates, log metrics, evaluate deterministically, checkpoint, resume.
 //!
 //! A run directory holds `config.toml` (resolved), `metrics.csv` ([`metrics`]), `ckpt/`
-//! (latest and best, [`run`] and [`crate::sac::checkpoint`]) and `policy.safetensors` /
-//! `policy_best.safetensors` (the deployable policy, [`provenance`]). Seeded CPU runs are
+//! (latest and best, [`run`] and [`crate::sac::checkpoint`]) and the policy files
+//! ([`provenance`]): `policy.safetensors`, the run's policy (the one its selection cells chose,
+//! [`select`], or the latest without them), `policy_latest.safetensors` and
+//! `policy_best.safetensors` (the best training evaluation). Seeded CPU runs are
 //! bit-for-bit reproducible, across resumes too: every random draw comes from a counter-based
 //! generator whose counter is checkpointed.
 
@@ -12,6 +14,7 @@ pub mod metrics;
 pub mod provenance;
 mod resume;
 mod run;
+pub mod select;
 
 pub use evaluate::{evaluate, EvalResult};
 pub use metrics::peak_rss_mb;
@@ -83,6 +86,8 @@ pub struct Progress {
     pub crate_version: String,
     /// One line per training session of this run: commit, starting update, command line.
     pub sessions: Vec<String>,
+    /// The selection cells' measure of the run's policy so far (`policy.safetensors`).
+    pub best_select: Option<select::SelectScore>,
 }
 
 /// Summary of a finished session.
@@ -116,6 +121,14 @@ fn budget_fraction(c: &Config, p: &Progress) -> f64 {
 /// checkpoint.
 pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> {
     config.validate()?;
+    let t = &config.train;
+    if t.select_every_updates > 0 && t.select_seed == config.eval.seed {
+        bail!(
+            "train.select_seed = {}: must be any seed but eval.seed = {} (a run never chooses its policy on the test grid)",
+            t.select_seed,
+            config.eval.seed
+        );
+    }
     match config.train.threads {
         0 => train_session(config, opts, stop),
         t => rayon::ThreadPoolBuilder::new()
@@ -211,6 +224,8 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
     let mut window_t = Instant::now();
     // The update of this session's last checkpoint: the final one is not written twice.
     let mut saved_at = None;
+    // The update of its last selection measure: the final policy is measured once.
+    let mut selected_at = None;
 
     loop {
         run.p.wall_secs = wall0 + session_start.elapsed().as_secs_f64();
@@ -285,12 +300,21 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
                 eval = Some(e);
                 last_eval = Some(e);
             }
-            if u % c.train.log_every_updates == 0 || eval.is_some() {
+            let every = c.train.select_every_updates;
+            let select = if every > 0 && u % every == 0 {
+                selected_at = Some(u);
+                Some(choose(&mut run, &opts.out)?)
+            } else {
+                None
+            };
+            if u % c.train.log_every_updates == 0 || eval.is_some() || select.is_some() {
                 let w = std::mem::take(&mut run.p.window);
                 let secs = w.secs + window_t.elapsed().as_secs_f64();
                 window_t = Instant::now();
                 let p = &run.p;
-                let row = w.row(p.env_steps, u, p.episodes, p.wall_secs, secs, eval);
+                let row = w
+                    .row(p.env_steps, u, p.episodes, p.wall_secs, secs, eval)
+                    .with_select(select);
                 metrics
                     .write_all(&metrics::line(&row)?)
                     .with_context(|| format!("cannot append to {}", metrics_path.display()))?;
@@ -314,6 +338,11 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
         bar.set_position((budget_fraction(&c, &run.p) * 1000.0) as u64);
     }
     bar.finish_and_clear();
+    // The policy at the end of the budget is a candidate too.
+    let budget_spent = budget_fraction(&c, &run.p) >= 1.0;
+    if c.train.select_every_updates > 0 && budget_spent && selected_at != Some(run.p.updates) {
+        choose(&mut run, &opts.out)?;
+    }
     run.p.wall_secs = wall0 + session_start.elapsed().as_secs_f64();
     run.p.window.secs += window_t.elapsed().as_secs_f64();
     if saved_at != Some(run.p.updates) {
@@ -327,8 +356,33 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
     })
 }
 
-/// The latest checkpoint, then the deployable policy it holds.
+/// The latest checkpoint, then the deployable policy it holds (the run's policy too when the
+/// run does not choose among its policies).
 fn save_latest(run: &mut Run, ckpt: &Path, out: &Path) -> Result<()> {
     run.save(ckpt, "latest", true)?;
-    run.policy().save(&out.join("policy.safetensors"))
+    let policy = run.policy();
+    policy.save(&out.join("policy_latest.safetensors"))?;
+    if run.config.train.select_every_updates == 0 {
+        policy.save(&out.join("policy.safetensors"))?;
+    }
+    Ok(())
+}
+
+/// Fly the deployed policy on the selection cells; the best so far becomes the run's
+/// `policy.safetensors`, its measure in the provenance.
+fn choose(run: &mut Run, out: &Path) -> Result<select::SelectScore> {
+    let mut policy = run.policy();
+    let s = select::select_score(&run.config, &policy, run.p.updates)?;
+    if run.p.best_select.is_none_or(|b| s.better_than(&b)) {
+        run.p.best_select = Some(s);
+        policy.meta.provenance.insert(
+            "selected".into(),
+            format!(
+                "the best of the run's policies on its selection cells (train.select_*) at update {}: {} diverging runs, {} with a collision, geometric mean {:.3} cm",
+                s.updates, s.diverged, s.collisions, s.geo_mean_cm
+            ),
+        );
+        policy.save(&out.join("policy.safetensors"))?;
+    }
+    Ok(s)
 }

@@ -74,6 +74,7 @@ impl Run {
             window: Default::default(),
             crate_version: env!("CARGO_PKG_VERSION").into(),
             sessions: Vec::new(),
+            best_select: None,
         };
         Ok(Run {
             config: config.clone(),
@@ -163,7 +164,7 @@ fn new_learner(config: &Config, sim: &SimParams) -> Sac {
 
 /// Version of the checkpoint format this build writes and reads (`checkpoint_format` in a
 /// checkpoint's metadata).
-pub const CHECKPOINT_FORMAT_VERSION: u32 = 1;
+pub const CHECKPOINT_FORMAT_VERSION: u32 = 2;
 
 /// The config a checkpoint was trained with, and its progress. A checkpoint of another format
 /// version is refused.

@@ -92,6 +92,11 @@ pub fn tiny_config() -> Config {
     c.train.log_every_updates = 50;
     c.task.episode_duration = 2.0;
     c.target.stop_probability = 0.0;
+    c.train.select_every_updates = 100;
+    c.train.select_alphas = vec![0.8, 1.2];
+    c.train.select_delays = vec![0.0, 0.05];
+    c.train.select_runs = 2;
+    c.eval.duration = 2.0;
     c
 }
 
