@@ -10,6 +10,7 @@ pub mod config;
 pub mod control;
 pub mod env;
 pub mod eval;
+pub mod export;
 pub mod gpu;
 pub mod limits;
 pub mod math;

@@ -4,6 +4,7 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use mavtrack::config::Config;
 use mavtrack::rollout::ScriptedPolicy;
+use mavtrack::sac::policy::Policy;
 use std::path::PathBuf;
 
 #[derive(Parser)]
@@ -53,6 +54,38 @@ enum Command {
         #[arg(long)]
         checkpoint: PathBuf,
         /// Where to write the policy.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Write a policy as dependency-free C99 (mavtrack_policy.h / .c) for onboard use; the
+    /// header documents the observation and action vectors.
+    ExportC {
+        /// Policy file.
+        #[arg(long)]
+        policy: PathBuf,
+        /// Directory of the two files.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Write a policy as an ONNX graph (input "obs" [batch, obs_dim], output "action" [batch, 4]).
+    ExportOnnx {
+        /// Policy file.
+        #[arg(long)]
+        policy: PathBuf,
+        /// The .onnx file.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// A policy's actions, as the vehicle receives them, for observations given as CSV (one
+    /// row each, the columns named in `export-c`'s comment block): the reference for a port.
+    Act {
+        /// Policy file.
+        #[arg(long)]
+        policy: PathBuf,
+        /// Observations (CSV with a header).
+        #[arg(long)]
+        obs: PathBuf,
+        /// Actions (CSV: u_wx, u_wy, u_wz, u_lambda).
         #[arg(long)]
         out: PathBuf,
     },
@@ -375,6 +408,37 @@ fn run(cli: Cli) -> Result<()> {
                 "trim (the untrimmed action at equilibrium, at the nominal hover): w = [{:.4}, {:.4}, {:.4}] rad/s, lambda = {:.3} N/s; wrote {}",
                 u[0], u[1], u[2], u[3], out.display()
             );
+        }
+        Command::ExportC { policy, out } => {
+            let mut p = Policy::load(&policy)?;
+            let [h, c] = mavtrack::export::c::export_c(&p, &out)?;
+            // A worked example: the first 5 s of the nominal test cell's run 0.
+            let (obs, actions) = (out.join("example_obs.csv"), out.join("example_actions.csv"));
+            let steps = (5.0 / f64::from(p.meta.sampling_time)).round() as usize;
+            let rec = mavtrack::export::record_episode(&p, &Config::default(), 1.0, 0.0, steps)?;
+            mavtrack::export::write_observations(&p, &rec, &obs)?;
+            mavtrack::export::act_csv(&mut p, &obs, &actions)?;
+            println!(
+                "wrote {} and {}; a recorded episode's first {steps} steps: {} -> {}",
+                h.display(),
+                c.display(),
+                obs.display(),
+                actions.display()
+            );
+        }
+        Command::ExportOnnx { policy, out } => {
+            let p = Policy::load(&policy)?;
+            mavtrack::export::onnx::export_onnx(&p, &out)?;
+            println!(
+                "wrote {} (ONNX opset {})",
+                out.display(),
+                mavtrack::export::onnx::OPSET
+            );
+        }
+        Command::Act { policy, obs, out } => {
+            let mut p = Policy::load(&policy)?;
+            let rows = mavtrack::export::act_csv(&mut p, &obs, &out)?;
+            println!("{rows} actions -> {}", out.display());
         }
         Command::Export { checkpoint, out } => {
             let file = if checkpoint.is_dir() {

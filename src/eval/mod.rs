@@ -137,6 +137,33 @@ pub fn run_cell(
     runs: usize,
     trace: Option<usize>,
 ) -> Result<(CellResult, Option<Trace>)> {
+    simulate(cfg, controller, runs, trace, None)
+}
+
+/// A batch of actor observations to a batch of actions: a policy's port.
+pub type ActFn<'a> = &'a mut dyn FnMut(&[f32], &mut [f32]);
+
+/// [`run_cell`] for `policy`'s sensors, its actions computed by `act` (a batch of `runs`
+/// observations to `runs` x 4 actions) instead of [`Policy::act`]: a port of the policy (the C
+/// export through FFI) flown on the same runs.
+pub fn run_cell_acting(
+    cfg: &Config,
+    policy: &Policy,
+    runs: usize,
+    act: ActFn,
+) -> Result<CellResult> {
+    let ctrl = Controller::Policy(Box::new(policy.clone()));
+    simulate(cfg, &ctrl, runs, None, Some(act)).map(|r| r.0)
+}
+
+/// [`run_cell`], a policy's actions taken from `external` where given.
+fn simulate(
+    cfg: &Config,
+    controller: &Controller,
+    runs: usize,
+    trace: Option<usize>,
+    mut external: Option<ActFn>,
+) -> Result<(CellResult, Option<Trace>)> {
     // What the actor reads is the controller's sensor set, not the plant: a policy gets the
     // observation layout it was trained with, whatever `task.observe_command` and
     // `task.thrust_washout` say. The baseline commands the thrust rate in N/s: the absolute
@@ -195,9 +222,10 @@ pub fn run_cell(
     let mut actions = vec![0.0f32; runs * 4];
     let mut tr = trace.map(|_| Trace::default());
     for _ in 0..steps {
-        match &mut policy {
-            Some(p) => p.act(&obs, &mut actions),
-            None => {
+        match (&mut policy, external.as_mut()) {
+            (Some(_), Some(act)) => act(&obs, &mut actions),
+            (Some(p), None) => p.act(&obs, &mut actions),
+            (None, _) => {
                 for r in 0..runs {
                     let a = lqgs[r].act(&sim, newest[r], states[r].q, states[r].thrust);
                     actions[r * 4..r * 4 + 4].copy_from_slice(&a);
