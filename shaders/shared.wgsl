@@ -128,3 +128,40 @@ struct DispatchParams {
     row_width: u32,
     write_obs: u32,
 }
+
+struct MatmulParams {
+    m: u32,
+    n: u32,
+    k: u32,
+    trans_a: u32,
+    trans_b: u32,
+    accumulate: u32,
+    a_off: u32,
+    b_off: u32,
+    c_off: u32,
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
+}
+
+struct LayerParams {
+    rows: u32,
+    cols: u32,
+    off: u32,
+    relu: u32,
+    row_width: u32,
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
+}
+
+struct AdamParams {
+    n: u32,
+    row_width: u32,
+    step: f32,
+    bc2: f32,
+    beta1: f32,
+    beta2: f32,
+    eps: f32,
+    tau: f32,
+}

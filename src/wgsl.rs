@@ -105,6 +105,7 @@ pub fn shared_constants() -> Vec<(&'static str, u32)> {
 /// The text of `shaders/shared.wgsl`: the shared constants and struct declarations.
 pub fn shared_declarations() -> String {
     use crate::env::{EnvState, EpisodeParams, SimParams, StepInfo};
+    use crate::gpu::learner::{AdamParams, LayerParams, MatmulParams};
     use crate::gpu::DispatchParams;
     let mut s = String::from(
         "// Generated from the Rust definitions by `mavtrack::wgsl::shared_declarations` (src/wgsl.rs):\n\
@@ -119,6 +120,9 @@ pub fn shared_declarations() -> String {
         EpisodeParams::declaration(),
         StepInfo::declaration(),
         DispatchParams::declaration(),
+        MatmulParams::declaration(),
+        LayerParams::declaration(),
+        AdamParams::declaration(),
     ] {
         s.push('\n');
         s.push_str(&decl);

@@ -18,19 +18,7 @@ use mavtrack::rng::CounterRng;
 const TOL: f32 = 2e-5;
 
 fn context() -> Option<GpuContext> {
-    match GpuContext::open(None) {
-        Ok(c) => {
-            eprintln!("adapter: {} ({:?})", c.info.name, c.info.backend);
-            Some(c)
-        }
-        Err(e) if std::env::var_os("CI").is_some() => {
-            panic!("CI is set but no wgpu adapter is usable: {e:#}")
-        }
-        Err(e) => {
-            eprintln!("skipping GPU parity: {e:#}");
-            None
-        }
-    }
+    gpu_context("GPU parity")
 }
 
 /// Worst |a - b| / max(1, |a|, |b|) over two slices.

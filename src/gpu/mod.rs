@@ -1,10 +1,12 @@
-//! The wgpu backend: adapter discovery (`mavtrack info`), device acquisition, and the GPU
-//! batched environment ([`GpuEnv`]) that runs `shaders/env.wgsl`.
+//! The wgpu backend: adapter discovery (`mavtrack info`), device acquisition, the GPU
+//! batched environment ([`GpuEnv`]) that runs `shaders/env.wgsl`, and the device learner's
+//! kernels ([`learner`]).
 //!
 //! Device acquisition is separate from everything that uses a device, so tests and tools can
 //! bring their own ([`GpuContext::from_adapter`]).
 
 mod env;
+pub mod learner;
 
 pub use env::ENV_WGSL;
 
@@ -112,6 +114,20 @@ pub fn choose(list: &[AdapterSummary], selector: Option<&str>) -> Result<usize> 
         .min_by_key(|a| rank(a))
         .map(|a| a.index)
         .context(NO_ADAPTER)
+}
+
+/// A compute-stage buffer binding of `ty` at `binding` (every kernel's layout is made of these).
+fn buffer_entry(binding: u32, ty: wgpu::BufferBindingType) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty,
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    }
 }
 
 /// The message when no adapter exists.

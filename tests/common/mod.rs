@@ -123,3 +123,21 @@ pub fn metrics_without_timing(run: &std::path::Path) -> Vec<String> {
         })
         .collect()
 }
+
+/// The preferred wgpu adapter's context, or `None` (and a notice naming `what` is skipped)
+/// when there is none; with `CI` set a missing adapter fails instead.
+pub fn gpu_context(what: &str) -> Option<mavtrack::gpu::GpuContext> {
+    match mavtrack::gpu::GpuContext::open(None) {
+        Ok(c) => {
+            eprintln!("adapter: {} ({:?})", c.info.name, c.info.backend);
+            Some(c)
+        }
+        Err(e) if std::env::var_os("CI").is_some() => {
+            panic!("CI is set but no wgpu adapter is usable: {e:#}")
+        }
+        Err(e) => {
+            eprintln!("skipping {what}: {e:#}");
+            None
+        }
+    }
+}

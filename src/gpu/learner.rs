@@ -1,0 +1,631 @@
+//! The device learner's building blocks: the WGSL kernels of `shaders/matmul.wgsl`,
+//! `shaders/mlp.wgsl` and `shaders/adam.wgsl` as recorded dispatches ([`Op`]) over device
+//! buffers, and an MLP whose forward and backward passes are such recordings ([`GpuMlp`]).
+//! A pass is recorded once, with its bind groups, and encoded into one command buffer as many
+//! times as it runs; nothing goes back to the host but what a caller reads
+//! ([`read_f32`]). Each kernel equals its CPU reference (`nn::linalg::matmul`, `nn::Mlp`,
+//! `nn::Adam`) within f32 rounding: `tests/gpu_learner.rs`.
+
+use super::GpuContext;
+use crate::nn::{Adam, Mlp};
+use anyhow::{anyhow, bail, Result};
+use bytemuck::{Pod, Zeroable};
+use wgpu::util::DeviceExt;
+
+crate::gpu_shared! {
+    /// One matrix product `c = op(a) op(b) (+ c)` (its WGSL declaration is generated,
+    /// `shaders/shared.wgsl`): shapes, transposes and element offsets, as `nn::linalg::matmul`.
+    #[repr(C)]
+    #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+    pub struct MatmulParams {
+        /// Rows of c.
+        pub m: u32,
+        /// Columns of c.
+        pub n: u32,
+        /// The shared dimension.
+        pub k: u32,
+        /// 1: a is stored `[k, m]`.
+        pub trans_a: u32,
+        /// 1: b is stored `[n, k]`.
+        pub trans_b: u32,
+        /// 1: add to c instead of overwriting it.
+        pub accumulate: u32,
+        /// Offset of a in its buffer, elements.
+        pub a_off: u32,
+        /// Offset of b in its buffer, elements.
+        pub b_off: u32,
+        /// Offset of c in its buffer, elements.
+        pub c_off: u32,
+        /// Padding to 16 bytes.
+        pub pad0: u32,
+        /// Padding.
+        pub pad1: u32,
+        /// Padding.
+        pub pad2: u32,
+    }
+}
+
+crate::gpu_shared! {
+    /// One element-wise or reduction step of a layer (`shaders/mlp.wgsl`).
+    #[repr(C)]
+    #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+    pub struct LayerParams {
+        /// Rows (the batch).
+        pub rows: u32,
+        /// Columns (the layer's width).
+        pub cols: u32,
+        /// Element offset of the bias (or of the ReLU output) in its buffer.
+        pub off: u32,
+        /// 1: apply the ReLU after the bias.
+        pub relu: u32,
+        /// Invocations per row of the 2-D dispatch grid.
+        pub row_width: u32,
+        /// Padding to 16 bytes.
+        pub pad0: u32,
+        /// Padding.
+        pub pad1: u32,
+        /// Padding.
+        pub pad2: u32,
+    }
+}
+
+crate::gpu_shared! {
+    /// One optimiser step over a flat vector (`shaders/adam.wgsl`).
+    #[repr(C)]
+    #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+    pub struct AdamParams {
+        /// Elements.
+        pub n: u32,
+        /// Invocations per row of the 2-D dispatch grid.
+        pub row_width: u32,
+        /// lr / (1 - beta1^t).
+        pub step: f32,
+        /// 1 - beta2^t.
+        pub bc2: f32,
+        /// First-moment decay.
+        pub beta1: f32,
+        /// Second-moment decay.
+        pub beta2: f32,
+        /// Denominator guard.
+        pub eps: f32,
+        /// Polyak coefficient (`polyak_main`).
+        pub tau: f32,
+    }
+}
+
+/// The matrix-product kernel: the shared declarations, then `shaders/matmul.wgsl`.
+pub const MATMUL_WGSL: &str = concat!(
+    include_str!("../../shaders/shared.wgsl"),
+    include_str!("../../shaders/matmul.wgsl")
+);
+/// The layer kernels: the shared declarations, then `shaders/mlp.wgsl`.
+pub const MLP_WGSL: &str = concat!(
+    include_str!("../../shaders/shared.wgsl"),
+    include_str!("../../shaders/mlp.wgsl")
+);
+/// The optimiser kernels: the shared declarations, then `shaders/adam.wgsl`.
+pub const ADAM_WGSL: &str = concat!(
+    include_str!("../../shaders/shared.wgsl"),
+    include_str!("../../shaders/adam.wgsl")
+);
+
+const TILE: u32 = 16;
+const WORKGROUP: u32 = 64;
+
+/// One recorded dispatch: a pipeline, its bind group and its grid.
+pub struct Op {
+    pipeline: wgpu::ComputePipeline,
+    bind: wgpu::BindGroup,
+    groups: (u32, u32),
+    /// The uniform buffer of its parameters (rewritten by [`LearnerKernels::set_adam`]).
+    params: wgpu::Buffer,
+}
+
+/// Encode `ops`, in order, into one compute pass of `encoder` (storage writes of one dispatch
+/// are visible to the next).
+pub fn encode(encoder: &mut wgpu::CommandEncoder, ops: &[&Op]) {
+    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+        label: Some("learner pass"),
+        timestamp_writes: None,
+    });
+    for op in ops {
+        pass.set_pipeline(&op.pipeline);
+        pass.set_bind_group(0, &op.bind, &[]);
+        pass.dispatch_workgroups(op.groups.0, op.groups.1, 1);
+    }
+}
+
+/// Submit `ops` as one command buffer and wait for them.
+pub fn run(ctx: &GpuContext, ops: &[&Op]) -> Result<()> {
+    let mut encoder = ctx
+        .device
+        .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("learner"),
+        });
+    encode(&mut encoder, ops);
+    ctx.queue.submit([encoder.finish()]);
+    ctx.device
+        .poll(wgpu::PollType::wait_indefinitely())
+        .map_err(|e| anyhow!("GPU poll failed: {e}"))?;
+    Ok(())
+}
+
+/// A storage buffer of `len` f32 (zeroed), copyable both ways.
+pub fn buffer(ctx: &GpuContext, label: &str, len: usize) -> wgpu::Buffer {
+    ctx.device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: (4 * len as u64).max(16),
+        usage: wgpu::BufferUsages::STORAGE
+            | wgpu::BufferUsages::COPY_SRC
+            | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    })
+}
+
+/// A storage buffer holding `data`.
+pub fn buffer_from(ctx: &GpuContext, label: &str, data: &[f32]) -> wgpu::Buffer {
+    let b = buffer(ctx, label, data.len());
+    ctx.queue.write_buffer(&b, 0, bytemuck::cast_slice(data));
+    b
+}
+
+/// The first `len` f32 of `buf`, read back to the host.
+pub fn read_f32(ctx: &GpuContext, buf: &wgpu::Buffer, len: usize) -> Result<Vec<f32>> {
+    let bytes = 4 * len as u64;
+    let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("learner readback"),
+        size: bytes.max(16),
+        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    let mut encoder = ctx
+        .device
+        .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("learner readback"),
+        });
+    encoder.copy_buffer_to_buffer(buf, 0, &staging, 0, bytes);
+    ctx.queue.submit([encoder.finish()]);
+    let slice = staging.slice(..bytes);
+    let (tx, rx) = std::sync::mpsc::channel();
+    slice.map_async(wgpu::MapMode::Read, move |r| {
+        let _ = tx.send(r);
+    });
+    ctx.device
+        .poll(wgpu::PollType::wait_indefinitely())
+        .map_err(|e| anyhow!("GPU poll failed: {e}"))?;
+    rx.recv()?
+        .map_err(|e| anyhow!("mapping the readback buffer failed: {e}"))?;
+    let out = {
+        let view = slice.get_mapped_range().map_err(|e| anyhow!("{e:?}"))?;
+        bytemuck::pod_collect_to_vec(&view)
+    };
+    staging.unmap();
+    Ok(out)
+}
+
+/// A kernel's pipeline and bind group layout.
+struct Kernel {
+    pipeline: wgpu::ComputePipeline,
+    layout: wgpu::BindGroupLayout,
+}
+
+/// The compiled kernels of the device learner.
+pub struct LearnerKernels {
+    matmul: Kernel,
+    bias_act: Kernel,
+    relu_mask: Kernel,
+    bias_grad: Kernel,
+    adam: Kernel,
+    polyak: Kernel,
+    max_groups: u32,
+}
+
+/// A layout of one uniform binding then `storage.len()` storage bindings (true: read-only).
+fn bind_layout(device: &wgpu::Device, label: &str, storage: &[bool]) -> wgpu::BindGroupLayout {
+    let mut entries = vec![super::buffer_entry(0, wgpu::BufferBindingType::Uniform)];
+    for (i, &read_only) in storage.iter().enumerate() {
+        entries.push(super::buffer_entry(
+            i as u32 + 1,
+            wgpu::BufferBindingType::Storage { read_only },
+        ));
+    }
+    device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some(label),
+        entries: &entries,
+    })
+}
+
+impl LearnerKernels {
+    /// Compile the kernels on `ctx`'s device.
+    pub fn new(ctx: &GpuContext) -> Result<Self> {
+        let device = &ctx.device;
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let kernel = |source: &str, entry: &str, storage: &[bool]| {
+            let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(entry),
+                source: wgpu::ShaderSource::Wgsl(source.into()),
+            });
+            let layout = bind_layout(device, entry, storage);
+            let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some(entry),
+                bind_group_layouts: &[Some(&layout)],
+                immediate_size: 0,
+            });
+            let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(entry),
+                layout: Some(&pl),
+                module: &module,
+                entry_point: Some(entry),
+                compilation_options: Default::default(),
+                cache: None,
+            });
+            Kernel { pipeline, layout }
+        };
+        let k = LearnerKernels {
+            matmul: kernel(MATMUL_WGSL, "matmul_main", &[true, true, false]),
+            bias_act: kernel(MLP_WGSL, "bias_act_main", &[false, false]),
+            relu_mask: kernel(MLP_WGSL, "relu_mask_main", &[false, false]),
+            bias_grad: kernel(MLP_WGSL, "bias_grad_main", &[false, false]),
+            adam: kernel(ADAM_WGSL, "adam_main", &[false, true, false, false]),
+            polyak: kernel(ADAM_WGSL, "polyak_main", &[false, true, false, false]),
+            max_groups: device.limits().max_compute_workgroups_per_dimension,
+        };
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            bail!(
+                "compiling the learner kernels on {} failed: {e:?}",
+                ctx.info.name
+            );
+        }
+        Ok(k)
+    }
+
+    fn op(
+        &self,
+        ctx: &GpuContext,
+        kernel: &Kernel,
+        params: &[u8],
+        buffers: &[&wgpu::Buffer],
+        groups: (u32, u32),
+    ) -> Op {
+        let params = ctx
+            .device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("learner op params"),
+                contents: params,
+                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            });
+        let mut entries = vec![wgpu::BindGroupEntry {
+            binding: 0,
+            resource: params.as_entire_binding(),
+        }];
+        for (i, b) in buffers.iter().enumerate() {
+            entries.push(wgpu::BindGroupEntry {
+                binding: i as u32 + 1,
+                resource: b.as_entire_binding(),
+            });
+        }
+        let bind = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("learner op"),
+            layout: &kernel.layout,
+            entries: &entries,
+        });
+        Op {
+            pipeline: kernel.pipeline.clone(),
+            bind,
+            groups,
+            params,
+        }
+    }
+
+    /// A 1-D job of `n` invocations as a 2-D grid of 64-wide workgroups: (grid, row width).
+    fn grid(&self, n: u32) -> Result<((u32, u32), u32)> {
+        let groups = n.div_ceil(WORKGROUP).max(1);
+        let gx = groups.min(self.max_groups);
+        let gy = groups.div_ceil(gx);
+        if gy > self.max_groups {
+            bail!(
+                "{n} invocations need a {gx} x {gy} grid; the adapter allows {} per dimension",
+                self.max_groups
+            );
+        }
+        Ok(((gx, gy), gx * WORKGROUP))
+    }
+
+    /// `c = op(a) op(b)` (+ c with `p.accumulate`), as [`crate::nn::linalg::matmul`].
+    pub fn matmul(
+        &self,
+        ctx: &GpuContext,
+        p: MatmulParams,
+        a: &wgpu::Buffer,
+        b: &wgpu::Buffer,
+        c: &wgpu::Buffer,
+    ) -> Result<Op> {
+        let groups = (p.n.div_ceil(TILE), p.m.div_ceil(TILE));
+        if groups.0 > self.max_groups || groups.1 > self.max_groups {
+            bail!(
+                "a {} x {} product needs a {} x {} tile grid; the adapter allows {} per dimension",
+                p.m,
+                p.n,
+                groups.0,
+                groups.1,
+                self.max_groups
+            );
+        }
+        Ok(self.op(
+            ctx,
+            &self.matmul,
+            bytemuck::bytes_of(&p),
+            &[a, b, c],
+            groups,
+        ))
+    }
+
+    /// A `shaders/mlp.wgsl` op of `n` invocations over `x` and `v`.
+    fn layer_op(
+        &self,
+        ctx: &GpuContext,
+        kernel: &Kernel,
+        n: u32,
+        p: LayerParams,
+        x: &wgpu::Buffer,
+        v: &wgpu::Buffer,
+    ) -> Result<Op> {
+        let (groups, row_width) = self.grid(n)?;
+        let p = LayerParams { row_width, ..p };
+        Ok(self.op(ctx, kernel, bytemuck::bytes_of(&p), &[x, v], groups))
+    }
+
+    /// `x[r, c] += params[off + c]`, then the ReLU when `relu`.
+    pub fn bias_act(
+        &self,
+        ctx: &GpuContext,
+        x: &wgpu::Buffer,
+        params: &wgpu::Buffer,
+        (rows, cols, off): (u32, u32, u32),
+        relu: bool,
+    ) -> Result<Op> {
+        let p = LayerParams {
+            rows,
+            cols,
+            off,
+            relu: u32::from(relu),
+            ..Default::default()
+        };
+        self.layer_op(ctx, &self.bias_act, rows * cols, p, x, params)
+    }
+
+    /// `d[i] = 0` where the ReLU output `h[i]` is not positive.
+    pub fn relu_mask(
+        &self,
+        ctx: &GpuContext,
+        d: &wgpu::Buffer,
+        h: &wgpu::Buffer,
+        (rows, cols): (u32, u32),
+    ) -> Result<Op> {
+        let p = LayerParams {
+            rows,
+            cols,
+            ..Default::default()
+        };
+        self.layer_op(ctx, &self.relu_mask, rows * cols, p, d, h)
+    }
+
+    /// `grad[off + c] = sum_r d[r, c]`: a bias gradient.
+    pub fn bias_grad(
+        &self,
+        ctx: &GpuContext,
+        d: &wgpu::Buffer,
+        grad: &wgpu::Buffer,
+        (rows, cols, off): (u32, u32, u32),
+    ) -> Result<Op> {
+        let p = LayerParams {
+            rows,
+            cols,
+            off,
+            ..Default::default()
+        };
+        self.layer_op(ctx, &self.bias_grad, cols, p, d, grad)
+    }
+
+    /// One Adam step of `opt`'s hyper-parameters over `n` parameters; the bias corrections
+    /// of each step are written by [`Self::set_adam`] before it runs.
+    #[allow(clippy::too_many_arguments)] // the four vectors of an Adam step, its size and settings
+    pub fn adam(
+        &self,
+        ctx: &GpuContext,
+        opt: &Adam,
+        params: &wgpu::Buffer,
+        grad: &wgpu::Buffer,
+        m: &wgpu::Buffer,
+        v: &wgpu::Buffer,
+        n: u32,
+    ) -> Result<Op> {
+        let (groups, row_width) = self.grid(n)?;
+        let p = AdamParams {
+            n,
+            row_width,
+            beta1: opt.beta1,
+            beta2: opt.beta2,
+            eps: opt.eps,
+            ..Default::default()
+        };
+        Ok(self.op(
+            ctx,
+            &self.adam,
+            bytemuck::bytes_of(&p),
+            &[params, grad, m, v],
+            groups,
+        ))
+    }
+
+    /// Write the bias corrections of step `t` (1-based) of `opt` into an [`Self::adam`] op, in
+    /// f32 as `nn::Adam::step` computes them.
+    pub fn set_adam(&self, ctx: &GpuContext, op: &Op, opt: &Adam, n: u32, t: u64) {
+        let bc1 = 1.0 - opt.beta1.powi(t as i32);
+        let bc2 = 1.0 - opt.beta2.powi(t as i32);
+        let (_, row_width) = self.grid(n).expect("checked when the op was made");
+        let p = AdamParams {
+            n,
+            row_width,
+            step: opt.lr / bc1,
+            bc2,
+            beta1: opt.beta1,
+            beta2: opt.beta2,
+            eps: opt.eps,
+            tau: 0.0,
+        };
+        ctx.queue
+            .write_buffer(&op.params, 0, bytemuck::bytes_of(&p));
+    }
+
+    /// `dst += tau (src - dst)` over `n` elements. `scratch` stands in for the moment bindings
+    /// the optimiser layout shares (any two buffers, untouched).
+    #[allow(clippy::too_many_arguments)] // the layout's four vectors, the size and tau
+    pub fn polyak(
+        &self,
+        ctx: &GpuContext,
+        dst: &wgpu::Buffer,
+        src: &wgpu::Buffer,
+        scratch: (&wgpu::Buffer, &wgpu::Buffer),
+        n: u32,
+        tau: f32,
+    ) -> Result<Op> {
+        let (groups, row_width) = self.grid(n)?;
+        let p = AdamParams {
+            n,
+            row_width,
+            tau,
+            ..Default::default()
+        };
+        Ok(self.op(
+            ctx,
+            &self.polyak,
+            bytemuck::bytes_of(&p),
+            &[dst, src, scratch.0, scratch.1],
+            groups,
+        ))
+    }
+}
+
+/// An MLP on the device for a fixed batch: its parameters and gradient as flat buffers in
+/// [`Mlp`]'s layout, every layer's activations kept for the backward pass, and the two passes
+/// recorded as [`Op`]s.
+pub struct GpuMlp {
+    /// Layer widths, input first.
+    pub sizes: Vec<usize>,
+    /// Rows of every pass.
+    pub batch: usize,
+    /// The parameters ([`Mlp::params`]'s layout).
+    pub params: wgpu::Buffer,
+    /// dL/d(params) of the last backward pass.
+    pub grad: wgpu::Buffer,
+    /// `h[0]` the input `[batch, in]`, then each hidden layer's ReLU output.
+    pub h: Vec<wgpu::Buffer>,
+    /// The output `[batch, out]`.
+    pub out: wgpu::Buffer,
+    /// The gradient flowing back: write dL/d(out) here (`[batch, out]`) before the backward pass.
+    pub d_out: wgpu::Buffer,
+    d_other: wgpu::Buffer,
+    forward: Vec<Op>,
+    backward: Vec<Op>,
+}
+
+impl GpuMlp {
+    /// `mlp`'s parameters uploaded, its passes for `batch` rows recorded.
+    pub fn new(ctx: &GpuContext, k: &LearnerKernels, mlp: &Mlp, batch: usize) -> Result<Self> {
+        let s = &mlp.sizes;
+        let layers = mlp.num_layers();
+        let widest = *s.iter().max().expect("an MLP has layers");
+        let params = buffer_from(ctx, "mlp params", &mlp.params);
+        let grad = buffer(ctx, "mlp grad", mlp.params.len());
+        let h: Vec<wgpu::Buffer> = (0..layers)
+            .map(|l| buffer(ctx, "mlp activations", batch * s[l]))
+            .collect();
+        let out = buffer(ctx, "mlp out", batch * s[layers]);
+        let d_out = buffer(ctx, "mlp gradient a", batch * widest);
+        let d_other = buffer(ctx, "mlp gradient b", batch * widest);
+        let b = batch as u32;
+        let mut forward = Vec::new();
+        for l in 0..layers {
+            let (n_in, n_out) = (s[l] as u32, s[l + 1] as u32);
+            let (w, bias) = mlp.layer_offsets(l);
+            let z = if l + 1 < layers { &h[l + 1] } else { &out };
+            let p = MatmulParams {
+                m: b,
+                n: n_out,
+                k: n_in,
+                b_off: w as u32,
+                ..Default::default()
+            };
+            forward.push(k.matmul(ctx, p, &h[l], &params, z)?);
+            forward.push(k.bias_act(ctx, z, &params, (b, n_out, bias as u32), l + 1 < layers)?);
+        }
+        // Backward: the gradient ping-pongs between d_out and d_other, layer by layer.
+        let mut backward = Vec::new();
+        let (mut d, mut d_prev) = (&d_out, &d_other);
+        for l in (0..layers).rev() {
+            let (n_in, n_out) = (s[l] as u32, s[l + 1] as u32);
+            let (w, bias) = mlp.layer_offsets(l);
+            // dW = h^T d.
+            let dw = MatmulParams {
+                m: n_in,
+                n: n_out,
+                k: b,
+                trans_a: 1,
+                c_off: w as u32,
+                ..Default::default()
+            };
+            backward.push(k.matmul(ctx, dw, &h[l], d, &grad)?);
+            backward.push(k.bias_grad(ctx, d, &grad, (b, n_out, bias as u32))?);
+            if l > 0 {
+                // dh = d W^T, then through the ReLU that produced h[l].
+                let dh = MatmulParams {
+                    m: b,
+                    n: n_in,
+                    k: n_out,
+                    trans_b: 1,
+                    b_off: w as u32,
+                    ..Default::default()
+                };
+                backward.push(k.matmul(ctx, dh, d, &params, d_prev)?);
+                backward.push(k.relu_mask(ctx, d_prev, &h[l], (b, n_in))?);
+                std::mem::swap(&mut d, &mut d_prev);
+            }
+        }
+        Ok(GpuMlp {
+            sizes: s.clone(),
+            batch,
+            params,
+            grad,
+            h,
+            out,
+            d_out,
+            d_other,
+            forward,
+            backward,
+        })
+    }
+
+    /// The forward pass of `h[0]`: its output lands in `out`.
+    pub fn forward_ops(&self) -> Vec<&Op> {
+        self.forward.iter().collect()
+    }
+
+    /// The backward pass of the last forward pass from `d_out`: the gradient lands in `grad`
+    /// (the gradient buffers are overwritten on the way).
+    pub fn backward_ops(&self) -> Vec<&Op> {
+        self.backward.iter().collect()
+    }
+
+    /// Elements of the parameter vector.
+    pub fn num_params(&self) -> usize {
+        (0..self.sizes.len() - 1)
+            .map(|l| self.sizes[l] * self.sizes[l + 1] + self.sizes[l + 1])
+            .sum()
+    }
+
+    /// The second gradient buffer (scratch of the backward pass).
+    pub fn scratch(&self) -> &wgpu::Buffer {
+        &self.d_other
+    }
+}

@@ -1,0 +1,193 @@
+//! The device learner's kernels against their CPU references, on whatever adapter wgpu finds
+//! (lavapipe in CI; with `CI` set a missing adapter fails instead of skipping): the tiled
+//! matrix product against `nn::linalg::matmul` in every transpose and accumulate combination,
+//! an MLP's forward and backward passes against `nn::Mlp`, Adam against `nn::Adam` over
+//! several steps, the Polyak average against `Mlp::polyak_from`.
+//!
+//! Tolerance: the same f32 operations, summed in another order (tiles of 16) and possibly
+//! fused: |gpu - cpu| <= TOL * (1 + |cpu|) with TOL = 1e-5 for products of up to a few hundred
+//! terms of O(1).
+
+use mavtrack::gpu::learner::{
+    buffer, buffer_from, read_f32, run, GpuMlp, LearnerKernels, MatmulParams,
+};
+use mavtrack::gpu::GpuContext;
+use mavtrack::nn::linalg::matmul;
+use mavtrack::nn::{Activations, Adam, Mlp};
+use mavtrack::rng::CounterRng;
+
+mod common;
+use common::gpu_context;
+
+const TOL: f32 = 1e-5;
+
+fn context() -> Option<GpuContext> {
+    gpu_context("the device learner tests")
+}
+
+fn uniform(n: usize, seed: u32) -> Vec<f32> {
+    let mut v = vec![0.0f32; n];
+    CounterRng::new(seed, 9).fill_uniform(&mut v);
+    v.iter().map(|x| 2.0 * x - 1.0).collect()
+}
+
+fn assert_close(gpu: &[f32], cpu: &[f32], what: &str) {
+    assert_eq!(gpu.len(), cpu.len(), "{what}: lengths");
+    let (worst, at) = gpu
+        .iter()
+        .zip(cpu)
+        .enumerate()
+        .map(|(i, (g, c))| ((g - c).abs() / (1.0 + c.abs()), i))
+        .fold((0.0f32, 0), |a, b| if b.0 > a.0 { b } else { a });
+    assert!(
+        worst <= TOL,
+        "{what}: element {at} differs by {worst} (gpu {}, cpu {})",
+        gpu[at],
+        cpu[at]
+    );
+}
+
+#[test]
+fn the_tiled_product_equals_the_gemm_path_in_every_layout() {
+    let Some(ctx) = context() else { return };
+    let k = LearnerKernels::new(&ctx).unwrap();
+    // Shapes that are not multiples of the tile, operands at offsets in their buffers.
+    let (m, n, kk) = (37usize, 45usize, 70usize);
+    let (a_off, b_off, c_off) = (3usize, 5usize, 7usize);
+    for (ta, tb, acc) in [
+        (false, false, false),
+        (true, false, false),
+        (false, true, false),
+        (true, true, false),
+        (false, false, true),
+        (true, false, true),
+    ] {
+        let a = uniform(a_off + m * kk, 1);
+        let b = uniform(b_off + kk * n, 2);
+        let c0 = uniform(c_off + m * n, 3);
+        let mut want = c0.clone();
+        matmul(
+            &mut want[c_off..],
+            &a[a_off..],
+            &b[b_off..],
+            m,
+            n,
+            kk,
+            ta,
+            tb,
+            acc,
+        );
+        let (ga, gb, gc) = (
+            buffer_from(&ctx, "a", &a),
+            buffer_from(&ctx, "b", &b),
+            buffer_from(&ctx, "c", &c0),
+        );
+        let p = MatmulParams {
+            m: m as u32,
+            n: n as u32,
+            k: kk as u32,
+            trans_a: u32::from(ta),
+            trans_b: u32::from(tb),
+            accumulate: u32::from(acc),
+            a_off: a_off as u32,
+            b_off: b_off as u32,
+            c_off: c_off as u32,
+            ..Default::default()
+        };
+        let op = k.matmul(&ctx, p, &ga, &gb, &gc).unwrap();
+        run(&ctx, &[&op]).unwrap();
+        let got = read_f32(&ctx, &gc, c0.len()).unwrap();
+        assert_close(
+            &got,
+            &want,
+            &format!("matmul a_t {ta} b_t {tb} accumulate {acc}"),
+        );
+        assert_eq!(got[..c_off], c0[..c_off], "nothing before c is touched");
+    }
+}
+
+#[test]
+fn an_mlp_forward_and_backward_on_the_device_equal_the_cpu_passes() {
+    let Some(ctx) = context() else { return };
+    let k = LearnerKernels::new(&ctx).unwrap();
+    let mut rng = CounterRng::new(4, 1);
+    let mlp = Mlp::new(&[50, 128, 128, 8], &mut || rng.uniform());
+    let batch = 70;
+    let x = uniform(batch * 50, 5);
+    let d_out = uniform(batch * 8, 6);
+    let mut ws = Activations::default();
+    let want_out = mlp.forward(&x, batch, &mut ws).to_vec();
+    let mut want_grad = vec![0.0f32; mlp.params.len()];
+    mlp.backward(&mut ws, &d_out, Some(&mut want_grad), None);
+
+    let g = GpuMlp::new(&ctx, &k, &mlp, batch).unwrap();
+    assert_eq!(g.num_params(), mlp.params.len());
+    ctx.queue.write_buffer(&g.h[0], 0, bytemuck::cast_slice(&x));
+    run(&ctx, &g.forward_ops()).unwrap();
+    let out = read_f32(&ctx, &g.out, batch * 8).unwrap();
+    assert_close(&out, &want_out, "forward output");
+    for l in 1..3 {
+        let h = read_f32(&ctx, &g.h[l], batch * 128).unwrap();
+        assert_close(&h, &ws.h[l], &format!("hidden layer {l}"));
+    }
+    ctx.queue
+        .write_buffer(&g.d_out, 0, bytemuck::cast_slice(&d_out));
+    run(&ctx, &g.backward_ops()).unwrap();
+    let grad = read_f32(&ctx, &g.grad, mlp.params.len()).unwrap();
+    assert_close(&grad, &want_grad, "parameter gradient");
+    assert!(want_grad.iter().any(|&x| x != 0.0));
+}
+
+#[test]
+fn adam_and_polyak_on_the_device_equal_the_cpu_steps() {
+    let Some(ctx) = context() else { return };
+    let k = LearnerKernels::new(&ctx).unwrap();
+    let n = 1000;
+    let mut params = uniform(n, 7);
+    let mut opt = Adam::new(n, 3e-4);
+    let gp = buffer_from(&ctx, "params", &params);
+    let (gm, gv, gg) = (
+        buffer(&ctx, "m", n),
+        buffer(&ctx, "v", n),
+        buffer(&ctx, "grad", n),
+    );
+    let op = k.adam(&ctx, &opt, &gp, &gg, &gm, &gv, n as u32).unwrap();
+    for step in 1..=5u32 {
+        // Gradients of every size, zeros included (the flush of dead moments).
+        let mut grad = uniform(n, 10 + step);
+        grad.iter_mut().step_by(7).for_each(|x| *x = 0.0);
+        grad.iter_mut().skip(3).step_by(11).for_each(|x| *x *= 1e-3);
+        opt.step(&mut params, &grad);
+        ctx.queue.write_buffer(&gg, 0, bytemuck::cast_slice(&grad));
+        k.set_adam(&ctx, &op, &opt, n as u32, opt.t);
+        run(&ctx, &[&op]).unwrap();
+    }
+    assert_close(&read_f32(&ctx, &gp, n).unwrap(), &params, "Adam parameters");
+    assert_close(
+        &read_f32(&ctx, &gm, n).unwrap(),
+        &opt.m,
+        "Adam first moments",
+    );
+    assert_close(
+        &read_f32(&ctx, &gv, n).unwrap(),
+        &opt.v,
+        "Adam second moments",
+    );
+
+    let mut rng = CounterRng::new(8, 1);
+    let src = Mlp::new(&[5, 7, 3], &mut || rng.uniform());
+    let mut dst = Mlp::new(&[5, 7, 3], &mut || rng.uniform());
+    let (gd, gs) = (
+        buffer_from(&ctx, "target", &dst.params),
+        buffer_from(&ctx, "source", &src.params),
+    );
+    let len = dst.params.len() as u32;
+    let op = k.polyak(&ctx, &gd, &gs, (&gm, &gv), len, 0.005).unwrap();
+    run(&ctx, &[&op]).unwrap();
+    dst.polyak_from(&src, 0.005);
+    assert_close(
+        &read_f32(&ctx, &gd, dst.params.len()).unwrap(),
+        &dst.params,
+        "Polyak average",
+    );
+}
