@@ -252,8 +252,9 @@ fn read_columns<const N: usize>(metrics_csv: &Path, names: [&str; N]) -> Result<
 }
 
 /// Learning curves of several runs in one figure, against training wall-clock minutes, one
-/// colour per run: the geometric mean error on the runs' selection cells where every run has
-/// them (`train.select_*`), else each run's training-evaluation error (its fixed episodes).
+/// colour per run: the selection score (the geometric mean of the median-run errors on the
+/// runs' selection cells, `train.select_*`) where every run has one, else each run's
+/// training-evaluation error (its fixed episodes).
 pub fn learning_curves(path_stem: &Path, runs: &[(String, std::path::PathBuf)]) -> Result<()> {
     let mut tables = Vec::new();
     for (_, dir) in runs {
@@ -278,7 +279,7 @@ pub fn learning_curves(path_stem: &Path, runs: &[(String, std::path::PathBuf)]) 
     let (caption, y_desc) = if selection {
         (
             "selection cells during training",
-            "geometric mean over the cells of mean |e| [cm]",
+            "geometric mean of the cells' median-run |e| [cm]",
         )
     } else {
         (

@@ -832,8 +832,8 @@ fn a_checkpoint_of_another_format_version_is_refused_by_name() {
 }
 
 /// The run's `policy.safetensors` is the policy its selection cells chose among those measured
-/// (`metrics.csv`'s selection columns): the fewest diverging runs, then the smallest geometric
-/// mean error, the earlier on a tie; measured again it scores the same. Without selection cells
+/// (`metrics.csv`'s selection columns): the smallest geometric mean of the median-run errors,
+/// the earlier on a tie; measured again it scores the same. Without selection cells
 /// it is the latest policy; a selection seed equal to the test grid's is refused.
 #[test]
 fn the_run_ships_the_policy_its_selection_cells_chose() {
@@ -854,7 +854,7 @@ fn the_run_ships_the_policy_its_selection_cells_chose() {
     let best = measured
         .iter()
         .copied()
-        .reduce(|b, m| if (m.1, m.2) < (b.1, b.2) { m } else { b })
+        .reduce(|b, m| if m.2 < b.2 { m } else { b })
         .unwrap();
     let p = Policy::load(&out.join("policy.safetensors")).unwrap();
     assert_eq!(p.meta.provenance["updates"], best.0.to_string());
@@ -864,7 +864,10 @@ fn the_run_ships_the_policy_its_selection_cells_chose() {
         p.meta.provenance["selected"]
     );
     let again = mavtrack::train::select::select_score(&c, &p, best.0).unwrap();
-    assert_eq!((again.diverged as f64, again.geo_mean_cm), (best.1, best.2));
+    assert_eq!(
+        (again.diverged as f64, again.geo_median_cm),
+        (best.1, best.2)
+    );
     let latest = Policy::load(&out.join("policy_latest.safetensors")).unwrap();
     assert_eq!(latest.meta.provenance["updates"], "300");
 

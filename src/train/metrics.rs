@@ -63,8 +63,11 @@ pub struct MetricsRow {
     pub eval_collisions: f64,
     /// Evaluation episodes ended by losing the target.
     pub eval_lost: f64,
-    /// Geometric mean over the selection cells of the cell's mean |e|, cm ([`super::select`]).
+    /// Geometric mean over the selection cells of the cell's median-run |e|, cm: the score of
+    /// [`super::select`].
     pub select_cm: f64,
+    /// Geometric mean over the selection cells of the cell's mean |e|, cm.
+    pub select_mean_cm: f64,
     /// Diverging runs in the selection cells.
     pub select_diverged: f64,
     /// Runs with a collision in the selection cells.
@@ -164,6 +167,7 @@ impl Window {
             eval_collisions: eval.map_or(nan, |e| e.collisions as f64),
             eval_lost: eval.map_or(nan, |e| e.lost as f64),
             select_cm: nan,
+            select_mean_cm: nan,
             select_diverged: nan,
             select_collisions: nan,
             peak_rss_mb: peak_rss_mb(),
@@ -175,7 +179,8 @@ impl MetricsRow {
     /// The row with the selection cells' measure, when one was taken.
     pub fn with_select(mut self, select: Option<SelectScore>) -> Self {
         if let Some(s) = select {
-            self.select_cm = s.geo_mean_cm;
+            self.select_cm = s.geo_median_cm;
+            self.select_mean_cm = s.geo_mean_cm;
             self.select_diverged = s.diverged as f64;
             self.select_collisions = s.collisions as f64;
         }

@@ -378,8 +378,8 @@ fn choose(run: &mut Run, out: &Path) -> Result<select::SelectScore> {
         policy.meta.provenance.insert(
             "selected".into(),
             format!(
-                "the best of the run's policies on its selection cells (train.select_*) at update {}: {} diverging runs, {} with a collision, geometric mean {:.3} cm",
-                s.updates, s.diverged, s.collisions, s.geo_mean_cm
+                "the best of the run's policies on its selection cells (train.select_*) at update {}: geometric mean of the median-run errors {:.3} cm (of the means {:.3} cm), {} diverging runs, {} with a collision",
+                s.updates, s.geo_median_cm, s.geo_mean_cm, s.diverged, s.collisions
             ),
         );
         policy.save(&out.join("policy.safetensors"))?;

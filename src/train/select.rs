@@ -1,9 +1,10 @@
 //! The run's own choice of policy: every `train.select_every_updates` updates the deployed
 //! policy flies the selection cells (`train.select_alphas` x `train.select_delays`, the test
 //! conditions of `eval` under `train.select_seed`), and the best measured so far is the run's
-//! `policy.safetensors`. Better means fewer diverging runs, then a smaller geometric mean over
-//! the cells of the cell's mean error: each cell's relative gain counts alike, so the hard
-//! cells do not drown the nominal ones.
+//! `policy.safetensors`. Better means a smaller geometric mean over the cells of the cell's
+//! median-run error: each cell's relative gain counts alike, so the hard cells do not drown the
+//! nominal ones, and a diverging run moves a cell's median by one rank while a cell where most
+//! runs fail moves it a lot.
 
 use crate::config::Config;
 use crate::eval::{cell_config, run_cell, Controller};
@@ -23,13 +24,15 @@ pub struct SelectScore {
     pub collisions: usize,
     /// Geometric mean over the cells of the cell's mean |e|, cm.
     pub geo_mean_cm: f64,
+    /// Geometric mean over the cells of the cell's median-run |e|, cm: the score.
+    pub geo_median_cm: f64,
 }
 
 impl SelectScore {
-    /// Whether `self` is a better choice than `other`: fewer diverging runs, then the smaller
-    /// geometric mean (a tie keeps the earlier policy).
+    /// Whether `self` is a better choice than `other`: the smaller geometric mean of the
+    /// median-run errors (a tie keeps the earlier policy).
     pub fn better_than(&self, other: &SelectScore) -> bool {
-        (self.diverged, self.geo_mean_cm) < (other.diverged, other.geo_mean_cm)
+        self.geo_median_cm < other.geo_median_cm
     }
 }
 
@@ -49,13 +52,18 @@ pub fn select_score(config: &Config, policy: &Policy, updates: u64) -> Result<Se
         .par_iter()
         .map(|&(a, d)| run_cell(&cell_config(&base, a, d), &ctrl, t.select_runs, None).map(|r| r.0))
         .collect::<Result<Vec<_>>>()?;
-    // A cell's mean is finite and positive but for a cell of runs that all diverged at once.
-    let log_sum: f64 = results.iter().map(|r| r.mean_cm.max(1e-3).ln()).sum();
+    // Geometric means; a cell's errors are positive (a cell whose runs all diverged at the
+    // first step has no steps: its mean is 0 and its median infinite).
+    let geo = |f: fn(&crate::eval::CellResult) -> f64| {
+        let log_sum: f64 = results.iter().map(|r| f(r).max(1e-3).ln()).sum();
+        (log_sum / results.len() as f64).exp()
+    };
     Ok(SelectScore {
         updates,
         diverged: results.iter().map(|r| r.diverged).sum(),
         collisions: results.iter().map(|r| r.collisions).sum(),
-        geo_mean_cm: (log_sum / results.len() as f64).exp(),
+        geo_mean_cm: geo(|r| r.mean_cm),
+        geo_median_cm: geo(|r| r.median_run_cm),
     })
 }
 
@@ -63,21 +71,22 @@ pub fn select_score(config: &Config, policy: &Policy, updates: u64) -> Result<Se
 mod tests {
     use super::*;
 
-    fn score(diverged: usize, geo_mean_cm: f64) -> SelectScore {
+    fn score(diverged: usize, geo_median_cm: f64) -> SelectScore {
         SelectScore {
             updates: 0,
             diverged,
             collisions: 0,
-            geo_mean_cm,
+            geo_mean_cm: 1e3 * diverged as f64,
+            geo_median_cm,
         }
     }
 
     #[test]
-    fn fewer_divergences_win_before_precision() {
-        assert!(score(0, 9.0).better_than(&score(1, 2.0)));
+    fn the_median_run_error_decides_and_a_tie_keeps_the_earlier() {
+        assert!(score(1, 2.0).better_than(&score(0, 9.0)));
         assert!(score(1, 2.0).better_than(&score(1, 3.0)));
         assert!(
-            !score(1, 3.0).better_than(&score(1, 3.0)),
+            !score(1, 3.0).better_than(&score(0, 3.0)),
             "a tie keeps the earlier"
         );
     }
