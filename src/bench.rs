@@ -262,3 +262,92 @@ pub fn run_sac_bench(
     }
     Ok(rows)
 }
+
+/// One network step, forward + backward + Adam, per second for an MLP `sizes` at `batch` rows:
+/// on the CPU (`nn::Mlp`, one thread, as the learner runs each network) and on the device
+/// (`gpu::learner::GpuMlp`, one command buffer per step, waited for).
+pub fn mlp_steps_per_sec(
+    ctx: Option<&crate::gpu::GpuContext>,
+    sizes: &[usize],
+    batch: usize,
+    min_time: Duration,
+) -> Result<(f64, Option<f64>)> {
+    use crate::gpu::learner::{run, GpuMlp, LearnerKernels};
+    use crate::nn::{Activations, Adam, Mlp};
+    use crate::rng::CounterRng;
+    let mut rng = CounterRng::new(1, 98);
+    let mut mlp = Mlp::new(sizes, &mut || rng.uniform());
+    let mut x = vec![0.0f32; batch * sizes[0]];
+    let mut d_out = vec![0.0f32; batch * sizes[sizes.len() - 1]];
+    rng.fill_normal(&mut x);
+    rng.fill_normal(&mut d_out);
+    let timed = |f: &mut dyn FnMut() -> Result<()>| -> Result<f64> {
+        f()?;
+        let t0 = Instant::now();
+        let mut n = 0usize;
+        while t0.elapsed() < min_time || n < 3 {
+            f()?;
+            n += 1;
+        }
+        Ok(n as f64 / t0.elapsed().as_secs_f64())
+    };
+    let mut opt = Adam::new(mlp.params.len(), 3e-4);
+    let (mut ws, mut grad) = (Activations::default(), vec![0.0f32; mlp.params.len()]);
+    let cpu = timed(&mut || {
+        mlp.forward(&x, batch, &mut ws);
+        mlp.backward(&mut ws, &d_out, Some(&mut grad), None);
+        opt.step(&mut mlp.params, &grad);
+        Ok(())
+    })?;
+    let Some(ctx) = ctx else {
+        return Ok((cpu, None));
+    };
+    let k = LearnerKernels::new(ctx)?;
+    let g = GpuMlp::new(ctx, &k, &mlp, batch)?;
+    ctx.queue.write_buffer(&g.h[0], 0, bytemuck::cast_slice(&x));
+    ctx.queue
+        .write_buffer(&g.d_out, 0, bytemuck::cast_slice(&d_out));
+    let n = g.num_params();
+    let (m, v) = (
+        crate::gpu::learner::buffer(ctx, "m", n),
+        crate::gpu::learner::buffer(ctx, "v", n),
+    );
+    let adam = k.adam(ctx, &opt, &g.params, &g.grad, &m, &v, n as u32)?;
+    let mut t = 0u64;
+    let device = timed(&mut || {
+        t += 1;
+        k.set_adam(ctx, &adam, &opt, n as u32, t);
+        let mut ops = g.forward_ops();
+        ops.extend(g.backward_ops());
+        ops.push(&adam);
+        run(ctx, &ops)
+    })?;
+    Ok((cpu, Some(device)))
+}
+
+/// Print gradient samples per second (steps/s x batch) of one network step on the CPU and the
+/// device for the default and the paper's network sizes over `batches`.
+pub fn run_learner_bench(
+    ctx: Option<&crate::gpu::GpuContext>,
+    batches: &[usize],
+    min_time: Duration,
+) -> Result<()> {
+    let adapter = ctx.map_or("none".to_string(), |c| {
+        format!("{} ({:?})", c.info.name, c.info.backend)
+    });
+    println!("one MLP step (forward, backward, Adam); device: {adapter}");
+    println!("| network | batch | CPU samples/s (1 thread) | device samples/s | device / CPU |");
+    println!("|---|---:|---:|---:|---:|");
+    for sizes in [vec![50, 128, 128, 8], vec![45, 256, 256, 256, 8]] {
+        for &b in batches {
+            let (cpu, dev) = mlp_steps_per_sec(ctx, &sizes, b, min_time)?;
+            let (cs, ds) = (cpu * b as f64, dev.map(|d| d * b as f64));
+            println!(
+                "| {sizes:?} | {b} | {cs:.3e} | {} | {} |",
+                ds.map_or("-".into(), |d| format!("{d:.3e}")),
+                ds.map_or("-".into(), |d| format!("{:.2}", d / cs))
+            );
+        }
+    }
+    Ok(())
+}

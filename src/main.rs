@@ -304,6 +304,23 @@ impl ControllerArgs {
 
 #[derive(Subcommand)]
 enum BenchWhat {
+    /// Gradient samples per second of one network step (forward, backward, Adam) on the CPU
+    /// and on the device learner's kernels, at the default and the paper's network sizes.
+    Learner {
+        /// Batch sizes, comma separated.
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "256,1024,4096,16384,32768"
+        )]
+        batches: Vec<usize>,
+        /// Seconds per cell.
+        #[arg(long, default_value_t = 1.0)]
+        seconds: f64,
+        /// wgpu adapter index or name substring (`mavtrack info`); default: the preferred one.
+        #[arg(long)]
+        adapter: Option<String>,
+    },
     /// SAC updates per second at the config's batch and layer sizes, 1 and 2 threads.
     Sac {
         /// Config file (TOML).
@@ -662,6 +679,27 @@ fn run(cli: Cli) -> Result<()> {
                 .collect();
             mavtrack::plot::learning_curves(&out.join("learning_curves"), &runs)?;
             println!("{}", out.join("learning_curves.png").display());
+        }
+        Command::Bench {
+            what:
+                BenchWhat::Learner {
+                    batches,
+                    seconds,
+                    adapter,
+                },
+        } => {
+            let ctx = match mavtrack::gpu::GpuContext::open(adapter.as_deref()) {
+                Ok(c) => Some(c),
+                Err(e) => {
+                    eprintln!("no device: {e:#}; CPU only");
+                    None
+                }
+            };
+            mavtrack::bench::run_learner_bench(
+                ctx.as_ref(),
+                &batches,
+                std::time::Duration::from_secs_f64(seconds),
+            )?;
         }
         Command::Bench {
             what: BenchWhat::Sac { config, seconds },
