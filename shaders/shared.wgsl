@@ -20,6 +20,8 @@ const STREAM_TARGET_STOP: u32 = 2u;
 const STREAM_TARGET_SHAPE: u32 = 3u;
 const STREAM_SPAWN: u32 = 4u;
 const STREAM_OBS_NOISE: u32 = 5u;
+const SQUASH_LN_2PI_HALF: f32 = 0.9189385;
+const SQUASH_GUARD: f32 = 1e-6;
 
 struct SimParams {
     gravity: f32,
@@ -164,4 +166,11 @@ struct AdamParams {
     beta2: f32,
     eps: f32,
     tau: f32,
+}
+
+struct SquashParams {
+    rows: u32,
+    row_width: u32,
+    ls_min: f32,
+    ls_max: f32,
 }

@@ -102,10 +102,16 @@ pub fn shared_constants() -> Vec<(&'static str, u32)> {
     ]
 }
 
+/// The f32 constants both the CPU and the WGSL learner use, with their Rust values.
+pub fn shared_f32_constants() -> Vec<(&'static str, f32)> {
+    use crate::sac::squash::{GUARD, LN_2PI_HALF};
+    vec![("SQUASH_LN_2PI_HALF", LN_2PI_HALF), ("SQUASH_GUARD", GUARD)]
+}
+
 /// The text of `shaders/shared.wgsl`: the shared constants and struct declarations.
 pub fn shared_declarations() -> String {
     use crate::env::{EnvState, EpisodeParams, SimParams, StepInfo};
-    use crate::gpu::learner::{AdamParams, LayerParams, MatmulParams};
+    use crate::gpu::learner::{AdamParams, LayerParams, MatmulParams, SquashParams};
     use crate::gpu::DispatchParams;
     let mut s = String::from(
         "// Generated from the Rust definitions by `mavtrack::wgsl::shared_declarations` (src/wgsl.rs):\n\
@@ -113,6 +119,9 @@ pub fn shared_declarations() -> String {
     );
     for (name, value) in shared_constants() {
         let _ = writeln!(s, "const {name}: u32 = {value}u;");
+    }
+    for (name, value) in shared_f32_constants() {
+        let _ = writeln!(s, "const {name}: f32 = {value:?};");
     }
     for decl in [
         SimParams::declaration(),
@@ -123,6 +132,7 @@ pub fn shared_declarations() -> String {
         MatmulParams::declaration(),
         LayerParams::declaration(),
         AdamParams::declaration(),
+        SquashParams::declaration(),
     ] {
         s.push('\n');
         s.push_str(&decl);

@@ -4,7 +4,7 @@
 //! layouter on the whole kernel source). `UPDATE_WGSL=1` rewrites the checked-in file.
 
 use mavtrack::env::{EnvState, EpisodeParams, SimParams, StepInfo};
-use mavtrack::gpu::learner::{AdamParams, LayerParams, MatmulParams};
+use mavtrack::gpu::learner::{AdamParams, LayerParams, MatmulParams, SquashParams};
 use mavtrack::gpu::DispatchParams;
 use mavtrack::wgsl::WgslStruct;
 use std::mem::size_of;
@@ -84,16 +84,18 @@ fn shared_structs_have_identical_layouts() {
 /// structs have the Rust layouts in the kernels that use them.
 #[test]
 fn learner_kernels_share_the_declarations_and_layouts() {
-    use mavtrack::gpu::learner::{ADAM_WGSL, MATMUL_WGSL, MLP_WGSL};
+    use mavtrack::gpu::learner::{ADAM_WGSL, MATMUL_WGSL, MLP_WGSL, SQUASH_WGSL};
     let shared = mavtrack::wgsl::shared_declarations();
-    for src in [MATMUL_WGSL, MLP_WGSL, ADAM_WGSL] {
+    for src in [MATMUL_WGSL, MLP_WGSL, ADAM_WGSL, SQUASH_WGSL] {
         assert!(src.starts_with(&shared));
     }
     let parse = |s: &str| naga::front::wgsl::parse_str(s).expect("the kernel parses");
     check::<MatmulParams>(&parse(MATMUL_WGSL));
     check::<LayerParams>(&parse(MLP_WGSL));
     check::<AdamParams>(&parse(ADAM_WGSL));
+    check::<SquashParams>(&parse(SQUASH_WGSL));
     for size in [
+        size_of::<SquashParams>(),
         size_of::<MatmulParams>(),
         size_of::<LayerParams>(),
         size_of::<AdamParams>(),

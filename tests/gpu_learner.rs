@@ -1,15 +1,16 @@
 //! The device learner's kernels against their CPU references, on whatever adapter wgpu finds
 //! (lavapipe in CI; with `CI` set a missing adapter fails instead of skipping): the tiled
 //! matrix product against `nn::linalg::matmul` in every transpose and accumulate combination,
-//! an MLP's forward and backward passes against `nn::Mlp`, Adam against `nn::Adam` over
-//! several steps, the Polyak average against `Mlp::polyak_from`.
+//! an MLP's forward and backward passes against `nn::Mlp`, the squashed Gaussian head against
+//! `sac::squash`, Adam against `nn::Adam` over several steps, the Polyak average against
+//! `Mlp::polyak_from`.
 //!
 //! Tolerance: the same f32 operations, summed in another order (tiles of 16) and possibly
 //! fused: |gpu - cpu| <= TOL * (1 + |cpu|) with TOL = 1e-5 for products of up to a few hundred
-//! terms of O(1).
+//! terms of O(1); 5e-5 for the squashed head, whose transcendentals are the adapter's.
 
 use mavtrack::gpu::learner::{
-    buffer, buffer_from, read_f32, run, GpuMlp, LearnerKernels, MatmulParams,
+    buffer, buffer_from, read_f32, run, GpuMlp, LearnerKernels, MatmulParams, SquashBuffers,
 };
 use mavtrack::gpu::GpuContext;
 use mavtrack::nn::linalg::matmul;
@@ -20,6 +21,8 @@ mod common;
 use common::gpu_context;
 
 const TOL: f32 = 1e-5;
+/// The head's exp, tanh and log are the adapter's, not libm's (a few ulps): 5e-5.
+const HEAD_TOL: f32 = 5e-5;
 
 fn context() -> Option<GpuContext> {
     gpu_context("the device learner tests")
@@ -32,6 +35,11 @@ fn uniform(n: usize, seed: u32) -> Vec<f32> {
 }
 
 fn assert_close(gpu: &[f32], cpu: &[f32], what: &str) {
+    assert_close_to(gpu, cpu, what, TOL);
+}
+
+/// [`assert_close`] with tolerance `tol`.
+fn assert_close_to(gpu: &[f32], cpu: &[f32], what: &str, tol: f32) {
     assert_eq!(gpu.len(), cpu.len(), "{what}: lengths");
     let (worst, at) = gpu
         .iter()
@@ -40,7 +48,7 @@ fn assert_close(gpu: &[f32], cpu: &[f32], what: &str) {
         .map(|(i, (g, c))| ((g - c).abs() / (1.0 + c.abs()), i))
         .fold((0.0f32, 0), |a, b| if b.0 > a.0 { b } else { a });
     assert!(
-        worst <= TOL,
+        worst <= tol,
         "{what}: element {at} differs by {worst} (gpu {}, cpu {})",
         gpu[at],
         cpu[at]
@@ -190,4 +198,106 @@ fn adam_and_polyak_on_the_device_equal_the_cpu_steps() {
         &dst.params,
         "Polyak average",
     );
+}
+
+#[test]
+fn the_squashed_head_on_the_device_equals_the_cpu_head() {
+    let Some(ctx) = context() else { return };
+    let k = LearnerKernels::new(&ctx).unwrap();
+    let rows = 300;
+    let ls_range = [-20.0f32, 2.0];
+    // Means to +-3 (saturating tanh), raw log-stds from -25 to 5 (both clamps hit).
+    let mut head = uniform(rows * 8, 11);
+    for (i, h) in head.iter_mut().enumerate() {
+        *h = if i % 8 < 4 {
+            3.0 * *h
+        } else {
+            -10.0 + 15.0 * *h
+        };
+    }
+    let mut eps = vec![0.0f32; rows * 4];
+    CounterRng::new(12, 9).fill_normal(&mut eps);
+    let d_a = uniform(rows * 4, 13);
+    let d_log_pi = uniform(rows, 14);
+    let mut s = mavtrack::sac::squash::Squashed::default();
+    mavtrack::sac::squash::sample(&head, &eps, ls_range, &mut s);
+    let mut want_d_head = vec![0.0f32; rows * 8];
+    mavtrack::sac::squash::backward(&s, &d_a, &d_log_pi, &mut want_d_head);
+    assert!(head.iter().skip(4).step_by(8).any(|&r| r < -20.0));
+    assert!(head.iter().skip(4).step_by(8).any(|&r| r > 2.0));
+
+    let (gh, ge, gda, gdl) = (
+        buffer_from(&ctx, "head", &head),
+        buffer_from(&ctx, "eps", &eps),
+        buffer_from(&ctx, "d_a", &d_a),
+        buffer_from(&ctx, "d_log_pi", &d_log_pi),
+    );
+    let (ga, gl, gdh) = (
+        buffer(&ctx, "a", rows * 4),
+        buffer(&ctx, "log_pi", rows),
+        buffer(&ctx, "d_head", rows * 8),
+    );
+    let bufs = SquashBuffers {
+        head: &gh,
+        eps: &ge,
+        a: &ga,
+        log_pi: &gl,
+        d_a: &gda,
+        d_log_pi: &gdl,
+        d_head: &gdh,
+    };
+    let (sample, backward) = k.squash(&ctx, &bufs, rows as u32, ls_range).unwrap();
+    run(&ctx, &[&sample, &backward]).unwrap();
+    assert_close(&read_f32(&ctx, &ga, rows * 4).unwrap(), &s.a, "actions");
+    // Where tanh saturates (|u| >= 4: 1 - a^2 < 1.4e-3) an f32 ulp of a moves the correction
+    // term ln(1 - a^2 + 1e-6) by up to ~0.1, and the adapter's tanh is not libm's: those rows
+    // are held to that; every other row to TOL.
+    let gl_host = read_f32(&ctx, &gl, rows).unwrap();
+    let unsaturated: Vec<bool> = (0..rows)
+        .map(|i| {
+            (0..4).all(|j| {
+                let ls = head[i * 8 + 4 + j].clamp(ls_range[0], ls_range[1]);
+                (head[i * 8 + j] + ls.exp() * eps[i * 4 + j]).abs() < 4.0
+            })
+        })
+        .collect();
+    let pick = |v: &[f32], keep: bool| -> Vec<f32> {
+        v.iter()
+            .zip(&unsaturated)
+            .filter(|(_, &u)| u == keep)
+            .map(|(x, _)| *x)
+            .collect()
+    };
+    assert!(unsaturated.iter().filter(|&&u| u).count() > rows / 3);
+    assert_close_to(
+        &pick(&gl_host, true),
+        &pick(&s.log_pi, true),
+        "log pi",
+        HEAD_TOL,
+    );
+    for (g, c) in pick(&gl_host, false).iter().zip(pick(&s.log_pi, false)) {
+        assert!(
+            (g - c).abs() <= 0.2 * 4.0,
+            "saturated log pi: gpu {g}, cpu {c}"
+        );
+    }
+    // The gradient through the correction term, 2 a (1 - a^2) / (1 - a^2 + 1e-6), jumps from
+    // ~0.2 to 0 as 1 - a^2 rounds to 0: saturated rows are held to |difference| <= 2 |dL/dlog pi|.
+    let gdh_host = read_f32(&ctx, &gdh, rows * 8).unwrap();
+    let (mut strict_gpu, mut strict_cpu) = (Vec::new(), Vec::new());
+    for i in 0..rows {
+        let (g, c) = (&gdh_host[i * 8..i * 8 + 8], &want_d_head[i * 8..i * 8 + 8]);
+        if unsaturated[i] {
+            strict_gpu.extend_from_slice(g);
+            strict_cpu.extend_from_slice(c);
+        } else {
+            for (x, y) in g.iter().zip(c) {
+                assert!(
+                    (x - y).abs() <= 2.0 * d_log_pi[i].abs() + TOL,
+                    "row {i}: {x} vs {y}"
+                );
+            }
+        }
+    }
+    assert_close_to(&strict_gpu, &strict_cpu, "head gradient", HEAD_TOL);
 }

@@ -1,10 +1,10 @@
 //! The device learner's building blocks: the WGSL kernels of `shaders/matmul.wgsl`,
-//! `shaders/mlp.wgsl` and `shaders/adam.wgsl` as recorded dispatches ([`Op`]) over device
+//! `shaders/mlp.wgsl`, `shaders/squash.wgsl` and `shaders/adam.wgsl` as recorded dispatches ([`Op`]) over device
 //! buffers, and an MLP whose forward and backward passes are such recordings ([`GpuMlp`]).
 //! A pass is recorded once, with its bind groups, and encoded into one command buffer as many
 //! times as it runs; nothing goes back to the host but what a caller reads
 //! ([`read_f32`]). Each kernel equals its CPU reference (`nn::linalg::matmul`, `nn::Mlp`,
-//! `nn::Adam`) within f32 rounding: `tests/gpu_learner.rs`.
+//! `sac::squash`, `nn::Adam`) within f32 rounding: `tests/gpu_learner.rs`.
 
 use super::GpuContext;
 use crate::nn::{Adam, Mlp};
@@ -92,6 +92,48 @@ crate::gpu_shared! {
         pub tau: f32,
     }
 }
+
+crate::gpu_shared! {
+    /// The squashed Gaussian head over a batch (`shaders/squash.wgsl`).
+    #[repr(C)]
+    #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+    pub struct SquashParams {
+        /// Rows.
+        pub rows: u32,
+        /// Invocations per row of the 2-D dispatch grid.
+        pub row_width: u32,
+        /// Lower log-std clamp.
+        pub ls_min: f32,
+        /// Upper log-std clamp.
+        pub ls_max: f32,
+    }
+}
+
+/// The buffers of the squashed head: `head` [rows, 8] and `eps` [rows, 4] in; `a` [rows, 4]
+/// and `log_pi` [rows] out of the sample; `d_a` [rows, 4] and `d_log_pi` [rows] in and
+/// `d_head` [rows, 8] out of the backward pass.
+pub struct SquashBuffers<'a> {
+    /// Actor head.
+    pub head: &'a wgpu::Buffer,
+    /// Standard normal noise.
+    pub eps: &'a wgpu::Buffer,
+    /// Actions.
+    pub a: &'a wgpu::Buffer,
+    /// Log-probabilities.
+    pub log_pi: &'a wgpu::Buffer,
+    /// dL/da.
+    pub d_a: &'a wgpu::Buffer,
+    /// dL/dlog pi.
+    pub d_log_pi: &'a wgpu::Buffer,
+    /// dL/dhead.
+    pub d_head: &'a wgpu::Buffer,
+}
+
+/// The squashed-head kernels: the shared declarations, then `shaders/squash.wgsl`.
+pub const SQUASH_WGSL: &str = concat!(
+    include_str!("../../shaders/shared.wgsl"),
+    include_str!("../../shaders/squash.wgsl")
+);
 
 /// The matrix-product kernel: the shared declarations, then `shaders/matmul.wgsl`.
 pub const MATMUL_WGSL: &str = concat!(
@@ -217,8 +259,13 @@ pub struct LearnerKernels {
     bias_grad: Kernel,
     adam: Kernel,
     polyak: Kernel,
+    squash_sample: Kernel,
+    squash_backward: Kernel,
     max_groups: u32,
 }
+
+/// Read-only flags of the squashed head's storage bindings 1-7.
+const SQUASH_BINDINGS: &[bool] = &[true, true, false, false, true, true, false];
 
 /// A layout of one uniform binding then `storage.len()` storage bindings (true: read-only).
 fn bind_layout(device: &wgpu::Device, label: &str, storage: &[bool]) -> wgpu::BindGroupLayout {
@@ -268,6 +315,8 @@ impl LearnerKernels {
             bias_grad: kernel(MLP_WGSL, "bias_grad_main", &[false, false]),
             adam: kernel(ADAM_WGSL, "adam_main", &[false, true, false, false]),
             polyak: kernel(ADAM_WGSL, "polyak_main", &[false, true, false, false]),
+            squash_sample: kernel(SQUASH_WGSL, "sample_main", SQUASH_BINDINGS),
+            squash_backward: kernel(SQUASH_WGSL, "backward_main", SQUASH_BINDINGS),
             max_groups: device.limits().max_compute_workgroups_per_dimension,
         };
         if let Some(e) = pollster::block_on(scope.pop()) {
@@ -503,6 +552,32 @@ impl LearnerKernels {
             bytemuck::bytes_of(&p),
             &[dst, src, scratch.0, scratch.1],
             groups,
+        ))
+    }
+}
+
+impl LearnerKernels {
+    /// The squashed head's sample and backward ops over `rows` rows of `b`, with the log-std
+    /// clamp `ls_range`: `(sample, backward)`.
+    pub fn squash(
+        &self,
+        ctx: &GpuContext,
+        b: &SquashBuffers,
+        rows: u32,
+        ls_range: [f32; 2],
+    ) -> Result<(Op, Op)> {
+        let (groups, row_width) = self.grid(rows)?;
+        let p = SquashParams {
+            rows,
+            row_width,
+            ls_min: ls_range[0],
+            ls_max: ls_range[1],
+        };
+        let bufs = [b.head, b.eps, b.a, b.log_pi, b.d_a, b.d_log_pi, b.d_head];
+        let bytes = bytemuck::bytes_of(&p);
+        Ok((
+            self.op(ctx, &self.squash_sample, bytes, &bufs, groups),
+            self.op(ctx, &self.squash_backward, bytes, &bufs, groups),
         ))
     }
 }

@@ -14,8 +14,10 @@
 /// Action channels.
 pub const ACT: usize = 4;
 
-const LN_2PI_HALF: f32 = 0.918_938_5;
-const GUARD: f32 = 1e-6;
+/// ln(2 pi) / 2.
+pub const LN_2PI_HALF: f32 = 0.918_938_5;
+/// The guard inside the tanh correction's logarithm (SB3's).
+pub const GUARD: f32 = 1e-6;
 
 /// A batch of samples and what their backward pass needs.
 #[derive(Clone, Debug, Default)]
