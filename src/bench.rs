@@ -345,7 +345,7 @@ pub fn run_learner_bench(
             println!(
                 "| {sizes:?} | {b} | {cs:.3e} | {} | {} |",
                 ds.map_or("-".into(), |d| format!("{d:.3e}")),
-                ds.map_or("-".into(), |d| format!("{:.2}", d / cs))
+                ds.map_or("-".into(), |d| format!("{:.1e}", d / cs))
             );
         }
     }

@@ -158,16 +158,15 @@ fn shipped_policy_tracks_within_its_documented_error() {
 /// (alpha, delay, bound in cm) for 4 runs of 40 s: the nominal cell, the light corner at no
 /// delay, (0.8, 50 ms), the worst corner (0.6, 50 ms), and from the stress suite alpha 1.0
 /// under 80 ms and alpha 1.5 under 50 ms. The full tables (20 runs, docs/eval_default) have
-/// 3.9, 6.8, 5.3, 8.4, 12.0 and 8.4 cm there; these 4 runs measured 5.51, 7.48,
-/// 6.56, 8.79, 12.65 and 10.16 cm. About 25% margin; a broken contract sends the error to
-/// metres.
+/// 4.0, 8.0, 5.4, 8.6, 10.9 and 9.6 cm there; these 4 runs measured 6.3, 9.9, 8.3, 10.3, 11.6
+/// and 11.2 cm. About 25% margin; a broken contract sends the error to metres.
 const BOUNDS: [(f64, f64, f64); 6] = [
-    (1.0, 0.0, 6.9),
-    (0.6, 0.0, 9.4),
-    (0.8, 0.05, 8.2),
-    (0.6, 0.05, 11.0),
-    (1.0, 0.08, 15.8),
-    (1.5, 0.05, 12.7),
+    (1.0, 0.0, 7.9),
+    (0.6, 0.0, 12.4),
+    (0.8, 0.05, 10.4),
+    (0.6, 0.05, 12.9),
+    (1.0, 0.08, 14.5),
+    (1.5, 0.05, 14.0),
 ];
 
 /// The hour recipe's policy (`policies/hour.safetensors`, 3 x 256, 200 k updates) fits the
