@@ -3,7 +3,8 @@
 // Mirrors the CPU reference function by function and in the same order (src/rng.rs,
 // src/math.rs, src/env/{dynamics,target,observe,reward,kernel}.rs). The shared structs and
 // constants are not declared here: they are generated from the Rust definitions into
-// shaders/shared.wgsl, which is compiled before this file (src/wgsl.rs, tests/gpu_layout.rs).
+// shaders/shared.wgsl, which is compiled before this file (src/wgsl.rs, tests/gpu_layout.rs),
+// then shaders/rng.wgsl (the hash the learner's kernels use too).
 // Entry points: `reset_main` (episode 0 of every environment) and `step_main` (K steps per
 // dispatch, state kept in registers between them).
 
@@ -19,32 +20,11 @@ const TAU: f32 = 6.28318530717958647692;
 @group(0) @binding(6) var<storage, read_write> obs_out: array<f32>;
 @group(0) @binding(7) var<storage, read_write> infos: array<StepInfo>;
 
-// ---- rng (src/rng.rs) ----
-
-const C0: u32 = 0xA511E9B3u;
-const C1: u32 = 0x63D83595u;
-
-fn pcg4d(v_in: vec4<u32>) -> vec4<u32> {
-    var v = v_in * 1664525u + 1013904223u;
-    v.x += v.y * v.w;
-    v.y += v.z * v.x;
-    v.z += v.x * v.y;
-    v.w += v.y * v.z;
-    v = v ^ (v >> vec4<u32>(16u));
-    v.x += v.y * v.w;
-    v.y += v.z * v.x;
-    v.z += v.x * v.y;
-    v.w += v.y * v.z;
-    return v;
-}
+// ---- rng (src/rng.rs; the hash itself is shaders/rng.wgsl) ----
 
 fn draw_bits(env: u32, episode: u32, step: u32, stream: u32, block: u32) -> vec4<u32> {
     let k = pcg4d(vec4<u32>(sim.seed, env, episode, step));
-    return pcg4d(vec4<u32>(k.x ^ stream, k.y ^ block, k.z ^ C0, k.w ^ C1));
-}
-
-fn unit_uniform(x: u32) -> f32 {
-    return f32(x >> 8u) * (1.0 / 16777216.0);
+    return pcg4d(vec4<u32>(k.x ^ stream, k.y ^ block, k.z ^ RNG_C0, k.w ^ RNG_C1));
 }
 
 fn uniforms(env: u32, episode: u32, step: u32, stream: u32, block: u32) -> vec4<f32> {

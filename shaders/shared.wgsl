@@ -20,6 +20,9 @@ const STREAM_TARGET_STOP: u32 = 2u;
 const STREAM_TARGET_SHAPE: u32 = 3u;
 const STREAM_SPAWN: u32 = 4u;
 const STREAM_OBS_NOISE: u32 = 5u;
+const RNG_C0: u32 = 2769414579u;
+const RNG_C1: u32 = 1675113877u;
+const RNG_STREAM_SALT: u32 = 1592590336u;
 const SQUASH_LN_2PI_HALF: f32 = 0.9189385;
 const SQUASH_GUARD: f32 = 1e-6;
 
@@ -173,4 +176,15 @@ struct SquashParams {
     row_width: u32,
     ls_min: f32,
     ls_max: f32,
+}
+
+struct ReplayParams {
+    rows: u32,
+    len: u32,
+    width: u32,
+    row_width: u32,
+    seed: u32,
+    stream: u32,
+    counter_lo: u32,
+    counter_hi: u32,
 }

@@ -42,8 +42,12 @@ pub enum Stream {
     ObsNoise = 5,
 }
 
-const C0: u32 = 0xA511_E9B3;
-const C1: u32 = 0x63D8_3595;
+/// First key constant of the hash (shared with WGSL as `RNG_C0`).
+pub const C0: u32 = 0xA511_E9B3;
+/// Second key constant of the hash (shared with WGSL as `RNG_C1`).
+pub const C1: u32 = 0x63D8_3595;
+/// Mixed into a learner generator's stream word (shared with WGSL as `RNG_STREAM_SALT`).
+pub const STREAM_SALT: u32 = 0x5EED_0000;
 
 /// The `pcg4d` hash.
 #[inline]
@@ -134,7 +138,7 @@ impl CounterRng {
         self.counter += 1;
         let k = pcg4d([
             self.seed,
-            self.stream ^ 0x5EED_0000,
+            self.stream ^ STREAM_SALT,
             (c >> 32) as u32,
             c as u32,
         ]);

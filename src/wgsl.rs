@@ -99,6 +99,9 @@ pub fn shared_constants() -> Vec<(&'static str, u32)> {
         ("STREAM_TARGET_SHAPE", Stream::TargetShape as u32),
         ("STREAM_SPAWN", Stream::Spawn as u32),
         ("STREAM_OBS_NOISE", Stream::ObsNoise as u32),
+        ("RNG_C0", crate::rng::C0),
+        ("RNG_C1", crate::rng::C1),
+        ("RNG_STREAM_SALT", crate::rng::STREAM_SALT),
     ]
 }
 
@@ -111,7 +114,7 @@ pub fn shared_f32_constants() -> Vec<(&'static str, f32)> {
 /// The text of `shaders/shared.wgsl`: the shared constants and struct declarations.
 pub fn shared_declarations() -> String {
     use crate::env::{EnvState, EpisodeParams, SimParams, StepInfo};
-    use crate::gpu::learner::{AdamParams, LayerParams, MatmulParams, SquashParams};
+    use crate::gpu::learner::{AdamParams, LayerParams, MatmulParams, ReplayParams, SquashParams};
     use crate::gpu::DispatchParams;
     let mut s = String::from(
         "// Generated from the Rust definitions by `mavtrack::wgsl::shared_declarations` (src/wgsl.rs):\n\
@@ -133,6 +136,7 @@ pub fn shared_declarations() -> String {
         LayerParams::declaration(),
         AdamParams::declaration(),
         SquashParams::declaration(),
+        ReplayParams::declaration(),
     ] {
         s.push('\n');
         s.push_str(&decl);

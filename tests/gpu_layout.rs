@@ -4,7 +4,7 @@
 //! layouter on the whole kernel source). `UPDATE_WGSL=1` rewrites the checked-in file.
 
 use mavtrack::env::{EnvState, EpisodeParams, SimParams, StepInfo};
-use mavtrack::gpu::learner::{AdamParams, LayerParams, MatmulParams, SquashParams};
+use mavtrack::gpu::learner::{AdamParams, LayerParams, MatmulParams, ReplayParams, SquashParams};
 use mavtrack::gpu::DispatchParams;
 use mavtrack::wgsl::WgslStruct;
 use std::mem::size_of;
@@ -84,9 +84,9 @@ fn shared_structs_have_identical_layouts() {
 /// structs have the Rust layouts in the kernels that use them.
 #[test]
 fn learner_kernels_share_the_declarations_and_layouts() {
-    use mavtrack::gpu::learner::{ADAM_WGSL, MATMUL_WGSL, MLP_WGSL, SQUASH_WGSL};
+    use mavtrack::gpu::learner::{ADAM_WGSL, MATMUL_WGSL, MLP_WGSL, REPLAY_WGSL, SQUASH_WGSL};
     let shared = mavtrack::wgsl::shared_declarations();
-    for src in [MATMUL_WGSL, MLP_WGSL, ADAM_WGSL, SQUASH_WGSL] {
+    for src in [MATMUL_WGSL, MLP_WGSL, ADAM_WGSL, SQUASH_WGSL, REPLAY_WGSL] {
         assert!(src.starts_with(&shared));
     }
     let parse = |s: &str| naga::front::wgsl::parse_str(s).expect("the kernel parses");
@@ -94,7 +94,9 @@ fn learner_kernels_share_the_declarations_and_layouts() {
     check::<LayerParams>(&parse(MLP_WGSL));
     check::<AdamParams>(&parse(ADAM_WGSL));
     check::<SquashParams>(&parse(SQUASH_WGSL));
+    check::<ReplayParams>(&parse(REPLAY_WGSL));
     for size in [
+        size_of::<ReplayParams>(),
         size_of::<SquashParams>(),
         size_of::<MatmulParams>(),
         size_of::<LayerParams>(),

@@ -3,7 +3,8 @@
 //! matrix product against `nn::linalg::matmul` in every transpose and accumulate combination,
 //! an MLP's forward and backward passes against `nn::Mlp`, the squashed Gaussian head against
 //! `sac::squash`, Adam against `nn::Adam` over several steps, the Polyak average against
-//! `Mlp::polyak_from`.
+//! `Mlp::polyak_from`, minibatch indices against `CounterRng::fill_index` (exactly) and the
+//! gather against the rows they name.
 //!
 //! Tolerance: the same f32 operations, summed in another order (tiles of 16) and possibly
 //! fused: |gpu - cpu| <= TOL * (1 + |cpu|) with TOL = 1e-5 for products of up to a few hundred
@@ -300,4 +301,64 @@ fn the_squashed_head_on_the_device_equals_the_cpu_head() {
         }
     }
     assert_close_to(&strict_gpu, &strict_cpu, "head gradient", HEAD_TOL);
+}
+
+/// The device draws the minibatch indices the host's generator would, bit for bit, across a
+/// counter whose low word wraps, and gathers the rows they name.
+#[test]
+fn minibatch_indices_and_gather_on_the_device_equal_the_host_draws() {
+    let Some(ctx) = context() else { return };
+    let k = LearnerKernels::new(&ctx).unwrap();
+    let (rows, width) = (1001usize, 7usize);
+    for (len, counter) in [
+        (1_000_000u32, 0u64),
+        (37, (1u64 << 32) - 100),
+        (u32::MAX, 12345),
+    ] {
+        let mut rng = CounterRng::new(77, 3);
+        rng.counter = counter;
+        let mut want = vec![0usize; rows];
+        let mut host = rng;
+        host.fill_index(len as usize, &mut want);
+        let (idx, src, dst) = (
+            buffer(&ctx, "idx", rows),
+            buffer(&ctx, "unused src", 4),
+            buffer(&ctx, "unused dst", 4),
+        );
+        let op = k
+            .sample_index(&ctx, (&src, &idx, &dst), rows as u32, len, &rng)
+            .unwrap();
+        run(&ctx, &[&op]).unwrap();
+        let got: Vec<usize> = read_f32(&ctx, &idx, rows)
+            .unwrap()
+            .iter()
+            .map(|x| x.to_bits() as usize)
+            .collect();
+        assert_eq!(got, want, "len {len}, counter {counter}");
+        assert_eq!(host.counter, counter + rows.div_ceil(4) as u64);
+    }
+    // Gather rows of a small table by indices drawn into it.
+    let n = 50usize;
+    let table = uniform(n * width, 15);
+    let rng = CounterRng::new(78, 3);
+    let mut idx_host = vec![0usize; rows];
+    let mut host = rng;
+    host.fill_index(n, &mut idx_host);
+    let (src, idx, dst) = (
+        buffer_from(&ctx, "table", &table),
+        buffer(&ctx, "idx", rows),
+        buffer(&ctx, "batch", rows * width),
+    );
+    let sample = k
+        .sample_index(&ctx, (&src, &idx, &dst), rows as u32, n as u32, &rng)
+        .unwrap();
+    let gather = k
+        .gather(&ctx, (&src, &idx, &dst), rows as u32, width as u32)
+        .unwrap();
+    run(&ctx, &[&sample, &gather]).unwrap();
+    let want: Vec<f32> = idx_host
+        .iter()
+        .flat_map(|&i| table[i * width..(i + 1) * width].iter().copied())
+        .collect();
+    assert_eq!(read_f32(&ctx, &dst, rows * width).unwrap(), want);
 }

@@ -1,10 +1,12 @@
 //! The device learner's building blocks: the WGSL kernels of `shaders/matmul.wgsl`,
-//! `shaders/mlp.wgsl`, `shaders/squash.wgsl` and `shaders/adam.wgsl` as recorded dispatches ([`Op`]) over device
+//! `shaders/mlp.wgsl`, `shaders/squash.wgsl`, `shaders/adam.wgsl` and `shaders/replay.wgsl`
+//! (minibatch sampling from the counter-based generator, and the gather) as recorded dispatches ([`Op`]) over device
 //! buffers, and an MLP whose forward and backward passes are such recordings ([`GpuMlp`]).
 //! A pass is recorded once, with its bind groups, and encoded into one command buffer as many
 //! times as it runs; nothing goes back to the host but what a caller reads
 //! ([`read_f32`]). Each kernel equals its CPU reference (`nn::linalg::matmul`, `nn::Mlp`,
-//! `sac::squash`, `nn::Adam`) within f32 rounding: `tests/gpu_learner.rs`.
+//! `sac::squash`, `nn::Adam`, `rng::CounterRng::fill_index`) within f32 rounding (the indices
+//! exactly): `tests/gpu_learner.rs`.
 
 use super::GpuContext;
 use crate::nn::{Adam, Mlp};
@@ -128,6 +130,37 @@ pub struct SquashBuffers<'a> {
     /// dL/dhead.
     pub d_head: &'a wgpu::Buffer,
 }
+
+crate::gpu_shared! {
+    /// Minibatch sampling and gathering (`shaders/replay.wgsl`).
+    #[repr(C)]
+    #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+    pub struct ReplayParams {
+        /// Slots of the minibatch.
+        pub rows: u32,
+        /// Rows to draw from (the buffer's fill).
+        pub len: u32,
+        /// Floats per gathered row.
+        pub width: u32,
+        /// Invocations per row of the 2-D dispatch grid.
+        pub row_width: u32,
+        /// The generator's seed.
+        pub seed: u32,
+        /// Its stream.
+        pub stream: u32,
+        /// Low word of its counter at the first slot's block.
+        pub counter_lo: u32,
+        /// High word.
+        pub counter_hi: u32,
+    }
+}
+
+/// The minibatch kernels: the shared declarations, the hash, then `shaders/replay.wgsl`.
+pub const REPLAY_WGSL: &str = concat!(
+    include_str!("../../shaders/shared.wgsl"),
+    include_str!("../../shaders/rng.wgsl"),
+    include_str!("../../shaders/replay.wgsl")
+);
 
 /// The squashed-head kernels: the shared declarations, then `shaders/squash.wgsl`.
 pub const SQUASH_WGSL: &str = concat!(
@@ -261,6 +294,8 @@ pub struct LearnerKernels {
     polyak: Kernel,
     squash_sample: Kernel,
     squash_backward: Kernel,
+    sample_index: Kernel,
+    gather: Kernel,
     max_groups: u32,
 }
 
@@ -317,6 +352,8 @@ impl LearnerKernels {
             polyak: kernel(ADAM_WGSL, "polyak_main", &[false, true, false, false]),
             squash_sample: kernel(SQUASH_WGSL, "sample_main", SQUASH_BINDINGS),
             squash_backward: kernel(SQUASH_WGSL, "backward_main", SQUASH_BINDINGS),
+            sample_index: kernel(REPLAY_WGSL, "sample_index_main", &[true, false, false]),
+            gather: kernel(REPLAY_WGSL, "gather_main", &[true, false, false]),
             max_groups: device.limits().max_compute_workgroups_per_dimension,
         };
         if let Some(e) = pollster::block_on(scope.pop()) {
@@ -578,6 +615,65 @@ impl LearnerKernels {
         Ok((
             self.op(ctx, &self.squash_sample, bytes, &bufs, groups),
             self.op(ctx, &self.squash_backward, bytes, &bufs, groups),
+        ))
+    }
+}
+
+impl LearnerKernels {
+    /// The minibatch of `rows` indices into `len` rows that `rng` would draw next
+    /// ([`crate::rng::CounterRng::fill_index`]), written into `idx` as u32 (`src`, `dst`: the
+    /// layout's other two bindings, two other buffers, untouched). The host advances its
+    /// generator by `rows.div_ceil(4)` blocks.
+    #[allow(clippy::too_many_arguments)] // the layout's three buffers, the sizes and the generator
+    pub fn sample_index(
+        &self,
+        ctx: &GpuContext,
+        (src, idx, dst): (&wgpu::Buffer, &wgpu::Buffer, &wgpu::Buffer),
+        rows: u32,
+        len: u32,
+        rng: &crate::rng::CounterRng,
+    ) -> Result<Op> {
+        let (groups, row_width) = self.grid(rows)?;
+        let p = ReplayParams {
+            rows,
+            len,
+            row_width,
+            seed: rng.seed,
+            stream: rng.stream,
+            counter_lo: rng.counter as u32,
+            counter_hi: (rng.counter >> 32) as u32,
+            ..Default::default()
+        };
+        Ok(self.op(
+            ctx,
+            &self.sample_index,
+            bytemuck::bytes_of(&p),
+            &[src, idx, dst],
+            groups,
+        ))
+    }
+
+    /// `dst[r, :] = src[idx[r], :]` for `rows` rows of `width` floats.
+    pub fn gather(
+        &self,
+        ctx: &GpuContext,
+        (src, idx, dst): (&wgpu::Buffer, &wgpu::Buffer, &wgpu::Buffer),
+        rows: u32,
+        width: u32,
+    ) -> Result<Op> {
+        let (groups, row_width) = self.grid(rows * width)?;
+        let p = ReplayParams {
+            rows,
+            width,
+            row_width,
+            ..Default::default()
+        };
+        Ok(self.op(
+            ctx,
+            &self.gather,
+            bytemuck::bytes_of(&p),
+            &[src, idx, dst],
+            groups,
         ))
     }
 }
