@@ -4,7 +4,7 @@
 //
 // Bindings (group 0): 0 `p: AdamParams` (uniform), 1 `params` (read_write), 2 `grad` (read:
 // the gradient for `adam_main`, the source parameters for `polyak_main`), 3 `m`, 4 `v`
-// (read_write: the moments).
+// (read_write: the moments, `adam_main` only).
 
 @group(0) @binding(0) var<uniform> p: AdamParams;
 @group(0) @binding(1) var<storage, read_write> params: array<f32>;

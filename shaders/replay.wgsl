@@ -3,12 +3,13 @@
 // learner generator (seed, stream), bits = pcg4d(pcg4d([seed, stream ^ SALT, c_hi, c_lo]) ^
 // [C0, 0, C1, 0]), and the index is the high word of bits * len (multiply-shift).
 //
-// Bindings (group 0): 0 `p: ReplayParams` (uniform), 1 `src` (read: rows of `width` floats),
-// 2 `idx` (read_write: `rows` indices), 3 `dst` (read_write: `rows` x `width` floats).
+// Bindings (group 0): 0 `p: ReplayParams` (uniform), 1 `idx` (read_write: `rows` indices),
+// 2 `src` (read: rows of `width` floats), 3 `dst` (read_write: `rows` x `width` floats);
+// `sample_index_main` uses the first two only.
 
 @group(0) @binding(0) var<uniform> p: ReplayParams;
-@group(0) @binding(1) var<storage, read> src: array<f32>;
-@group(0) @binding(2) var<storage, read_write> idx: array<u32>;
+@group(0) @binding(1) var<storage, read_write> idx: array<u32>;
+@group(0) @binding(2) var<storage, read> src: array<f32>;
 @group(0) @binding(3) var<storage, read_write> dst: array<f32>;
 
 // The high 32 bits of the 64-bit product a b.

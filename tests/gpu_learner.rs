@@ -191,7 +191,7 @@ fn adam_and_polyak_on_the_device_equal_the_cpu_steps() {
         buffer_from(&ctx, "source", &src.params),
     );
     let len = dst.params.len() as u32;
-    let op = k.polyak(&ctx, &gd, &gs, (&gm, &gv), len, 0.005).unwrap();
+    let op = k.polyak(&ctx, &gd, &gs, len, 0.005).unwrap();
     run(&ctx, &[&op]).unwrap();
     dst.polyak_from(&src, 0.005);
     assert_close(
@@ -320,14 +320,8 @@ fn minibatch_indices_and_gather_on_the_device_equal_the_host_draws() {
         let mut want = vec![0usize; rows];
         let mut host = rng;
         host.fill_index(len as usize, &mut want);
-        let (idx, src, dst) = (
-            buffer(&ctx, "idx", rows),
-            buffer(&ctx, "unused src", 4),
-            buffer(&ctx, "unused dst", 4),
-        );
-        let op = k
-            .sample_index(&ctx, (&src, &idx, &dst), rows as u32, len, &rng)
-            .unwrap();
+        let idx = buffer(&ctx, "idx", rows);
+        let op = k.sample_index(&ctx, &idx, rows as u32, len, &rng).unwrap();
         run(&ctx, &[&op]).unwrap();
         let got: Vec<usize> = read_f32(&ctx, &idx, rows)
             .unwrap()
@@ -350,10 +344,10 @@ fn minibatch_indices_and_gather_on_the_device_equal_the_host_draws() {
         buffer(&ctx, "batch", rows * width),
     );
     let sample = k
-        .sample_index(&ctx, (&src, &idx, &dst), rows as u32, n as u32, &rng)
+        .sample_index(&ctx, &idx, rows as u32, n as u32, &rng)
         .unwrap();
     let gather = k
-        .gather(&ctx, (&src, &idx, &dst), rows as u32, width as u32)
+        .gather(&ctx, (&idx, &src, &dst), rows as u32, width as u32)
         .unwrap();
     run(&ctx, &[&sample, &gather]).unwrap();
     let want: Vec<f32> = idx_host

@@ -13,6 +13,49 @@ use crate::sac::squash::ACT;
 use anyhow::{bail, ensure, Context, Result};
 use std::path::Path;
 
+/// The actor's layers as the exports compute them: `(n_in, n_out, W [n_in, n_out], b [n_out])`
+/// in [`crate::nn::Mlp`]'s layout, the last cut to its mean columns (the log-std half is
+/// unused when acting).
+pub fn mean_head_layers(policy: &Policy) -> Vec<(usize, usize, Vec<f32>, Vec<f32>)> {
+    let mlp = &policy.actor;
+    (0..mlp.num_layers())
+        .map(|l| {
+            let (n_in, n_out) = (mlp.sizes[l], mlp.sizes[l + 1]);
+            let (w, b) = mlp.layer_offsets(l);
+            let keep = if l + 1 == mlp.num_layers() {
+                ACT
+            } else {
+                n_out
+            };
+            let weights = (0..n_in)
+                .flat_map(|i| {
+                    mlp.params[w + i * n_out..w + i * n_out + keep]
+                        .iter()
+                        .copied()
+                })
+                .collect();
+            (n_in, keep, weights, mlp.params[b..b + keep].to_vec())
+        })
+        .collect()
+}
+
+/// `header` then `rows` (one per chunk of `width` floats, shortest round-trip text) as a CSV
+/// file, written atomically.
+fn write_csv<'a>(
+    path: &Path,
+    header: impl IntoIterator<Item = &'a str>,
+    values: &[f32],
+    width: usize,
+) -> Result<()> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record(header)?;
+    for row in values.chunks_exact(width) {
+        w.write_record(row.iter().map(|x| format!("{x:?}")))?;
+    }
+    let bytes = w.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?;
+    crate::store::atomic_write(path, &bytes)
+}
+
 /// The actions the vehicle receives for a batch of observations: [`Policy::act`] (scale,
 /// trim) saturated to [-1, 1], as the environment saturates them.
 pub fn vehicle_action(policy: &mut Policy, obs: &[f32], actions: &mut [f32]) {
@@ -80,13 +123,7 @@ pub fn act_csv(policy: &mut Policy, obs_csv: &Path, out_csv: &Path) -> Result<us
     let rows = obs.len() / policy.actor.input_dim();
     let mut actions = vec![0.0f32; rows * ACT];
     vehicle_action(policy, &obs, &mut actions);
-    let mut w = csv::Writer::from_writer(Vec::new());
-    w.write_record(contract::ACTION_NAMES)?;
-    for row in actions.chunks_exact(ACT) {
-        w.write_record(row.iter().map(|x| format!("{x:?}")))?;
-    }
-    let bytes = w.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?;
-    crate::store::atomic_write(out_csv, &bytes)?;
+    write_csv(out_csv, contract::ACTION_NAMES, &actions, ACT)?;
     Ok(rows)
 }
 
@@ -118,15 +155,14 @@ pub fn record_episode(
 
 /// Observations as CSV with the contract's column names, one row each.
 pub fn write_observations(policy: &Policy, obs: &[f32], path: &Path) -> Result<()> {
-    let mut w = csv::Writer::from_writer(Vec::new());
-    w.write_record(
-        contract::observation(policy)
-            .iter()
-            .map(|e| e.name.as_str()),
-    )?;
-    for row in obs.chunks_exact(policy.actor.input_dim()) {
-        w.write_record(row.iter().map(|x| format!("{x:?}")))?;
-    }
-    let bytes = w.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?;
-    crate::store::atomic_write(path, &bytes)
+    let names: Vec<String> = contract::observation(policy)
+        .into_iter()
+        .map(|e| e.name)
+        .collect();
+    write_csv(
+        path,
+        names.iter().map(String::as_str),
+        obs,
+        policy.actor.input_dim(),
+    )
 }

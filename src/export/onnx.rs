@@ -83,30 +83,20 @@ pub fn model(policy: &Policy) -> Result<ModelProto> {
     );
     let mut g = GraphProto::new();
     g.name = "mavtrack_policy".into();
-    let layers = mlp.num_layers();
+    let layers = super::mean_head_layers(policy);
     let mut x = INPUT.to_string();
-    for l in 0..layers {
-        let (n_in, n_out) = (mlp.sizes[l], mlp.sizes[l + 1]);
-        let (w, b) = mlp.layer_offsets(l);
-        let keep = if l + 1 == layers { ACT } else { n_out };
-        let weights: Vec<f32> = (0..n_in)
-            .flat_map(|i| {
-                mlp.params[w + i * n_out..w + i * n_out + keep]
-                    .iter()
-                    .copied()
-            })
-            .collect();
+    for (l, (n_in, n_out, w, b)) in layers.iter().enumerate() {
+        let last = l + 1 == layers.len();
         let (wn, bn) = (format!("W{l}"), format!("B{l}"));
-        g.initializer.push(tensor(&wn, &[n_in, keep], &weights));
-        g.initializer
-            .push(tensor(&bn, &[keep], &mlp.params[b..b + keep]));
-        let z = if l + 1 == layers {
+        g.initializer.push(tensor(&wn, &[*n_in, *n_out], w));
+        g.initializer.push(tensor(&bn, &[*n_out], b));
+        let z = if last {
             "mu".to_string()
         } else {
             format!("z{l}")
         };
         g.node.push(node("Gemm", &[&x, &wn, &bn], &z));
-        if l + 1 < layers {
+        if !last {
             let h = format!("h{}", l + 1);
             g.node.push(node("Relu", &[&z], &h));
             x = h;

@@ -32,11 +32,7 @@ crate::gpu_shared! {
 /// The WGSL source of the environment kernel: the declarations generated from the Rust
 /// definitions (`shaders/shared.wgsl`, see [`crate::wgsl`]), the hash (`shaders/rng.wgsl`),
 /// then the kernel.
-pub const ENV_WGSL: &str = concat!(
-    include_str!("../../shaders/shared.wgsl"),
-    include_str!("../../shaders/rng.wgsl"),
-    include_str!("../../shaders/env.wgsl")
-);
+pub const ENV_WGSL: &str = kernel_source!("rng.wgsl", "env.wgsl");
 
 const WORKGROUP: u32 = 64;
 

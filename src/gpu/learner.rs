@@ -156,33 +156,17 @@ crate::gpu_shared! {
 }
 
 /// The minibatch kernels: the shared declarations, the hash, then `shaders/replay.wgsl`.
-pub const REPLAY_WGSL: &str = concat!(
-    include_str!("../../shaders/shared.wgsl"),
-    include_str!("../../shaders/rng.wgsl"),
-    include_str!("../../shaders/replay.wgsl")
-);
+pub const REPLAY_WGSL: &str = kernel_source!("rng.wgsl", "replay.wgsl");
 
 /// The squashed-head kernels: the shared declarations, then `shaders/squash.wgsl`.
-pub const SQUASH_WGSL: &str = concat!(
-    include_str!("../../shaders/shared.wgsl"),
-    include_str!("../../shaders/squash.wgsl")
-);
+pub const SQUASH_WGSL: &str = kernel_source!("squash.wgsl");
 
 /// The matrix-product kernel: the shared declarations, then `shaders/matmul.wgsl`.
-pub const MATMUL_WGSL: &str = concat!(
-    include_str!("../../shaders/shared.wgsl"),
-    include_str!("../../shaders/matmul.wgsl")
-);
+pub const MATMUL_WGSL: &str = kernel_source!("matmul.wgsl");
 /// The layer kernels: the shared declarations, then `shaders/mlp.wgsl`.
-pub const MLP_WGSL: &str = concat!(
-    include_str!("../../shaders/shared.wgsl"),
-    include_str!("../../shaders/mlp.wgsl")
-);
+pub const MLP_WGSL: &str = kernel_source!("mlp.wgsl");
 /// The optimiser kernels: the shared declarations, then `shaders/adam.wgsl`.
-pub const ADAM_WGSL: &str = concat!(
-    include_str!("../../shaders/shared.wgsl"),
-    include_str!("../../shaders/adam.wgsl")
-);
+pub const ADAM_WGSL: &str = kernel_source!("adam.wgsl");
 
 const TILE: u32 = 16;
 const WORKGROUP: u32 = 64;
@@ -349,11 +333,11 @@ impl LearnerKernels {
             relu_mask: kernel(MLP_WGSL, "relu_mask_main", &[false, false]),
             bias_grad: kernel(MLP_WGSL, "bias_grad_main", &[false, false]),
             adam: kernel(ADAM_WGSL, "adam_main", &[false, true, false, false]),
-            polyak: kernel(ADAM_WGSL, "polyak_main", &[false, true, false, false]),
+            polyak: kernel(ADAM_WGSL, "polyak_main", &[false, true]),
             squash_sample: kernel(SQUASH_WGSL, "sample_main", SQUASH_BINDINGS),
             squash_backward: kernel(SQUASH_WGSL, "backward_main", SQUASH_BINDINGS),
-            sample_index: kernel(REPLAY_WGSL, "sample_index_main", &[true, false, false]),
-            gather: kernel(REPLAY_WGSL, "gather_main", &[true, false, false]),
+            sample_index: kernel(REPLAY_WGSL, "sample_index_main", &[false]),
+            gather: kernel(REPLAY_WGSL, "gather_main", &[false, true, false]),
             max_groups: device.limits().max_compute_workgroups_per_dimension,
         };
         if let Some(e) = pollster::block_on(scope.pop()) {
@@ -564,15 +548,12 @@ impl LearnerKernels {
             .write_buffer(&op.params, 0, bytemuck::bytes_of(&p));
     }
 
-    /// `dst += tau (src - dst)` over `n` elements. `scratch` stands in for the moment bindings
-    /// the optimiser layout shares (any two buffers, untouched).
-    #[allow(clippy::too_many_arguments)] // the layout's four vectors, the size and tau
+    /// `dst += tau (src - dst)` over `n` elements.
     pub fn polyak(
         &self,
         ctx: &GpuContext,
         dst: &wgpu::Buffer,
         src: &wgpu::Buffer,
-        scratch: (&wgpu::Buffer, &wgpu::Buffer),
         n: u32,
         tau: f32,
     ) -> Result<Op> {
@@ -587,7 +568,7 @@ impl LearnerKernels {
             ctx,
             &self.polyak,
             bytemuck::bytes_of(&p),
-            &[dst, src, scratch.0, scratch.1],
+            &[dst, src],
             groups,
         ))
     }
@@ -621,14 +602,12 @@ impl LearnerKernels {
 
 impl LearnerKernels {
     /// The minibatch of `rows` indices into `len` rows that `rng` would draw next
-    /// ([`crate::rng::CounterRng::fill_index`]), written into `idx` as u32 (`src`, `dst`: the
-    /// layout's other two bindings, two other buffers, untouched). The host advances its
-    /// generator by `rows.div_ceil(4)` blocks.
-    #[allow(clippy::too_many_arguments)] // the layout's three buffers, the sizes and the generator
+    /// ([`crate::rng::CounterRng::fill_index`]), written into `idx` as u32. The host advances
+    /// its generator by `rows.div_ceil(4)` blocks.
     pub fn sample_index(
         &self,
         ctx: &GpuContext,
-        (src, idx, dst): (&wgpu::Buffer, &wgpu::Buffer, &wgpu::Buffer),
+        idx: &wgpu::Buffer,
         rows: u32,
         len: u32,
         rng: &crate::rng::CounterRng,
@@ -648,7 +627,7 @@ impl LearnerKernels {
             ctx,
             &self.sample_index,
             bytemuck::bytes_of(&p),
-            &[src, idx, dst],
+            &[idx],
             groups,
         ))
     }
@@ -657,7 +636,7 @@ impl LearnerKernels {
     pub fn gather(
         &self,
         ctx: &GpuContext,
-        (src, idx, dst): (&wgpu::Buffer, &wgpu::Buffer, &wgpu::Buffer),
+        (idx, src, dst): (&wgpu::Buffer, &wgpu::Buffer, &wgpu::Buffer),
         rows: u32,
         width: u32,
     ) -> Result<Op> {
@@ -672,7 +651,7 @@ impl LearnerKernels {
             ctx,
             &self.gather,
             bytemuck::bytes_of(&p),
-            &[src, idx, dst],
+            &[idx, src, dst],
             groups,
         ))
     }

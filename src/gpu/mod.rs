@@ -5,6 +5,17 @@
 //! Device acquisition is separate from everything that uses a device, so tests and tools can
 //! bring their own ([`GpuContext::from_adapter`]).
 
+/// A kernel's WGSL source: the generated shared declarations (`shaders/shared.wgsl`), then
+/// the named files of `shaders/`, in order.
+macro_rules! kernel_source {
+    ($($file:literal),+) => {
+        concat!(
+            include_str!("../../shaders/shared.wgsl"),
+            $(include_str!(concat!("../../shaders/", $file))),+
+        )
+    };
+}
+
 mod env;
 pub mod learner;
 

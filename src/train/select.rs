@@ -7,10 +7,9 @@
 //! runs fail moves it a lot.
 
 use crate::config::Config;
-use crate::eval::{cell_config, run_cell, Controller};
+use crate::eval::{run_grid, Controller};
 use crate::sac::policy::Policy;
 use anyhow::Result;
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// What the selection cells measured of one policy.
@@ -36,22 +35,20 @@ impl SelectScore {
     }
 }
 
-/// The selection cells of `config`'s run, flown by `policy` taken at update `updates`; in
-/// parallel over cells (the numbers do not depend on the thread count).
+/// The selection cells of `config`'s run, flown by `policy` taken at update `updates`: the
+/// evaluation grid ([`run_grid`], parallel over cells) on the selection cells, runs and seed.
 pub fn select_score(config: &Config, policy: &Policy, updates: u64) -> Result<SelectScore> {
     let t = &config.train;
     let mut base = config.clone();
     base.eval.seed = t.select_seed;
-    let ctrl = Controller::Policy(Box::new(policy.clone()));
-    let cells: Vec<(f64, f64)> = t
-        .select_delays
-        .iter()
-        .flat_map(|&d| t.select_alphas.iter().map(move |&a| (a, d)))
-        .collect();
-    let results = cells
-        .par_iter()
-        .map(|&(a, d)| run_cell(&cell_config(&base, a, d), &ctrl, t.select_runs, None).map(|r| r.0))
-        .collect::<Result<Vec<_>>>()?;
+    base.eval.runs = t.select_runs;
+    base.eval.alphas.clone_from(&t.select_alphas);
+    base.eval.delays.clone_from(&t.select_delays);
+    let results = run_grid(
+        &base,
+        &[Controller::Policy(Box::new(policy.clone()))],
+        false,
+    )?;
     // Geometric means; a cell's errors are positive (a cell whose runs all diverged at the
     // first step has no steps: its mean is 0 and its median infinite).
     let geo = |f: fn(&crate::eval::CellResult) -> f64| {
