@@ -23,6 +23,7 @@ const STREAM_OBS_NOISE: u32 = 5u;
 const RNG_C0: u32 = 2769414579u;
 const RNG_C1: u32 = 1675113877u;
 const RNG_STREAM_SALT: u32 = 1592590336u;
+const STAT_ALPHA: u32 = 5u;
 const SQUASH_LN_2PI_HALF: f32 = 0.9189385;
 const SQUASH_GUARD: f32 = 1e-6;
 
@@ -163,8 +164,8 @@ struct LayerParams {
 struct AdamParams {
     n: u32,
     row_width: u32,
-    step: f32,
-    bc2: f32,
+    lr: f32,
+    pad0: f32,
     beta1: f32,
     beta2: f32,
     eps: f32,
@@ -187,4 +188,23 @@ struct ReplayParams {
     stream: u32,
     counter_lo: u32,
     counter_hi: u32,
+}
+
+struct SacParams {
+    rows: u32,
+    row_width: u32,
+    cols: u32,
+    src_stride: u32,
+    src_col: u32,
+    dst_stride: u32,
+    dst_col: u32,
+    mode: u32,
+    slot: u32,
+    batch_rows: u32,
+    lambda_t: f32,
+    lambda_s: f32,
+    gamma: f32,
+    scale: f32,
+    offset: f32,
+    batch: f32,
 }

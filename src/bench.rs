@@ -263,6 +263,114 @@ pub fn run_sac_bench(
     Ok(rows)
 }
 
+/// Calls of `f` per second over at least `min_time` and 3 calls, after one warm-up call.
+fn calls_per_sec(min_time: Duration, f: &mut dyn FnMut() -> Result<()>) -> Result<f64> {
+    f()?;
+    let t0 = Instant::now();
+    let mut n = 0usize;
+    while t0.elapsed() < min_time || n < 3 {
+        f()?;
+        n += 1;
+    }
+    Ok(n as f64 / t0.elapsed().as_secs_f64())
+}
+
+/// Whole SAC updates per second of `config`'s recipe at `batch` rows: `Sac::update` on the CPU
+/// (every core) and `gpu::sac::GpuSac` on the device, `per_submit` updates recorded in one
+/// command buffer (the same minibatch and noise each time: the kernels' cost, not sampling's).
+pub fn update_steps_per_sec(
+    config: &Config,
+    ctx: Option<&crate::gpu::GpuContext>,
+    batch: usize,
+    per_submit: usize,
+    min_time: Duration,
+) -> Result<(f64, Option<f64>)> {
+    use crate::gpu::learner::{run, LearnerKernels};
+    use crate::gpu::sac::GpuSac;
+    use crate::rng::CounterRng;
+    use crate::sac::{Batch, Sac};
+    let sim = crate::env::SimParams::from_config(config);
+    let d = sim.actor_obs_dim();
+    let mut rng = CounterRng::new(config.seed, 97);
+    let mut normal = |n: usize| {
+        let mut v = vec![0.0f32; n];
+        rng.fill_normal(&mut v);
+        v
+    };
+    let c = crate::env::CRITIC_OBS_DIM;
+    let minibatch = Batch {
+        len: batch,
+        obs: normal(batch * d),
+        critic_obs: normal(batch * c),
+        actions: normal(batch * 4).iter().map(|x| x.tanh()).collect(),
+        rewards: normal(batch),
+        terminated: vec![0.0; batch],
+        next_obs: normal(batch * d),
+        next_critic_obs: normal(batch * c),
+    };
+    let mut sac = Sac::new(&config.sac, d, &mut rng);
+    let timed = |f: &mut dyn FnMut() -> Result<()>, per_call: usize| -> Result<f64> {
+        Ok(calls_per_sec(min_time, f)? * per_call as f64)
+    };
+    let cpu = timed(
+        &mut || {
+            sac.update(&minibatch, &mut rng);
+            Ok(())
+        },
+        1,
+    )?;
+    let Some(ctx) = ctx else {
+        return Ok((cpu, None));
+    };
+    let k = LearnerKernels::new(ctx)?;
+    let g = GpuSac::new(ctx, &k, &sac, batch)?;
+    g.write_batch(ctx, &minibatch);
+    let mut noise = CounterRng::new(config.seed, 96);
+    let mut draw = |n: usize| {
+        let mut v = vec![0.0f32; n];
+        noise.fill_normal(&mut v);
+        v
+    };
+    let (next, pi, smooth) = (draw(batch * 4), draw(batch * 4), draw(g.smooth_noise_len()));
+    g.write_noise(ctx, &next, &pi, &smooth);
+    let one = g.update_ops();
+    let ops: Vec<&crate::gpu::learner::Op> =
+        (0..per_submit).flat_map(|_| one.iter().copied()).collect();
+    let device = timed(&mut || run(ctx, &ops), per_submit)?;
+    Ok((cpu, Some(device)))
+}
+
+/// Print whole SAC updates per second and gradient samples per second (updates/s x batch) of
+/// `config`'s recipe on the CPU and the device over `batches`.
+pub fn run_update_bench(
+    config: &Config,
+    ctx: Option<&crate::gpu::GpuContext>,
+    batches: &[usize],
+    per_submit: usize,
+    min_time: Duration,
+) -> Result<()> {
+    let adapter = ctx.map_or("none".to_string(), |c| {
+        format!("{} ({:?})", c.info.name, c.info.backend)
+    });
+    println!(
+        "one SAC update (actor {:?}, critics {:?}); CPU: Sac::update on every core; device: {adapter}, {per_submit} per command buffer",
+        config.sac.actor_hidden, config.sac.critic_hidden
+    );
+    println!("| batch | CPU updates/s | CPU samples/s | device updates/s | device samples/s | device / CPU |");
+    println!("|---:|---:|---:|---:|---:|---:|");
+    for &b in batches {
+        let (cpu, dev) = update_steps_per_sec(config, ctx, b, per_submit, min_time)?;
+        println!(
+            "| {b} | {cpu:.1} | {:.3e} | {} | {} | {} |",
+            cpu * b as f64,
+            dev.map_or("-".into(), |d| format!("{d:.2}")),
+            dev.map_or("-".into(), |d| format!("{:.3e}", d * b as f64)),
+            dev.map_or("-".into(), |d| format!("{:.1e}", d / cpu))
+        );
+    }
+    Ok(())
+}
+
 /// One network step, forward + backward + Adam, per second for an MLP `sizes` at `batch` rows:
 /// on the CPU (`nn::Mlp`, one thread, as the learner runs each network) and on the device
 /// (`gpu::learner::GpuMlp`, one command buffer per step, waited for).
@@ -281,16 +389,7 @@ pub fn mlp_steps_per_sec(
     let mut d_out = vec![0.0f32; batch * sizes[sizes.len() - 1]];
     rng.fill_normal(&mut x);
     rng.fill_normal(&mut d_out);
-    let timed = |f: &mut dyn FnMut() -> Result<()>| -> Result<f64> {
-        f()?;
-        let t0 = Instant::now();
-        let mut n = 0usize;
-        while t0.elapsed() < min_time || n < 3 {
-            f()?;
-            n += 1;
-        }
-        Ok(n as f64 / t0.elapsed().as_secs_f64())
-    };
+    let timed = |f: &mut dyn FnMut() -> Result<()>| calls_per_sec(min_time, f);
     let mut opt = Adam::new(mlp.params.len(), 3e-4);
     let (mut ws, mut grad) = (Activations::default(), vec![0.0f32; mlp.params.len()]);
     let cpu = timed(&mut || {
@@ -312,13 +411,13 @@ pub fn mlp_steps_per_sec(
         crate::gpu::learner::buffer(ctx, "m", n),
         crate::gpu::learner::buffer(ctx, "v", n),
     );
-    let adam = k.adam(ctx, &opt, &g.params, &g.grad, &m, &v, n as u32)?;
-    let mut t = 0u64;
+    let powers = k.adam_powers(ctx, &opt);
+    let tick = k.adam_tick(ctx, &opt, &powers);
+    let adam = k.adam(ctx, &opt, (&g.params, &g.grad), (&m, &v), &powers, n as u32)?;
     let device = timed(&mut || {
-        t += 1;
-        k.set_adam(ctx, &adam, &opt, n as u32, t);
         let mut ops = g.forward_ops();
         ops.extend(g.backward_ops());
+        ops.push(&tick);
         ops.push(&adam);
         run(ctx, &ops)
     })?;

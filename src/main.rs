@@ -304,6 +304,25 @@ impl ControllerArgs {
 
 #[derive(Subcommand)]
 enum BenchWhat {
+    /// Whole SAC updates per second (and gradient samples per second) of a recipe: the CPU
+    /// learner against the device update (`gpu::sac::GpuSac`).
+    Update {
+        /// Config file (TOML): its [sac] section is the recipe.
+        #[arg(long, default_value = "configs/default.toml")]
+        config: PathBuf,
+        /// Batch sizes, comma separated.
+        #[arg(long, value_delimiter = ',', default_value = "128,1024,4096")]
+        batches: Vec<usize>,
+        /// Updates recorded in one command buffer on the device.
+        #[arg(long, default_value_t = 8)]
+        per_submit: usize,
+        /// Seconds per cell.
+        #[arg(long, default_value_t = 1.0)]
+        seconds: f64,
+        /// wgpu adapter index or name substring (`mavtrack info`); default: the preferred one.
+        #[arg(long)]
+        adapter: Option<String>,
+    },
     /// Gradient samples per second of one network step (forward, backward, Adam) on the CPU
     /// and on the device learner's kernels, at the default and the paper's network sizes.
     Learner {
@@ -352,6 +371,17 @@ enum BenchWhat {
         #[arg(long)]
         cpu_only: bool,
     },
+}
+
+/// The device a benchmark compares with the CPU, or none (said on stderr) without one.
+fn bench_device(adapter: Option<&str>) -> Option<mavtrack::gpu::GpuContext> {
+    match mavtrack::gpu::GpuContext::open(adapter) {
+        Ok(c) => Some(c),
+        Err(e) => {
+            eprintln!("no device: {e:#}; CPU only");
+            None
+        }
+    }
 }
 
 /// A CLI override: replace `slot` when the flag was given.
@@ -688,16 +718,40 @@ fn run(cli: Cli) -> Result<()> {
                     adapter,
                 },
         } => {
-            let ctx = match mavtrack::gpu::GpuContext::open(adapter.as_deref()) {
-                Ok(c) => Some(c),
-                Err(e) => {
-                    eprintln!("no device: {e:#}; CPU only");
-                    None
-                }
-            };
+            let ctx = bench_device(adapter.as_deref());
             mavtrack::bench::run_learner_bench(
                 ctx.as_ref(),
                 &batches,
+                std::time::Duration::from_secs_f64(seconds),
+            )?;
+        }
+        Command::Bench {
+            what:
+                BenchWhat::Update {
+                    config,
+                    batches,
+                    per_submit,
+                    seconds,
+                    adapter,
+                },
+        } => {
+            let c = load(&config)?;
+            if per_submit == 0 {
+                anyhow::bail!(
+                    "--per-submit 0: at least one update per command buffer (allowed: 1 or more)"
+                );
+            }
+            if let Some(b) = batches.iter().find(|&&b| b == 0) {
+                anyhow::bail!(
+                    "--batches {b}: a minibatch needs at least one row (allowed: 1 or more)"
+                );
+            }
+            let ctx = bench_device(adapter.as_deref());
+            mavtrack::bench::run_update_bench(
+                &c,
+                ctx.as_ref(),
+                &batches,
+                per_submit,
                 std::time::Duration::from_secs_f64(seconds),
             )?;
         }

@@ -102,6 +102,7 @@ pub fn shared_constants() -> Vec<(&'static str, u32)> {
         ("RNG_C0", crate::rng::C0),
         ("RNG_C1", crate::rng::C1),
         ("RNG_STREAM_SALT", crate::rng::STREAM_SALT),
+        ("STAT_ALPHA", crate::gpu::sac::stat::ALPHA),
     ]
 }
 
@@ -115,6 +116,7 @@ pub fn shared_f32_constants() -> Vec<(&'static str, f32)> {
 pub fn shared_declarations() -> String {
     use crate::env::{EnvState, EpisodeParams, SimParams, StepInfo};
     use crate::gpu::learner::{AdamParams, LayerParams, MatmulParams, ReplayParams, SquashParams};
+    use crate::gpu::sac::SacParams;
     use crate::gpu::DispatchParams;
     let mut s = String::from(
         "// Generated from the Rust definitions by `mavtrack::wgsl::shared_declarations` (src/wgsl.rs):\n\
@@ -137,6 +139,7 @@ pub fn shared_declarations() -> String {
         AdamParams::declaration(),
         SquashParams::declaration(),
         ReplayParams::declaration(),
+        SacParams::declaration(),
     ] {
         s.push('\n');
         s.push_str(&decl);

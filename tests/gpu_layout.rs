@@ -85,8 +85,16 @@ fn shared_structs_have_identical_layouts() {
 #[test]
 fn learner_kernels_share_the_declarations_and_layouts() {
     use mavtrack::gpu::learner::{ADAM_WGSL, MATMUL_WGSL, MLP_WGSL, REPLAY_WGSL, SQUASH_WGSL};
+    use mavtrack::gpu::sac::{SacParams, SAC_WGSL};
     let shared = mavtrack::wgsl::shared_declarations();
-    for src in [MATMUL_WGSL, MLP_WGSL, ADAM_WGSL, SQUASH_WGSL, REPLAY_WGSL] {
+    for src in [
+        MATMUL_WGSL,
+        MLP_WGSL,
+        ADAM_WGSL,
+        SQUASH_WGSL,
+        REPLAY_WGSL,
+        SAC_WGSL,
+    ] {
         assert!(src.starts_with(&shared));
     }
     let parse = |s: &str| naga::front::wgsl::parse_str(s).expect("the kernel parses");
@@ -95,7 +103,9 @@ fn learner_kernels_share_the_declarations_and_layouts() {
     check::<AdamParams>(&parse(ADAM_WGSL));
     check::<SquashParams>(&parse(SQUASH_WGSL));
     check::<ReplayParams>(&parse(REPLAY_WGSL));
+    check::<SacParams>(&parse(SAC_WGSL));
     for size in [
+        size_of::<SacParams>(),
         size_of::<ReplayParams>(),
         size_of::<SquashParams>(),
         size_of::<MatmulParams>(),

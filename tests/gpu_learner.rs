@@ -160,7 +160,11 @@ fn adam_and_polyak_on_the_device_equal_the_cpu_steps() {
         buffer(&ctx, "v", n),
         buffer(&ctx, "grad", n),
     );
-    let op = k.adam(&ctx, &opt, &gp, &gg, &gm, &gv, n as u32).unwrap();
+    let powers = k.adam_powers(&ctx, &opt);
+    let tick = k.adam_tick(&ctx, &opt, &powers);
+    let op = k
+        .adam(&ctx, &opt, (&gp, &gg), (&gm, &gv), &powers, n as u32)
+        .unwrap();
     for step in 1..=5u32 {
         // Gradients of every size, zeros included (the flush of dead moments).
         let mut grad = uniform(n, 10 + step);
@@ -168,8 +172,7 @@ fn adam_and_polyak_on_the_device_equal_the_cpu_steps() {
         grad.iter_mut().skip(3).step_by(11).for_each(|x| *x *= 1e-3);
         opt.step(&mut params, &grad);
         ctx.queue.write_buffer(&gg, 0, bytemuck::cast_slice(&grad));
-        k.set_adam(&ctx, &op, &opt, n as u32, opt.t);
-        run(&ctx, &[&op]).unwrap();
+        run(&ctx, &[&tick, &op]).unwrap();
     }
     assert_close(&read_f32(&ctx, &gp, n).unwrap(), &params, "Adam parameters");
     assert_close(
@@ -355,4 +358,130 @@ fn minibatch_indices_and_gather_on_the_device_equal_the_host_draws() {
         .flat_map(|&i| table[i * width..(i + 1) * width].iter().copied())
         .collect();
     assert_eq!(read_f32(&ctx, &dst, rows * width).unwrap(), want);
+}
+
+/// A minibatch of `b` rows with observations of width `d`: values of every sign, about a
+/// quarter of the transitions terminated.
+fn sac_batch(b: usize, d: usize, seed: u32) -> mavtrack::sac::replay::Batch {
+    use mavtrack::env::CRITIC_OBS_DIM;
+    let half = |n: usize, s: u32| -> Vec<f32> { uniform(n, s).iter().map(|x| 0.5 * x).collect() };
+    mavtrack::sac::replay::Batch {
+        len: b,
+        obs: half(b * d, seed),
+        critic_obs: half(b * CRITIC_OBS_DIM, seed + 1),
+        actions: uniform(b * 4, seed + 2).iter().map(|x| 0.9 * x).collect(),
+        rewards: uniform(b, seed + 3),
+        terminated: uniform(b, seed + 4)
+            .iter()
+            .map(|&x| f32::from(x > 0.5))
+            .collect(),
+        next_obs: half(b * d, seed + 5),
+        next_critic_obs: half(b * CRITIC_OBS_DIM, seed + 6),
+    }
+}
+
+/// The device update (`gpu::sac::GpuSac`) against `Sac::update` over three updates from a
+/// learner that has already taken two CPU steps (moments, step counts and targets not at
+/// their initial values), the same minibatches and the same noise: every network, target,
+/// averaged actor, Adam moment, log alpha, step count and the last update's statistics.
+/// Twice: the default recipe's options (the CAPS terms on, the critics reading the command
+/// state) at batch 70, and both off (the paper's) at batch 33 with three hidden layers.
+#[test]
+fn the_device_sac_update_equals_sac_update() {
+    let Some(ctx) = context() else { return };
+    let k = LearnerKernels::new(&ctx).unwrap();
+    let mut cfg = mavtrack::config::Config::default().sac;
+    cfg.actor_hidden = vec![64, 48];
+    cfg.critic_hidden = vec![64, 48];
+    cfg.smooth_rows = 24;
+    assert!(cfg.critic_observes_command && cfg.smooth_temporal > 0.0 && cfg.smooth_spatial > 0.0);
+    check_device_update(&ctx, &k, &cfg, 50, 70);
+    cfg.actor_hidden = vec![32, 40, 24];
+    cfg.critic_hidden = vec![40, 32, 24];
+    cfg.smooth_temporal = 0.0;
+    cfg.smooth_spatial = 0.0;
+    cfg.critic_observes_command = false;
+    check_device_update(&ctx, &k, &cfg, 45, 33);
+}
+
+fn check_device_update(
+    ctx: &GpuContext,
+    k: &LearnerKernels,
+    cfg: &mavtrack::config::SacConfig,
+    d: usize,
+    b: usize,
+) {
+    use mavtrack::gpu::sac::GpuSac;
+    use mavtrack::sac::agent::Sac;
+    let mut rng = CounterRng::new(3, 5);
+    let mut cpu = Sac::new(cfg, d, &mut rng);
+    for u in 0..2 {
+        cpu.update(&sac_batch(b, d, 100 + 10 * u), &mut rng);
+    }
+    let start = cpu.clone();
+    let g = GpuSac::new(ctx, k, &cpu, b).unwrap();
+    let mut want = Default::default();
+    for u in 0..3 {
+        let batch = sac_batch(b, d, 200 + 10 * u);
+        // The noise `Sac::update` draws, in its order: u', the actor's u, the CAPS perturbation.
+        let mut draw = rng;
+        let mut eps_next = vec![0.0f32; b * 4];
+        let mut eps_pi = vec![0.0f32; b * 4];
+        let mut smooth = vec![0.0f32; g.smooth_noise_len()];
+        draw.fill_normal(&mut eps_next);
+        draw.fill_normal(&mut eps_pi);
+        draw.fill_normal(&mut smooth);
+        want = cpu.update(&batch, &mut rng);
+        assert_eq!(draw, rng, "the update draws exactly this noise");
+        g.write_noise(ctx, &eps_next, &eps_pi, &smooth);
+        g.write_batch(ctx, &batch);
+        run(ctx, &g.update_ops()).unwrap();
+    }
+    let got_stats = g.stats(ctx).unwrap();
+    let mut got = start.clone();
+    g.download(ctx, &mut got, 3).unwrap();
+    assert_eq!(got.updates, cpu.updates);
+    let pairs: [(&str, &[f32], &[f32]); 15] = [
+        ("actor", &got.actor.params, &cpu.actor.params),
+        (
+            "averaged actor",
+            &got.actor_avg.params,
+            &cpu.actor_avg.params,
+        ),
+        ("actor Adam m", &got.actor_opt.m, &cpu.actor_opt.m),
+        ("actor Adam v", &got.actor_opt.v, &cpu.actor_opt.v),
+        ("Q1", &got.q1.net.params, &cpu.q1.net.params),
+        ("Q1 target", &got.q1.target.params, &cpu.q1.target.params),
+        ("Q1 Adam m", &got.q1.opt.m, &cpu.q1.opt.m),
+        ("Q1 Adam v", &got.q1.opt.v, &cpu.q1.opt.v),
+        ("Q2", &got.q2.net.params, &cpu.q2.net.params),
+        ("Q2 target", &got.q2.target.params, &cpu.q2.target.params),
+        ("Q2 Adam m", &got.q2.opt.m, &cpu.q2.opt.m),
+        ("Q2 Adam v", &got.q2.opt.v, &cpu.q2.opt.v),
+        ("log alpha", &[got.log_alpha], &[cpu.log_alpha]),
+        ("log alpha Adam m", &got.alpha_opt.m, &cpu.alpha_opt.m),
+        ("log alpha Adam v", &got.alpha_opt.v, &cpu.alpha_opt.v),
+    ];
+    for (what, g, c) in pairs {
+        assert_close(g, c, what);
+    }
+    assert_eq!(
+        (got.actor_opt.t, got.q1.opt.t, got.q2.opt.t, got.alpha_opt.t),
+        (5, 5, 5, 5)
+    );
+    // The update moved every network: the comparison is not of untouched copies.
+    assert!(cpu.actor.params != start.actor.params && cpu.q1.net.params != start.q1.net.params);
+    let s = |u: &mavtrack::sac::agent::UpdateStats| {
+        [
+            u.q1_loss,
+            u.q2_loss,
+            u.q_mean,
+            u.actor_loss,
+            u.smooth_loss,
+            u.alpha,
+            u.log_pi,
+        ]
+    };
+    assert_close_to(&s(&got_stats), &s(&want), "update statistics", HEAD_TOL);
+    assert_eq!(want.smooth_loss > 0.0, cfg.smooth_temporal > 0.0);
 }

@@ -80,10 +80,10 @@ crate::gpu_shared! {
         pub n: u32,
         /// Invocations per row of the 2-D dispatch grid.
         pub row_width: u32,
-        /// lr / (1 - beta1^t).
-        pub step: f32,
-        /// 1 - beta2^t.
-        pub bc2: f32,
+        /// Learning rate.
+        pub lr: f32,
+        /// Padding.
+        pub pad0: f32,
         /// First-moment decay.
         pub beta1: f32,
         /// Second-moment decay.
@@ -171,12 +171,14 @@ pub const ADAM_WGSL: &str = kernel_source!("adam.wgsl");
 const TILE: u32 = 16;
 const WORKGROUP: u32 = 64;
 
-/// One recorded dispatch: a pipeline, its bind group and its grid.
+/// One recorded dispatch: a pipeline, its bind group and its grid (cloning shares them).
+#[derive(Clone)]
 pub struct Op {
     pipeline: wgpu::ComputePipeline,
     bind: wgpu::BindGroup,
     groups: (u32, u32),
-    /// The uniform buffer of its parameters (rewritten by [`LearnerKernels::set_adam`]).
+    /// The uniform buffer of its parameters.
+    #[allow(dead_code)] // kept alive with the bind group that refers to it
     params: wgpu::Buffer,
 }
 
@@ -263,7 +265,7 @@ pub fn read_f32(ctx: &GpuContext, buf: &wgpu::Buffer, len: usize) -> Result<Vec<
 }
 
 /// A kernel's pipeline and bind group layout.
-struct Kernel {
+pub(super) struct Kernel {
     pipeline: wgpu::ComputePipeline,
     layout: wgpu::BindGroupLayout,
 }
@@ -275,6 +277,7 @@ pub struct LearnerKernels {
     relu_mask: Kernel,
     bias_grad: Kernel,
     adam: Kernel,
+    adam_tick: Kernel,
     polyak: Kernel,
     squash_sample: Kernel,
     squash_backward: Kernel,
@@ -301,38 +304,48 @@ fn bind_layout(device: &wgpu::Device, label: &str, storage: &[bool]) -> wgpu::Bi
     })
 }
 
+/// Compile `entry` of `source` with a layout of one uniform then `storage` bindings.
+pub(super) fn compile(
+    device: &wgpu::Device,
+    source: &str,
+    entry: &str,
+    storage: &[bool],
+) -> Kernel {
+    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some(entry),
+        source: wgpu::ShaderSource::Wgsl(source.into()),
+    });
+    let layout = bind_layout(device, entry, storage);
+    let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+        label: Some(entry),
+        bind_group_layouts: &[Some(&layout)],
+        immediate_size: 0,
+    });
+    let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some(entry),
+        layout: Some(&pl),
+        module: &module,
+        entry_point: Some(entry),
+        compilation_options: Default::default(),
+        cache: None,
+    });
+    Kernel { pipeline, layout }
+}
+
 impl LearnerKernels {
     /// Compile the kernels on `ctx`'s device.
     pub fn new(ctx: &GpuContext) -> Result<Self> {
         let device = &ctx.device;
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let kernel = |source: &str, entry: &str, storage: &[bool]| {
-            let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-                label: Some(entry),
-                source: wgpu::ShaderSource::Wgsl(source.into()),
-            });
-            let layout = bind_layout(device, entry, storage);
-            let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-                label: Some(entry),
-                bind_group_layouts: &[Some(&layout)],
-                immediate_size: 0,
-            });
-            let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some(entry),
-                layout: Some(&pl),
-                module: &module,
-                entry_point: Some(entry),
-                compilation_options: Default::default(),
-                cache: None,
-            });
-            Kernel { pipeline, layout }
-        };
+        let kernel =
+            |source: &str, entry: &str, storage: &[bool]| compile(device, source, entry, storage);
         let k = LearnerKernels {
             matmul: kernel(MATMUL_WGSL, "matmul_main", &[true, true, false]),
             bias_act: kernel(MLP_WGSL, "bias_act_main", &[false, false]),
             relu_mask: kernel(MLP_WGSL, "relu_mask_main", &[false, false]),
             bias_grad: kernel(MLP_WGSL, "bias_grad_main", &[false, false]),
-            adam: kernel(ADAM_WGSL, "adam_main", &[false, true, false, false]),
+            adam: kernel(ADAM_WGSL, "adam_main", &[false, true, false, false, true]),
+            adam_tick: kernel(ADAM_WGSL, "tick_main", &[false]),
             polyak: kernel(ADAM_WGSL, "polyak_main", &[false, true]),
             squash_sample: kernel(SQUASH_WGSL, "sample_main", SQUASH_BINDINGS),
             squash_backward: kernel(SQUASH_WGSL, "backward_main", SQUASH_BINDINGS),
@@ -349,7 +362,7 @@ impl LearnerKernels {
         Ok(k)
     }
 
-    fn op(
+    pub(super) fn op(
         &self,
         ctx: &GpuContext,
         kernel: &Kernel,
@@ -388,7 +401,7 @@ impl LearnerKernels {
     }
 
     /// A 1-D job of `n` invocations as a 2-D grid of 64-wide workgroups: (grid, row width).
-    fn grid(&self, n: u32) -> Result<((u32, u32), u32)> {
+    pub(super) fn grid(&self, n: u32) -> Result<((u32, u32), u32)> {
         let groups = n.div_ceil(WORKGROUP).max(1);
         let gx = groups.min(self.max_groups);
         let gy = groups.div_ceil(gx);
@@ -497,23 +510,23 @@ impl LearnerKernels {
         self.layer_op(ctx, &self.bias_grad, cols, p, d, grad)
     }
 
-    /// One Adam step of `opt`'s hyper-parameters over `n` parameters; the bias corrections
-    /// of each step are written by [`Self::set_adam`] before it runs.
-    #[allow(clippy::too_many_arguments)] // the four vectors of an Adam step, its size and settings
+    /// One Adam step of `opt`'s hyper-parameters over `n` parameters, its bias corrections
+    /// from `powers` (see [`Self::adam_powers`]); [`Self::adam_tick`] advances them before it.
+    #[allow(clippy::too_many_arguments)] // the five vectors of an Adam step, its size and settings
     pub fn adam(
         &self,
         ctx: &GpuContext,
         opt: &Adam,
-        params: &wgpu::Buffer,
-        grad: &wgpu::Buffer,
-        m: &wgpu::Buffer,
-        v: &wgpu::Buffer,
+        (params, grad): (&wgpu::Buffer, &wgpu::Buffer),
+        (m, v): (&wgpu::Buffer, &wgpu::Buffer),
+        powers: &wgpu::Buffer,
         n: u32,
     ) -> Result<Op> {
         let (groups, row_width) = self.grid(n)?;
         let p = AdamParams {
             n,
             row_width,
+            lr: opt.lr,
             beta1: opt.beta1,
             beta2: opt.beta2,
             eps: opt.eps,
@@ -523,29 +536,31 @@ impl LearnerKernels {
             ctx,
             &self.adam,
             bytemuck::bytes_of(&p),
-            &[params, grad, m, v],
+            &[params, grad, m, v, powers],
             groups,
         ))
     }
 
-    /// Write the bias corrections of step `t` (1-based) of `opt` into an [`Self::adam`] op, in
-    /// f32 as `nn::Adam::step` computes them.
-    pub fn set_adam(&self, ctx: &GpuContext, op: &Op, opt: &Adam, n: u32, t: u64) {
-        let bc1 = 1.0 - opt.beta1.powi(t as i32);
-        let bc2 = 1.0 - opt.beta2.powi(t as i32);
-        let (_, row_width) = self.grid(n).expect("checked when the op was made");
+    /// The device copy of `opt`'s step count: `[beta1^t, beta2^t]` (f32, as `nn::Adam` computes them).
+    pub fn adam_powers(&self, ctx: &GpuContext, opt: &Adam) -> wgpu::Buffer {
+        let t = opt.t as i32;
+        buffer_from(ctx, "adam powers", &[opt.beta1.powi(t), opt.beta2.powi(t)])
+    }
+
+    /// t <- t + 1 in `powers` (before each [`Self::adam`] op of that optimiser).
+    pub fn adam_tick(&self, ctx: &GpuContext, opt: &Adam, powers: &wgpu::Buffer) -> Op {
         let p = AdamParams {
-            n,
-            row_width,
-            step: opt.lr / bc1,
-            bc2,
             beta1: opt.beta1,
             beta2: opt.beta2,
-            eps: opt.eps,
-            tau: 0.0,
+            ..Default::default()
         };
-        ctx.queue
-            .write_buffer(&op.params, 0, bytemuck::bytes_of(&p));
+        self.op(
+            ctx,
+            &self.adam_tick,
+            bytemuck::bytes_of(&p),
+            &[powers],
+            (1, 1),
+        )
     }
 
     /// `dst += tau (src - dst)` over `n` elements.
@@ -657,9 +672,18 @@ impl LearnerKernels {
     }
 }
 
-/// An MLP on the device for a fixed batch: its parameters and gradient as flat buffers in
-/// [`Mlp`]'s layout, every layer's activations kept for the backward pass, and the two passes
-/// recorded as [`Op`]s.
+/// What a [`GpuMlp`] pass computes besides its output.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PassOptions {
+    /// The backward pass forms dL/d(params) into `grad`.
+    pub param_grad: bool,
+    /// The backward pass forms dL/d(input) into `d_in` (`[batch, in]`).
+    pub input_grad: bool,
+}
+
+/// An MLP pass on the device for a fixed batch: its parameters and gradient as flat buffers in
+/// [`Mlp`]'s layout (possibly shared with other passes over the same network), every layer's
+/// activations kept for the backward pass, and the two passes recorded as [`Op`]s.
 pub struct GpuMlp {
     /// Layer widths, input first.
     pub sizes: Vec<usize>,
@@ -667,7 +691,7 @@ pub struct GpuMlp {
     pub batch: usize,
     /// The parameters ([`Mlp::params`]'s layout).
     pub params: wgpu::Buffer,
-    /// dL/d(params) of the last backward pass.
+    /// dL/d(params) of the last backward pass (with `param_grad`).
     pub grad: wgpu::Buffer,
     /// `h[0]` the input `[batch, in]`, then each hidden layer's ReLU output.
     pub h: Vec<wgpu::Buffer>,
@@ -675,25 +699,53 @@ pub struct GpuMlp {
     pub out: wgpu::Buffer,
     /// The gradient flowing back: write dL/d(out) here (`[batch, out]`) before the backward pass.
     pub d_out: wgpu::Buffer,
-    d_other: wgpu::Buffer,
+    /// dL/d(input) of the last backward pass (with `input_grad`), `[batch, in]`.
+    pub d_in: wgpu::Buffer,
     forward: Vec<Op>,
     backward: Vec<Op>,
 }
 
 impl GpuMlp {
-    /// `mlp`'s parameters uploaded, its passes for `batch` rows recorded.
+    /// `mlp`'s parameters uploaded, its passes for `batch` rows recorded (the parameter gradient).
     pub fn new(ctx: &GpuContext, k: &LearnerKernels, mlp: &Mlp, batch: usize) -> Result<Self> {
+        let params = buffer_from(ctx, "mlp params", &mlp.params);
+        let grad = buffer(ctx, "mlp grad", mlp.params.len());
+        let opts = PassOptions {
+            param_grad: true,
+            input_grad: false,
+        };
+        Self::over(ctx, k, mlp, (params, grad), None, batch, opts)
+    }
+
+    /// A pass of `batch` rows over the network of `mlp`'s layout whose parameters and gradient
+    /// are the buffers `(params, grad)`; its input is `input` (`[batch, in]`) when given, else
+    /// a buffer of its own (`h[0]`).
+    pub fn over(
+        ctx: &GpuContext,
+        k: &LearnerKernels,
+        mlp: &Mlp,
+        (params, grad): (wgpu::Buffer, wgpu::Buffer),
+        input: Option<&wgpu::Buffer>,
+        batch: usize,
+        opts: PassOptions,
+    ) -> Result<Self> {
         let s = &mlp.sizes;
         let layers = mlp.num_layers();
         let widest = *s.iter().max().expect("an MLP has layers");
-        let params = buffer_from(ctx, "mlp params", &mlp.params);
-        let grad = buffer(ctx, "mlp grad", mlp.params.len());
-        let h: Vec<wgpu::Buffer> = (0..layers)
-            .map(|l| buffer(ctx, "mlp activations", batch * s[l]))
-            .collect();
+        let mut h: Vec<wgpu::Buffer> = vec![input
+            .cloned()
+            .unwrap_or_else(|| buffer(ctx, "mlp input", batch * s[0]))];
+        for &width in &s[1..layers] {
+            h.push(buffer(ctx, "mlp activations", batch * width));
+        }
         let out = buffer(ctx, "mlp out", batch * s[layers]);
         let d_out = buffer(ctx, "mlp gradient a", batch * widest);
         let d_other = buffer(ctx, "mlp gradient b", batch * widest);
+        let d_in = buffer(
+            ctx,
+            "mlp input gradient",
+            if opts.input_grad { batch * s[0] } else { 1 },
+        );
         let b = batch as u32;
         let mut forward = Vec::new();
         for l in 0..layers {
@@ -716,30 +768,34 @@ impl GpuMlp {
         for l in (0..layers).rev() {
             let (n_in, n_out) = (s[l] as u32, s[l + 1] as u32);
             let (w, bias) = mlp.layer_offsets(l);
-            // dW = h^T d.
-            let dw = MatmulParams {
-                m: n_in,
-                n: n_out,
-                k: b,
-                trans_a: 1,
-                c_off: w as u32,
-                ..Default::default()
-            };
-            backward.push(k.matmul(ctx, dw, &h[l], d, &grad)?);
-            backward.push(k.bias_grad(ctx, d, &grad, (b, n_out, bias as u32))?);
-            if l > 0 {
-                // dh = d W^T, then through the ReLU that produced h[l].
-                let dh = MatmulParams {
-                    m: b,
-                    n: n_in,
-                    k: n_out,
-                    trans_b: 1,
-                    b_off: w as u32,
+            if opts.param_grad {
+                // dW = h^T d, db = sum over rows of d.
+                let dw = MatmulParams {
+                    m: n_in,
+                    n: n_out,
+                    k: b,
+                    trans_a: 1,
+                    c_off: w as u32,
                     ..Default::default()
                 };
+                backward.push(k.matmul(ctx, dw, &h[l], d, &grad)?);
+                backward.push(k.bias_grad(ctx, d, &grad, (b, n_out, bias as u32))?);
+            }
+            // dh = d W^T, then through the ReLU that produced h[l] (the input: no ReLU).
+            let dh = MatmulParams {
+                m: b,
+                n: n_in,
+                k: n_out,
+                trans_b: 1,
+                b_off: w as u32,
+                ..Default::default()
+            };
+            if l > 0 {
                 backward.push(k.matmul(ctx, dh, d, &params, d_prev)?);
                 backward.push(k.relu_mask(ctx, d_prev, &h[l], (b, n_in))?);
                 std::mem::swap(&mut d, &mut d_prev);
+            } else if opts.input_grad {
+                backward.push(k.matmul(ctx, dh, d, &params, &d_in)?);
             }
         }
         Ok(GpuMlp {
@@ -750,7 +806,7 @@ impl GpuMlp {
             h,
             out,
             d_out,
-            d_other,
+            d_in,
             forward,
             backward,
         })
@@ -761,8 +817,9 @@ impl GpuMlp {
         self.forward.iter().collect()
     }
 
-    /// The backward pass of the last forward pass from `d_out`: the gradient lands in `grad`
-    /// (the gradient buffers are overwritten on the way).
+    /// The backward pass of the last forward pass from `d_out`: the gradients land in `grad`
+    /// and `d_in` as the pass's options say (`d_out` and the scratch buffer are overwritten on
+    /// the way).
     pub fn backward_ops(&self) -> Vec<&Op> {
         self.backward.iter().collect()
     }
@@ -772,10 +829,5 @@ impl GpuMlp {
         (0..self.sizes.len() - 1)
             .map(|l| self.sizes[l] * self.sizes[l + 1] + self.sizes[l + 1])
             .sum()
-    }
-
-    /// The second gradient buffer (scratch of the backward pass).
-    pub fn scratch(&self) -> &wgpu::Buffer {
-        &self.d_other
     }
 }
