@@ -396,6 +396,15 @@ pub struct EvalConfig {
     pub period_factor: [f64; 2],
     /// Ramp speeds of the test set, m/s.
     pub ramp_speed: [f64; 2],
+    /// Target spawn noise std of the test set, m (the training's `task.spawn_std` may differ;
+    /// absent from a file: Table I's 0.1).
+    #[serde(default = "table_i_spawn_std")]
+    pub spawn_std: f64,
+}
+
+/// Table I's target spawn noise std sigma_s, m.
+fn table_i_spawn_std() -> f64 {
+    0.1
 }
 
 /// The whole configuration.
@@ -559,6 +568,7 @@ impl Default for Config {
                 start_thrust: StartThrust::Fixed,
                 period_factor: [5.0, 15.0],
                 ramp_speed: [0.2, 1.2],
+                spawn_std: table_i_spawn_std(),
             },
         }
     }
@@ -573,6 +583,7 @@ impl Config {
         self.eval.stop_probability = self.target.stop_probability;
         self.eval.period_factor = self.target.period_factor;
         self.eval.ramp_speed = self.target.ramp_speed;
+        self.eval.spawn_std = self.task.spawn_std;
     }
 
     /// Parse TOML text and validate it.
@@ -947,6 +958,7 @@ impl Config {
         positive("eval.duration", e.duration, 1e5, "s")?;
         interval("eval.period_factor", e.period_factor, 1e-3, 1e4, true, "")?;
         interval("eval.ramp_speed", e.ramp_speed, 0.0, 100.0, true, " m/s")?;
+        non_negative("eval.spawn_std", e.spawn_std, 10.0, "m")?;
         let steps = e.duration / d.sampling_time;
         if (steps - steps.round()).abs() > 1e-6 {
             return Err(bad(

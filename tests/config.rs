@@ -256,3 +256,33 @@ fn the_cli_refuses_a_bad_config_with_the_field_name() {
     );
     assert!(!err.contains("panicked"));
 }
+
+/// The test set's spawn noise is its own key: a training recipe that spawns the target
+/// farther away leaves the evaluation cells at Table I's 0.1 m; the training-distribution
+/// evaluation takes the training's; a file written before the key existed reads as 0.1 m.
+#[test]
+fn evaluation_cells_spawn_the_target_with_the_test_sets_noise() {
+    let mut c = Config::default();
+    c.task.spawn_std = 1.5;
+    assert_eq!(c.eval.spawn_std, 0.1);
+    assert_eq!(
+        mavtrack::eval::cell_config(&c, 1.0, 0.0).task.spawn_std,
+        0.1
+    );
+    let mut on_training = c.clone();
+    on_training.evaluate_on_training_distribution();
+    assert_eq!(
+        mavtrack::eval::cell_config(&on_training, 1.0, 0.0)
+            .task
+            .spawn_std,
+        1.5
+    );
+    let text = toml::to_string(&Config::default()).unwrap();
+    let at = text.find("[eval]").expect("an [eval] table");
+    let (head, eval) = text.split_at(at);
+    assert!(eval.contains("spawn_std = 0.1\n"));
+    let old = format!("{head}{}", eval.replace("spawn_std = 0.1\n", ""));
+    let parsed = Config::from_toml_str(&old).unwrap();
+    assert_eq!(parsed, Config::default());
+    expect_err(|c| c.eval.spawn_std = -1.0, "eval.spawn_std");
+}
