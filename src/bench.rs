@@ -411,8 +411,8 @@ pub fn mlp_steps_per_sec(
         crate::gpu::learner::buffer(ctx, "m", n),
         crate::gpu::learner::buffer(ctx, "v", n),
     );
-    let powers = k.adam_powers(ctx, &opt);
-    let tick = k.adam_tick(ctx, &opt, &powers);
+    let powers = k.adam_step_count(ctx, &opt)?;
+    let tick = k.adam_tick(ctx, &powers);
     let adam = k.adam(ctx, &opt, (&g.params, &g.grad), (&m, &v), &powers, n as u32)?;
     let device = timed(&mut || {
         let mut ops = g.forward_ops();

@@ -66,6 +66,17 @@ pub enum Backend {
     Cpu,
 }
 
+/// Where the SAC updates of a training run happen.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Learner {
+    /// `sac::Sac::update` on the CPU: the reference.
+    #[default]
+    Cpu,
+    /// `gpu::sac::GpuSac` on the wgpu adapter (`adapter`), fed the host's minibatches and noise.
+    Device,
+}
+
 /// Which transition model the environment integrates.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -342,6 +353,9 @@ pub struct TrainConfig {
     pub select_runs: usize,
     /// Seed of the selection runs; never the test grid's `eval.seed`.
     pub select_seed: u32,
+    /// Where the updates run (absent from a file: the CPU).
+    #[serde(default)]
+    pub learner: Learner,
 }
 
 /// The feedback-linearisation + LQG baseline (paper section IV-B; weights are ours).
@@ -540,6 +554,7 @@ impl Default for Config {
                 select_delays: vec![0.0, 0.05, 0.1],
                 select_runs: 8,
                 select_seed: 11,
+                learner: Learner::Cpu,
             },
             lqg: LqgConfig {
                 q_pos: 1.0,

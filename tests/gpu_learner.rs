@@ -160,8 +160,8 @@ fn adam_and_polyak_on_the_device_equal_the_cpu_steps() {
         buffer(&ctx, "v", n),
         buffer(&ctx, "grad", n),
     );
-    let powers = k.adam_powers(&ctx, &opt);
-    let tick = k.adam_tick(&ctx, &opt, &powers);
+    let powers = k.adam_step_count(&ctx, &opt).unwrap();
+    let tick = k.adam_tick(&ctx, &powers);
     let op = k
         .adam(&ctx, &opt, (&gp, &gg), (&gm, &gv), &powers, n as u32)
         .unwrap();

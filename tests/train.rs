@@ -897,3 +897,39 @@ fn the_run_ships_the_policy_its_selection_cells_chose() {
         "{err}"
     );
 }
+
+/// `train.learner = "device"` (the updates on the wgpu adapter, lavapipe in CI): a run stopped
+/// and resumed equals an uninterrupted one bit for bit (evaluations, selection and checkpoints
+/// on the way read the device's state), and its policy stays within 1e-5 of the CPU learner's
+/// run of the same seed: f32 rounding carried through acting (measured: 9e-8 after 300 updates).
+#[test]
+fn a_device_learner_run_resumes_exactly_and_follows_the_cpu_learner() {
+    if common::gpu_context("the device learner's training").is_none() {
+        return;
+    }
+    let mut c = tiny_config();
+    c.train.budget_updates = 150;
+    let stop = AtomicBool::new(false);
+    let cpu = dir("learner-cpu");
+    train(&c, &opts(&cpu, false, None), &stop).unwrap();
+    c.train.learner = mavtrack::config::Learner::Device;
+    let straight = dir("learner-device");
+    let s = train(&c, &opts(&straight, false, None), &stop).unwrap();
+    assert_eq!(s.progress.updates, 150);
+    let staged = dir("learner-device-staged");
+    train(&c, &opts(&staged, false, Some(60)), &stop).unwrap();
+    train(&c, &opts(&staged, true, None), &stop).unwrap();
+    let (dev, cpu_params) = (actor_params(&straight), actor_params(&cpu));
+    assert_eq!(dev, actor_params(&staged), "the resumed device run");
+    assert_eq!(
+        common::metrics_without_timing(&straight),
+        common::metrics_without_timing(&staged)
+    );
+    let worst = dev
+        .iter()
+        .zip(&cpu_params)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    eprintln!("device vs CPU learner after 150 updates: worst actor difference {worst:.3e}");
+    assert!(worst < 1e-5, "device vs CPU learner: {worst}");
+}

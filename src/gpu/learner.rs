@@ -168,6 +168,9 @@ pub const MLP_WGSL: &str = kernel_source!("mlp.wgsl");
 /// The optimiser kernels: the shared declarations, then `shaders/adam.wgsl`.
 pub const ADAM_WGSL: &str = kernel_source!("adam.wgsl");
 
+/// Steps an Adam step count on the device holds exactly (an f32 integer).
+pub const MAX_DEVICE_ADAM_STEPS: u64 = 1 << 24;
+
 const TILE: u32 = 16;
 const WORKGROUP: u32 = 64;
 
@@ -511,7 +514,8 @@ impl LearnerKernels {
     }
 
     /// One Adam step of `opt`'s hyper-parameters over `n` parameters, its bias corrections
-    /// from `powers` (see [`Self::adam_powers`]); [`Self::adam_tick`] advances them before it.
+    /// from the step count in `step` (see [`Self::adam_step_count`]), which
+    /// [`Self::adam_tick`] advances before it.
     #[allow(clippy::too_many_arguments)] // the five vectors of an Adam step, its size and settings
     pub fn adam(
         &self,
@@ -519,7 +523,7 @@ impl LearnerKernels {
         opt: &Adam,
         (params, grad): (&wgpu::Buffer, &wgpu::Buffer),
         (m, v): (&wgpu::Buffer, &wgpu::Buffer),
-        powers: &wgpu::Buffer,
+        step: &wgpu::Buffer,
         n: u32,
     ) -> Result<Op> {
         let (groups, row_width) = self.grid(n)?;
@@ -536,29 +540,30 @@ impl LearnerKernels {
             ctx,
             &self.adam,
             bytemuck::bytes_of(&p),
-            &[params, grad, m, v, powers],
+            &[params, grad, m, v, step],
             groups,
         ))
     }
 
-    /// The device copy of `opt`'s step count: `[beta1^t, beta2^t]` (f32, as `nn::Adam` computes them).
-    pub fn adam_powers(&self, ctx: &GpuContext, opt: &Adam) -> wgpu::Buffer {
-        let t = opt.t as i32;
-        buffer_from(ctx, "adam powers", &[opt.beta1.powi(t), opt.beta2.powi(t)])
+    /// The device copy of `opt`'s step count t (an f32: exact to 2^24 steps, checked).
+    pub fn adam_step_count(&self, ctx: &GpuContext, opt: &Adam) -> Result<wgpu::Buffer> {
+        if opt.t >= MAX_DEVICE_ADAM_STEPS {
+            bail!(
+                "the device optimiser counts steps in f32: {} steps is beyond the {} it counts exactly",
+                opt.t,
+                MAX_DEVICE_ADAM_STEPS
+            );
+        }
+        Ok(buffer_from(ctx, "adam step count", &[opt.t as f32]))
     }
 
-    /// t <- t + 1 in `powers` (before each [`Self::adam`] op of that optimiser).
-    pub fn adam_tick(&self, ctx: &GpuContext, opt: &Adam, powers: &wgpu::Buffer) -> Op {
-        let p = AdamParams {
-            beta1: opt.beta1,
-            beta2: opt.beta2,
-            ..Default::default()
-        };
+    /// t <- t + 1 in `step` (before each [`Self::adam`] op of that optimiser).
+    pub fn adam_tick(&self, ctx: &GpuContext, step: &wgpu::Buffer) -> Op {
         self.op(
             ctx,
             &self.adam_tick,
-            bytemuck::bytes_of(&p),
-            &[powers],
+            bytemuck::bytes_of(&AdamParams::default()),
+            &[step],
             (1, 1),
         )
     }

@@ -117,38 +117,38 @@ pub struct GpuNoise {
     pub smooth: wgpu::Buffer,
 }
 
-/// One network's trainable state on the device: parameters, gradient, Adam moments and powers.
+/// One network's trainable state on the device: parameters, gradient, Adam moments and step count.
 struct Trained {
     params: wgpu::Buffer,
     grad: wgpu::Buffer,
     m: wgpu::Buffer,
     v: wgpu::Buffer,
-    powers: wgpu::Buffer,
+    step: wgpu::Buffer,
     len: usize,
 }
 
 impl Trained {
-    fn new(ctx: &GpuContext, k: &LearnerKernels, params: &[f32], opt: &Adam) -> Self {
-        Trained {
+    fn new(ctx: &GpuContext, k: &LearnerKernels, params: &[f32], opt: &Adam) -> Result<Self> {
+        Ok(Trained {
             params: buffer_from(ctx, "sac params", params),
             grad: buffer(ctx, "sac grad", params.len()),
             m: buffer_from(ctx, "adam m", &opt.m),
             v: buffer_from(ctx, "adam v", &opt.v),
-            powers: k.adam_powers(ctx, opt),
+            step: k.adam_step_count(ctx, opt)?,
             len: params.len(),
-        }
+        })
     }
 
     /// The Adam step count advanced, then the step.
     fn step_ops(&self, ctx: &GpuContext, k: &LearnerKernels, opt: &Adam) -> Result<[Op; 2]> {
         Ok([
-            k.adam_tick(ctx, opt, &self.powers),
+            k.adam_tick(ctx, &self.step),
             k.adam(
                 ctx,
                 opt,
                 (&self.params, &self.grad),
                 (&self.m, &self.v),
-                &self.powers,
+                &self.step,
                 self.len as u32,
             )?,
         ])
@@ -377,9 +377,9 @@ impl GpuSac {
             pi: buffer(ctx, "eps", b * ACT),
             smooth: buffer(ctx, "caps noise", n.max(1) * d),
         };
-        let actor = Trained::new(ctx, k, &sac.actor.params, &sac.actor_opt);
+        let actor = Trained::new(ctx, k, &sac.actor.params, &sac.actor_opt)?;
         let actor_avg = buffer_from(ctx, "averaged actor", &sac.actor_avg.params);
-        let log_alpha = Trained::new(ctx, k, &[sac.log_alpha], &sac.alpha_opt);
+        let log_alpha = Trained::new(ctx, k, &[sac.log_alpha], &sac.alpha_opt)?;
         let stats = buffer(ctx, "update stats", stat::LEN);
         let no_grad = PassOptions::default();
         let with_grad = PassOptions {
@@ -397,7 +397,7 @@ impl GpuSac {
             buffer(ctx, "critic input pi", b * critic_width),
         );
         let critic = |c: &crate::sac::agent::Critic| -> Result<GpuCritic> {
-            let net = Trained::new(ctx, k, &c.net.params, &c.opt);
+            let net = Trained::new(ctx, k, &c.net.params, &c.opt)?;
             let target = buffer_from(ctx, "target critic", &c.target.params);
             let next = GpuMlp::over(
                 ctx,
@@ -756,6 +756,11 @@ impl GpuSac {
     /// Rows of the CAPS noise `[n, D]` each update reads (0: smoothness off).
     pub fn smooth_noise_len(&self) -> usize {
         self.smooth_rows * self.obs_dim
+    }
+
+    /// The live actor's parameters (what acting samples from).
+    pub fn actor_params(&self) -> &wgpu::Buffer {
+        &self.actor.params
     }
 
     /// The statistics of the last update.

@@ -9,6 +9,7 @@
 //! bit-for-bit reproducible, across resumes too: every random draw comes from a counter-based
 //! generator whose counter is checkpointed.
 
+mod device;
 pub mod evaluate;
 pub mod metrics;
 pub mod provenance;
@@ -200,6 +201,14 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
     let mut batch = Batch::default();
     let mut idx = Vec::new();
     let mut last_eval = None;
+    let mut device = match c.train.learner {
+        crate::config::Learner::Cpu => None,
+        crate::config::Learner::Device => {
+            let d = device::DeviceLearner::new(&c, &run.sac)?;
+            eprintln!("train.learner = \"device\": updates on {}", d.adapter());
+            Some(d)
+        }
+    };
 
     // Position in permille of the budget; the message carries the rates and metrics.
     let bar = if opts.progress {
@@ -242,6 +251,9 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
             run.p.rng_act.fill_uniform(&mut actions);
             actions.iter_mut().for_each(|a| *a = 2.0 * *a - 1.0);
         } else {
+            if let Some(d) = &mut device {
+                d.sync_actor(&mut run.sac)?;
+            }
             run.sac
                 .sample_actions(&run.out.actor_obs, &mut run.p.rng_act, &mut actions);
         }
@@ -280,10 +292,26 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
                 &mut idx,
                 &mut batch,
             );
-            let stats = run.sac.update(&batch, &mut run.p.rng_update);
+            let stats = match &mut device {
+                Some(d) => d.update(&batch, &mut run.p.rng_update)?,
+                None => run.sac.update(&batch, &mut run.p.rng_update),
+            };
             run.p.updates += 1;
             run.p.window.record_update(&stats);
             let u = run.p.updates;
+            let every = |period: u64| period > 0 && u % period == 0;
+            let t = &c.train;
+            if let Some(d) = &mut device {
+                // The host's learner is read by evaluation, selection and checkpoints.
+                let reads = [
+                    t.eval_every_updates,
+                    t.select_every_updates,
+                    t.checkpoint_every_updates,
+                ];
+                if reads.into_iter().any(every) {
+                    d.sync(&mut run.sac)?;
+                }
+            }
 
             let mut eval = None;
             if c.train.eval_every_updates > 0 && u % c.train.eval_every_updates == 0 {
@@ -338,6 +366,9 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
         bar.set_position((budget_fraction(&c, &run.p) * 1000.0) as u64);
     }
     bar.finish_and_clear();
+    if let Some(d) = &mut device {
+        d.sync(&mut run.sac)?;
+    }
     // The policy at the end of the budget is a candidate too.
     let budget_spent = budget_fraction(&c, &run.p) >= 1.0;
     if c.train.select_every_updates > 0 && budget_spent && selected_at != Some(run.p.updates) {
