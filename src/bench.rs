@@ -450,3 +450,100 @@ pub fn run_learner_bench(
     }
     Ok(())
 }
+
+/// One cell of [`run_train_bench`]: what ran and how fast.
+#[derive(Clone, Debug)]
+pub struct TrainRate {
+    /// `backend` of the environments.
+    pub backend: crate::config::Backend,
+    /// `train.learner`.
+    pub learner: crate::config::Learner,
+    /// Environments.
+    pub num_envs: usize,
+    /// Minibatch rows.
+    pub batch: usize,
+    /// Transitions collected per second, warm-up included.
+    pub transitions_per_s: f64,
+    /// Gradient samples per second (updates/s x batch).
+    pub samples_per_s: f64,
+}
+
+/// End-to-end `train` throughput of `config`'s recipe with `num_envs` environments, minibatches
+/// of `batch`, the environments on `backend` and the updates on `learner`: a fresh run of
+/// `updates` updates after the shortest warm-up the config allows (one batched step, at least
+/// a minibatch of transitions), into a temporary directory, no
+/// evaluation, selection or checkpoint on the way.
+pub fn train_rate(
+    config: &Config,
+    (backend, learner): (crate::config::Backend, crate::config::Learner),
+    num_envs: usize,
+    batch: usize,
+    updates: u64,
+) -> Result<TrainRate> {
+    let mut c = config.clone();
+    c.backend = backend;
+    c.train.learner = learner;
+    c.train.num_envs = num_envs;
+    c.sac.batch_size = batch;
+    c.sac.buffer_size = c.sac.buffer_size.max(batch);
+    c.train.warmup_steps = num_envs.max(batch) as u64;
+    c.train.budget_updates = updates;
+    c.train.budget_env_steps = 0;
+    c.train.budget_minutes = 0.0;
+    c.train.eval_every_updates = 0;
+    c.train.select_every_updates = 0;
+    c.train.checkpoint_every_updates = 0;
+    c.train.log_every_updates = updates.max(1);
+    let dir = std::env::temp_dir().join(format!(
+        "mavtrack-bench-train-{}-{num_envs}-{batch}-{backend:?}-{learner:?}",
+        std::process::id()
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+    let opts = crate::train::TrainOptions {
+        out: dir.clone(),
+        resume: false,
+        progress: false,
+        session_updates: None,
+    };
+    let t0 = Instant::now();
+    let summary = crate::train::train(&c, &opts, &std::sync::atomic::AtomicBool::new(false));
+    let secs = t0.elapsed().as_secs_f64();
+    let _ = std::fs::remove_dir_all(&dir);
+    let p = summary?.progress;
+    Ok(TrainRate {
+        backend,
+        learner,
+        num_envs,
+        batch,
+        transitions_per_s: p.env_steps as f64 / secs,
+        samples_per_s: (p.updates * batch as u64) as f64 / secs,
+    })
+}
+
+/// Print [`train_rate`] over `envs` x `batches` for each (backend, learner) pair.
+pub fn run_train_bench(
+    config: &Config,
+    pairs: &[(crate::config::Backend, crate::config::Learner)],
+    envs: &[usize],
+    batches: &[usize],
+    updates: u64,
+) -> Result<()> {
+    println!(
+        "end-to-end `train`, {updates} updates per cell (actor {:?}, critics {:?}, {} updates per batched step)",
+        config.sac.actor_hidden, config.sac.critic_hidden, config.train.updates_per_step
+    );
+    println!("| environments | learner | envs | batch | transitions/s | gradient samples/s |");
+    println!("|---|---|---:|---:|---:|---:|");
+    for &pair in pairs {
+        for &n in envs {
+            for &b in batches {
+                let r = train_rate(config, pair, n, b, updates)?;
+                println!(
+                    "| {:?} | {:?} | {} | {} | {:.3e} | {:.3e} |",
+                    r.backend, r.learner, r.num_envs, r.batch, r.transitions_per_s, r.samples_per_s
+                );
+            }
+        }
+    }
+    Ok(())
+}

@@ -304,6 +304,29 @@ impl ControllerArgs {
 
 #[derive(Subcommand)]
 enum BenchWhat {
+    /// End-to-end `train` throughput (transitions/s, gradient samples/s) across environment
+    /// counts and batches, for the environments on the CPU or the device and the updates on
+    /// the CPU or the device (short fresh runs, nothing evaluated or saved).
+    Train {
+        /// Config file (TOML): the recipe.
+        #[arg(long, default_value = "configs/default.toml")]
+        config: PathBuf,
+        /// Environment counts, comma separated.
+        #[arg(long, value_delimiter = ',', default_value = "16,256,4096")]
+        envs: Vec<usize>,
+        /// Batch sizes, comma separated.
+        #[arg(long, value_delimiter = ',', default_value = "256,1024")]
+        batches: Vec<usize>,
+        /// Updates per cell.
+        #[arg(long, default_value_t = 200)]
+        updates: u64,
+        /// Environments' backends to run, comma separated.
+        #[arg(long, value_delimiter = ',', default_value = "cpu,wgpu")]
+        backends: Vec<mavtrack::config::Backend>,
+        /// Learners to run, comma separated.
+        #[arg(long, value_delimiter = ',', default_value = "cpu,device")]
+        learners: Vec<mavtrack::config::Learner>,
+    },
     /// Whole SAC updates per second (and gradient samples per second) of a recipe: the CPU
     /// learner against the device update (`gpu::sac::GpuSac`).
     Update {
@@ -754,6 +777,30 @@ fn run(cli: Cli) -> Result<()> {
                 per_submit,
                 std::time::Duration::from_secs_f64(seconds),
             )?;
+        }
+        Command::Bench {
+            what:
+                BenchWhat::Train {
+                    config,
+                    envs,
+                    batches,
+                    updates,
+                    backends,
+                    learners,
+                },
+        } => {
+            let c = load(&config)?;
+            if let Some(n) = envs.iter().chain(&batches).find(|&&n| n == 0) {
+                anyhow::bail!("--envs/--batches {n}: at least 1 (allowed: 1 or more)");
+            }
+            if updates == 0 {
+                anyhow::bail!("--updates 0: at least one update per cell (allowed: 1 or more)");
+            }
+            let pairs: Vec<_> = backends
+                .iter()
+                .flat_map(|&b| learners.iter().map(move |&l| (b, l)))
+                .collect();
+            mavtrack::bench::run_train_bench(&c, &pairs, &envs, &batches, updates)?;
         }
         Command::Bench {
             what: BenchWhat::Sac { config, seconds },
