@@ -4,7 +4,7 @@
 // [C0, 0, C1, 0]), and the index is the high word of bits * len (multiply-shift).
 //
 // Bindings (group 0): 0 `p: ReplayParams` (uniform), 1 `idx` (read_write: `rows` indices),
-// 2 `src` (read: rows of `width` floats), 3 `dst` (read_write: `rows` x `width` floats);
+// 2 `src` (read: rows of `src_stride` floats), 3 `dst` (read_write: rows of `dst_stride`);
 // `sample_index_main` uses the first two only.
 
 @group(0) @binding(0) var<uniform> p: ReplayParams;
@@ -41,7 +41,8 @@ fn sample_index_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     idx[j] = mul_hi(bits[j % 4u], p.len);
 }
 
-// dst[r, :] = src[idx[r], :]; one invocation per element.
+// dst[r, dst_col + j] = src[idx[r], src_col + j] for j < width (row strides src_stride,
+// dst_stride); one invocation per element.
 @compute @workgroup_size(64)
 fn gather_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x + gid.y * p.row_width;
@@ -49,5 +50,6 @@ fn gather_main(@builtin(global_invocation_id) gid: vec3<u32>) {
         return;
     }
     let r = i / p.width;
-    dst[i] = src[idx[r] * p.width + i % p.width];
+    let j = i % p.width;
+    dst[r * p.dst_stride + p.dst_col + j] = src[idx[r] * p.src_stride + p.src_col + j];
 }

@@ -188,6 +188,10 @@ struct ReplayParams {
     stream: u32,
     counter_lo: u32,
     counter_hi: u32,
+    src_stride: u32,
+    src_col: u32,
+    dst_stride: u32,
+    dst_col: u32,
 }
 
 struct SacParams {

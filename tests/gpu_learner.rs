@@ -350,7 +350,13 @@ fn minibatch_indices_and_gather_on_the_device_equal_the_host_draws() {
         .sample_index(&ctx, &idx, rows as u32, n as u32, &rng)
         .unwrap();
     let gather = k
-        .gather(&ctx, (&idx, &src, &dst), rows as u32, width as u32)
+        .gather(
+            &ctx,
+            (&idx, &src, &dst),
+            rows as u32,
+            (width as u32, 0, width as u32),
+            (width as u32, 0),
+        )
         .unwrap();
     run(&ctx, &[&sample, &gather]).unwrap();
     let want: Vec<f32> = idx_host
@@ -484,4 +490,83 @@ fn check_device_update(
     };
     assert_close_to(&s(&got_stats), &s(&want), "update statistics", HEAD_TOL);
     assert_eq!(want.smooth_loss > 0.0, cfg.smooth_temporal > 0.0);
+}
+
+/// The device ring holds what the host buffer holds (built from a buffer that has wrapped,
+/// then mirrored as more rows are pushed) and gathers a minibatch equal to
+/// `ReplayBuffer::gather`'s, the next observation rebuilt from the stored one, bit for bit.
+#[test]
+fn the_device_ring_gathers_the_host_buffers_minibatch() {
+    use mavtrack::gpu::ring::GpuRing;
+    use mavtrack::gpu::sac::GpuSac;
+    use mavtrack::sac::agent::Sac;
+    use mavtrack::sac::{Batch, ReplayBuffer};
+    let Some(ctx) = context() else { return };
+    let k = LearnerKernels::new(&ctx).unwrap();
+    // 15 history entries and 5 extra values, as the default recipe's actor observation.
+    let (h, extra, c) = (50, 5, 9);
+    let mut host = ReplayBuffer::new(40, h, extra, c);
+    let mut rng = CounterRng::new(21, 2);
+    let mut push = |host: &mut ReplayBuffer, i: usize| {
+        let mut obs = vec![0.0f32; h];
+        rng.fill_normal(&mut obs);
+        let mut next = obs[3..].to_vec();
+        next.truncate(h - extra - 3);
+        let mut tail = vec![0.0f32; 3 + extra];
+        rng.fill_normal(&mut tail);
+        next.extend_from_slice(&tail);
+        let mut rest = vec![0.0f32; 2 * c + 4 + 1];
+        rng.fill_normal(&mut rest);
+        host.push(
+            &obs,
+            &rest[..c],
+            &rest[c..c + 4],
+            rest[c + 4],
+            i % 3 == 0,
+            i % 5 == 0,
+            &next,
+            &rest[c + 5..2 * c + 5],
+        );
+    };
+    for i in 0..57 {
+        push(&mut host, i);
+    }
+    let ring = GpuRing::new(&ctx, &host).unwrap();
+    let first = host.head;
+    for i in 57..70 {
+        push(&mut host, i);
+    }
+    ring.mirror(&ctx, &host, first, 13);
+    let rows = 33;
+    let mut idx = vec![0usize; rows];
+    CounterRng::new(5, 5).fill_index(host.len, &mut idx);
+    let mut want = Batch::default();
+    host.gather(&idx, &mut want);
+    // A learner's minibatch buffers as the destination.
+    let mut cfg = mavtrack::config::Config::default().sac;
+    cfg.actor_hidden = vec![8];
+    cfg.critic_hidden = vec![8];
+    let sac = Sac::new(&cfg, h, &mut CounterRng::new(1, 1));
+    let g = GpuSac::new(&ctx, &k, &sac, rows).unwrap();
+    let words: Vec<u32> = idx.iter().map(|&i| i as u32).collect();
+    let idx_buf = buffer(&ctx, "idx", rows);
+    ctx.queue
+        .write_buffer(&idx_buf, 0, bytemuck::cast_slice(&words));
+    let ops = ring
+        .gather_ops(&ctx, &k, &idx_buf, &g.inputs, rows)
+        .unwrap();
+    run(&ctx, &ops.iter().collect::<Vec<_>>()).unwrap();
+    let i = &g.inputs;
+    for (what, buf, want) in [
+        ("o", &i.obs, &want.obs),
+        ("o_c", &i.critic_obs, &want.critic_obs),
+        ("u", &i.actions, &want.actions),
+        ("r", &i.rewards, &want.rewards),
+        ("terminated", &i.terminated, &want.terminated),
+        ("o'", &i.next_obs, &want.next_obs),
+        ("o_c'", &i.next_critic_obs, &want.next_critic_obs),
+    ] {
+        assert_eq!(&read_f32(&ctx, buf, want.len()).unwrap(), want, "{what}");
+    }
+    assert!(want.terminated.contains(&1.0) && want.terminated.contains(&0.0));
 }

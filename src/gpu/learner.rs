@@ -152,6 +152,14 @@ crate::gpu_shared! {
         pub counter_lo: u32,
         /// High word.
         pub counter_hi: u32,
+        /// Gather: the source's row stride, floats.
+        pub src_stride: u32,
+        /// Gather: the first source column.
+        pub src_col: u32,
+        /// Gather: the destination's row stride, floats.
+        pub dst_stride: u32,
+        /// Gather: the first destination column.
+        pub dst_col: u32,
     }
 }
 
@@ -652,19 +660,25 @@ impl LearnerKernels {
         ))
     }
 
-    /// `dst[r, :] = src[idx[r], :]` for `rows` rows of `width` floats.
+    /// `dst[r, dst_col + j] = src[idx[r], src_col + j]` for `rows` rows and `j < cols`, with
+    /// `src_cols = (cols, src_col, src_stride)` and `dst_at = (dst_stride, dst_col)`.
     pub fn gather(
         &self,
         ctx: &GpuContext,
         (idx, src, dst): (&wgpu::Buffer, &wgpu::Buffer, &wgpu::Buffer),
         rows: u32,
-        width: u32,
+        (cols, src_col, src_stride): (u32, u32, u32),
+        (dst_stride, dst_col): (u32, u32),
     ) -> Result<Op> {
-        let (groups, row_width) = self.grid(rows * width)?;
+        let (groups, row_width) = self.grid(rows * cols)?;
         let p = ReplayParams {
             rows,
-            width,
+            width: cols,
             row_width,
+            src_stride,
+            src_col,
+            dst_stride,
+            dst_col,
             ..Default::default()
         };
         Ok(self.op(

@@ -18,6 +18,7 @@ macro_rules! kernel_source {
 
 mod env;
 pub mod learner;
+pub mod ring;
 pub mod sac;
 
 pub use env::ENV_WGSL;

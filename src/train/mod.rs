@@ -204,7 +204,7 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
     let mut device = match c.train.learner {
         crate::config::Learner::Cpu => None,
         crate::config::Learner::Device => {
-            let d = device::DeviceLearner::new(&c, &run.sac)?;
+            let d = device::DeviceLearner::new(&c, &run.sac, &run.replay)?;
             eprintln!("train.learner = \"device\": updates on {}", d.adapter());
             Some(d)
         }
@@ -262,6 +262,7 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
         env_actions.copy_from_slice(&actions);
         scale_actions(&mut env_actions, action_scale);
         run.env.step(&env_actions, &mut run.out)?;
+        let first_slot = run.replay.head;
         for i in 0..n {
             let inf = run.out.info[i];
             run.p.window.record_step(&inf);
@@ -277,6 +278,9 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
             );
             run.p.episodes += u64::from(inf.done());
         }
+        if let Some(d) = &device {
+            d.mirror(&run.replay, first_slot, n);
+        }
         run.p.env_steps += n as u64;
         if run.p.env_steps < c.train.warmup_steps {
             continue;
@@ -286,15 +290,17 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
             if c.train.budget_updates > 0 && run.p.updates >= c.train.budget_updates {
                 break; // the update budget is exact, whatever updates_per_step
             }
-            run.replay.sample(
-                c.sac.batch_size,
-                &mut run.p.rng_replay,
-                &mut idx,
-                &mut batch,
-            );
             let stats = match &mut device {
-                Some(d) => d.update(&batch, &mut run.p.rng_update)?,
-                None => run.sac.update(&batch, &mut run.p.rng_update),
+                Some(d) => d.update(&run.replay, &mut run.p.rng_replay, &mut run.p.rng_update)?,
+                None => {
+                    run.replay.sample(
+                        c.sac.batch_size,
+                        &mut run.p.rng_replay,
+                        &mut idx,
+                        &mut batch,
+                    );
+                    run.sac.update(&batch, &mut run.p.rng_update)
+                }
             };
             run.p.updates += 1;
             run.p.window.record_update(&stats);
