@@ -522,8 +522,8 @@ fn the_device_ring_gathers_the_host_buffers_minibatch() {
             &rest[..c],
             &rest[c..c + 4],
             rest[c + 4],
-            i % 3 == 0,
-            i % 5 == 0,
+            i.is_multiple_of(3),
+            i.is_multiple_of(5),
             &next,
             &rest[c + 5..2 * c + 5],
         );
