@@ -86,6 +86,20 @@ pub mod stat {
     pub const LEN: usize = 8;
 }
 
+/// `UpdateStats` from the slots of [`stat`].
+fn unpack_stats(v: &[f32]) -> UpdateStats {
+    let at = |i: u32| v[i as usize];
+    UpdateStats {
+        q1_loss: at(stat::Q1_LOSS),
+        q2_loss: at(stat::Q2_LOSS),
+        q_mean: at(stat::Q_MEAN),
+        actor_loss: at(stat::ACTOR) + at(stat::SMOOTH),
+        smooth_loss: at(stat::SMOOTH),
+        alpha: at(stat::ALPHA),
+        log_pi: at(stat::LOG_PI),
+    }
+}
+
 /// The update's kernels: the shared declarations, then `shaders/sac.wgsl`.
 pub const SAC_WGSL: &str = kernel_source!("sac.wgsl");
 
@@ -194,6 +208,8 @@ pub struct GpuSac {
     q1: GpuCritic,
     q2: GpuCritic,
     stats: wgpu::Buffer,
+    history: wgpu::Buffer,
+    record: Vec<Op>,
     ops: Vec<Op>,
     obs_dim: usize,
     smooth_rows: usize,
@@ -352,17 +368,30 @@ impl<'a> SacKernels<'a> {
 impl GpuSac {
     /// `sac`'s state uploaded and its update recorded for minibatches of `batch` rows.
     pub fn new(ctx: &GpuContext, k: &LearnerKernels, sac: &Sac, batch: usize) -> Result<Self> {
+        Self::with_history(ctx, k, sac, batch, 1)
+    }
+
+    /// [`Self::new`] with room on the device for the statistics of `history` updates
+    /// ([`Self::record_stats_op`], [`Self::stats_rows`]): updates can run without a read each.
+    pub fn with_history(
+        ctx: &GpuContext,
+        k: &LearnerKernels,
+        sac: &Sac,
+        batch: usize,
+        history: usize,
+    ) -> Result<Self> {
+        ensure!(history > 0, "a statistics history needs at least one row");
         let s = SacKernels::new(ctx, k)?;
         let h = sac.hyper;
         let d = sac.actor.input_dim();
         let extra = h.critic_extra;
+        ensure!(batch > 0, "a minibatch needs at least one row");
         let n = if h.smooth.is_on() {
             h.smooth.rows.min(batch)
         } else {
             0
         };
         let b = batch;
-        ensure!(b > 0, "a minibatch needs at least one row");
         let inputs = GpuBatch {
             obs: buffer(ctx, "o", b * d),
             critic_obs: buffer(ctx, "o_c", b * CRITIC_OBS_DIM),
@@ -705,6 +734,21 @@ impl GpuSac {
         for (x, z, rows, squared, slot, scale) in sums {
             ops.push(s.reduce(ctx, (x, z, &stats), rows, squared, slot, scale, 0.0));
         }
+        // Row r of the history <- the statistics (one op per row).
+        let history_buf = buffer(ctx, "update stats history", history * stat::LEN);
+        let record = (0..history)
+            .map(|r| {
+                s.copy(
+                    ctx,
+                    (&stats, &history_buf),
+                    1,
+                    (stat::LEN, 0, stat::LEN),
+                    (stat::LEN, r * stat::LEN),
+                    false,
+                    1.0,
+                )
+            })
+            .collect::<Result<Vec<Op>>>()?;
 
         Ok(GpuSac {
             batch: b,
@@ -716,6 +760,8 @@ impl GpuSac {
             q1,
             q2,
             stats,
+            history: history_buf,
+            record,
             ops,
             obs_dim: d,
             smooth_rows: n,
@@ -765,17 +811,24 @@ impl GpuSac {
 
     /// The statistics of the last update.
     pub fn stats(&self, ctx: &GpuContext) -> Result<UpdateStats> {
-        let v = read_f32(ctx, &self.stats, stat::LEN)?;
-        let at = |i: u32| v[i as usize];
-        Ok(UpdateStats {
-            q1_loss: at(stat::Q1_LOSS),
-            q2_loss: at(stat::Q2_LOSS),
-            q_mean: at(stat::Q_MEAN),
-            actor_loss: at(stat::ACTOR) + at(stat::SMOOTH),
-            smooth_loss: at(stat::SMOOTH),
-            alpha: at(stat::ALPHA),
-            log_pi: at(stat::LOG_PI),
-        })
+        Ok(unpack_stats(&read_f32(ctx, &self.stats, stat::LEN)?))
+    }
+
+    /// The op that copies the last update's statistics into row `row` of the history (run it
+    /// after [`Self::update_ops`]).
+    pub fn record_stats_op(&self, row: usize) -> &Op {
+        &self.record[row]
+    }
+
+    /// Rows of the statistics history.
+    pub fn history_len(&self) -> usize {
+        self.record.len()
+    }
+
+    /// The first `rows` rows of the statistics history, in order.
+    pub fn stats_rows(&self, ctx: &GpuContext, rows: usize) -> Result<Vec<UpdateStats>> {
+        let v = read_f32(ctx, &self.history, rows * stat::LEN)?;
+        Ok(v.chunks_exact(stat::LEN).map(unpack_stats).collect())
     }
 
     /// The device state read back into `sac` after `updates` device updates since

@@ -8,13 +8,13 @@
 //! driver is deterministic and resumes bit for bit; against the CPU learner it differs by f32
 //! rounding (sums in another order), which acting then carries into the data.
 
+use super::metrics::Window;
 use crate::config::Config;
-use crate::gpu::learner::{buffer, read_f32, run, LearnerKernels, Op};
+use crate::gpu::learner::{buffer, read_f32, LearnerKernels, Op};
 use crate::gpu::ring::GpuRing;
 use crate::gpu::sac::GpuSac;
 use crate::gpu::GpuContext;
 use crate::rng::CounterRng;
-use crate::sac::agent::UpdateStats;
 use crate::sac::{ReplayBuffer, Sac};
 use anyhow::{Context, Result};
 
@@ -30,6 +30,8 @@ pub struct DeviceLearner {
     idx_words: Vec<u32>,
     /// Updates done on the device since the host's `Sac` was last brought up to date.
     pending: u64,
+    /// Updates whose statistics wait in the device's history.
+    unread_stats: usize,
     /// Whether the host's live actor lags behind.
     actor_stale: bool,
     eps_next: Vec<f32>,
@@ -45,7 +47,9 @@ impl DeviceLearner {
         let ctx = GpuContext::open(adapter).context("train.learner = \"device\"")?;
         let k = LearnerKernels::new(&ctx)?;
         let b = config.sac.batch_size;
-        let sac = GpuSac::new(&ctx, &k, sac, b)?;
+        // Statistics stay on the device between metrics rows (and syncs).
+        let history = (config.train.log_every_updates as usize).max(1);
+        let sac = GpuSac::with_history(&ctx, &k, sac, b, history)?;
         let ring = GpuRing::new(&ctx, replay)?;
         let idx = buffer(&ctx, "minibatch indices", b);
         let gather = ring.gather_ops(&ctx, &k, &idx, &sac.inputs, b)?;
@@ -59,6 +63,7 @@ impl DeviceLearner {
             idx_host: vec![0; b],
             idx_words: vec![0; b],
             pending: 0,
+            unread_stats: 0,
             actor_stale: false,
             eps_next: vec![0.0; b * 4],
             eps_pi: vec![0.0; b * 4],
@@ -85,8 +90,12 @@ impl DeviceLearner {
         replay: &ReplayBuffer,
         rng_replay: &mut CounterRng,
         rng_update: &mut CounterRng,
-    ) -> Result<UpdateStats> {
+        window: &mut Window,
+    ) -> Result<()> {
         anyhow::ensure!(replay.len > 0, "sampling an empty replay buffer");
+        if self.unread_stats == self.sac.history_len() {
+            self.drain_stats(window)?;
+        }
         rng_replay.fill_index(replay.len, &mut self.idx_host);
         for (w, &i) in self.idx_words.iter_mut().zip(&self.idx_host) {
             *w = i as u32;
@@ -101,10 +110,24 @@ impl DeviceLearner {
             .write_noise(&self.ctx, &self.eps_next, &self.eps_pi, &self.smooth);
         let mut ops: Vec<&Op> = self.gather.iter().collect();
         ops.extend(self.sac.update_ops());
-        run(&self.ctx, &ops)?;
+        ops.push(self.sac.record_stats_op(self.unread_stats));
+        submit(&self.ctx, &ops);
+        self.unread_stats += 1;
         self.pending += 1;
         self.actor_stale = true;
-        self.sac.stats(&self.ctx)
+        Ok(())
+    }
+
+    /// The statistics of the updates since the last drain, recorded into `window` in order
+    /// (the CPU path records each as it happens: the same sums).
+    pub fn drain_stats(&mut self, window: &mut Window) -> Result<()> {
+        if self.unread_stats > 0 {
+            for s in self.sac.stats_rows(&self.ctx, self.unread_stats)? {
+                window.record_update(&s);
+            }
+            self.unread_stats = 0;
+        }
+        Ok(())
     }
 
     /// The host's live actor (what acting samples from) made the device's.
@@ -118,8 +141,9 @@ impl DeviceLearner {
     }
 
     /// The whole host learner made the device's (networks, targets, averaged actor, moments,
-    /// step counts, temperature).
-    pub fn sync(&mut self, host: &mut Sac) -> Result<()> {
+    /// step counts, temperature), and the statistics drained into `window`.
+    pub fn sync(&mut self, host: &mut Sac, window: &mut Window) -> Result<()> {
+        self.drain_stats(window)?;
         if self.pending > 0 {
             self.sac.download(&self.ctx, host, self.pending)?;
             self.pending = 0;
@@ -127,4 +151,15 @@ impl DeviceLearner {
         }
         Ok(())
     }
+}
+
+/// Submit `ops` as one command buffer without waiting: the next read waits for them.
+fn submit(ctx: &GpuContext, ops: &[&Op]) {
+    let mut encoder = ctx
+        .device
+        .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("device update"),
+        });
+    crate::gpu::learner::encode(&mut encoder, ops);
+    ctx.queue.submit([encoder.finish()]);
 }

@@ -290,8 +290,14 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
             if c.train.budget_updates > 0 && run.p.updates >= c.train.budget_updates {
                 break; // the update budget is exact, whatever updates_per_step
             }
-            let stats = match &mut device {
-                Some(d) => d.update(&run.replay, &mut run.p.rng_replay, &mut run.p.rng_update)?,
+            match &mut device {
+                // The device keeps the statistics until a metrics row or a sync reads them.
+                Some(d) => d.update(
+                    &run.replay,
+                    &mut run.p.rng_replay,
+                    &mut run.p.rng_update,
+                    &mut run.p.window,
+                )?,
                 None => {
                     run.replay.sample(
                         c.sac.batch_size,
@@ -299,23 +305,26 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
                         &mut idx,
                         &mut batch,
                     );
-                    run.sac.update(&batch, &mut run.p.rng_update)
+                    let stats = run.sac.update(&batch, &mut run.p.rng_update);
+                    run.p.window.record_update(&stats);
                 }
-            };
+            }
             run.p.updates += 1;
-            run.p.window.record_update(&stats);
             let u = run.p.updates;
             let every = |period: u64| period > 0 && u % period == 0;
             let t = &c.train;
             if let Some(d) = &mut device {
-                // The host's learner is read by evaluation, selection and checkpoints.
+                // The host's learner is read by evaluation, selection and checkpoints; the
+                // statistics by metrics rows.
                 let reads = [
                     t.eval_every_updates,
                     t.select_every_updates,
                     t.checkpoint_every_updates,
                 ];
                 if reads.into_iter().any(every) {
-                    d.sync(&mut run.sac)?;
+                    d.sync(&mut run.sac, &mut run.p.window)?;
+                } else if every(t.log_every_updates) {
+                    d.drain_stats(&mut run.p.window)?;
                 }
             }
 
@@ -373,7 +382,7 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
     }
     bar.finish_and_clear();
     if let Some(d) = &mut device {
-        d.sync(&mut run.sac)?;
+        d.sync(&mut run.sac, &mut run.p.window)?;
     }
     // The policy at the end of the budget is a candidate too.
     let budget_spent = budget_fraction(&c, &run.p) >= 1.0;
