@@ -194,6 +194,27 @@ struct GpuCritic {
     pi: GpuMlp,
 }
 
+/// Acting on the device: the live actor's stochastic actions for `rows` observations, as
+/// `Sac::sample_actions` (forward, then the squashed sample with the given noise).
+pub struct GpuActing {
+    /// Rows (environments).
+    pub rows: usize,
+    /// The observations `[rows, D]`: write them before [`Self::ops`].
+    pub obs: wgpu::Buffer,
+    /// The standard normal noise `[rows, 4]`: write it before [`Self::ops`].
+    pub eps: wgpu::Buffer,
+    /// The actions `[rows, 4]` after [`Self::ops`].
+    pub actions: wgpu::Buffer,
+    ops: Vec<Op>,
+}
+
+impl GpuActing {
+    /// The forward pass and the sample.
+    pub fn ops(&self) -> Vec<&Op> {
+        self.ops.iter().collect()
+    }
+}
+
 /// The SAC learner's state and its update, recorded once for a minibatch of `batch` rows.
 pub struct GpuSac {
     /// Minibatch rows B.
@@ -807,6 +828,57 @@ impl GpuSac {
     /// The live actor's parameters (what acting samples from).
     pub fn actor_params(&self) -> &wgpu::Buffer {
         &self.actor.params
+    }
+
+    /// Acting for `rows` observations with the live actor of `host`'s layout (`sac.actor`),
+    /// reading this learner's parameters as they are when the ops run.
+    pub fn acting(
+        &self,
+        ctx: &GpuContext,
+        k: &LearnerKernels,
+        host: &Sac,
+        rows: usize,
+    ) -> Result<GpuActing> {
+        let pass = GpuMlp::over(
+            ctx,
+            k,
+            &host.actor,
+            (self.actor.params.clone(), self.actor.grad.clone()),
+            None,
+            rows,
+            PassOptions::default(),
+        )?;
+        let eps = buffer(ctx, "acting noise", rows * ACT);
+        let actions = buffer(ctx, "acting actions", rows * ACT);
+        let log_pi = buffer(ctx, "acting log pi", rows);
+        // The backward pass's bindings, unused here: read-only and writable ones apart.
+        let (unused_in, unused_out) = (
+            buffer(ctx, "unused dL/da", rows * ACT),
+            buffer(ctx, "unused d_head", rows * 2 * ACT),
+        );
+        let (sample, _) = k.squash(
+            ctx,
+            &SquashBuffers {
+                head: &pass.out,
+                eps: &eps,
+                a: &actions,
+                log_pi: &log_pi,
+                d_a: &unused_in,
+                d_log_pi: &unused_in,
+                d_head: &unused_out,
+            },
+            rows as u32,
+            host.hyper.log_std_range,
+        )?;
+        let mut ops: Vec<Op> = pass.forward_ops().into_iter().cloned().collect();
+        ops.push(sample);
+        Ok(GpuActing {
+            rows,
+            obs: pass.h[0].clone(),
+            eps,
+            actions,
+            ops,
+        })
     }
 
     /// The statistics of the last update.

@@ -1,18 +1,20 @@
-//! The updates of a training session on the device (`train.learner = "device"`): the host
+//! The learner of a training session on the device (`train.learner = "device"`): the host
 //! keeps the environments (wherever `backend` puts them), the replay buffer (mirrored into a
-//! device ring, `gpu::ring::GpuRing`, as it fills) and every generator; each update uploads
-//! the minibatch indices and the noise the CPU path would draw, in the same order from the same
-//! generators, gathers the minibatch on the device and runs `gpu::sac::GpuSac`. The host's `Sac` is
-//! brought up to date only where the loop reads it: its live actor before acting, the whole
-//! state before an evaluation, a selection measure or a checkpoint. A run on one adapter and
-//! driver is deterministic and resumes bit for bit; against the CPU learner it differs by f32
-//! rounding (sums in another order), which acting then carries into the data.
+//! device ring, `gpu::ring::GpuRing`, as it fills) and every generator. Each update uploads
+//! the minibatch indices and the noise the CPU path would draw, in the same order from the
+//! same generators, gathers the minibatch on the device and runs `gpu::sac::GpuSac` without
+//! waiting; acting runs on the device too (the live actor, the CPU path's noise), and the host
+//! reads back the actions each step and the statistics at metrics rows. The host's `Sac` is
+//! brought up to date only where the loop reads it: before an evaluation, a selection measure
+//! or a checkpoint. A run on one adapter and driver is deterministic and resumes bit for bit;
+//! against the CPU learner it differs by f32 rounding (sums in another order), which acting
+//! then carries into the data.
 
 use super::metrics::Window;
 use crate::config::Config;
 use crate::gpu::learner::{buffer, read_f32, LearnerKernels, Op};
 use crate::gpu::ring::GpuRing;
-use crate::gpu::sac::GpuSac;
+use crate::gpu::sac::{GpuActing, GpuSac};
 use crate::gpu::GpuContext;
 use crate::rng::CounterRng;
 use crate::sac::{ReplayBuffer, Sac};
@@ -32,8 +34,8 @@ pub struct DeviceLearner {
     pending: u64,
     /// Updates whose statistics wait in the device's history.
     unread_stats: usize,
-    /// Whether the host's live actor lags behind.
-    actor_stale: bool,
+    acting: GpuActing,
+    act_eps: Vec<f32>,
     eps_next: Vec<f32>,
     eps_pi: Vec<f32>,
     smooth: Vec<f32>,
@@ -42,18 +44,19 @@ pub struct DeviceLearner {
 impl DeviceLearner {
     /// `sac` and `replay` uploaded to `config.adapter`'s device for minibatches of
     /// `sac.batch_size`.
-    pub fn new(config: &Config, sac: &Sac, replay: &ReplayBuffer) -> Result<Self> {
+    pub fn new(config: &Config, host: &Sac, replay: &ReplayBuffer) -> Result<Self> {
         let adapter = (!config.adapter.is_empty()).then_some(config.adapter.as_str());
         let ctx = GpuContext::open(adapter).context("train.learner = \"device\"")?;
         let k = LearnerKernels::new(&ctx)?;
         let b = config.sac.batch_size;
         // Statistics stay on the device between metrics rows (and syncs).
         let history = (config.train.log_every_updates as usize).max(1);
-        let sac = GpuSac::with_history(&ctx, &k, sac, b, history)?;
+        let sac = GpuSac::with_history(&ctx, &k, host, b, history)?;
         let ring = GpuRing::new(&ctx, replay)?;
         let idx = buffer(&ctx, "minibatch indices", b);
         let gather = ring.gather_ops(&ctx, &k, &idx, &sac.inputs, b)?;
         let smooth = vec![0.0; sac.smooth_noise_len()];
+        let acting = sac.acting(&ctx, &k, host, config.train.num_envs)?;
         Ok(DeviceLearner {
             ctx,
             sac,
@@ -64,7 +67,8 @@ impl DeviceLearner {
             idx_words: vec![0; b],
             pending: 0,
             unread_stats: 0,
-            actor_stale: false,
+            acting,
+            act_eps: vec![0.0; config.train.num_envs * 4],
             eps_next: vec![0.0; b * 4],
             eps_pi: vec![0.0; b * 4],
             smooth,
@@ -114,7 +118,6 @@ impl DeviceLearner {
         submit(&self.ctx, &ops);
         self.unread_stats += 1;
         self.pending += 1;
-        self.actor_stale = true;
         Ok(())
     }
 
@@ -130,13 +133,16 @@ impl DeviceLearner {
         Ok(())
     }
 
-    /// The host's live actor (what acting samples from) made the device's.
-    pub fn sync_actor(&mut self, host: &mut Sac) -> Result<()> {
-        if self.actor_stale {
-            host.actor.params =
-                read_f32(&self.ctx, self.sac.actor_params(), host.actor.params.len())?;
-            self.actor_stale = false;
-        }
+    /// Stochastic actions of the live actor on the device for `obs` (one row per
+    /// environment), the noise drawn from `rng` as `Sac::sample_actions` draws it.
+    pub fn act(&mut self, obs: &[f32], rng: &mut CounterRng, actions: &mut [f32]) -> Result<()> {
+        rng.fill_normal(&mut self.act_eps);
+        let q = &self.ctx.queue;
+        q.write_buffer(&self.acting.obs, 0, bytemuck::cast_slice(obs));
+        q.write_buffer(&self.acting.eps, 0, bytemuck::cast_slice(&self.act_eps));
+        submit(&self.ctx, &self.acting.ops());
+        let a = read_f32(&self.ctx, &self.acting.actions, actions.len())?;
+        actions.copy_from_slice(&a);
         Ok(())
     }
 
@@ -147,7 +153,6 @@ impl DeviceLearner {
         if self.pending > 0 {
             self.sac.download(&self.ctx, host, self.pending)?;
             self.pending = 0;
-            self.actor_stale = false;
         }
         Ok(())
     }

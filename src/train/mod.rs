@@ -250,10 +250,9 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
         if run.p.env_steps < c.train.warmup_steps {
             run.p.rng_act.fill_uniform(&mut actions);
             actions.iter_mut().for_each(|a| *a = 2.0 * *a - 1.0);
+        } else if let Some(d) = &mut device {
+            d.act(&run.out.actor_obs, &mut run.p.rng_act, &mut actions)?;
         } else {
-            if let Some(d) = &mut device {
-                d.sync_actor(&mut run.sac)?;
-            }
             run.sac
                 .sample_actions(&run.out.actor_obs, &mut run.p.rng_act, &mut actions);
         }
