@@ -825,11 +825,6 @@ impl GpuSac {
         self.smooth_rows * self.obs_dim
     }
 
-    /// The live actor's parameters (what acting samples from).
-    pub fn actor_params(&self) -> &wgpu::Buffer {
-        &self.actor.params
-    }
-
     /// Acting for `rows` observations with the live actor of `host`'s layout (`sac.actor`),
     /// reading this learner's parameters as they are when the ops run.
     pub fn acting(
