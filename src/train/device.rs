@@ -20,6 +20,9 @@ use crate::rng::CounterRng;
 use crate::sac::{ReplayBuffer, Sac};
 use anyhow::{Context, Result};
 
+/// Updates whose statistics wait on the device at most.
+const MAX_STATS_HISTORY: usize = 1024;
+
 /// The device learner of a session and how far the host's copy lags behind it.
 pub struct DeviceLearner {
     ctx: GpuContext,
@@ -49,8 +52,9 @@ impl DeviceLearner {
         let ctx = GpuContext::open(adapter).context("train.learner = \"device\"")?;
         let k = LearnerKernels::new(&ctx)?;
         let b = config.sac.batch_size;
-        // Statistics stay on the device between metrics rows (and syncs).
-        let history = (config.train.log_every_updates as usize).max(1);
+        // Statistics stay on the device between metrics rows (and syncs), at most
+        // MAX_STATS_HISTORY updates of them (one recorded copy each): then they are drained.
+        let history = (config.train.log_every_updates as usize).clamp(1, MAX_STATS_HISTORY);
         let sac = GpuSac::with_history(&ctx, &k, host, b, history)?;
         let ring = GpuRing::new(&ctx, replay)?;
         let idx = buffer(&ctx, "minibatch indices", b);
