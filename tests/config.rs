@@ -153,8 +153,8 @@ fn every_validation_error_names_field_value_and_range() {
     expect_err(|c| c.sac.smooth_temporal = -1.0, "sac.smooth_temporal");
     expect_err(|c| c.sac.smooth_spatial_std = 0.0, "sac.smooth_spatial_std");
     expect_err(
-        |c| c.sac.smooth_rows = 129,
-        "sac.smooth_rows = 129: must be in [1, batch_size = 128]",
+        |c| c.sac.smooth_rows = 65,
+        "sac.smooth_rows = 65: must be in [1, batch_size = 64]",
     );
     expect_err(
         |c| c.task.thrust_washout = -1.0,

@@ -158,15 +158,15 @@ fn shipped_policy_tracks_within_its_documented_error() {
 /// (alpha, delay, bound in cm) for 4 runs of 40 s: the nominal cell, the light corner at no
 /// delay, (0.8, 50 ms), the worst corner (0.6, 50 ms), and from the stress suite alpha 1.0
 /// under 80 ms and alpha 1.5 under 50 ms. The full tables (20 runs, docs/eval_default) have
-/// 4.0, 8.0, 5.4, 8.6, 10.9 and 9.6 cm there; these 4 runs measured 6.3, 9.9, 8.3, 10.3, 11.6
-/// and 11.2 cm. About 25% margin; a broken contract sends the error to metres.
+/// 3.5, 7.0, 4.8, 7.7, 4.9 and 7.9 cm there; these 4 runs measured 6.3, 8.3, 6.9, 8.6, 7.2
+/// and 9.8 cm. About 25% margin; a broken contract sends the error to metres.
 const BOUNDS: [(f64, f64, f64); 6] = [
     (1.0, 0.0, 7.9),
-    (0.6, 0.0, 12.4),
-    (0.8, 0.05, 10.4),
-    (0.6, 0.05, 12.9),
-    (1.0, 0.08, 14.5),
-    (1.5, 0.05, 14.0),
+    (0.6, 0.0, 10.4),
+    (0.8, 0.05, 8.6),
+    (0.6, 0.05, 10.8),
+    (1.0, 0.08, 9.0),
+    (1.5, 0.05, 12.3),
 ];
 
 /// The hour recipe's policy (`policies/hour.safetensors`, 3 x 256, 200 k updates) fits the
