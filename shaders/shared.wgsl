@@ -212,3 +212,26 @@ struct SacParams {
     offset: f32,
     batch: f32,
 }
+
+struct ResidentParams {
+    count: u32,
+    row_width: u32,
+    seed: u32,
+    stream: u32,
+    counter_lo: u32,
+    counter_hi: u32,
+    lo: f32,
+    hi: f32,
+    envs: u32,
+    obs_dim: u32,
+    tail_dim: u32,
+    critic_dim: u32,
+    head: u32,
+    capacity: u32,
+    row: u32,
+    _pad: u32,
+    s0: f32,
+    s1: f32,
+    s2: f32,
+    s3: f32,
+}

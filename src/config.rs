@@ -356,6 +356,15 @@ pub struct TrainConfig {
     /// Where the updates run (absent from a file: the CPU).
     #[serde(default)]
     pub learner: Learner,
+    /// With the device learner and the environments on the same device (`backend = "wgpu"`):
+    /// environment steps recorded into one command buffer with their updates (absent from a
+    /// file: 16).
+    #[serde(default = "default_steps_per_submit")]
+    pub steps_per_submit: usize,
+}
+
+fn default_steps_per_submit() -> usize {
+    16
 }
 
 /// The feedback-linearisation + LQG baseline (paper section IV-B; weights are ours).
@@ -555,6 +564,7 @@ impl Default for Config {
                 select_runs: 8,
                 select_seed: 11,
                 learner: Learner::Cpu,
+                steps_per_submit: 16,
             },
             lqg: LqgConfig {
                 q_pos: 1.0,
@@ -891,6 +901,13 @@ impl Config {
         let tr = &self.train;
         if !(1..=1 << 22).contains(&tr.num_envs) {
             return Err(bad("train.num_envs", tr.num_envs, "in [1, 4194304]"));
+        }
+        if !(1..=4096).contains(&tr.steps_per_submit) {
+            return Err(bad(
+                "train.steps_per_submit",
+                tr.steps_per_submit,
+                "in [1, 4096]",
+            ));
         }
         if !(1..=1024).contains(&tr.updates_per_step) {
             return Err(bad(

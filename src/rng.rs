@@ -169,6 +169,12 @@ impl CounterRng {
         }
     }
 
+    /// Advance as a fill of `values` draws would (a block of 4 per started chunk): the draws
+    /// were made elsewhere from the same counters (the device's kernels).
+    pub fn skip(&mut self, values: usize) {
+        self.counter += values.div_ceil(4) as u64;
+    }
+
     /// A uniform uniform integer in `[0, n)` for each slot of `out` (multiply-shift).
     pub fn fill_index(&mut self, n: usize, out: &mut [usize]) {
         for chunk in out.chunks_mut(4) {

@@ -116,6 +116,7 @@ pub fn shared_f32_constants() -> Vec<(&'static str, f32)> {
 pub fn shared_declarations() -> String {
     use crate::env::{EnvState, EpisodeParams, SimParams, StepInfo};
     use crate::gpu::learner::{AdamParams, LayerParams, MatmulParams, ReplayParams, SquashParams};
+    use crate::gpu::resident::ResidentParams;
     use crate::gpu::sac::SacParams;
     use crate::gpu::DispatchParams;
     let mut s = String::from(
@@ -140,6 +141,7 @@ pub fn shared_declarations() -> String {
         SquashParams::declaration(),
         ReplayParams::declaration(),
         SacParams::declaration(),
+        ResidentParams::declaration(),
     ] {
         s.push('\n');
         s.push_str(&decl);

@@ -85,6 +85,7 @@ fn shared_structs_have_identical_layouts() {
 #[test]
 fn learner_kernels_share_the_declarations_and_layouts() {
     use mavtrack::gpu::learner::{ADAM_WGSL, MATMUL_WGSL, MLP_WGSL, REPLAY_WGSL, SQUASH_WGSL};
+    use mavtrack::gpu::resident::{ResidentParams, RESIDENT_WGSL};
     use mavtrack::gpu::sac::{SacParams, SAC_WGSL};
     let shared = mavtrack::wgsl::shared_declarations();
     for src in [
@@ -94,6 +95,7 @@ fn learner_kernels_share_the_declarations_and_layouts() {
         SQUASH_WGSL,
         REPLAY_WGSL,
         SAC_WGSL,
+        RESIDENT_WGSL,
     ] {
         assert!(src.starts_with(&shared));
     }
@@ -104,7 +106,9 @@ fn learner_kernels_share_the_declarations_and_layouts() {
     check::<SquashParams>(&parse(SQUASH_WGSL));
     check::<ReplayParams>(&parse(REPLAY_WGSL));
     check::<SacParams>(&parse(SAC_WGSL));
+    check::<ResidentParams>(&parse(RESIDENT_WGSL));
     for size in [
+        size_of::<ResidentParams>(),
         size_of::<SacParams>(),
         size_of::<ReplayParams>(),
         size_of::<SquashParams>(),

@@ -570,3 +570,54 @@ fn the_device_ring_gathers_the_host_buffers_minibatch() {
     }
     assert!(want.terminated.contains(&1.0) && want.terminated.contains(&0.0));
 }
+
+/// The resident iteration's draws (`gpu::resident`) equal `CounterRng`'s from the same
+/// counter: uniforms exactly (integer hash, one exact scaling), normals within the adapter's
+/// log, sin and cos (a few ulps); over a count that is not a multiple of 4 and a counter that
+/// carries into its high word. Pointing a draw at another counter redraws.
+#[test]
+fn the_device_draws_equal_the_counter_generator() {
+    use mavtrack::gpu::resident::{Draw, ResidentKernels};
+    let Some(ctx) = context() else { return };
+    let k = LearnerKernels::new(&ctx).unwrap();
+    let rk = ResidentKernels::new(&ctx).unwrap();
+    let count = 4099usize;
+    for counter in [0u64, (1u64 << 32) - 7] {
+        let mut rng = CounterRng::new(5, 2);
+        rng.counter = counter;
+        let out = buffer(&ctx, "draws", count);
+        let normal = rk.draw(&ctx, &k, Draw::Normal, &out, count, &rng).unwrap();
+        run(&ctx, &[&normal.op]).unwrap();
+        let mut want = vec![0.0f32; count];
+        let mut host = rng;
+        host.fill_normal(&mut want);
+        let got = read_f32(&ctx, &out, count).unwrap();
+        let worst = got
+            .iter()
+            .zip(&want)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        eprintln!("normals: worst absolute difference {worst:.3e}");
+        assert_close_to(&got, &want, "normals", HEAD_TOL);
+        let mut uniform = rk
+            .draw(&ctx, &k, Draw::Uniform(-1.0, 1.0), &out, count, &rng)
+            .unwrap();
+        run(&ctx, &[&uniform.op]).unwrap();
+        let mut u = vec![0.0f32; count];
+        rng.fill_uniform(&mut u);
+        let want: Vec<f32> = u.iter().map(|x| 2.0 * x - 1.0).collect();
+        assert_eq!(read_f32(&ctx, &out, count).unwrap(), want, "uniforms");
+        // Pointed at another generator (seed, stream and counter): its draws.
+        let mut rng = CounterRng::new(6, 4);
+        rng.counter = counter + 3;
+        uniform.set_counter(&ctx, &rng);
+        run(&ctx, &[&uniform.op]).unwrap();
+        rng.fill_uniform(&mut u);
+        let want: Vec<f32> = u.iter().map(|x| 2.0 * x - 1.0).collect();
+        assert_eq!(
+            read_f32(&ctx, &out, count).unwrap(),
+            want,
+            "uniforms, another generator"
+        );
+    }
+}

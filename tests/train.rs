@@ -933,3 +933,114 @@ fn a_device_learner_run_resumes_exactly_and_follows_the_cpu_learner() {
     eprintln!("device vs CPU learner after 150 updates: worst actor difference {worst:.3e}");
     assert!(worst < 1e-5, "device vs CPU learner: {worst}");
 }
+
+/// `a == b` bit for bit, or the first element that differs.
+fn assert_same(a: &[f32], b: &[f32], what: &str) {
+    assert_eq!(a.len(), b.len(), "{what}: lengths");
+    if let Some(i) = (0..a.len()).find(|&i| a[i].to_bits() != b[i].to_bits()) {
+        panic!(
+            "{what}: element {i} of {} differs: {} vs {}",
+            a.len(),
+            a[i],
+            b[i]
+        );
+    }
+}
+
+/// The latest checkpoint's replay buffer of the run in `out`.
+fn replay_of(out: &Path, c: &Config) -> mavtrack::sac::ReplayBuffer {
+    let sim = mavtrack::env::SimParams::from_config(c);
+    let like = mavtrack::sac::ReplayBuffer::new(
+        c.sac.buffer_size,
+        sim.actor_obs_dim(),
+        sim.command_obs_dim(),
+        mavtrack::env::CRITIC_OBS_DIM,
+    );
+    let d = mavtrack::sac::checkpoint::checkpoint_dir(&out.join("ckpt"), "latest")
+        .unwrap()
+        .expect("a latest checkpoint");
+    mavtrack::sac::checkpoint::read_replay(&d.join("replay.bin"), &like).unwrap()
+}
+
+/// The resident arrangement (`backend = "wgpu"`, `train.learner = "device"`: environments,
+/// acting, replay ring and updates on one device, lavapipe in CI, several steps per command
+/// buffer): its replay ring, read back into the checkpoint, holds bit for bit what the host
+/// stores from the same device environments over the warm-up (uniform actions from the same
+/// counters), and its first learned actions stay within f32 rounding of the host's; a
+/// resident run stopped and resumed equals an uninterrupted one bit for bit.
+#[test]
+fn a_resident_device_run_stores_what_the_host_stores_and_resumes_exactly() {
+    if common::gpu_context("the resident device learner").is_none() {
+        return;
+    }
+    let mut c = tiny_config();
+    c.backend = mavtrack::config::Backend::Wgpu;
+    c.train.budget_updates = 150;
+    c.train.steps_per_submit = 7; // a submission boundary inside metrics and checkpoint periods
+    let stop = AtomicBool::new(false);
+    let host = dir("resident-host");
+    train(&c, &opts(&host, false, None), &stop).unwrap();
+    c.train.learner = mavtrack::config::Learner::Device;
+    let straight = dir("resident-straight");
+    let s = train(&c, &opts(&straight, false, None), &stop).unwrap();
+    assert_eq!(s.progress.updates, 150);
+    let (a, b) = (replay_of(&host, &c), replay_of(&straight, &c));
+    assert_eq!((a.len, a.head), (b.len, b.head));
+    let w = c.train.warmup_steps as usize;
+    let rows = |v: &[f32], width: usize, r: std::ops::Range<usize>| {
+        v[r.start * width..r.end * width].to_vec()
+    };
+    let (h, t, cd) = (a.obs_dim, a.tail_dim(), a.critic_dim);
+    assert_same(
+        &rows(&a.actions, 4, 0..w),
+        &rows(&b.actions, 4, 0..w),
+        "warm-up u",
+    );
+    assert_same(&rows(&a.obs, h, 0..w), &rows(&b.obs, h, 0..w), "warm-up o");
+    assert_same(
+        &rows(&a.next_tail, t, 0..w),
+        &rows(&b.next_tail, t, 0..w),
+        "warm-up o' tail",
+    );
+    assert_same(
+        &rows(&a.critic_obs, cd, 0..w),
+        &rows(&b.critic_obs, cd, 0..w),
+        "warm-up o_c",
+    );
+    assert_same(
+        &rows(&a.next_critic_obs, cd, 0..w),
+        &rows(&b.next_critic_obs, cd, 0..w),
+        "warm-up o_c'",
+    );
+    assert_same(&a.rewards[..w], &b.rewards[..w], "warm-up r");
+    assert_eq!(a.flags, b.flags, "flags");
+    assert!(
+        a.flags[..w].iter().any(|&f| f != 0),
+        "the warm-up ends episodes"
+    );
+    // The first step after the warm-up: the initial actor on the device and on the host.
+    let n = c.train.num_envs;
+    let first = rows(&a.actions, 4, w..w + n);
+    let worst = first
+        .iter()
+        .zip(rows(&b.actions, 4, w..w + n))
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max);
+    assert!(worst < 1e-5, "first learned actions differ by {worst}");
+
+    let staged = dir("resident-staged");
+    train(&c, &opts(&staged, false, Some(60)), &stop).unwrap();
+    train(&c, &opts(&staged, true, None), &stop).unwrap();
+    assert_eq!(
+        actor_params(&straight),
+        actor_params(&staged),
+        "the resumed resident run"
+    );
+    assert_eq!(
+        common::metrics_without_timing(&straight),
+        common::metrics_without_timing(&staged)
+    );
+    let (x, y) = (replay_of(&straight, &c), replay_of(&staged, &c));
+    assert_same(&x.obs, &y.obs, "the resumed run's replay");
+    assert_eq!(x.flags, y.flags);
+}

@@ -122,6 +122,9 @@ pub trait BatchedEnv {
     fn reset(&mut self, seed: u32, out: &mut StepOut) -> Result<(), EnvError>;
     /// Step every environment with `actions` (`[N, 4]`, normalised to `[-1, 1]`).
     fn step(&mut self, actions: &[f32], out: &mut StepOut) -> Result<(), EnvError>;
+    /// The batch as `Any`, for a caller that can use a particular backend's buffers (the
+    /// device learner with `gpu::GpuEnv`).
+    fn as_any(&self) -> &dyn std::any::Any;
 }
 
 /// Check an action buffer before anything is changed.
@@ -224,6 +227,10 @@ impl CpuEnv {
 }
 
 impl BatchedEnv for CpuEnv {
+    fn as_any(&self) -> &dyn std::any::Any {
+        self
+    }
+
     fn snapshot(&self) -> Result<EnvSnapshot, EnvError> {
         Ok(EnvSnapshot {
             seed: self.sim.seed,

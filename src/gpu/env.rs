@@ -2,6 +2,7 @@
 //! buffers for the whole run; per step only the actions go up and the outputs come back.
 //! `step_k` runs K steps in one submission with the state in registers.
 
+use super::learner::Op;
 use super::GpuContext;
 use crate::config::Config;
 use crate::env::batch::check_actions;
@@ -47,6 +48,9 @@ pub struct GpuEnv {
     reset_pipeline: wgpu::ComputePipeline,
     step_pipeline: wgpu::ComputePipeline,
     bind_group: wgpu::BindGroup,
+    /// The bindings of [`GpuEnv::step_op`], with its constant dispatch parameters.
+    step_bind: wgpu::BindGroup,
+    step_params: wgpu::Buffer,
     sim_buf: wgpu::Buffer,
     dispatch_buf: wgpu::Buffer,
     state_buf: wgpu::Buffer,
@@ -181,12 +185,7 @@ impl GpuEnv {
         let state_buf = storage(device, "state_buf", sizes[0].1, copy);
         let episode_buf = storage(device, "episode_buf", sizes[1].1, copy);
         let history_buf = storage(device, "history_buf", sizes[2].1, copy);
-        let action_buf = storage(
-            device,
-            "action_buf",
-            sizes[3].1,
-            wgpu::BufferUsages::COPY_DST,
-        );
+        let action_buf = storage(device, "action_buf", sizes[3].1, copy);
         let obs_buf = storage(device, "obs_buf", sizes[4].1, copy);
         let info_buf = storage(device, "info_buf", sizes[5].1, copy);
         let readback_buf = device.create_buffer(&wgpu::BufferDescriptor {
@@ -195,27 +194,43 @@ impl GpuEnv {
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("env bind group"),
-            layout: &bind_group_layout,
-            entries: &[
-                &sim_buf,
-                &dispatch_buf,
-                &state_buf,
-                &episode_buf,
-                &history_buf,
-                &action_buf,
-                &obs_buf,
-                &info_buf,
-            ]
-            .iter()
-            .enumerate()
-            .map(|(i, b)| wgpu::BindGroupEntry {
-                binding: i as u32,
-                resource: b.as_entire_binding(),
-            })
-            .collect::<Vec<_>>(),
+        let row_width = gx as u32 * WORKGROUP;
+        // One step with observations, for steps recorded into a longer command buffer.
+        let step_params = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("step_params"),
+            contents: bytemuck::bytes_of(&DispatchParams {
+                num_envs: num_envs as u32,
+                k_steps: 1,
+                row_width,
+                write_obs: 1,
+            }),
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
         });
+        let bind = |label: &str, dispatch: &wgpu::Buffer| {
+            device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some(label),
+                layout: &bind_group_layout,
+                entries: &[
+                    &sim_buf,
+                    dispatch,
+                    &state_buf,
+                    &episode_buf,
+                    &history_buf,
+                    &action_buf,
+                    &obs_buf,
+                    &info_buf,
+                ]
+                .iter()
+                .enumerate()
+                .map(|(i, b)| wgpu::BindGroupEntry {
+                    binding: i as u32,
+                    resource: b.as_entire_binding(),
+                })
+                .collect::<Vec<_>>(),
+            })
+        };
+        let bind_group = bind("env bind group", &dispatch_buf);
+        let step_bind = bind("env step bind group", &step_params);
         if let Some(e) = pollster::block_on(scope.pop()) {
             bail!(
                 "creating the GPU environment on {} failed: {e:?}",
@@ -227,11 +242,13 @@ impl GpuEnv {
             sim,
             num_envs,
             grid: (gx as u32, gy as u32),
-            row_width: gx as u32 * WORKGROUP,
+            row_width,
             max_k: max_k.max(1),
             reset_pipeline,
             step_pipeline,
             bind_group,
+            step_bind,
+            step_params,
             sim_buf,
             dispatch_buf,
             state_buf,
@@ -242,6 +259,50 @@ impl GpuEnv {
             info_buf,
             readback_buf,
         })
+    }
+
+    /// Its device.
+    pub fn context(&self) -> &GpuContext {
+        &self.ctx
+    }
+
+    /// The buffers other kernels on its device read and write: the observations (`[N, h]`
+    /// actor rows, `[N, 9]` critic rows, then the final ones of the last step), the step
+    /// infos `[N]` and the actions `[N, 4]` (environment units) the next step takes.
+    pub fn buffers(&self) -> (&wgpu::Buffer, &wgpu::Buffer, &wgpu::Buffer) {
+        (&self.obs_buf, &self.info_buf, &self.action_buf)
+    }
+
+    /// One step of every environment as an op to record with others: it reads the action
+    /// buffer's first row and writes the observations and step infos (no readback).
+    pub fn step_op(&self) -> Op {
+        Op::new(
+            self.step_pipeline.clone(),
+            self.step_bind.clone(),
+            self.grid,
+            self.step_params.clone(),
+        )
+    }
+
+    /// The observations of `out` (actor and critic rows) written into the observation
+    /// buffer, for a resumed run whose next step's actions are computed on the device.
+    pub fn write_observations(&self, out: &StepOut) {
+        let q = &self.ctx.queue;
+        q.write_buffer(&self.obs_buf, 0, bytemuck::cast_slice(&out.actor_obs));
+        q.write_buffer(
+            &self.obs_buf,
+            (4 * out.actor_obs.len()) as u64,
+            bytemuck::cast_slice(&out.critic_obs),
+        );
+    }
+
+    /// The observation buffer's actor and critic rows read into `out`.
+    pub fn read_observations(&self, out: &mut StepOut) -> Result<()> {
+        let (a, c) = (out.actor_obs.len(), out.critic_obs.len());
+        let v = super::learner::read_f32(&self.ctx, &self.obs_buf, a + c)?;
+        out.actor_obs.copy_from_slice(&v[..a]);
+        out.critic_obs.copy_from_slice(&v[a..]);
+        Ok(())
     }
 
     /// The adapter's description.
@@ -447,6 +508,10 @@ fn to_env_error(e: anyhow::Error) -> EnvError {
 }
 
 impl BatchedEnv for GpuEnv {
+    fn as_any(&self) -> &dyn std::any::Any {
+        self
+    }
+
     fn snapshot(&self) -> Result<EnvSnapshot, EnvError> {
         let (states, episodes, history) = self.read_state().map_err(to_env_error)?;
         Ok(EnvSnapshot {

@@ -10,6 +10,7 @@
 
 use super::GpuContext;
 use crate::nn::{Adam, Mlp};
+use crate::sac::squash::ACT;
 use anyhow::{anyhow, bail, Result};
 use bytemuck::{Pod, Zeroable};
 use wgpu::util::DeviceExt;
@@ -189,8 +190,29 @@ pub struct Op {
     bind: wgpu::BindGroup,
     groups: (u32, u32),
     /// The uniform buffer of its parameters.
-    #[allow(dead_code)] // kept alive with the bind group that refers to it
     params: wgpu::Buffer,
+}
+
+impl Op {
+    /// An op of a pipeline compiled elsewhere (the environment kernel's step).
+    pub(crate) fn new(
+        pipeline: wgpu::ComputePipeline,
+        bind: wgpu::BindGroup,
+        groups: (u32, u32),
+        params: wgpu::Buffer,
+    ) -> Self {
+        Op {
+            pipeline,
+            bind,
+            groups,
+            params,
+        }
+    }
+
+    /// Replace its parameters (the same struct it was made with) for its next submission.
+    pub fn write_params(&self, ctx: &GpuContext, params: &[u8]) {
+        ctx.queue.write_buffer(&self.params, 0, params);
+    }
 }
 
 /// Encode `ops`, in order, into one compute pass of `encoder` (storage writes of one dispatch
@@ -412,7 +434,7 @@ impl LearnerKernels {
     }
 
     /// A 1-D job of `n` invocations as a 2-D grid of 64-wide workgroups: (grid, row width).
-    pub(super) fn grid(&self, n: u32) -> Result<((u32, u32), u32)> {
+    pub fn grid(&self, n: u32) -> Result<((u32, u32), u32)> {
         let groups = n.div_ceil(WORKGROUP).max(1);
         let gx = groups.min(self.max_groups);
         let gy = groups.div_ceil(gx);
@@ -625,6 +647,35 @@ impl LearnerKernels {
             self.op(ctx, &self.squash_sample, bytes, &bufs, groups),
             self.op(ctx, &self.squash_backward, bytes, &bufs, groups),
         ))
+    }
+
+    /// The squashed head's sample op alone (acting, the soft Q target's next action): `a` and
+    /// `log_pi` from `head` and `eps` over `rows` rows; the backward bindings get buffers of
+    /// their own that nothing reads.
+    #[allow(clippy::too_many_arguments)]
+    pub fn squash_sample(
+        &self,
+        ctx: &GpuContext,
+        head: &wgpu::Buffer,
+        eps: &wgpu::Buffer,
+        a: &wgpu::Buffer,
+        log_pi: &wgpu::Buffer,
+        rows: u32,
+        ls_range: [f32; 2],
+    ) -> Result<Op> {
+        let n = rows as usize;
+        let unused_in = buffer(ctx, "unused dL/da", n * ACT);
+        let unused_out = buffer(ctx, "unused d_head", n * 2 * ACT);
+        let b = SquashBuffers {
+            head,
+            eps,
+            a,
+            log_pi,
+            d_a: &unused_in,
+            d_log_pi: &unused_in,
+            d_head: &unused_out,
+        };
+        Ok(self.squash(ctx, &b, rows, ls_range)?.0)
     }
 }
 

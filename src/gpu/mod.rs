@@ -18,6 +18,7 @@ macro_rules! kernel_source {
 
 mod env;
 pub mod learner;
+pub mod resident;
 pub mod ring;
 pub mod sac;
 
@@ -147,7 +148,8 @@ fn buffer_entry(binding: u32, ty: wgpu::BufferBindingType) -> wgpu::BindGroupLay
 pub const NO_ADAPTER: &str = "no wgpu adapter found: install a Vulkan driver (on Debian/Ubuntu, \
 `apt-get install mesa-vulkan-drivers` gives the lavapipe CPU adapter) or use --backend cpu";
 
-/// A device and queue on one adapter.
+/// A device and queue on one adapter (cloning shares them).
+#[derive(Clone)]
 pub struct GpuContext {
     /// The adapter.
     pub adapter: wgpu::Adapter,

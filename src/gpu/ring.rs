@@ -4,7 +4,8 @@
 //! [`GpuBatch`] on the device, the next observation rebuilt from the stored one as
 //! `ReplayBuffer::gather` does ([`GpuRing::gather_ops`]).
 
-use super::learner::{buffer, LearnerKernels, Op};
+use super::learner::{buffer, read_f32, LearnerKernels, Op};
+use super::resident::{ParamOp, Push, ResidentKernels, ResidentParams};
 use super::sac::GpuBatch;
 use super::GpuContext;
 use crate::sac::ReplayBuffer;
@@ -21,8 +22,8 @@ pub struct GpuRing {
     critic_obs: wgpu::Buffer,
     next_critic_obs: wgpu::Buffer,
     actions: wgpu::Buffer,
-    rewards: wgpu::Buffer,
-    terminated: wgpu::Buffer,
+    /// Rewards `[capacity]`, then terminations as 0/1 `[capacity]`.
+    outcome: wgpu::Buffer,
 }
 
 impl GpuRing {
@@ -57,8 +58,7 @@ impl GpuRing {
             critic_obs: buffer(ctx, "ring o_c", cap * c),
             next_critic_obs: buffer(ctx, "ring o_c'", cap * c),
             actions: buffer(ctx, "ring u", cap * 4),
-            rewards: buffer(ctx, "ring r", cap),
-            terminated: buffer(ctx, "ring terminated", cap),
+            outcome: buffer(ctx, "ring r, terminated", 2 * cap),
         };
         ring.mirror(ctx, host, 0, host.len);
         Ok(ring)
@@ -88,12 +88,12 @@ impl GpuRing {
                 self.critic_dim,
             );
             put(&self.actions, &host.actions, 4);
-            put(&self.rewards, &host.rewards, 1);
+            put(&self.outcome, &host.rewards, 1);
             let terminated: Vec<f32> = host.flags[rows.clone()]
                 .iter()
                 .map(|f| f32::from(f & 1))
                 .collect();
-            put_at(ctx, &self.terminated, rows.start, &terminated);
+            put_at(ctx, &self.outcome, self.capacity + rows.start, &terminated);
             left -= n;
             at = (at + n) % self.capacity;
         }
@@ -115,6 +115,7 @@ impl GpuRing {
             self.critic_dim as u32,
         );
         let r = rows as u32;
+        let cap = self.capacity as u32;
         // (source, destination, columns, first source column, source stride, destination
         // stride, first destination column).
         let whole = |src, dst, w: u32| (src, dst, w, 0, w, w, 0);
@@ -122,8 +123,8 @@ impl GpuRing {
             whole(&self.obs, &batch.obs, h),
             whole(&self.critic_obs, &batch.critic_obs, c),
             whole(&self.actions, &batch.actions, 4),
-            whole(&self.rewards, &batch.rewards, 1),
-            whole(&self.terminated, &batch.terminated, 1),
+            whole(&self.outcome, &batch.rewards, 1),
+            (&self.outcome, &batch.terminated, 1, cap, 1, 1, 0),
             whole(&self.next_critic_obs, &batch.next_critic_obs, c),
             // o'[0..h - t] = o[3..h - t + 3] (the history shifted), o'[h - t..h] = the tail.
             (&self.obs, &batch.next_obs, h - t, 3, h, h, 0),
@@ -143,6 +144,66 @@ impl GpuRing {
                 },
             )
             .collect()
+    }
+}
+
+impl GpuRing {
+    /// The ops that push one environment step into the ring, from the slot their
+    /// [`ParamOp::set_head`] names: `(before, after)` the step. `obs` and `info` are the
+    /// environment batch's observation and step-info buffers (`envs` rows), `actions` the
+    /// policy's actions it steps with.
+    pub fn push_ops(
+        &self,
+        ctx: &GpuContext,
+        (lk, rk): (&LearnerKernels, &ResidentKernels),
+        envs: usize,
+        obs: &wgpu::Buffer,
+        info: &wgpu::Buffer,
+        actions: &wgpu::Buffer,
+    ) -> Result<(ParamOp, ParamOp)> {
+        let p = ResidentParams {
+            envs: envs as u32,
+            obs_dim: self.obs_dim as u32,
+            tail_dim: self.tail_dim as u32,
+            critic_dim: self.critic_dim as u32,
+            capacity: self.capacity as u32,
+            ..Default::default()
+        };
+        let before = rk.push(
+            ctx,
+            lk,
+            (Push::BeforeStep, p),
+            obs,
+            actions,
+            [&self.obs, &self.critic_obs, &self.actions],
+        )?;
+        let after = rk.push(
+            ctx,
+            lk,
+            (Push::AfterStep, p),
+            obs,
+            info,
+            [&self.next_tail, &self.next_critic_obs, &self.outcome],
+        )?;
+        Ok((before, after))
+    }
+
+    /// The ring's first `host.len` slots read into `host`'s arrays (its flags, which the ring
+    /// does not hold beyond the terminations, are the host's).
+    pub fn download(&self, ctx: &GpuContext, host: &mut ReplayBuffer) -> Result<()> {
+        let n = host.len;
+        host.obs = read_f32(ctx, &self.obs, n * self.obs_dim)?;
+        host.next_tail = read_f32(ctx, &self.next_tail, n * self.tail_dim)?;
+        host.critic_obs = read_f32(ctx, &self.critic_obs, n * self.critic_dim)?;
+        host.next_critic_obs = read_f32(ctx, &self.next_critic_obs, n * self.critic_dim)?;
+        host.actions = read_f32(ctx, &self.actions, n * 4)?;
+        host.rewards = read_f32(ctx, &self.outcome, n)?;
+        anyhow::ensure!(
+            host.flags.len() == n,
+            "the host's replay flags hold {} slots, the ring {n}",
+            host.flags.len()
+        );
+        Ok(())
     }
 }
 

@@ -500,18 +500,12 @@ impl GpuSac {
         let (a_next, logpi_next) = (buffer(ctx, "u'", b * ACT), buffer(ctx, "log pi'", b));
         let (a_pi, logpi_pi) = (buffer(ctx, "u", b * ACT), buffer(ctx, "log pi", b));
         let (d_a, d_log_pi) = (buffer(ctx, "dL/du", b * ACT), buffer(ctx, "dL/dlog pi", b));
-        let unused_head_grad = buffer(ctx, "unused d_head", b * 2 * ACT);
-        let (next_sample, _) = k.squash(
+        let next_sample = k.squash_sample(
             ctx,
-            &SquashBuffers {
-                head: &actor_next.out,
-                eps: &noise.next,
-                a: &a_next,
-                log_pi: &logpi_next,
-                d_a: &d_a,
-                d_log_pi: &d_log_pi,
-                d_head: &unused_head_grad,
-            },
+            &actor_next.out,
+            &noise.next,
+            &a_next,
+            &logpi_next,
             b as u32,
             h.log_std_range,
         )?;
@@ -833,35 +827,26 @@ impl GpuSac {
         k: &LearnerKernels,
         host: &Sac,
         rows: usize,
+        input: Option<&wgpu::Buffer>,
     ) -> Result<GpuActing> {
         let pass = GpuMlp::over(
             ctx,
             k,
             &host.actor,
             (self.actor.params.clone(), self.actor.grad.clone()),
-            None,
+            input,
             rows,
             PassOptions::default(),
         )?;
         let eps = buffer(ctx, "acting noise", rows * ACT);
         let actions = buffer(ctx, "acting actions", rows * ACT);
         let log_pi = buffer(ctx, "acting log pi", rows);
-        // The backward pass's bindings, unused here: read-only and writable ones apart.
-        let (unused_in, unused_out) = (
-            buffer(ctx, "unused dL/da", rows * ACT),
-            buffer(ctx, "unused d_head", rows * 2 * ACT),
-        );
-        let (sample, _) = k.squash(
+        let sample = k.squash_sample(
             ctx,
-            &SquashBuffers {
-                head: &pass.out,
-                eps: &eps,
-                a: &actions,
-                log_pi: &log_pi,
-                d_a: &unused_in,
-                d_log_pi: &unused_in,
-                d_head: &unused_out,
-            },
+            &pass.out,
+            &eps,
+            &actions,
+            &log_pi,
             rows as u32,
             host.hyper.log_std_range,
         )?;

@@ -148,6 +148,15 @@ impl ReplayBuffer {
         self.len = (self.len + 1).min(self.capacity);
     }
 
+    /// Advance over `n` slots written elsewhere (the device ring): the head and fill move and
+    /// the flags grow to the fill; the transitions' arrays are not touched (they are read back
+    /// from the device before the host uses them).
+    pub fn advance_slots(&mut self, n: usize) {
+        self.head = (self.head + n) % self.capacity;
+        self.len = (self.len + n).min(self.capacity);
+        self.flags.resize(self.len, 0);
+    }
+
     /// Width of the stored next-observation tail, 3 + E.
     pub fn tail_dim(&self) -> usize {
         3 + self.extra_dim

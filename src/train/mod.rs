@@ -191,21 +191,20 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
         .with_context(|| format!("cannot open {}", metrics_path.display()))?;
 
     let n = c.train.num_envs;
-    let (h, cd) = (run.sim.actor_obs_dim(), CRITIC_OBS_DIM);
-    // Actions in policy units (tanh's range: replay, critics) and in environment units.
-    let mut actions = vec![0.0f32; n * ACT_DIM];
-    let mut env_actions = vec![0.0f32; n * ACT_DIM];
-    let action_scale = c.sac.action_scale.map(|x| x as f32);
-    let mut prev_obs = vec![0.0f32; n * h];
-    let mut prev_critic = vec![0.0f32; n * cd];
+    let mut host = HostStep::new(&c, &run.sim);
     let mut batch = Batch::default();
     let mut idx = Vec::new();
     let mut last_eval = None;
     let mut device = match c.train.learner {
         crate::config::Learner::Cpu => None,
         crate::config::Learner::Device => {
-            let d = device::DeviceLearner::new(&c, &run.sac, &run.replay)?;
-            eprintln!("train.learner = \"device\": updates on {}", d.adapter());
+            let d = device::DeviceLearner::new(&c, &run)?;
+            let place = if d.is_resident() {
+                "environments, acting and updates"
+            } else {
+                "acting and updates"
+            };
+            eprintln!("train.learner = \"device\": {place} on {}", d.adapter());
             Some(d)
         }
     };
@@ -246,42 +245,18 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
             break;
         }
 
-        // Act: uniform random during warm-up, then the stochastic policy.
-        if run.p.env_steps < c.train.warmup_steps {
-            run.p.rng_act.fill_uniform(&mut actions);
-            actions.iter_mut().for_each(|a| *a = 2.0 * *a - 1.0);
-        } else if let Some(d) = &mut device {
-            d.act(&run.out.actor_obs, &mut run.p.rng_act, &mut actions)?;
-        } else {
-            run.sac
-                .sample_actions(&run.out.actor_obs, &mut run.p.rng_act, &mut actions);
-        }
-        prev_obs.copy_from_slice(&run.out.actor_obs);
-        prev_critic.copy_from_slice(&run.out.critic_obs);
-        env_actions.copy_from_slice(&actions);
-        scale_actions(&mut env_actions, action_scale);
-        run.env.step(&env_actions, &mut run.out)?;
-        let first_slot = run.replay.head;
-        for i in 0..n {
-            let inf = run.out.info[i];
-            run.p.window.record_step(&inf);
-            run.replay.push(
-                &prev_obs[i * h..(i + 1) * h],
-                &prev_critic[i * cd..(i + 1) * cd],
-                &actions[i * ACT_DIM..(i + 1) * ACT_DIM],
-                inf.reward,
-                inf.terminated(),
-                inf.truncated(),
-                &run.out.final_actor_obs[i * h..(i + 1) * h],
-                &run.out.final_critic_obs[i * cd..(i + 1) * cd],
-            );
-            run.p.episodes += u64::from(inf.done());
-        }
-        if let Some(d) = &device {
-            d.mirror(&run.replay, first_slot, n);
+        // Act (uniform random during warm-up, then the stochastic policy), step, store.
+        let warmup = run.p.env_steps < c.train.warmup_steps;
+        match device.as_mut().filter(|d| d.is_resident()) {
+            // Recorded on the device, submitted every train.steps_per_submit steps.
+            Some(d) => d.step_resident(warmup, &mut run.p, &mut run.replay)?,
+            None => host.step(&mut run, device.as_mut(), warmup)?,
         }
         run.p.env_steps += n as u64;
         if run.p.env_steps < c.train.warmup_steps {
+            if let Some(d) = &mut device {
+                d.end_step();
+            }
             continue;
         }
 
@@ -292,7 +267,7 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
             match &mut device {
                 // The device keeps the statistics until a metrics row or a sync reads them.
                 Some(d) => d.update(
-                    &run.replay,
+                    run.replay.len,
                     &mut run.p.rng_replay,
                     &mut run.p.rng_update,
                     &mut run.p.window,
@@ -321,9 +296,9 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
                     t.checkpoint_every_updates,
                 ];
                 if reads.into_iter().any(every) {
-                    d.sync(&mut run.sac, &mut run.p.window)?;
+                    d.sync(&mut run)?;
                 } else if every(t.log_every_updates) {
-                    d.drain_stats(&mut run.p.window)?;
+                    d.drain(&mut run)?;
                 }
             }
 
@@ -373,15 +348,21 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
             if c.train.checkpoint_every_updates > 0 && u % c.train.checkpoint_every_updates == 0 {
                 run.p.window.secs += window_t.elapsed().as_secs_f64();
                 window_t = Instant::now();
+                if let Some(d) = &mut device {
+                    d.sync_replay(&mut run.replay)?;
+                }
                 save_latest(&mut run, &ckpt, &opts.out)?;
                 saved_at = Some(u);
             }
+        }
+        if let Some(d) = &mut device {
+            d.end_step();
         }
         bar.set_position((budget_fraction(&c, &run.p) * 1000.0) as u64);
     }
     bar.finish_and_clear();
     if let Some(d) = &mut device {
-        d.sync(&mut run.sac, &mut run.p.window)?;
+        d.sync(&mut run)?;
     }
     // The policy at the end of the budget is a candidate too.
     let budget_spent = budget_fraction(&c, &run.p) >= 1.0;
@@ -391,6 +372,9 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
     run.p.wall_secs = wall0 + session_start.elapsed().as_secs_f64();
     run.p.window.secs += window_t.elapsed().as_secs_f64();
     if saved_at != Some(run.p.updates) {
+        if let Some(d) = &mut device {
+            d.sync_replay(&mut run.replay)?;
+        }
         save_latest(&mut run, &ckpt, &opts.out)?;
     }
     drop(lock);
@@ -399,6 +383,77 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
         last_eval,
         out: opts.out.clone(),
     })
+}
+
+/// One batched environment step on the host's side: its buffers of actions and of the
+/// observations the step starts from.
+struct HostStep {
+    /// Actions in policy units (tanh's range: replay, critics) and in environment units.
+    actions: Vec<f32>,
+    env_actions: Vec<f32>,
+    action_scale: [f32; ACT_DIM],
+    prev_obs: Vec<f32>,
+    prev_critic: Vec<f32>,
+}
+
+impl HostStep {
+    fn new(c: &Config, sim: &crate::env::SimParams) -> Self {
+        let n = c.train.num_envs;
+        HostStep {
+            actions: vec![0.0; n * ACT_DIM],
+            env_actions: vec![0.0; n * ACT_DIM],
+            action_scale: c.sac.action_scale.map(|x| x as f32),
+            prev_obs: vec![0.0; n * sim.actor_obs_dim()],
+            prev_critic: vec![0.0; n * CRITIC_OBS_DIM],
+        }
+    }
+
+    /// Act (uniform random while `warmup`, else the stochastic policy: the device's when there
+    /// is one), step the environments, push the transitions (mirrored to the device ring).
+    fn step(
+        &mut self,
+        run: &mut Run,
+        mut device: Option<&mut device::DeviceLearner>,
+        warmup: bool,
+    ) -> Result<()> {
+        let n = run.config.train.num_envs;
+        let (h, cd) = (run.sim.actor_obs_dim(), CRITIC_OBS_DIM);
+        let actions = &mut self.actions;
+        if warmup {
+            run.p.rng_act.fill_uniform(actions);
+            actions.iter_mut().for_each(|a| *a = 2.0 * *a - 1.0);
+        } else if let Some(d) = device.as_deref_mut() {
+            d.act(&run.out.actor_obs, &mut run.p.rng_act, actions)?;
+        } else {
+            run.sac
+                .sample_actions(&run.out.actor_obs, &mut run.p.rng_act, actions);
+        }
+        self.prev_obs.copy_from_slice(&run.out.actor_obs);
+        self.prev_critic.copy_from_slice(&run.out.critic_obs);
+        self.env_actions.copy_from_slice(actions);
+        scale_actions(&mut self.env_actions, self.action_scale);
+        run.env.step(&self.env_actions, &mut run.out)?;
+        let first_slot = run.replay.head;
+        for i in 0..n {
+            let inf = run.out.info[i];
+            run.p.window.record_step(&inf);
+            run.replay.push(
+                &self.prev_obs[i * h..(i + 1) * h],
+                &self.prev_critic[i * cd..(i + 1) * cd],
+                &actions[i * ACT_DIM..(i + 1) * ACT_DIM],
+                inf.reward,
+                inf.terminated(),
+                inf.truncated(),
+                &run.out.final_actor_obs[i * h..(i + 1) * h],
+                &run.out.final_critic_obs[i * cd..(i + 1) * cd],
+            );
+            run.p.episodes += u64::from(inf.done());
+        }
+        if let Some(d) = device {
+            d.mirror(&run.replay, first_slot, n);
+        }
+        Ok(())
+    }
 }
 
 /// The latest checkpoint, then the deployable policy it holds (the run's policy too when the
