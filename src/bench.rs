@@ -532,15 +532,30 @@ pub fn run_train_bench(
         "end-to-end `train`, {updates} updates per cell (actor {:?}, critics {:?}, {} updates per batched step)",
         config.sac.actor_hidden, config.sac.critic_hidden, config.train.updates_per_step
     );
+    use crate::config::{Backend, Learner};
+    if pairs
+        .iter()
+        .any(|&(b, l)| b == Backend::Wgpu || l == Learner::Device)
+    {
+        let selector = Some(config.adapter.as_str()).filter(|s| !s.is_empty());
+        let list = crate::gpu::summaries(&crate::gpu::enumerate().1);
+        let a = &list[crate::gpu::choose(&list, selector)?];
+        println!("device: {}", a.line());
+    }
     println!("| environments | learner | envs | batch | transitions/s | gradient samples/s |");
     println!("|---|---|---:|---:|---:|---:|");
     for &pair in pairs {
+        // The device learner with the environments on its device runs the resident loop.
+        let learner = match pair {
+            (Backend::Wgpu, Learner::Device) => "device, resident".to_string(),
+            (_, l) => format!("{l:?}"),
+        };
         for &n in envs {
             for &b in batches {
                 let r = train_rate(config, pair, n, b, updates)?;
                 println!(
-                    "| {:?} | {:?} | {} | {} | {:.3e} | {:.3e} |",
-                    r.backend, r.learner, r.num_envs, r.batch, r.transitions_per_s, r.samples_per_s
+                    "| {:?} | {learner} | {} | {} | {:.3e} | {:.3e} |",
+                    r.backend, r.num_envs, r.batch, r.transitions_per_s, r.samples_per_s
                 );
             }
         }

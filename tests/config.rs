@@ -70,6 +70,35 @@ fn paper_toml_is_the_default_recipe_less_our_changes() {
     );
 }
 
+/// The GPU recipe is the default one with the large-batch keys changed, no more.
+#[test]
+fn gpu_toml_is_the_default_recipe_at_large_batch() {
+    let gpu = config_file("gpu.toml");
+    let mut keys: Vec<String> = Config::default()
+        .diff(&gpu)
+        .into_iter()
+        .map(|d| d.key)
+        .collect();
+    keys.sort();
+    let mut expected = [
+        "backend",
+        "sac.batch_size",
+        "sac.smooth_rows",
+        "train.num_envs",
+        "train.updates_per_step",
+        "train.learner",
+        "train.warmup_steps",
+        "train.budget_updates",
+        "train.eval_every_updates",
+        "train.checkpoint_every_updates",
+        "train.log_every_updates",
+        "train.select_every_updates",
+    ];
+    expected.sort();
+    assert_eq!(keys, expected);
+    assert_eq!(gpu.train.learner, mavtrack::config::Learner::Device);
+}
+
 fn expect_err(edit: impl FnOnce(&mut Config), field: &str) {
     let mut c = Config::default();
     edit(&mut c);

@@ -1,6 +1,7 @@
 //! The wgpu backend: adapter discovery (`mavtrack info`), device acquisition, the GPU
-//! batched environment ([`GpuEnv`]) that runs `shaders/env.wgsl`, and the device learner's
-//! kernels ([`learner`]).
+//! batched environment ([`GpuEnv`]) that runs `shaders/env.wgsl`, the device learner's
+//! kernels ([`learner`], [`sac`]), its replay ring ([`ring`]) and the glue of a training
+//! iteration resident on the device ([`resident`]).
 //!
 //! Device acquisition is separate from everything that uses a device, so tests and tools can
 //! bring their own ([`GpuContext::from_adapter`]).

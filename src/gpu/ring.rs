@@ -1,8 +1,10 @@
 //! The replay ring in device buffers: [`GpuRing`] holds `sac::ReplayBuffer`'s arrays in its
-//! layout (the next observation stored as its newest error and extra values only), receives
-//! the rows the host pushed ([`GpuRing::mirror`]), and gathers a minibatch by indices into a
-//! [`GpuBatch`] on the device, the next observation rebuilt from the stored one as
-//! `ReplayBuffer::gather` does ([`GpuRing::gather_ops`]).
+//! layout (the next observation stored as its newest error and extra values only; rewards and
+//! terminations in one buffer), receives the rows the host pushed ([`GpuRing::mirror`]) or
+//! the environment batch's rows pushed on the device ([`GpuRing::push_ops`]), gathers a
+//! minibatch by indices into a [`GpuBatch`] on the device, the next observation rebuilt from
+//! the stored one as `ReplayBuffer::gather` does ([`GpuRing::gather_ops`]), and is read back
+//! for checkpoints ([`GpuRing::download`]).
 
 use super::learner::{buffer, read_f32, LearnerKernels, Op};
 use super::resident::{ParamOp, Push, ResidentKernels, ResidentParams};
