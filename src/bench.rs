@@ -547,8 +547,9 @@ pub fn run_train_bench(
     for &pair in pairs {
         // The device learner with the environments on its device runs the resident loop.
         let learner = match pair {
-            (Backend::Wgpu, Learner::Device) => "device, resident".to_string(),
-            (_, l) => format!("{l:?}"),
+            (Backend::Wgpu, Learner::Device) => "device, resident",
+            (_, Learner::Device) => "device, mirrored",
+            (_, Learner::Cpu) => "CPU",
         };
         for &n in envs {
             for &b in batches {

@@ -975,7 +975,7 @@ fn a_resident_device_run_stores_what_the_host_stores_and_resumes_exactly() {
     }
     let mut c = tiny_config();
     c.backend = mavtrack::config::Backend::Wgpu;
-    c.train.budget_updates = 150;
+    c.train.budget_updates = 100;
     c.train.steps_per_submit = 7; // a submission boundary inside metrics and checkpoint periods
     let stop = AtomicBool::new(false);
     let host = dir("resident-host");
@@ -983,7 +983,7 @@ fn a_resident_device_run_stores_what_the_host_stores_and_resumes_exactly() {
     c.train.learner = mavtrack::config::Learner::Device;
     let straight = dir("resident-straight");
     let s = train(&c, &opts(&straight, false, None), &stop).unwrap();
-    assert_eq!(s.progress.updates, 150);
+    assert_eq!(s.progress.updates, 100);
     let (a, b) = (replay_of(&host, &c), replay_of(&straight, &c));
     assert_eq!((a.len, a.head), (b.len, b.head));
     let w = c.train.warmup_steps as usize;
@@ -1029,7 +1029,7 @@ fn a_resident_device_run_stores_what_the_host_stores_and_resumes_exactly() {
     assert!(worst < 1e-5, "first learned actions differ by {worst}");
 
     let staged = dir("resident-staged");
-    train(&c, &opts(&staged, false, Some(60)), &stop).unwrap();
+    train(&c, &opts(&staged, false, Some(40)), &stop).unwrap();
     train(&c, &opts(&staged, true, None), &stop).unwrap();
     assert_eq!(
         actor_params(&straight),

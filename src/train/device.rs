@@ -448,13 +448,16 @@ impl Resident {
             })
             .collect::<Result<Vec<_>>>()?;
         let scale = config.sac.action_scale.map(|x| x as f32);
-        let rows = steps.max(MIN_INFO_HISTORY);
-        let bytes = (rows * n * std::mem::size_of::<StepInfo>()) as u64;
+        // At least a submission's steps, and MIN_INFO_HISTORY where they fit.
         let limit = ctx.device.limits().max_storage_buffer_binding_size;
+        let per_step = (n * std::mem::size_of::<StepInfo>()) as u64;
+        let fit = (limit / per_step) as usize;
         anyhow::ensure!(
-            bytes <= limit,
-            "train.steps_per_submit = {steps} with train.num_envs = {n}: the step-info history needs {bytes} bytes, the adapter binds at most {limit}"
+            steps <= fit,
+            "train.steps_per_submit = {steps} with train.num_envs = {n}: the step-info history needs {} bytes, the adapter binds at most {limit}: at most {fit} steps per submission fit",
+            steps as u64 * per_step
         );
+        let rows = steps.max(MIN_INFO_HISTORY.min(fit));
         let infos = buffer(ctx, "step-info history", rows * n * 12);
         let record = (0..rows)
             .map(|row| Ok(rk.record_info(ctx, k, info, &infos, n, row)?.op))
