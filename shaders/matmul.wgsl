@@ -65,3 +65,28 @@ fn matmul_main(
         }
     }
 }
+
+// The same product without workgroup memory: each invocation walks the shared dimension
+// itself, reading A and B where they are. For CPU adapters (lavapipe), where a workgroup
+// barrier costs more than the memory traffic it saves; the same grid as `matmul_main`.
+@compute @workgroup_size(16, 16)
+fn matmul_direct_main(
+    @builtin(local_invocation_id) lid: vec3<u32>,
+    @builtin(workgroup_id) wid: vec3<u32>,
+) {
+    let row = wid.y * TILE + lid.y;
+    let col = wid.x * TILE + lid.x;
+    if (row >= p.m || col >= p.n) {
+        return;
+    }
+    var acc = 0.0;
+    for (var kk = 0u; kk < p.k; kk = kk + 1u) {
+        acc = acc + a_at(row, kk) * b_at(kk, col);
+    }
+    let idx = p.c_off + row * p.n + col;
+    if (p.accumulate != 0u) {
+        c[idx] = c[idx] + acc;
+    } else {
+        c[idx] = acc;
+    }
+}

@@ -277,14 +277,15 @@ fn calls_per_sec(min_time: Duration, f: &mut dyn FnMut() -> Result<()>) -> Resul
 
 /// Whole SAC updates per second of `config`'s recipe at `batch` rows: `Sac::update` on the CPU
 /// (every core) and `gpu::sac::GpuSac` on the device, `per_submit` updates recorded in one
-/// command buffer (the same minibatch and noise each time: the kernels' cost, not sampling's).
+/// command buffer (the same minibatch and noise each time: the kernels' cost, not sampling's), and
+/// the dispatches one device update records.
 pub fn update_steps_per_sec(
     config: &Config,
-    ctx: Option<&crate::gpu::GpuContext>,
+    device: Option<(&crate::gpu::GpuContext, crate::gpu::learner::MatmulKind)>,
     batch: usize,
     per_submit: usize,
     min_time: Duration,
-) -> Result<(f64, Option<f64>)> {
+) -> Result<(f64, Option<(f64, usize)>)> {
     use crate::gpu::learner::{run, LearnerKernels};
     use crate::gpu::sac::GpuSac;
     use crate::rng::CounterRng;
@@ -319,10 +320,10 @@ pub fn update_steps_per_sec(
         },
         1,
     )?;
-    let Some(ctx) = ctx else {
+    let Some((ctx, matmul)) = device else {
         return Ok((cpu, None));
     };
-    let k = LearnerKernels::new(ctx)?;
+    let k = LearnerKernels::with_matmul(ctx, matmul)?;
     let g = GpuSac::new(ctx, &k, &sac, batch)?;
     g.write_batch(ctx, &minibatch);
     let mut noise = CounterRng::new(config.seed, 96);
@@ -337,35 +338,36 @@ pub fn update_steps_per_sec(
     let ops: Vec<&crate::gpu::learner::Op> =
         (0..per_submit).flat_map(|_| one.iter().copied()).collect();
     let device = timed(&mut || run(ctx, &ops), per_submit)?;
-    Ok((cpu, Some(device)))
+    Ok((cpu, Some((device, one.len()))))
 }
 
 /// Print whole SAC updates per second and gradient samples per second (updates/s x batch) of
 /// `config`'s recipe on the CPU and the device over `batches`.
 pub fn run_update_bench(
     config: &Config,
-    ctx: Option<&crate::gpu::GpuContext>,
+    device: Option<(&crate::gpu::GpuContext, crate::gpu::learner::MatmulKind)>,
     batches: &[usize],
     per_submit: usize,
     min_time: Duration,
 ) -> Result<()> {
-    let adapter = ctx.map_or("none".to_string(), |c| {
-        format!("{} ({:?})", c.info.name, c.info.backend)
+    let adapter = device.map_or("none".to_string(), |(c, m)| {
+        format!("{} ({:?}), {m:?} matmul", c.info.name, c.info.backend)
     });
     println!(
         "one SAC update (actor {:?}, critics {:?}); CPU: Sac::update on every core; device: {adapter}, {per_submit} per command buffer",
         config.sac.actor_hidden, config.sac.critic_hidden
     );
-    println!("| batch | CPU updates/s | CPU samples/s | device updates/s | device samples/s | device / CPU |");
-    println!("|---:|---:|---:|---:|---:|---:|");
+    println!("| batch | CPU updates/s | CPU samples/s | device updates/s | device samples/s | device / CPU | dispatches per update |");
+    println!("|---:|---:|---:|---:|---:|---:|---:|");
     for &b in batches {
-        let (cpu, dev) = update_steps_per_sec(config, ctx, b, per_submit, min_time)?;
+        let (cpu, dev) = update_steps_per_sec(config, device, b, per_submit, min_time)?;
         println!(
-            "| {b} | {cpu:.1} | {:.3e} | {} | {} | {} |",
+            "| {b} | {cpu:.1} | {:.3e} | {} | {} | {} | {} |",
             cpu * b as f64,
-            dev.map_or("-".into(), |d| format!("{d:.2}")),
-            dev.map_or("-".into(), |d| format!("{:.3e}", d * b as f64)),
-            dev.map_or("-".into(), |d| format!("{:.1e}", d / cpu))
+            dev.map_or("-".into(), |(d, _)| format!("{d:.2}")),
+            dev.map_or("-".into(), |(d, _)| format!("{:.3e}", d * b as f64)),
+            dev.map_or("-".into(), |(d, _)| format!("{:.1e}", d / cpu)),
+            dev.map_or("-".into(), |(_, n)| n.to_string())
         );
     }
     Ok(())

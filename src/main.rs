@@ -212,6 +212,17 @@ enum Suite {
     Stress,
 }
 
+/// The device learner's matrix product (`gpu::learner::MatmulKind`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum MatmulChoice {
+    /// The adapter's: direct on CPU adapters, tiled on GPUs.
+    Auto,
+    /// 16 x 16 tiles in workgroup memory.
+    Tiled,
+    /// Each output walks the shared dimension itself.
+    Direct,
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 enum BaselineKind {
     /// Feedback linearisation + LQG.
@@ -345,6 +356,9 @@ enum BenchWhat {
         /// wgpu adapter index or name substring (`mavtrack info`); default: the preferred one.
         #[arg(long)]
         adapter: Option<String>,
+        /// The device's matrix-product kernel.
+        #[arg(long, value_enum, default_value_t = MatmulChoice::Auto)]
+        matmul: MatmulChoice,
     },
     /// Gradient samples per second of one network step (forward, backward, Adam) on the CPU
     /// and on the device learner's kernels, at the default and the paper's network sizes.
@@ -756,6 +770,7 @@ fn run(cli: Cli) -> Result<()> {
                     per_submit,
                     seconds,
                     adapter,
+                    matmul,
                 },
         } => {
             let c = load(&config)?;
@@ -770,9 +785,16 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
             let ctx = bench_device(adapter.as_deref());
+            use mavtrack::gpu::learner::MatmulKind;
+            let matmul = match (matmul, &ctx) {
+                (MatmulChoice::Tiled, _) => MatmulKind::Tiled,
+                (MatmulChoice::Direct, _) => MatmulKind::Direct,
+                (MatmulChoice::Auto, Some(g)) => MatmulKind::for_adapter(&g.info),
+                (MatmulChoice::Auto, None) => MatmulKind::Tiled,
+            };
             mavtrack::bench::run_update_bench(
                 &c,
-                ctx.as_ref(),
+                ctx.as_ref().map(|g| (g, matmul)),
                 &batches,
                 per_submit,
                 std::time::Duration::from_secs_f64(seconds),

@@ -1,10 +1,11 @@
 //! The device learner's kernels against their CPU references, on whatever adapter wgpu finds
-//! (lavapipe in CI; with `CI` set a missing adapter fails instead of skipping): the tiled
-//! matrix product against `nn::linalg::matmul` in every transpose and accumulate combination,
-//! an MLP's forward and backward passes against `nn::Mlp`, the squashed Gaussian head against
-//! `sac::squash`, Adam against `nn::Adam` over several steps, the Polyak average against
-//! `Mlp::polyak_from`, minibatch indices against `CounterRng::fill_index` (exactly) and the
-//! gather against the rows they name.
+//! (lavapipe in CI; with `CI` set a missing adapter fails instead of skipping): both matrix
+//! products (tiled, direct) against `nn::linalg::matmul` in every transpose and accumulate
+//! combination, an MLP's forward and backward passes against `nn::Mlp`, the squashed Gaussian
+//! head against `sac::squash`, Adam against `nn::Adam` over several steps, the Polyak average
+//! against `Mlp::polyak_from`, minibatch indices against `CounterRng::fill_index` (exactly),
+//! the gather against the rows they name, the device ring against `ReplayBuffer::gather`, the
+//! resident draws against `CounterRng`, and the whole update against `Sac::update`.
 //!
 //! Tolerance: the same f32 operations, summed in another order (tiles of 16) and possibly
 //! fused: |gpu - cpu| <= TOL * (1 + |cpu|) with TOL = 1e-5 for products of up to a few hundred
@@ -57,9 +58,16 @@ fn assert_close_to(gpu: &[f32], cpu: &[f32], what: &str, tol: f32) {
 }
 
 #[test]
-fn the_tiled_product_equals_the_gemm_path_in_every_layout() {
+fn both_products_equal_the_gemm_path_in_every_layout() {
+    use mavtrack::gpu::learner::MatmulKind;
     let Some(ctx) = context() else { return };
-    let k = LearnerKernels::new(&ctx).unwrap();
+    for kind in [MatmulKind::Tiled, MatmulKind::Direct] {
+        products_equal_the_gemm_path(&ctx, &LearnerKernels::with_matmul(&ctx, kind).unwrap());
+    }
+}
+
+/// `k`'s matrix product against `nn::linalg::matmul` in every transpose and accumulate case.
+fn products_equal_the_gemm_path(ctx: &GpuContext, k: &LearnerKernels) {
     // Shapes that are not multiples of the tile, operands at offsets in their buffers.
     let (m, n, kk) = (37usize, 45usize, 70usize);
     let (a_off, b_off, c_off) = (3usize, 5usize, 7usize);
@@ -87,9 +95,9 @@ fn the_tiled_product_equals_the_gemm_path_in_every_layout() {
             acc,
         );
         let (ga, gb, gc) = (
-            buffer_from(&ctx, "a", &a),
-            buffer_from(&ctx, "b", &b),
-            buffer_from(&ctx, "c", &c0),
+            buffer_from(ctx, "a", &a),
+            buffer_from(ctx, "b", &b),
+            buffer_from(ctx, "c", &c0),
         );
         let p = MatmulParams {
             m: m as u32,
@@ -103,9 +111,9 @@ fn the_tiled_product_equals_the_gemm_path_in_every_layout() {
             c_off: c_off as u32,
             ..Default::default()
         };
-        let op = k.matmul(&ctx, p, &ga, &gb, &gc).unwrap();
-        run(&ctx, &[&op]).unwrap();
-        let got = read_f32(&ctx, &gc, c0.len()).unwrap();
+        let op = k.matmul(ctx, p, &ga, &gb, &gc).unwrap();
+        run(ctx, &[&op]).unwrap();
+        let got = read_f32(ctx, &gc, c0.len()).unwrap();
         assert_close(
             &got,
             &want,

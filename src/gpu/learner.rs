@@ -303,6 +303,33 @@ pub(super) struct Kernel {
     layout: wgpu::BindGroupLayout,
 }
 
+/// Which matrix-product kernel the learner runs (the same results up to summation order).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MatmulKind {
+    /// 16 x 16 tiles staged in workgroup memory (`matmul_main`): GPUs.
+    Tiled,
+    /// Each output walks the shared dimension itself (`matmul_direct_main`): CPU adapters,
+    /// where workgroup barriers are dear.
+    Direct,
+}
+
+impl MatmulKind {
+    /// `Direct` on a CPU adapter (lavapipe, llvmpipe, WARP), else `Tiled`.
+    pub fn for_adapter(info: &wgpu::AdapterInfo) -> Self {
+        match info.device_type {
+            wgpu::DeviceType::Cpu => MatmulKind::Direct,
+            _ => MatmulKind::Tiled,
+        }
+    }
+
+    fn entry(self) -> &'static str {
+        match self {
+            MatmulKind::Tiled => "matmul_main",
+            MatmulKind::Direct => "matmul_direct_main",
+        }
+    }
+}
+
 /// The compiled kernels of the device learner.
 pub struct LearnerKernels {
     matmul: Kernel,
@@ -366,14 +393,20 @@ pub(super) fn compile(
 }
 
 impl LearnerKernels {
-    /// Compile the kernels on `ctx`'s device.
+    /// Compile the kernels on `ctx`'s device, the matrix product for its kind
+    /// ([`MatmulKind::for_adapter`]).
     pub fn new(ctx: &GpuContext) -> Result<Self> {
+        Self::with_matmul(ctx, MatmulKind::for_adapter(&ctx.info))
+    }
+
+    /// [`Self::new`] with the given matrix product.
+    pub fn with_matmul(ctx: &GpuContext, matmul: MatmulKind) -> Result<Self> {
         let device = &ctx.device;
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let kernel =
             |source: &str, entry: &str, storage: &[bool]| compile(device, source, entry, storage);
         let k = LearnerKernels {
-            matmul: kernel(MATMUL_WGSL, "matmul_main", &[true, true, false]),
+            matmul: kernel(MATMUL_WGSL, matmul.entry(), &[true, true, false]),
             bias_act: kernel(MLP_WGSL, "bias_act_main", &[false, false]),
             relu_mask: kernel(MLP_WGSL, "relu_mask_main", &[false, false]),
             bias_grad: kernel(MLP_WGSL, "bias_grad_main", &[false, false]),
