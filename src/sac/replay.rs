@@ -10,6 +10,11 @@
 
 use crate::rng::CounterRng;
 
+/// A stored transition's flags: bit 0 terminated, bit 1 truncated.
+pub fn transition_flags(terminated: bool, truncated: bool) -> u8 {
+    u8::from(terminated) | (u8::from(truncated) << 1)
+}
+
 /// A sampled minibatch, flat row-major.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Batch {
@@ -125,7 +130,7 @@ impl ReplayBuffer {
             &obs[3..hd],
             "next_obs's history must be obs's shifted by one entry"
         );
-        let flags = u8::from(terminated) | (u8::from(truncated) << 1);
+        let flags = transition_flags(terminated, truncated);
         if self.len < self.capacity && self.head == self.len {
             self.obs.extend_from_slice(obs);
             self.next_tail.extend_from_slice(&next_obs[h - t..]);

@@ -33,6 +33,7 @@ use crate::gpu::ring::GpuRing;
 use crate::gpu::sac::{GpuActing, GpuSac};
 use crate::gpu::{GpuContext, GpuEnv};
 use crate::rng::CounterRng;
+use crate::sac::replay::transition_flags;
 use crate::sac::ReplayBuffer;
 use anyhow::{Context, Result};
 
@@ -64,7 +65,6 @@ struct StepOps {
 /// The environments' side of a resident learner.
 struct Resident {
     envs: usize,
-    steps_per_submit: usize,
     step: Op,
     scale: Op,
     slots: Vec<StepOps>,
@@ -87,10 +87,8 @@ pub struct DeviceLearner {
     /// One set of update draws per update a submission may hold.
     draws: Vec<UpdateDraws>,
     draws_used: usize,
-    /// Recorded ops not yet submitted.
-    recorded: Vec<Op>,
-    batch: usize,
-    smooth_len: usize,
+    /// The command buffer being recorded, not yet submitted.
+    encoder: Option<wgpu::CommandEncoder>,
     /// Updates done on the device since the host's `Sac` was last brought up to date.
     pending: u64,
     /// Updates whose statistics wait in the device's history.
@@ -169,9 +167,7 @@ impl DeviceLearner {
             gather,
             draws,
             draws_used: 0,
-            recorded: Vec::new(),
-            batch: b,
-            smooth_len,
+            encoder: None,
             pending: 0,
             unread_stats: 0,
             acting,
@@ -215,8 +211,10 @@ impl DeviceLearner {
             self.submit();
         }
         let ctx = &self.ctx;
-        let d = &mut self.draws[self.draws_used];
+        let (batch, smooth_len) = (self.sac.batch, self.sac.smooth_noise_len());
+        let at = self.draws_used;
         self.draws_used += 1;
+        let d = &mut self.draws[at];
         d.index_params.len = replay_len as u32;
         d.index_params.seed = rng_replay.seed;
         d.index_params.stream = rng_replay.stream;
@@ -224,26 +222,23 @@ impl DeviceLearner {
         d.index_params.counter_hi = (rng_replay.counter >> 32) as u32;
         d.index
             .write_params(ctx, bytemuck::bytes_of(&d.index_params));
-        rng_replay.skip(self.batch);
+        rng_replay.skip(batch);
         d.next.set_counter(ctx, rng_update);
-        rng_update.skip(self.batch * 4);
+        rng_update.skip(batch * 4);
         d.pi.set_counter(ctx, rng_update);
-        rng_update.skip(self.batch * 4);
+        rng_update.skip(batch * 4);
         if let Some(s) = &mut d.smooth {
             s.set_counter(ctx, rng_update);
         }
-        rng_update.skip(self.smooth_len);
-        self.recorded.push(d.index.clone());
-        self.recorded.extend(self.gather.iter().cloned());
-        self.recorded.push(d.next.op.clone());
-        self.recorded.push(d.pi.op.clone());
-        if let Some(s) = &d.smooth {
-            self.recorded.push(s.op.clone());
-        }
-        self.recorded
-            .extend(self.sac.update_ops().into_iter().cloned());
-        self.recorded
-            .push(self.sac.record_stats_op(self.unread_stats).clone());
+        rng_update.skip(smooth_len);
+        let d = &self.draws[at];
+        let mut ops: Vec<&Op> = vec![&d.index];
+        ops.extend(&self.gather);
+        ops.extend([&d.next.op, &d.pi.op]);
+        ops.extend(d.smooth.as_ref().map(|s| &s.op));
+        ops.extend(self.sac.update_ops());
+        ops.push(self.sac.record_stats_op(self.unread_stats));
+        record(ctx, &mut self.encoder, &ops);
         self.unread_stats += 1;
         self.pending += 1;
         Ok(())
@@ -251,17 +246,8 @@ impl DeviceLearner {
 
     /// Submit what was recorded, without waiting (the next read waits for it).
     fn submit(&mut self) {
-        if !self.recorded.is_empty() {
-            let mut encoder =
-                self.ctx
-                    .device
-                    .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                        label: Some("device iteration"),
-                    });
-            let ops: Vec<&Op> = self.recorded.iter().collect();
-            crate::gpu::learner::encode(&mut encoder, &ops);
+        if let Some(encoder) = self.encoder.take() {
             self.ctx.queue.submit([encoder.finish()]);
-            self.recorded.clear();
         }
         self.draws_used = 0;
         if let Some(r) = &mut self.resident {
@@ -273,7 +259,7 @@ impl DeviceLearner {
     /// once the command buffer holds `train.steps_per_submit` steps.
     pub fn end_step(&mut self) {
         match &self.resident {
-            Some(r) if r.used < r.steps_per_submit => {}
+            Some(r) if r.used < r.slots.len() => {}
             _ => self.submit(),
         }
     }
@@ -301,7 +287,8 @@ impl DeviceLearner {
         q.write_buffer(&self.acting.obs, 0, bytemuck::cast_slice(obs));
         let mut ops = vec![&self.act_draw.op];
         ops.extend(self.acting.ops());
-        crate::gpu::learner::run(&self.ctx, &ops)?;
+        record(&self.ctx, &mut self.encoder, &ops);
+        self.submit();
         let a = read_f32(&self.ctx, &self.acting.actions, actions.len())?;
         actions.copy_from_slice(&a);
         Ok(())
@@ -329,25 +316,34 @@ impl DeviceLearner {
             .as_mut()
             .context("step_resident: the environments are not on the learner's device")?;
         let ctx = &self.ctx;
-        let s = &mut r.slots[r.used];
+        let at = r.used;
         r.used += 1;
-        let values = r.envs * 4;
-        if warmup {
-            s.warmup.set_counter(ctx, &p.rng_act);
-            self.recorded.push(s.warmup.op.clone());
+        let s = &mut r.slots[at];
+        let draw = if warmup {
+            &mut s.warmup
         } else {
-            s.act_noise.set_counter(ctx, &p.rng_act);
-            self.recorded.push(s.act_noise.op.clone());
-            self.recorded.extend(self.acting.ops().into_iter().cloned());
-        }
-        p.rng_act.skip(values);
+            &mut s.act_noise
+        };
+        draw.set_counter(ctx, &p.rng_act);
+        p.rng_act.skip(r.envs * 4);
         s.push_before.set_head(ctx, replay.head);
         s.push_after.set_head(ctx, replay.head);
-        self.recorded.push(r.scale.clone());
-        self.recorded.push(s.push_before.op.clone());
-        self.recorded.push(r.step.clone());
-        self.recorded.push(s.push_after.op.clone());
-        self.recorded.push(r.record[r.heads.len()].clone());
+        let s = &r.slots[at];
+        let mut ops: Vec<&Op> = Vec::new();
+        if warmup {
+            ops.push(&s.warmup.op);
+        } else {
+            ops.push(&s.act_noise.op);
+            ops.extend(self.acting.ops());
+        }
+        ops.extend([
+            &r.scale,
+            &s.push_before.op,
+            &r.step,
+            &s.push_after.op,
+            &r.record[r.heads.len()],
+        ]);
+        record(ctx, &mut self.encoder, &ops);
         r.heads.push(replay.head);
         replay.advance_slots(r.envs);
         Ok(())
@@ -370,8 +366,8 @@ impl DeviceLearner {
             for (i, inf) in infos[row * r.envs..(row + 1) * r.envs].iter().enumerate() {
                 p.window.record_step(inf);
                 p.episodes += u64::from(inf.done());
-                let flags = u8::from(inf.terminated()) | (u8::from(inf.truncated()) << 1);
-                replay.flags[(head + i) % replay.capacity] = flags;
+                replay.flags[(head + i) % replay.capacity] =
+                    transition_flags(inf.terminated(), inf.truncated());
             }
         }
         r.heads.clear();
@@ -464,7 +460,6 @@ impl Resident {
             .collect::<Result<Vec<_>>>()?;
         Ok(Resident {
             envs: n,
-            steps_per_submit: steps,
             step: env.step_op(),
             scale: rk.scale(ctx, k, &acting.actions, env_actions, n, scale)?.op,
             slots,
@@ -474,4 +469,15 @@ impl Resident {
             heads: Vec::new(),
         })
     }
+}
+
+/// Append `ops` to the command buffer being recorded (one compute pass), opening one if none is.
+fn record(ctx: &GpuContext, encoder: &mut Option<wgpu::CommandEncoder>, ops: &[&Op]) {
+    let e = encoder.get_or_insert_with(|| {
+        ctx.device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("device iteration"),
+            })
+    });
+    crate::gpu::learner::encode(e, ops);
 }
