@@ -24,6 +24,8 @@ const RNG_C0: u32 = 2769414579u;
 const RNG_C1: u32 = 1675113877u;
 const RNG_STREAM_SALT: u32 = 1592590336u;
 const STAT_ALPHA: u32 = 5u;
+const MATMUL_TILE: u32 = 16u;
+const MATMUL_BLOCK: u32 = 4u;
 const SQUASH_LN_2PI_HALF: f32 = 0.9189385;
 const SQUASH_GUARD: f32 = 1e-6;
 

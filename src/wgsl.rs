@@ -103,6 +103,8 @@ pub fn shared_constants() -> Vec<(&'static str, u32)> {
         ("RNG_C1", crate::rng::C1),
         ("RNG_STREAM_SALT", crate::rng::STREAM_SALT),
         ("STAT_ALPHA", crate::gpu::sac::stat::ALPHA),
+        ("MATMUL_TILE", crate::gpu::learner::MATMUL_TILE),
+        ("MATMUL_BLOCK", crate::gpu::learner::MATMUL_BLOCK),
     ]
 }
 

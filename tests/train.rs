@@ -542,11 +542,10 @@ fn train_then_evaluate(
     (trained, hover)
 }
 
-/// SAC learns to hold a fixed target at the set point (alpha 1, no delay, no noise, spawn
-/// noise 0.3 m, action scale 1/4: 1 rad/s and 5 N/s): far below what hovering in
-/// place (0.50 m) or random actions (2.9 m) reach. About 20 s of training.
-#[test]
-fn sac_learns_the_easy_setting() {
+/// The easy setting: hold a fixed target at the set point (alpha 1, no delay, no noise, spawn
+/// noise 0.3 m, action scale 1/4: 1 rad/s and 5 N/s), 64-wide networks, 30 k updates of
+/// batch 128. Environments and updates on the CPU.
+fn easy_setting() -> Config {
     let mut c = Config {
         backend: mavtrack::config::Backend::Cpu,
         ..Config::default()
@@ -574,15 +573,21 @@ fn sac_learns_the_easy_setting() {
     c.train.eval_every_updates = 0;
     c.train.checkpoint_every_updates = 0;
     c.train.log_every_updates = 2000;
-    let (trained, hover) = train_then_evaluate(&c, "learn", 32, 77);
+    c
+}
+
+/// Train `c` (the easy setting) and assert its policy is far below what hovering in place
+/// (0.50 m) or random actions (2.9 m) reach on 32 episodes.
+fn learns_the_easy_setting(c: &Config, name: &str) {
+    let (trained, hover) = train_then_evaluate(c, name, 32, 77);
     let mut rng = mavtrack::rng::CounterRng::new(0, 9);
-    let random = evaluate(&c, 32, 77, |_, a| {
+    let random = evaluate(c, 32, 77, |_, a| {
         rng.fill_uniform(a);
         a.iter_mut().for_each(|x| *x = 2.0 * *x - 1.0)
     })
     .unwrap();
     eprintln!(
-        "mean |e|: trained {:.3} m, hover {:.3} m, random {:.3} m",
+        "{name}: mean |e|: trained {:.3} m, hover {:.3} m, random {:.3} m",
         trained.mean_err, hover.mean_err, random.mean_err
     );
     assert!(
@@ -591,6 +596,27 @@ fn sac_learns_the_easy_setting() {
         trained.mean_err
     );
     assert!(hover.mean_err > 0.45 && random.mean_err > 0.45);
+}
+
+/// SAC learns the easy setting on the CPU. About 20 s of training.
+#[test]
+fn sac_learns_the_easy_setting() {
+    learns_the_easy_setting(&easy_setting(), "learn");
+}
+
+/// The same with the whole iteration resident on the wgpu adapter (environments, acting,
+/// replay ring, updates: `backend = "wgpu"`, `train.learner = "device"`). Ignored: about half
+/// an hour on lavapipe (2 cores); `cargo test --release --test train -- --ignored`.
+#[test]
+#[ignore]
+fn the_resident_device_loop_learns_the_easy_setting() {
+    if common::gpu_context("the resident loop's training").is_none() {
+        return;
+    }
+    let mut c = easy_setting();
+    c.backend = mavtrack::config::Backend::Wgpu;
+    c.train.learner = mavtrack::config::Learner::Device;
+    learns_the_easy_setting(&c, "learn-device");
 }
 
 /// The default recipe itself (`Config::default`, only its budget cut to 40 k updates, about a

@@ -180,7 +180,10 @@ pub const ADAM_WGSL: &str = kernel_source!("adam.wgsl");
 /// Steps an Adam step count on the device holds exactly (an f32 integer).
 pub const MAX_DEVICE_ADAM_STEPS: u64 = 1 << 24;
 
-const TILE: u32 = 16;
+/// Side of the tiled product's square tiles and workgroups (`MATMUL_TILE` in WGSL).
+pub const MATMUL_TILE: u32 = 16;
+/// Rows and columns of C per invocation of the direct product (`MATMUL_BLOCK` in WGSL).
+pub const MATMUL_BLOCK: u32 = 4;
 const WORKGROUP: u32 = 64;
 
 /// One recorded dispatch: a pipeline, its bind group and its grid (cloning shares them).
@@ -308,8 +311,8 @@ pub(super) struct Kernel {
 pub enum MatmulKind {
     /// 16 x 16 tiles staged in workgroup memory (`matmul_main`): GPUs.
     Tiled,
-    /// Each output walks the shared dimension itself (`matmul_direct_main`): CPU adapters,
-    /// where workgroup barriers are dear.
+    /// Each invocation walks the shared dimension itself for a 4 x 4 block of outputs
+    /// (`matmul_direct_main`): CPU adapters, where workgroup barriers are dear.
     Direct,
 }
 
@@ -319,6 +322,14 @@ impl MatmulKind {
         match info.device_type {
             wgpu::DeviceType::Cpu => MatmulKind::Direct,
             _ => MatmulKind::Tiled,
+        }
+    }
+
+    /// Rows (and columns) of C one workgroup computes.
+    fn block(self) -> u32 {
+        match self {
+            MatmulKind::Tiled => MATMUL_TILE,
+            MatmulKind::Direct => MATMUL_TILE * MATMUL_BLOCK,
         }
     }
 
@@ -344,6 +355,7 @@ pub struct LearnerKernels {
     sample_index: Kernel,
     gather: Kernel,
     max_groups: u32,
+    matmul_kind: MatmulKind,
 }
 
 /// Read-only flags of the squashed head's storage bindings 1-7.
@@ -418,6 +430,7 @@ impl LearnerKernels {
             sample_index: kernel(REPLAY_WGSL, "sample_index_main", &[false]),
             gather: kernel(REPLAY_WGSL, "gather_main", &[false, true, false]),
             max_groups: device.limits().max_compute_workgroups_per_dimension,
+            matmul_kind: matmul,
         };
         if let Some(e) = pollster::block_on(scope.pop()) {
             bail!(
@@ -489,7 +502,8 @@ impl LearnerKernels {
         b: &wgpu::Buffer,
         c: &wgpu::Buffer,
     ) -> Result<Op> {
-        let groups = (p.n.div_ceil(TILE), p.m.div_ceil(TILE));
+        let side = self.matmul_kind.block();
+        let groups = (p.n.div_ceil(side), p.m.div_ceil(side));
         if groups.0 > self.max_groups || groups.1 > self.max_groups {
             bail!(
                 "a {} x {} product needs a {} x {} tile grid; the adapter allows {} per dimension",
