@@ -423,11 +423,20 @@ pub struct EvalConfig {
     /// absent from a file: Table I's 0.1).
     #[serde(default = "table_i_spawn_std")]
     pub spawn_std: f64,
+    /// Distance beyond which a test run counts as having lost the target, m (the training's
+    /// `task.lost_distance` may differ; absent from a file: the authors' 10 m).
+    #[serde(default = "authors_lost_distance")]
+    pub lost_distance: f64,
 }
 
 /// Table I's target spawn noise std sigma_s, m.
 fn table_i_spawn_std() -> f64 {
     0.1
+}
+
+/// The authors' code's lost-target distance, m.
+fn authors_lost_distance() -> f64 {
+    10.0
 }
 
 /// The whole configuration.
@@ -594,6 +603,7 @@ impl Default for Config {
                 period_factor: [5.0, 15.0],
                 ramp_speed: [0.2, 1.2],
                 spawn_std: table_i_spawn_std(),
+                lost_distance: authors_lost_distance(),
             },
         }
     }
@@ -609,6 +619,7 @@ impl Config {
         self.eval.period_factor = self.target.period_factor;
         self.eval.ramp_speed = self.target.ramp_speed;
         self.eval.spawn_std = self.task.spawn_std;
+        self.eval.lost_distance = self.task.lost_distance;
     }
 
     /// Parse TOML text and validate it.
@@ -991,6 +1002,14 @@ impl Config {
         interval("eval.period_factor", e.period_factor, 1e-3, 1e4, true, "")?;
         interval("eval.ramp_speed", e.ramp_speed, 0.0, 100.0, true, " m/s")?;
         non_negative("eval.spawn_std", e.spawn_std, 10.0, "m")?;
+        let (y_m, lost) = (self.task.min_distance, e.lost_distance);
+        if !(lost > y_m && lost <= 1e4) {
+            return Err(bad(
+                "eval.lost_distance",
+                lost,
+                format!("in (task.min_distance = {y_m}, 1e4] m"),
+            ));
+        }
         let steps = e.duration / d.sampling_time;
         if (steps - steps.round()).abs() > 1e-6 {
             return Err(bad(

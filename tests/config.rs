@@ -286,6 +286,37 @@ fn the_cli_refuses_a_bad_config_with_the_field_name() {
     assert!(!err.contains("panicked"));
 }
 
+/// The test set's lost-target distance is its own key: a recipe that trains with the target
+/// lost farther away still counts lost test runs at the authors' 10 m; the training-distribution
+/// evaluation takes the training's; a file written before the key existed reads as 10 m; a
+/// distance inside the keep-out radius is refused by name.
+#[test]
+fn evaluation_cells_count_a_lost_target_at_the_test_sets_distance() {
+    let mut c = Config::default();
+    c.task.lost_distance = 20.0;
+    assert_eq!(
+        mavtrack::eval::cell_config(&c, 1.0, 0.0).task.lost_distance,
+        10.0
+    );
+    let mut on_training = c.clone();
+    on_training.evaluate_on_training_distribution();
+    assert_eq!(
+        mavtrack::eval::cell_config(&on_training, 1.0, 0.0)
+            .task
+            .lost_distance,
+        20.0
+    );
+    let text = std::fs::read_to_string("configs/default.toml")
+        .unwrap()
+        .replace(
+            "lost_distance = 10.0            # a test run",
+            "# a test run",
+        );
+    let old: Config = toml::from_str(&text).unwrap();
+    assert_eq!(old.eval.lost_distance, 10.0);
+    expect_err(|c| c.eval.lost_distance = 0.3, "eval.lost_distance");
+}
+
 /// The test set's spawn noise is its own key: a training recipe that spawns the target
 /// farther away leaves the evaluation cells at Table I's 0.1 m; the training-distribution
 /// evaluation takes the training's; a file written before the key existed reads as 0.1 m.
