@@ -500,7 +500,7 @@ impl Default for Config {
             task: TaskConfig {
                 set_point: [0.75, 0.0, 0.0],
                 min_distance: 0.4,
-                lost_distance: 10.0,
+                lost_distance: 20.0,
                 lost_terminal: true,
                 history_len: 15,
                 observe_command: true,
@@ -545,7 +545,7 @@ impl Default for Config {
                 initial_temperature: 1.0,
                 log_std_range: [-20.0, 2.0],
                 initial_log_std: 0.0,
-                actor_average_tau: 0.001,
+                actor_average_tau: 0.0002,
                 action_scale: [0.25, 0.25, 0.25, 1.0],
                 smooth_temporal: 5.0,
                 smooth_spatial: 5.0,

@@ -57,6 +57,7 @@ fn paper_toml_is_the_default_recipe_less_our_changes() {
         "train.budget_updates",
         "train.checkpoint_every_updates",
         "train.select_every_updates",
+        "task.lost_distance",
     ];
     let mut sorted_keys = keys.clone();
     sorted_keys.sort();
