@@ -543,8 +543,8 @@ fn train_then_evaluate(
 }
 
 /// The easy setting: hold a fixed target at the set point (alpha 1, no delay, no noise, spawn
-/// noise 0.3 m, action scale 1/4: 1 rad/s and 5 N/s), 64-wide networks, 30 k updates of
-/// batch 128. Environments and updates on the CPU.
+/// noise 0.3 m, action scale 1/4: 1 rad/s and 5 N/s, the target lost at 10 m), 64-wide
+/// networks, 30 k updates of batch 128. Environments and updates on the CPU.
 fn easy_setting() -> Config {
     let mut c = Config {
         backend: mavtrack::config::Backend::Cpu,
@@ -565,6 +565,8 @@ fn easy_setting() -> Config {
     c.sac.buffer_size = 100_000;
     c.sac.gamma = 0.95;
     c.sac.initial_temperature = 0.1;
+    c.sac.actor_average_tau = 0.001; // a 1000-update deployed average for a 30 k-update run
+    c.task.lost_distance = 10.0;
     c.train.num_envs = 8;
     c.train.updates_per_step = 4;
     c.train.warmup_steps = 500;
@@ -621,7 +623,8 @@ fn the_resident_device_loop_learns_the_easy_setting() {
 
 /// The default recipe itself (`Config::default`, only its budget cut to 40 k updates, about a
 /// minute, and no checkpoints): its policy's error on the run's evaluation episodes is under
-/// 0.3 of what hovering in place reaches there (measured: 0.40 m against 3.73). An untrained
+/// 0.3 of what hovering in place reaches there (measured: 0.75 m against 7.19, episodes that
+/// lose the target only beyond 20 m). An untrained
 /// or broken learner stays at the hover level or above.
 #[test]
 fn the_default_recipe_learns_in_a_short_budget() {
