@@ -94,6 +94,7 @@ fn gpu_toml_is_the_default_recipe_at_large_batch() {
         "train.checkpoint_every_updates",
         "train.log_every_updates",
         "train.select_every_updates",
+        "sac.actor_average_tau",
     ];
     expected.sort();
     assert_eq!(keys, expected);
