@@ -75,7 +75,7 @@ fn collision_gives_minus_c_and_terminates() {
 #[test]
 fn losing_the_target_terminates_by_default_and_truncates_when_configured() {
     let mut sim = sim();
-    let ep = fixed_episode([10.5, 0.0, 0.0], 1.0, 0.0);
+    let ep = fixed_episode([sim.lost_distance + 0.5, 0.0, 0.0], 1.0, 0.0);
     let obs = observe(&sim, &ep, &hover_state(&sim), [0.0; 3]);
     // Default (authors' rule): terminal with -lost_penalty.
     let r = reward(&sim, &obs, [0.0; 4], 3);
