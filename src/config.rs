@@ -749,13 +749,7 @@ impl Config {
             }
         }
         positive("task.min_distance", t.min_distance, 100.0, "m")?;
-        if !(t.lost_distance > t.min_distance && t.lost_distance <= 1e4) {
-            return Err(bad(
-                "task.lost_distance",
-                t.lost_distance,
-                format!("in (min_distance = {}, 1e4] m", t.min_distance),
-            ));
-        }
+        lost_distance("task.lost_distance", t.lost_distance, t.min_distance)?;
         let yr = t.set_point.iter().map(|x| x * x).sum::<f64>().sqrt();
         if !(yr > t.min_distance && yr < t.lost_distance) {
             return Err(bad(
@@ -1002,14 +996,11 @@ impl Config {
         interval("eval.period_factor", e.period_factor, 1e-3, 1e4, true, "")?;
         interval("eval.ramp_speed", e.ramp_speed, 0.0, 100.0, true, " m/s")?;
         non_negative("eval.spawn_std", e.spawn_std, 10.0, "m")?;
-        let (y_m, lost) = (self.task.min_distance, e.lost_distance);
-        if !(lost > y_m && lost <= 1e4) {
-            return Err(bad(
-                "eval.lost_distance",
-                lost,
-                format!("in (task.min_distance = {y_m}, 1e4] m"),
-            ));
-        }
+        lost_distance(
+            "eval.lost_distance",
+            e.lost_distance,
+            self.task.min_distance,
+        )?;
         let steps = e.duration / d.sampling_time;
         if (steps - steps.round()).abs() > 1e-6 {
             return Err(bad(
@@ -1091,6 +1082,15 @@ fn positive(field: &str, v: f64, max: f64, unit: &str) -> Result<(), ConfigError
             v,
             format!("in (0, {max}] {unit}").trim_end().to_string(),
         ))
+    }
+}
+
+/// A lost-target distance `v` (field `name`): beyond the keep-out radius `y_m`, at most 10 km.
+fn lost_distance(name: &str, v: f64, y_m: f64) -> Result<(), ConfigError> {
+    if v > y_m && v <= 1e4 {
+        Ok(())
+    } else {
+        Err(bad(name, v, format!("in (min_distance = {y_m}, 1e4] m")))
     }
 }
 
