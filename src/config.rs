@@ -427,6 +427,13 @@ pub struct EvalConfig {
     /// `task.lost_distance` may differ; absent from a file: the authors' 10 m).
     #[serde(default = "authors_lost_distance")]
     pub lost_distance: f64,
+    /// Sinusoid amplitude range x, y of the test set, m (the training's `target.amplitude_xy`
+    /// may differ; absent from a file: Table I's [1, 30]).
+    #[serde(default = "table_i_amplitude")]
+    pub amplitude_xy: [f64; 2],
+    /// Sinusoid amplitude range z of the test set, m (absent from a file: Table I's [1, 30]).
+    #[serde(default = "table_i_amplitude")]
+    pub amplitude_z: [f64; 2],
 }
 
 /// Table I's target spawn noise std sigma_s, m.
@@ -437,6 +444,11 @@ fn table_i_spawn_std() -> f64 {
 /// The authors' code's lost-target distance, m.
 fn authors_lost_distance() -> f64 {
     10.0
+}
+
+/// Table I's sinusoid amplitude range, m.
+fn table_i_amplitude() -> [f64; 2] {
+    [1.0, 30.0]
 }
 
 /// The whole configuration.
@@ -604,6 +616,8 @@ impl Default for Config {
                 ramp_speed: [0.2, 1.2],
                 spawn_std: table_i_spawn_std(),
                 lost_distance: authors_lost_distance(),
+                amplitude_xy: table_i_amplitude(),
+                amplitude_z: table_i_amplitude(),
             },
         }
     }
@@ -620,6 +634,8 @@ impl Config {
         self.eval.ramp_speed = self.target.ramp_speed;
         self.eval.spawn_std = self.task.spawn_std;
         self.eval.lost_distance = self.task.lost_distance;
+        self.eval.amplitude_xy = self.target.amplitude_xy;
+        self.eval.amplitude_z = self.target.amplitude_z;
     }
 
     /// Parse TOML text and validate it.
@@ -812,15 +828,7 @@ impl Config {
         if w.fixed + w.sinusoid + w.ramp <= 0.0 {
             return Err(bad("target.weights", "all zero", "at least one weight > 0"));
         }
-        interval("target.amplitude_xy", g.amplitude_xy, 0.0, 1e4, true, " m")?;
-        interval("target.amplitude_z", g.amplitude_z, 0.0, 1e4, true, " m")?;
-        if g.amplitude_xy[0] <= 0.0 || g.amplitude_z[0] <= 0.0 {
-            return Err(bad(
-                "target.amplitude_xy / amplitude_z",
-                "a lower bound of 0",
-                "> 0 (f = 1 / (A k))",
-            ));
-        }
+        amplitudes("target", g.amplitude_xy, g.amplitude_z)?;
         interval("target.period_factor", g.period_factor, 1e-3, 1e4, true, "")?;
         interval("target.phase", g.phase, -10.0, 10.0, true, " rad")?;
         interval("target.ramp_speed", g.ramp_speed, 0.0, 100.0, true, " m/s")?;
@@ -996,6 +1004,7 @@ impl Config {
         interval("eval.period_factor", e.period_factor, 1e-3, 1e4, true, "")?;
         interval("eval.ramp_speed", e.ramp_speed, 0.0, 100.0, true, " m/s")?;
         non_negative("eval.spawn_std", e.spawn_std, 10.0, "m")?;
+        amplitudes("eval", e.amplitude_xy, e.amplitude_z)?;
         lost_distance(
             "eval.lost_distance",
             e.lost_distance,
@@ -1086,6 +1095,23 @@ fn positive(field: &str, v: f64, max: f64, unit: &str) -> Result<(), ConfigError
 }
 
 /// A lost-target distance `v` (field `name`): beyond the keep-out radius `y_m`, at most 10 km.
+/// A section's sinusoid amplitude ranges: each an interval with a positive lower bound (the
+/// frequency is f = 1 / (A k)).
+fn amplitudes(section: &str, xy: [f64; 2], z: [f64; 2]) -> Result<(), ConfigError> {
+    for (key, r) in [("amplitude_xy", xy), ("amplitude_z", z)] {
+        let name = format!("{section}.{key}");
+        interval(&name, r, 0.0, 1e4, true, " m")?;
+        if r[0] <= 0.0 {
+            return Err(bad(
+                &name,
+                format!("{r:?}"),
+                "a lower bound > 0 m (f = 1 / (A k))",
+            ));
+        }
+    }
+    Ok(())
+}
+
 fn lost_distance(name: &str, v: f64, y_m: f64) -> Result<(), ConfigError> {
     if v > y_m && v <= 1e4 {
         Ok(())

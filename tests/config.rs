@@ -201,10 +201,7 @@ fn every_validation_error_names_field_value_and_range() {
         |c| c.target.amplitude_xy = [30.0, 1.0],
         "target.amplitude_xy",
     );
-    expect_err(
-        |c| c.target.amplitude_z = [0.0, 1.0],
-        "target.amplitude_xy / amplitude_z",
-    );
+    expect_err(|c| c.target.amplitude_z = [0.0, 1.0], "target.amplitude_z");
     expect_err(
         |c| c.target.period_factor = [0.0, 15.0],
         "target.period_factor",
@@ -347,4 +344,40 @@ fn evaluation_cells_spawn_the_target_with_the_test_sets_noise() {
     let parsed = Config::from_toml_str(&old).unwrap();
     assert_eq!(parsed, Config::default());
     expect_err(|c| c.eval.spawn_std = -1.0, "eval.spawn_std");
+}
+
+/// The test set's sinusoid amplitudes are its own keys: a recipe that trains on other
+/// amplitudes leaves the evaluation cells at Table I's [1, 30] m; the training-distribution
+/// evaluation takes the training's; a file written before the keys existed reads as [1, 30] m;
+/// a zero lower bound is refused by name.
+#[test]
+fn evaluation_cells_draw_the_test_sets_amplitudes() {
+    let mut c = Config::default();
+    c.target.amplitude_xy = [2.0, 5.0];
+    c.target.amplitude_z = [1.0, 4.0];
+    let cell = mavtrack::eval::cell_config(&c, 1.0, 0.0);
+    assert_eq!(
+        (cell.target.amplitude_xy, cell.target.amplitude_z),
+        ([1.0, 30.0], [1.0, 30.0])
+    );
+    let mut on_training = c.clone();
+    on_training.evaluate_on_training_distribution();
+    let cell = mavtrack::eval::cell_config(&on_training, 1.0, 0.0);
+    assert_eq!(
+        (cell.target.amplitude_xy, cell.target.amplitude_z),
+        ([2.0, 5.0], [1.0, 4.0])
+    );
+    let text = toml::to_string(&Config::default()).unwrap();
+    let at = text.find("[eval]").expect("an [eval] table");
+    let (head, eval) = text.split_at(at);
+    let old: String = eval
+        .lines()
+        .filter(|l| !l.starts_with("amplitude_"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert_ne!(old.len(), eval.len(), "the keys were written");
+    let parsed = Config::from_toml_str(&format!("{head}{old}")).unwrap();
+    assert_eq!(parsed, Config::default());
+    expect_err(|c| c.eval.amplitude_z = [0.0, 30.0], "eval.amplitude_z");
+    expect_err(|c| c.eval.amplitude_xy = [30.0, 1.0], "eval.amplitude_xy");
 }

@@ -142,9 +142,9 @@ fn lqg_error(family: &str, duration: f64) -> f64 {
     c.eval.weights.ramp = 0.0;
     c.eval.weights.fixed = if family == "fixed" { 1.0 } else { 0.0 };
     // Slow sinusoids: the largest amplitudes and periods.
-    c.target.amplitude_xy = [20.0, 30.0];
-    c.target.amplitude_z = [20.0, 30.0];
-    c.target.period_factor = [10.0, 15.0];
+    c.eval.amplitude_xy = [20.0, 30.0];
+    c.eval.amplitude_z = [20.0, 30.0];
+    c.eval.period_factor = [10.0, 15.0];
     let cell = cell_config(&c, 1.0, 0.0);
     let sim = SimParams::from_config(&cell);
     let (r, _) = run_cell(

@@ -111,8 +111,8 @@ impl Trace {
     }
 }
 
-/// The config of one cell: the evaluation model, families, target speeds, spawn noise, lost
-/// distance and stop setting,
+/// The config of one cell: the evaluation model, families, target speeds and amplitudes, spawn
+/// noise, lost distance and stop setting,
 /// alpha and the delay fixed, the start thrust `eval.start_thrust` (never randomised).
 pub fn cell_config(base: &Config, alpha: f64, delay: f64) -> Config {
     let mut c = base.clone();
@@ -123,6 +123,8 @@ pub fn cell_config(base: &Config, alpha: f64, delay: f64) -> Config {
     c.target.stop_probability = base.eval.stop_probability;
     c.target.period_factor = base.eval.period_factor;
     c.target.ramp_speed = base.eval.ramp_speed;
+    c.target.amplitude_xy = base.eval.amplitude_xy;
+    c.target.amplitude_z = base.eval.amplitude_z;
     c.task.spawn_std = base.eval.spawn_std;
     c.task.lost_distance = base.eval.lost_distance;
     c.task.episode_duration = base.eval.duration;
