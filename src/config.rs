@@ -538,7 +538,7 @@ impl Default for Config {
                     ramp: 0.0,
                 },
                 amplitude_xy: [1.0, 30.0],
-                amplitude_z: [1.0, 30.0],
+                amplitude_z: [1.0, 4.0],
                 period_factor: [2.0944, 15.0],
                 phase: [0.0, std::f64::consts::TAU],
                 ramp_speed: [0.2, 1.2],

@@ -58,6 +58,7 @@ fn paper_toml_is_the_default_recipe_less_our_changes() {
         "train.checkpoint_every_updates",
         "train.select_every_updates",
         "task.lost_distance",
+        "target.amplitude_z",
     ];
     let mut sorted_keys = keys.clone();
     sorted_keys.sort();

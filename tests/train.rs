@@ -623,7 +623,7 @@ fn the_resident_device_loop_learns_the_easy_setting() {
 
 /// The default recipe itself (`Config::default`, only its budget cut to 40 k updates, about a
 /// minute, and no checkpoints): its policy's error on the run's evaluation episodes is under
-/// 0.3 of what hovering in place reaches there (measured: 0.75 m against 7.19, episodes that
+/// 0.3 of what hovering in place reaches there (measured: 0.91 m against 6.95, episodes that
 /// lose the target only beyond 20 m). An untrained
 /// or broken learner stays at the hover level or above.
 #[test]
