@@ -929,8 +929,13 @@ fn the_run_ships_the_policy_its_selection_cells_chose() {
 
 /// `train.learner = "device"` (the updates on the wgpu adapter, lavapipe in CI): a run stopped
 /// and resumed equals an uninterrupted one bit for bit (evaluations, selection and checkpoints
-/// on the way read the device's state), and its policy stays within 1e-5 of the CPU learner's
-/// run of the same seed: f32 rounding carried through acting (measured: 9e-8 after 300 updates).
+/// on the way read the device's state), and its policy stays within 1e-3 of the CPU learner's
+/// run of the same seed. What separates them is the f32 rounding of the device's products and
+/// transcendentals, carried through acting and the updates; how far it grows depends on the
+/// training distribution (measured after 150 updates: 5e-8 on Table I's vertical amplitudes,
+/// 3.4e-5 on the default's 1-4 m, with the same episodes, collisions and losses in both).
+/// 150 Adam steps at 3e-4 move a weight by up to 4.5e-2: a learner wrong anywhere lands far
+/// outside the bound.
 #[test]
 fn a_device_learner_run_resumes_exactly_and_follows_the_cpu_learner() {
     if common::gpu_context("the device learner's training").is_none() {
@@ -960,7 +965,7 @@ fn a_device_learner_run_resumes_exactly_and_follows_the_cpu_learner() {
         .map(|(a, b)| (a - b).abs())
         .fold(0.0f32, f32::max);
     eprintln!("device vs CPU learner after 150 updates: worst actor difference {worst:.3e}");
-    assert!(worst < 1e-5, "device vs CPU learner: {worst}");
+    assert!(worst < 1e-3, "device vs CPU learner: {worst}");
 }
 
 /// `a == b` bit for bit, or the first element that differs.
