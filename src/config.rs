@@ -1094,7 +1094,6 @@ fn positive(field: &str, v: f64, max: f64, unit: &str) -> Result<(), ConfigError
     }
 }
 
-/// A lost-target distance `v` (field `name`): beyond the keep-out radius `y_m`, at most 10 km.
 /// A section's sinusoid amplitude ranges: each an interval with a positive lower bound (the
 /// frequency is f = 1 / (A k)).
 fn amplitudes(section: &str, xy: [f64; 2], z: [f64; 2]) -> Result<(), ConfigError> {
@@ -1105,13 +1104,14 @@ fn amplitudes(section: &str, xy: [f64; 2], z: [f64; 2]) -> Result<(), ConfigErro
             return Err(bad(
                 &name,
                 format!("{r:?}"),
-                "a lower bound > 0 m (f = 1 / (A k))",
+                "an interval [lo, hi] with lo > 0 m (f = 1 / (A k))",
             ));
         }
     }
     Ok(())
 }
 
+/// A lost-target distance `v` (field `name`): beyond the keep-out radius `y_m`, at most 10 km.
 fn lost_distance(name: &str, v: f64, y_m: f64) -> Result<(), ConfigError> {
     if v > y_m && v <= 1e4 {
         Ok(())
