@@ -571,7 +571,7 @@ impl Default for Config {
                 threads: 0,
                 warmup_steps: 10_000,
                 budget_env_steps: 0,
-                budget_updates: 600_000,
+                budget_updates: 400_000,
                 budget_minutes: 0.0,
                 eval_every_updates: 10_000,
                 eval_episodes: 32,
