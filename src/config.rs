@@ -627,15 +627,36 @@ impl Config {
     /// Point the evaluation at the training distribution: the training model, families and
     /// target stops (the grid, runs, seed and start thrust stay the evaluation's).
     pub fn evaluate_on_training_distribution(&mut self) {
-        self.eval.model = self.dynamics.model;
-        self.eval.weights = self.target.weights.clone();
-        self.eval.stop_probability = self.target.stop_probability;
-        self.eval.period_factor = self.target.period_factor;
-        self.eval.ramp_speed = self.target.ramp_speed;
-        self.eval.spawn_std = self.task.spawn_std;
-        self.eval.lost_distance = self.task.lost_distance;
-        self.eval.amplitude_xy = self.target.amplitude_xy;
-        self.eval.amplitude_z = self.target.amplitude_z;
+        self.copy_test_set_keys(false);
+    }
+
+    /// Give the training keys the test set's values (model, families, stops, target speeds and
+    /// amplitudes, spawn noise, lost distance): what an evaluation cell flies.
+    pub fn fly_the_test_set(&mut self) {
+        self.copy_test_set_keys(true);
+    }
+
+    /// The keys the test set holds apart from the training's, listed once for both directions:
+    /// `into_training` copies `eval.*` onto them, otherwise they are copied into `eval.*`.
+    fn copy_test_set_keys(&mut self, into_training: bool) {
+        macro_rules! pair {
+            ($training:expr, $test:expr) => {
+                if into_training {
+                    $training = $test.clone();
+                } else {
+                    $test = $training.clone();
+                }
+            };
+        }
+        pair!(self.dynamics.model, self.eval.model);
+        pair!(self.target.weights, self.eval.weights);
+        pair!(self.target.stop_probability, self.eval.stop_probability);
+        pair!(self.target.period_factor, self.eval.period_factor);
+        pair!(self.target.ramp_speed, self.eval.ramp_speed);
+        pair!(self.target.amplitude_xy, self.eval.amplitude_xy);
+        pair!(self.target.amplitude_z, self.eval.amplitude_z);
+        pair!(self.task.spawn_std, self.eval.spawn_std);
+        pair!(self.task.lost_distance, self.eval.lost_distance);
     }
 
     /// Parse TOML text and validate it.

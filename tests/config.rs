@@ -286,6 +286,17 @@ fn the_cli_refuses_a_bad_config_with_the_field_name() {
     assert!(!err.contains("panicked"));
 }
 
+/// The evaluation cell (alpha 1, no delay) of `c` as the test set flies it, and as the
+/// training-distribution evaluation flies it.
+fn test_and_training_cells(c: &Config) -> (Config, Config) {
+    let mut on_training = c.clone();
+    on_training.evaluate_on_training_distribution();
+    (
+        mavtrack::eval::cell_config(c, 1.0, 0.0),
+        mavtrack::eval::cell_config(&on_training, 1.0, 0.0),
+    )
+}
+
 /// The test set's lost-target distance is its own key: a recipe that trains with the target
 /// lost farther away still counts lost test runs at the authors' 10 m; the training-distribution
 /// evaluation takes the training's; a file written before the key existed reads as 10 m; a
@@ -294,18 +305,9 @@ fn the_cli_refuses_a_bad_config_with_the_field_name() {
 fn evaluation_cells_count_a_lost_target_at_the_test_sets_distance() {
     let mut c = Config::default();
     c.task.lost_distance = 20.0;
-    assert_eq!(
-        mavtrack::eval::cell_config(&c, 1.0, 0.0).task.lost_distance,
-        10.0
-    );
-    let mut on_training = c.clone();
-    on_training.evaluate_on_training_distribution();
-    assert_eq!(
-        mavtrack::eval::cell_config(&on_training, 1.0, 0.0)
-            .task
-            .lost_distance,
-        20.0
-    );
+    let (test, training) = test_and_training_cells(&c);
+    assert_eq!(test.task.lost_distance, 10.0);
+    assert_eq!(training.task.lost_distance, 20.0);
     let text = std::fs::read_to_string("configs/default.toml")
         .unwrap()
         .replace(
@@ -325,18 +327,9 @@ fn evaluation_cells_spawn_the_target_with_the_test_sets_noise() {
     let mut c = Config::default();
     c.task.spawn_std = 1.5;
     assert_eq!(c.eval.spawn_std, 0.1);
-    assert_eq!(
-        mavtrack::eval::cell_config(&c, 1.0, 0.0).task.spawn_std,
-        0.1
-    );
-    let mut on_training = c.clone();
-    on_training.evaluate_on_training_distribution();
-    assert_eq!(
-        mavtrack::eval::cell_config(&on_training, 1.0, 0.0)
-            .task
-            .spawn_std,
-        1.5
-    );
+    let (test, training) = test_and_training_cells(&c);
+    assert_eq!(test.task.spawn_std, 0.1);
+    assert_eq!(training.task.spawn_std, 1.5);
     let text = toml::to_string(&Config::default()).unwrap();
     let at = text.find("[eval]").expect("an [eval] table");
     let (head, eval) = text.split_at(at);
@@ -356,16 +349,13 @@ fn evaluation_cells_draw_the_test_sets_amplitudes() {
     let mut c = Config::default();
     c.target.amplitude_xy = [2.0, 5.0];
     c.target.amplitude_z = [1.0, 4.0];
-    let cell = mavtrack::eval::cell_config(&c, 1.0, 0.0);
+    let (test, training) = test_and_training_cells(&c);
     assert_eq!(
-        (cell.target.amplitude_xy, cell.target.amplitude_z),
+        (test.target.amplitude_xy, test.target.amplitude_z),
         ([1.0, 30.0], [1.0, 30.0])
     );
-    let mut on_training = c.clone();
-    on_training.evaluate_on_training_distribution();
-    let cell = mavtrack::eval::cell_config(&on_training, 1.0, 0.0);
     assert_eq!(
-        (cell.target.amplitude_xy, cell.target.amplitude_z),
+        (training.target.amplitude_xy, training.target.amplitude_z),
         ([2.0, 5.0], [1.0, 4.0])
     );
     let text = toml::to_string(&Config::default()).unwrap();

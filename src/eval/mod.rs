@@ -116,17 +116,9 @@ impl Trace {
 /// alpha and the delay fixed, the start thrust `eval.start_thrust` (never randomised).
 pub fn cell_config(base: &Config, alpha: f64, delay: f64) -> Config {
     let mut c = base.clone();
-    c.dynamics.model = base.eval.model;
+    c.fly_the_test_set();
     c.domain.alpha = [alpha, alpha];
     c.domain.delay = [delay, delay];
-    c.target.weights = base.eval.weights.clone();
-    c.target.stop_probability = base.eval.stop_probability;
-    c.target.period_factor = base.eval.period_factor;
-    c.target.ramp_speed = base.eval.ramp_speed;
-    c.target.amplitude_xy = base.eval.amplitude_xy;
-    c.target.amplitude_z = base.eval.amplitude_z;
-    c.task.spawn_std = base.eval.spawn_std;
-    c.task.lost_distance = base.eval.lost_distance;
     c.task.episode_duration = base.eval.duration;
     if base.eval.start_thrust == StartThrust::Hover {
         c.dynamics.initial_thrust = base.dynamics.hover_thrust(alpha);
