@@ -436,7 +436,11 @@ fn reset_env(i: u32, episode: u32) -> Env {
         let lo = vec3<f32>(sim.amp_xy_min, sim.amp_xy_min, sim.amp_z_min);
         let hi = vec3<f32>(sim.amp_xy_max, sim.amp_xy_max, sim.amp_z_max);
         ep.amplitude = lo + (hi - lo) * ua;
-        ep.frequency = 1.0 / (ep.amplitude * (sim.k_min + (sim.k_max - sim.k_min) * uk));
+        var k = sim.k_min + (sim.k_max - sim.k_min) * uk;
+        if (sim.period_draw == PERIOD_DRAW_LOG_UNIFORM) {
+            k = sim.k_min * exp(log(sim.k_max / sim.k_min) * uk);
+        }
+        ep.frequency = 1.0 / (ep.amplitude * k);
         ep.phase = sim.phase_min + (sim.phase_max - sim.phase_min) * up;
     } else if (ep.family == FAMILY_RAMP) {
         let n = normals(i, episode, 0u, STREAM_TARGET_SHAPE, 3u);

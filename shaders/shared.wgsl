@@ -10,6 +10,8 @@ const FAMILY_SINUSOID: u32 = 1u;
 const FAMILY_RAMP: u32 = 2u;
 const THRUST_RATE_ABSOLUTE: u32 = 0u;
 const THRUST_RATE_RELATIVE_ABOVE_HOVER: u32 = 1u;
+const PERIOD_DRAW_UNIFORM: u32 = 0u;
+const PERIOD_DRAW_LOG_UNIFORM: u32 = 1u;
 const FLAG_TERMINATED: u32 = 1u;
 const FLAG_TRUNCATED: u32 = 2u;
 const FLAG_COLLISION: u32 = 4u;
@@ -85,7 +87,7 @@ struct SimParams {
     observe_command: u32,
     thrust_washout_gain: f32,
     thrust_rate_mapping: u32,
-    _pad0: u32,
+    period_draw: u32,
 }
 
 struct EnvState {

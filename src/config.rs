@@ -92,6 +92,28 @@ pub enum ModelVariant {
     Validation,
 }
 
+/// How a run compares two of its policies on the selection cells ([`crate::train::select`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SelectRule {
+    /// The smaller geometric mean over the cells of the median-run error.
+    #[default]
+    Median,
+    /// Fewer diverging runs over all selection cells; among equals, [`SelectRule::Median`].
+    FewestDivergences,
+}
+
+/// How a sinusoid's period factor k is drawn from its range, per axis.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PeriodDraw {
+    /// k uniform (Table I).
+    #[default]
+    Uniform,
+    /// ln k uniform: each factor of k alike, so fast targets (small k) come more often.
+    LogUniform,
+}
+
 /// The thrust an evaluation run starts with.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
@@ -248,6 +270,9 @@ pub struct TargetConfig {
     /// Range of k in f = 1 / (A k) (authors: [5, 15]; gives f in [0.002, 0.2] Hz and at most
     /// 2 pi / 5 = 1.26 m/s per axis).
     pub period_factor: [f64; 2],
+    /// How k is drawn from `period_factor` (absent from a file: uniform, Table I).
+    #[serde(default)]
+    pub period_draw: PeriodDraw,
     /// Sinusoid phase range, rad (Table I: [0, 2 pi]).
     pub phase: [f64; 2],
     /// Ramp speed range, m/s (the paper is silent; ours matches the sinusoids' speeds).
@@ -268,6 +293,11 @@ pub struct SacConfig {
     pub critic_hidden: Vec<usize>,
     /// Adam learning rate for actor, critics and temperature (Table I: 3e-4).
     pub learning_rate: f64,
+    /// The learning rate at the end of `train.budget_updates`, as a fraction of
+    /// `learning_rate`: linear in the update count from 1 at update 0 (absent from a file: 1,
+    /// constant). CPU learner only.
+    #[serde(default = "constant_learning_rate")]
+    pub learning_rate_final: f64,
     /// Minibatch size (Table I: 256).
     pub batch_size: usize,
     /// Replay buffer capacity, transitions (Table I: 1e6).
@@ -353,6 +383,17 @@ pub struct TrainConfig {
     pub select_runs: usize,
     /// Seed of the selection runs; never the test grid's `eval.seed`.
     pub select_seed: u32,
+    /// How two policies compare on the selection cells (absent from a file: `median`).
+    #[serde(default)]
+    pub select_rule: SelectRule,
+    /// Gains of the selection cells flown with fast targets, the stress suite's target speeds
+    /// ([`crate::eval::suite::FAST_PERIOD_FACTOR`], [`crate::eval::suite::FAST_RAMP_SPEED`]);
+    /// empty (or absent from a file): none.
+    #[serde(default)]
+    pub select_fast_alphas: Vec<f64>,
+    /// Delays of the fast-target selection cells, s (empty or absent: none).
+    #[serde(default)]
+    pub select_fast_delays: Vec<f64>,
     /// Where the updates run (absent from a file: the CPU).
     #[serde(default)]
     pub learner: Learner,
@@ -361,6 +402,10 @@ pub struct TrainConfig {
     /// file: 16).
     #[serde(default = "default_steps_per_submit")]
     pub steps_per_submit: usize,
+}
+
+fn constant_learning_rate() -> f64 {
+    1.0
 }
 
 fn default_steps_per_submit() -> usize {
@@ -417,6 +462,9 @@ pub struct EvalConfig {
     /// Sinusoid period factors k of the test set (the training range `target.period_factor`
     /// may differ: the test set stays the paper's).
     pub period_factor: [f64; 2],
+    /// How the test set draws k (absent from a file: uniform, Table I).
+    #[serde(default)]
+    pub period_draw: PeriodDraw,
     /// Ramp speeds of the test set, m/s.
     pub ramp_speed: [f64; 2],
     /// Target spawn noise std of the test set, m (the training's `task.spawn_std` may differ;
@@ -540,6 +588,7 @@ impl Default for Config {
                 amplitude_xy: [1.0, 30.0],
                 amplitude_z: [1.0, 4.0],
                 period_factor: [2.0944, 15.0],
+                period_draw: PeriodDraw::Uniform,
                 phase: [0.0, std::f64::consts::TAU],
                 ramp_speed: [0.2, 1.2],
                 stop_probability: 1.0,
@@ -549,6 +598,7 @@ impl Default for Config {
                 actor_hidden: vec![128, 128],
                 critic_hidden: vec![128, 128],
                 learning_rate: 3e-4,
+                learning_rate_final: 1.0,
                 batch_size: 64,
                 buffer_size: 1_000_000,
                 gamma: 0.99,
@@ -584,6 +634,9 @@ impl Default for Config {
                 select_delays: vec![0.0, 0.05, 0.1],
                 select_runs: 8,
                 select_seed: 11,
+                select_rule: SelectRule::Median,
+                select_fast_alphas: vec![],
+                select_fast_delays: vec![],
                 learner: Learner::Cpu,
                 steps_per_submit: 16,
             },
@@ -613,6 +666,7 @@ impl Default for Config {
                 model: ModelVariant::Validation,
                 start_thrust: StartThrust::Fixed,
                 period_factor: [5.0, 15.0],
+                period_draw: PeriodDraw::Uniform,
                 ramp_speed: [0.2, 1.2],
                 spawn_std: table_i_spawn_std(),
                 lost_distance: authors_lost_distance(),
@@ -652,6 +706,7 @@ impl Config {
         pair!(self.target.weights, self.eval.weights);
         pair!(self.target.stop_probability, self.eval.stop_probability);
         pair!(self.target.period_factor, self.eval.period_factor);
+        pair!(self.target.period_draw, self.eval.period_draw);
         pair!(self.target.ramp_speed, self.eval.ramp_speed);
         pair!(self.target.amplitude_xy, self.eval.amplitude_xy);
         pair!(self.target.amplitude_z, self.eval.amplitude_z);
@@ -879,6 +934,7 @@ impl Config {
             }
         }
         positive("sac.learning_rate", a.learning_rate, 1.0, "")?;
+        positive("sac.learning_rate_final", a.learning_rate_final, 1.0, "")?;
         if !(1..=65_536).contains(&a.batch_size) {
             return Err(bad("sac.batch_size", a.batch_size, "in [1, 65536]"));
         }
@@ -975,6 +1031,20 @@ impl Config {
                 "at least one budget > 0",
             ));
         }
+        if a.learning_rate_final != 1.0 && tr.budget_updates == 0 {
+            return Err(bad(
+                "sac.learning_rate_final",
+                a.learning_rate_final,
+                "1 without an update budget (train.budget_updates = 0): the schedule runs over it",
+            ));
+        }
+        if a.learning_rate_final != 1.0 && tr.learner == Learner::Device {
+            return Err(bad(
+                "sac.learning_rate_final",
+                a.learning_rate_final,
+                "1 with train.learner = \"device\" (its Adam steps at a constant rate)",
+            ));
+        }
         if !(1..=4096).contains(&tr.eval_episodes) {
             return Err(bad("train.eval_episodes", tr.eval_episodes, "in [1, 4096]"));
         }
@@ -990,6 +1060,14 @@ impl Config {
             )?;
             if !(1..=100_000).contains(&tr.select_runs) {
                 return Err(bad("train.select_runs", tr.select_runs, "in [1, 100000]"));
+            }
+            if !(tr.select_fast_alphas.is_empty() && tr.select_fast_delays.is_empty()) {
+                grid_lists(
+                    "train.select_fast",
+                    &tr.select_fast_alphas,
+                    &tr.select_fast_delays,
+                    max_delay,
+                )?;
             }
         }
         if tr.trim_policy && self.task.observe_command && self.task.thrust_washout == 0.0 {

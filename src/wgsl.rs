@@ -73,7 +73,7 @@ macro_rules! gpu_shared {
 
 /// The constants both kernels use, with their Rust values: name in WGSL, value.
 pub fn shared_constants() -> Vec<(&'static str, u32)> {
-    use crate::env::params::{family, thrust_rate_mapping};
+    use crate::env::params::{family, period_draw, thrust_rate_mapping};
     use crate::env::{flags, observe, CRITIC_OBS_DIM};
     use crate::rng::Stream;
     vec![
@@ -89,6 +89,8 @@ pub fn shared_constants() -> Vec<(&'static str, u32)> {
             "THRUST_RATE_RELATIVE_ABOVE_HOVER",
             thrust_rate_mapping::RELATIVE_ABOVE_HOVER,
         ),
+        ("PERIOD_DRAW_UNIFORM", period_draw::UNIFORM),
+        ("PERIOD_DRAW_LOG_UNIFORM", period_draw::LOG_UNIFORM),
         ("FLAG_TERMINATED", flags::TERMINATED),
         ("FLAG_TRUNCATED", flags::TRUNCATED),
         ("FLAG_COLLISION", flags::COLLISION),

@@ -2,7 +2,7 @@
 
 mod common;
 use common::*;
-use mavtrack::config::Config;
+use mavtrack::config::{Config, PeriodDraw};
 use mavtrack::env::kernel::reset_env;
 use mavtrack::env::params::family;
 use mavtrack::env::{BatchedEnv, CpuEnv, EnvError, SimParams, StepOut};
@@ -122,6 +122,36 @@ fn reset_draws_stay_inside_their_ranges() {
     // Each family appears about a third of the time, and alpha spans its range.
     assert!(counts.iter().all(|&n| n > 850 && n < 1150), "{counts:?}");
     assert!(amin < alpha[0] + 0.01 && amax > alpha[1] - 0.01);
+}
+
+#[test]
+fn log_uniform_periods_draw_each_factor_of_k_alike() {
+    // Per axis, the share of k below a point is its share of [ln k_min, ln k_max] under the
+    // log-uniform draw, of [k_min, k_max] under the uniform one; both stay inside the range.
+    let share_below = |draw: PeriodDraw, point: f32| {
+        let mut c = Config::default();
+        c.target.period_draw = draw;
+        let sim = SimParams::from_config(&c);
+        let ks: Vec<f32> = (0..4000u32)
+            .flat_map(|env| {
+                let ep = reset_env(&sim, env, 0).1;
+                (0..3).map(move |i| 1.0 / (ep.amplitude[i] * ep.frequency[i]))
+            })
+            .collect();
+        let [lo, hi] = c.target.period_factor.map(|x| x as f32);
+        assert!(ks.iter().all(|k| (lo * 0.999..=hi * 1.001).contains(k)));
+        ks.iter().filter(|&&k| k < point).count() as f64 / ks.len() as f64
+    };
+    let [lo, hi] = Config::default().target.period_factor;
+    let log_share = (5.0 / lo).ln() / (hi / lo).ln();
+    let uniform_share = (5.0 - lo) / (hi - lo);
+    let got = share_below(PeriodDraw::LogUniform, 5.0);
+    assert!((got - log_share).abs() < 0.02, "{got} vs {log_share}");
+    let got = share_below(PeriodDraw::Uniform, 5.0);
+    assert!(
+        (got - uniform_share).abs() < 0.02,
+        "{got} vs {uniform_share}"
+    );
 }
 
 #[test]

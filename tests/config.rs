@@ -218,6 +218,35 @@ fn every_validation_error_names_field_value_and_range() {
     expect_err(|c| c.train.select_delays = vec![], "train.select_delays");
     expect_err(|c| c.train.select_runs = 0, "train.select_runs");
     expect_err(
+        |c| c.sac.learning_rate_final = 0.0,
+        "sac.learning_rate_final",
+    );
+    expect_err(
+        |c| {
+            c.sac.learning_rate_final = 0.5;
+            c.train.learner = mavtrack::config::Learner::Device;
+        },
+        "sac.learning_rate_final",
+    );
+    expect_err(
+        |c| {
+            c.sac.learning_rate_final = 0.5;
+            (c.train.budget_updates, c.train.budget_minutes) = (0, 10.0);
+        },
+        "sac.learning_rate_final",
+    );
+    expect_err(
+        |c| c.train.select_fast_alphas = vec![1.0],
+        "train.select_fast_delays",
+    );
+    expect_err(
+        |c| {
+            c.train.select_fast_alphas = vec![0.0];
+            c.train.select_fast_delays = vec![0.0];
+        },
+        "train.select_fast_alphas",
+    );
+    expect_err(
         |c| c.target.stop_probability = 1.5,
         "target.stop_probability",
     );
@@ -338,6 +367,29 @@ fn evaluation_cells_spawn_the_target_with_the_test_sets_noise() {
     let parsed = Config::from_toml_str(&old).unwrap();
     assert_eq!(parsed, Config::default());
     expect_err(|c| c.eval.spawn_std = -1.0, "eval.spawn_std");
+}
+
+/// The test set draws its sinusoids' k its own way: a recipe that trains with log-uniform k
+/// is tested on Table I's uniform draw; the training-distribution evaluation takes the
+/// training's; a file without the keys reads as uniform.
+#[test]
+fn evaluation_cells_draw_k_the_test_sets_way() {
+    use mavtrack::config::PeriodDraw;
+    let mut c = Config::default();
+    c.target.period_draw = PeriodDraw::LogUniform;
+    let (test, training) = test_and_training_cells(&c);
+    assert_eq!(test.target.period_draw, PeriodDraw::Uniform);
+    assert_eq!(training.target.period_draw, PeriodDraw::LogUniform);
+    let text = toml::to_string(&c).unwrap();
+    let old: String = text
+        .lines()
+        .filter(|l| !l.starts_with("period_draw"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert_ne!(old.len(), text.len(), "the keys were written");
+    let parsed = Config::from_toml_str(&old).unwrap();
+    assert_eq!(parsed.target.period_draw, PeriodDraw::Uniform);
+    assert_eq!(parsed.eval.period_draw, PeriodDraw::Uniform);
 }
 
 /// The test set's sinusoid amplitudes are its own keys: a recipe that trains on other

@@ -137,6 +137,13 @@ fn same_seed_gives_the_same_reset_draws() {
     same_reset_draws(&c);
 }
 
+#[test]
+fn same_reset_draws_with_log_uniform_periods() {
+    let mut c = Config::default();
+    c.target.period_draw = mavtrack::config::PeriodDraw::LogUniform;
+    same_reset_draws(&c);
+}
+
 fn same_reset_draws(c: &Config) {
     let Some(ctx) = context() else { return };
     let n = 4096;

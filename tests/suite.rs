@@ -5,8 +5,12 @@
 use mavtrack::config::Config;
 use mavtrack::control::LqgDesign;
 use mavtrack::env::SimParams;
-use mavtrack::eval::suite::{block_config, run_suite, stress_blocks, FAST_PERIOD_FACTOR};
-use mavtrack::eval::Controller;
+use mavtrack::eval::suite::{
+    block_config, diverging_runs, run_suite, stress_blocks, FAST_PERIOD_FACTOR,
+};
+use mavtrack::eval::{cell_config, run_cell_acting, Controller};
+use mavtrack::nn::Mlp;
+use mavtrack::sac::policy::Policy;
 
 #[test]
 fn the_stress_blocks_are_the_cells_outside_table_one() {
@@ -59,7 +63,11 @@ fn a_suite_run_writes_every_block_and_a_summary() {
     ));
     let out = std::env::temp_dir().join(format!("mavtrack-suite-{}", std::process::id()));
     let summary = run_suite(&c, &[lqg], &out, false).unwrap();
-    let rows: Vec<&str> = summary.lines().skip(2).collect();
+    let rows: Vec<&str> = summary
+        .lines()
+        .skip(2)
+        .take_while(|l| l.starts_with('|'))
+        .collect();
     assert_eq!(rows.len(), 3, "{summary}");
     for (row, b) in rows.iter().zip(stress_blocks()) {
         assert!(
@@ -79,5 +87,36 @@ fn a_suite_run_writes_every_block_and_a_summary() {
     assert_eq!(
         std::fs::read_to_string(out.join("summary.md")).unwrap(),
         summary
+    );
+}
+
+#[test]
+fn the_report_names_each_diverging_run() {
+    // Runs 1 and 3 command the full thrust rate up (the vehicle climbs past 1 km within 15 s),
+    // the others a zero action (it holds its start thrust, hovering at alpha 1).
+    let c = Config::default();
+    let sim = SimParams::from_config(&c);
+    let actor = Mlp::new(&[sim.actor_obs_dim(), 8, 8], &mut || 0.5);
+    let policy = Policy::new(actor, &sim, [0.25, 0.25, 0.25, 1.0], Default::default());
+    let mut cell = cell_config(&c, 1.0, 0.0);
+    cell.eval.duration = 20.0;
+    let mut climb = |_: &[f32], a: &mut [f32]| {
+        for (r, row) in a.chunks_exact_mut(4).enumerate() {
+            row.copy_from_slice(&[0.0, 0.0, 0.0, if r % 2 == 1 { 1.0 } else { 0.0 }]);
+        }
+    };
+    let r = run_cell_acting(&cell, &policy, 4, &mut climb).unwrap();
+    assert_eq!((r.diverged, r.diverged_runs.clone()), (2, vec![1, 3]));
+    let mut w = csv::Writer::from_writer(vec![]);
+    w.serialize(&r).unwrap();
+    let csv = String::from_utf8(w.into_inner().unwrap()).unwrap();
+    assert!(
+        csv.lines().next().unwrap().ends_with(",diverged_runs"),
+        "{csv}"
+    );
+    assert!(csv.lines().nth(1).unwrap().ends_with(",1 3"), "{csv}");
+    assert_eq!(
+        diverging_runs("mass", &[r]),
+        "- mass, RL at alpha 1, 0 ms: runs 1, 3\n"
     );
 }

@@ -153,6 +153,31 @@ fn a_stopped_and_resumed_run_equals_an_uninterrupted_one() {
     assert!(err.contains("--resume"), "{err}");
 }
 
+/// `sac.learning_rate_final`: the rate falls linearly over the update budget, the run differs
+/// from a constant-rate one, and a stopped and resumed run equals an uninterrupted one.
+#[test]
+fn a_decaying_learning_rate_is_applied_and_resumes_exactly() {
+    let mut c = tiny_config();
+    c.sac.learning_rate_final = 0.1;
+    let lr = |u| mavtrack::train::learning_rate(&c, u) as f64;
+    let close = |a: f64, b: f64| (a - b).abs() < 1e-9;
+    assert!(close(lr(0), 3e-4) && close(lr(150), 1.65e-4) && close(lr(300), 3e-5));
+    assert!(
+        close(lr(600), 3e-5),
+        "held at the final rate past the budget"
+    );
+    let stop = AtomicBool::new(false);
+    let straight = dir("lr-straight");
+    train(&c, &opts(&straight, false, None), &stop).unwrap();
+    let staged = dir("lr-staged");
+    train(&c, &opts(&staged, false, Some(130)), &stop).unwrap();
+    train(&c, &opts(&staged, true, None), &stop).unwrap();
+    assert_eq!(actor_params(&straight), actor_params(&staged));
+    let constant = dir("lr-constant");
+    train(&tiny_config(), &opts(&constant, false, None), &stop).unwrap();
+    assert_ne!(actor_params(&straight), actor_params(&constant));
+}
+
 #[test]
 fn policy_file_round_trips_and_checks_the_contract() {
     let c = tiny_config();
@@ -924,6 +949,53 @@ fn the_run_ships_the_policy_its_selection_cells_chose() {
     assert!(
         err.contains("train.select_seed") && err.contains("eval.seed"),
         "{err}"
+    );
+}
+
+/// The fast-target selection cells are flown with the stress suite's target speeds, and the
+/// score is the geometric mean over both grids' cells of the median-run errors.
+#[test]
+fn fast_target_selection_cells_fly_the_stress_suites_targets() {
+    use mavtrack::eval::suite::{FAST_PERIOD_FACTOR, FAST_RAMP_SPEED};
+    use mavtrack::eval::{run_grid, Controller};
+    let mut c = Config::default();
+    c.eval.duration = 6.0;
+    c.train.select_alphas = vec![1.0];
+    c.train.select_delays = vec![0.0];
+    c.train.select_runs = 4;
+    c.train.select_fast_alphas = vec![0.6, 1.4];
+    c.train.select_fast_delays = vec![0.05];
+    c.validate().unwrap();
+    let sim = mavtrack::env::SimParams::from_config(&c);
+    let mut rng = mavtrack::rng::CounterRng::new(3, 1);
+    let actor = mavtrack::nn::Mlp::new(&[sim.actor_obs_dim(), 16, 8], &mut || rng.uniform());
+    let p = Policy::new(actor, &sim, [0.25, 0.25, 0.25, 1.0], Default::default());
+    let got = mavtrack::train::select::select_score(&c, &p, 0).unwrap();
+    let grid = |alphas: &[f64], delays: &[f64], fast: bool| {
+        let mut g = c.clone();
+        (g.eval.seed, g.eval.runs) = (c.train.select_seed, 4);
+        (g.eval.alphas, g.eval.delays) = (alphas.to_vec(), delays.to_vec());
+        if fast {
+            (g.eval.period_factor, g.eval.ramp_speed) = (FAST_PERIOD_FACTOR, FAST_RAMP_SPEED);
+        }
+        run_grid(&g, &[Controller::Policy(Box::new(p.clone()))], false).unwrap()
+    };
+    let mut cells = grid(&[1.0], &[0.0], false);
+    cells.extend(grid(&[0.6, 1.4], &[0.05], true));
+    let geo = (cells
+        .iter()
+        .map(|r| r.median_run_cm.max(1e-3).ln())
+        .sum::<f64>()
+        / 3.0)
+        .exp();
+    assert!(
+        (got.geo_median_cm - geo).abs() < 1e-9 * geo,
+        "{got:?} vs {geo}"
+    );
+    let slow = grid(&[0.6, 1.4], &[0.05], false);
+    assert_ne!(
+        slow[0].median_run_cm, cells[1].median_run_cm,
+        "the fast targets differ"
     );
 }
 

@@ -27,7 +27,7 @@ use super::observe::{
     actor_observation, fill_history, noisy_error, observe, push_history, Observation,
     CRITIC_OBS_DIM,
 };
-use super::params::{family, SimParams};
+use super::params::{family, period_draw, SimParams};
 use super::reward::{reward, RewardTerms};
 use super::state::{EnvState, EpisodeParams, StepInfo};
 use crate::math::{add, norm, quat_from_yaw, rotate, scale, Vec3};
@@ -44,6 +44,16 @@ pub fn key(sim: &SimParams, env: u32, episode: u32, step: u32) -> RngKey {
         env,
         episode,
         step,
+    }
+}
+
+/// A sinusoid's period factor k from the uniform draw `u` in [0, 1), `target.period_draw`'s way.
+#[inline]
+pub fn period_factor(sim: &SimParams, u: f32) -> f32 {
+    if sim.period_draw == period_draw::LOG_UNIFORM {
+        sim.k_min * ((sim.k_max / sim.k_min).ln() * u).exp()
+    } else {
+        lerp(sim.k_min, sim.k_max, u)
     }
 }
 
@@ -106,7 +116,7 @@ pub fn reset_env(sim: &SimParams, env: u32, episode: u32) -> (EnvState, EpisodeP
                 (sim.amp_z_min, sim.amp_z_max)
             };
             ep.amplitude[i] = lerp(lo, hi, ua[i]);
-            ep.frequency[i] = 1.0 / (ep.amplitude[i] * lerp(sim.k_min, sim.k_max, uk[i]));
+            ep.frequency[i] = 1.0 / (ep.amplitude[i] * period_factor(sim, uk[i]));
             ep.phase[i] = lerp(sim.phase_min, sim.phase_max, up[i]);
         }
     } else if fam == family::RAMP {

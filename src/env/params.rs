@@ -2,7 +2,7 @@
 //! GPU), derived once from the validated [`Config`].
 
 use super::observe::COMMAND_OBS_DIM;
-use crate::config::{Config, ModelVariant, ThrustRateMapping};
+use crate::config::{Config, ModelVariant, PeriodDraw, ThrustRateMapping};
 use bytemuck::{Pod, Zeroable};
 
 crate::gpu_shared! {
@@ -128,8 +128,8 @@ crate::gpu_shared! {
         /// How the thrust-rate action maps to N/s: a [`thrust_rate_mapping`] code
         /// (`task.thrust_rate_mapping`).
         pub thrust_rate_mapping: u32,
-        /// Padding to a multiple of 16 bytes.
-        pub _pad0: u32,
+        /// How k is drawn from [k_min, k_max]: a [`period_draw`] code (`target.period_draw`).
+        pub period_draw: u32,
     }
 }
 
@@ -149,6 +149,14 @@ pub mod thrust_rate_mapping {
     pub const ABSOLUTE: u32 = 0;
     /// lambda = a lambda_max max(f / (m0 g), 1), saturated at lambda_max.
     pub const RELATIVE_ABOVE_HOVER: u32 = 1;
+}
+
+/// Codes of `SimParams::period_draw` (`target.period_draw`).
+pub mod period_draw {
+    /// k = k_min + u (k_max - k_min).
+    pub const UNIFORM: u32 = 0;
+    /// k = k_min exp(u ln(k_max / k_min)).
+    pub const LOG_UNIFORM: u32 = 1;
 }
 
 /// Trajectory family codes stored in [`crate::env::EpisodeParams::family`].
@@ -235,7 +243,10 @@ impl SimParams {
                 ThrustRateMapping::Absolute => thrust_rate_mapping::ABSOLUTE,
                 ThrustRateMapping::RelativeAboveHover => thrust_rate_mapping::RELATIVE_ABOVE_HOVER,
             },
-            _pad0: 0,
+            period_draw: match c.target.period_draw {
+                PeriodDraw::Uniform => period_draw::UNIFORM,
+                PeriodDraw::LogUniform => period_draw::LOG_UNIFORM,
+            },
         }
     }
 

@@ -68,6 +68,16 @@ pub struct CellResult {
     /// Median over runs of each run's mean |e|, cm: what a typical run sees (one diverging run
     /// dominates `mean_cm`, as in the paper's metric, but moves this by at most one rank).
     pub median_run_cm: f64,
+    /// Indices of the runs that diverged, ascending: what `mavtrack plot episode --run N`
+    /// replays. Written to CSV and JSON as one space-separated field ("" for none).
+    #[serde(serialize_with = "run_list")]
+    pub diverged_runs: Vec<usize>,
+}
+
+/// Serialise run indices as one space-separated field, so that the CSV keeps one column.
+fn run_list<S: serde::Serializer>(runs: &[usize], s: S) -> std::result::Result<S::Ok, S::Error> {
+    let words: Vec<String> = runs.iter().map(usize::to_string).collect();
+    s.serialize_str(&words.join(" "))
 }
 
 /// One recorded run, for plots.
@@ -300,6 +310,7 @@ fn simulate(
         lost: lost.iter().filter(|&&c| c).count(),
         diverged: diverged.iter().filter(|&&c| c).count(),
         median_run_cm: 100.0 * median,
+        diverged_runs: (0..runs).filter(|&r| diverged[r]).collect(),
     };
     Ok((res, tr))
 }

@@ -135,8 +135,14 @@ pub fn evaluate_and_report(
 ) -> Result<String> {
     let t0 = std::time::Instant::now();
     let (results, table) = grid_and_report(c, ctrls, out, progress)?;
+    let diverging = super::suite::diverging_runs("grid", &results);
+    let diverging = if diverging.is_empty() {
+        diverging
+    } else {
+        format!("{}\n{diverging}\n", super::suite::DIVERGING_HEADING)
+    };
     Ok(format!(
-        "{table}\n{} cells x {} runs x {} s in {:.1} s -> {}",
+        "{table}\n{diverging}{} cells x {} runs x {} s in {:.1} s -> {}",
         results.len(),
         c.eval.runs,
         c.eval.duration,

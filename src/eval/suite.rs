@@ -86,6 +86,7 @@ pub fn run_suite(
         "\n|---|---:|{}\n",
         "---:|".repeat(methods.len() + usize::from(methods.len() == 2))
     ));
+    let mut diverging = String::new();
     for b in stress_blocks() {
         let c = block_config(base, &b);
         c.validate()?;
@@ -124,8 +125,33 @@ pub fn run_suite(
             let _ = write!(s, " {below} of {cells} |");
         }
         s.push('\n');
+        diverging.push_str(&diverging_runs(b.name, &results));
+    }
+    if !diverging.is_empty() {
+        let _ = write!(s, "\n{DIVERGING_HEADING}\n{diverging}");
     }
     std::fs::create_dir_all(out)?;
     std::fs::write(out.join("summary.md"), &s)?;
     Ok(s)
+}
+
+/// The heading of the diverging runs' list.
+pub const DIVERGING_HEADING: &str =
+    "Diverging runs (replay one with `mavtrack plot episode --run N`):";
+
+/// One markdown list item per cell and controller with a diverging run: its indices.
+pub fn diverging_runs(block: &str, results: &[CellResult]) -> String {
+    let mut s = String::new();
+    for r in results.iter().filter(|r| !r.diverged_runs.is_empty()) {
+        let runs: Vec<String> = r.diverged_runs.iter().map(usize::to_string).collect();
+        let _ = writeln!(
+            s,
+            "- {block}, {} at alpha {}, {:.0} ms: runs {}",
+            r.method,
+            r.alpha,
+            r.delay * 1000.0,
+            runs.join(", ")
+        );
+    }
+    s
 }

@@ -470,6 +470,14 @@ impl Sac {
         squash::mean_action(head, actions);
     }
 
+    /// Set the Adam learning rate of the actor, both critics and the temperature.
+    pub fn set_learning_rate(&mut self, lr: f32) {
+        self.actor_opt.lr = lr;
+        self.q1.opt.lr = lr;
+        self.q2.opt.lr = lr;
+        self.alpha_opt.lr = lr;
+    }
+
     /// One SAC update from a minibatch.
     pub fn update(&mut self, batch: &Batch, rng: &mut CounterRng) -> UpdateStats {
         let b = batch.len;

@@ -273,6 +273,9 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
                     &mut run.p.window,
                 )?,
                 None => {
+                    if c.sac.learning_rate_final != 1.0 {
+                        run.sac.set_learning_rate(learning_rate(&c, run.p.updates));
+                    }
                     run.replay.sample(
                         c.sac.batch_size,
                         &mut run.p.rng_replay,
@@ -456,6 +459,13 @@ impl HostStep {
     }
 }
 
+/// The learning rate of update `u` (counted from 0): linear from `sac.learning_rate` at 0 to
+/// `sac.learning_rate_final` times it at `train.budget_updates`.
+pub fn learning_rate(c: &Config, u: u64) -> f32 {
+    let f = u as f64 / c.train.budget_updates.max(1) as f64;
+    (c.sac.learning_rate * (1.0 - (1.0 - c.sac.learning_rate_final) * f.min(1.0))) as f32
+}
+
 /// The latest checkpoint, then the deployable policy it holds (the run's policy too when the
 /// run does not choose among its policies).
 fn save_latest(run: &mut Run, ckpt: &Path, out: &Path) -> Result<()> {
@@ -473,7 +483,11 @@ fn save_latest(run: &mut Run, ckpt: &Path, out: &Path) -> Result<()> {
 fn choose(run: &mut Run, out: &Path) -> Result<select::SelectScore> {
     let mut policy = run.policy();
     let s = select::select_score(&run.config, &policy, run.p.updates)?;
-    if run.p.best_select.is_none_or(|b| s.better_than(&b)) {
+    if run
+        .p
+        .best_select
+        .is_none_or(|b| s.better_than(&b, run.config.train.select_rule))
+    {
         run.p.best_select = Some(s);
         policy.meta.provenance.insert(
             "selected".into(),

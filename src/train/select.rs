@@ -1,13 +1,16 @@
 //! The run's own choice of policy: every `train.select_every_updates` updates the deployed
 //! policy flies the selection cells (`train.select_alphas` x `train.select_delays`, the test
-//! conditions of `eval` under `train.select_seed`), and the best measured so far is the run's
-//! `policy.safetensors`. Better means a smaller geometric mean over the cells of the cell's
-//! median-run error: each cell's relative gain counts alike, so the hard cells do not drown the
-//! nominal ones, and a diverging run moves a cell's median by one rank while a cell where most
-//! runs fail moves it a lot.
+//! conditions of `eval` under `train.select_seed`; and `train.select_fast_alphas` x
+//! `train.select_fast_delays` with the stress suite's fast targets), and the best measured so
+//! far is the run's `policy.safetensors`. The score is the geometric mean over the cells of the
+//! cell's median-run error: each cell's relative gain counts alike, so the hard cells do not
+//! drown the nominal ones, and a diverging run moves a cell's median by one rank while a cell
+//! where most runs fail moves it a lot. `train.select_rule` says what is better: the smaller
+//! score, or fewer diverging runs first and then the smaller score.
 
-use crate::config::Config;
-use crate::eval::{run_grid, Controller};
+use crate::config::{Config, SelectRule};
+use crate::eval::suite::{FAST_PERIOD_FACTOR, FAST_RAMP_SPEED};
+use crate::eval::{run_grid, CellResult, Controller};
 use crate::sac::policy::Policy;
 use anyhow::Result;
 use serde::{Deserialize, Serialize};
@@ -28,10 +31,15 @@ pub struct SelectScore {
 }
 
 impl SelectScore {
-    /// Whether `self` is a better choice than `other`: the smaller geometric mean of the
-    /// median-run errors (a tie keeps the earlier policy).
-    pub fn better_than(&self, other: &SelectScore) -> bool {
-        self.geo_median_cm < other.geo_median_cm
+    /// Whether `self` is a better choice than `other` under `rule` (a tie keeps the earlier
+    /// policy).
+    pub fn better_than(&self, other: &SelectScore, rule: SelectRule) -> bool {
+        match rule {
+            SelectRule::Median => self.geo_median_cm < other.geo_median_cm,
+            SelectRule::FewestDivergences => {
+                (self.diverged, self.geo_median_cm) < (other.diverged, other.geo_median_cm)
+            }
+        }
     }
 }
 
@@ -44,14 +52,18 @@ pub fn select_score(config: &Config, policy: &Policy, updates: u64) -> Result<Se
     base.eval.runs = t.select_runs;
     base.eval.alphas.clone_from(&t.select_alphas);
     base.eval.delays.clone_from(&t.select_delays);
-    let results = run_grid(
-        &base,
-        &[Controller::Policy(Box::new(policy.clone()))],
-        false,
-    )?;
+    let ctrl = [Controller::Policy(Box::new(policy.clone()))];
+    let mut results = run_grid(&base, &ctrl, false)?;
+    if !t.select_fast_alphas.is_empty() {
+        base.eval.alphas.clone_from(&t.select_fast_alphas);
+        base.eval.delays.clone_from(&t.select_fast_delays);
+        base.eval.period_factor = FAST_PERIOD_FACTOR;
+        base.eval.ramp_speed = FAST_RAMP_SPEED;
+        results.extend(run_grid(&base, &ctrl, false)?);
+    }
     // Geometric means; a cell's errors are positive (a cell whose runs all diverged at the
     // first step has no steps: its mean is 0 and its median infinite).
-    let geo = |f: fn(&crate::eval::CellResult) -> f64| {
+    let geo = |f: fn(&CellResult) -> f64| {
         let log_sum: f64 = results.iter().map(|r| f(r).max(1e-3).ln()).sum();
         (log_sum / results.len() as f64).exp()
     };
@@ -80,10 +92,23 @@ mod tests {
 
     #[test]
     fn the_median_run_error_decides_and_a_tie_keeps_the_earlier() {
-        assert!(score(1, 2.0).better_than(&score(0, 9.0)));
-        assert!(score(1, 2.0).better_than(&score(1, 3.0)));
+        let rule = SelectRule::Median;
+        assert!(score(1, 2.0).better_than(&score(0, 9.0), rule));
+        assert!(score(1, 2.0).better_than(&score(1, 3.0), rule));
         assert!(
-            !score(1, 3.0).better_than(&score(0, 3.0)),
+            !score(1, 3.0).better_than(&score(0, 3.0), rule),
+            "a tie keeps the earlier"
+        );
+    }
+
+    #[test]
+    fn fewer_divergences_decide_first_then_the_median_run_error() {
+        let rule = SelectRule::FewestDivergences;
+        assert!(score(0, 9.0).better_than(&score(1, 2.0), rule));
+        assert!(!score(1, 2.0).better_than(&score(0, 9.0), rule));
+        assert!(score(1, 2.0).better_than(&score(1, 3.0), rule));
+        assert!(
+            !score(0, 3.0).better_than(&score(0, 3.0), rule),
             "a tie keeps the earlier"
         );
     }
