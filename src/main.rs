@@ -247,6 +247,10 @@ enum PlotWhat {
         /// Which run of the evaluation seed (its target trajectory).
         #[arg(long, default_value_t = 0)]
         run: usize,
+        /// A stress-suite block's targets (`mavtrack eval --suite stress`): mass, delay or
+        /// fast_targets.
+        #[arg(long)]
+        block: Option<String>,
         /// Start thrust (overrides eval.start_thrust).
         #[arg(long, value_enum)]
         start_thrust: Option<mavtrack::config::StartThrust>,
@@ -708,11 +712,15 @@ fn run(cli: Cli) -> Result<()> {
                     alpha,
                     delay,
                     run,
+                    block,
                     start_thrust,
                     out,
                 },
         } => {
             let mut c = load(&config)?;
+            if let Some(name) = block {
+                c = mavtrack::eval::suite::block_named(&c, &name)?;
+            }
             set(&mut c.eval.start_thrust, start_thrust);
             let ctrls = controllers.build(&c)?;
             for line in mavtrack::plot::episode_figures(&c, &ctrls, alpha, delay, run, &out)? {

@@ -116,7 +116,9 @@ fn the_report_names_each_diverging_run() {
     );
     assert!(csv.lines().nth(1).unwrap().ends_with(",1 3"), "{csv}");
     assert_eq!(
-        diverging_runs("mass", &[r]),
-        "- mass, RL at alpha 1, 0 ms: runs 1, 3\n"
+        diverging_runs(Some("mass"), std::slice::from_ref(&r)),
+        "- mass, RL at alpha 1, 0 ms: runs 1, 3 (`mavtrack plot episode --block mass --alpha 1 --delay 0 --run 1`)\n"
     );
+    assert!(diverging_runs(None, &[r])
+        .starts_with("- RL at alpha 1, 0 ms: runs 1, 3 (`mavtrack plot episode --alpha 1"));
 }

@@ -135,7 +135,7 @@ pub fn evaluate_and_report(
 ) -> Result<String> {
     let t0 = std::time::Instant::now();
     let (results, table) = grid_and_report(c, ctrls, out, progress)?;
-    let diverging = super::suite::diverging_runs("grid", &results);
+    let diverging = super::suite::diverging_runs(None, &results);
     let diverging = if diverging.is_empty() {
         diverging
     } else {

@@ -65,6 +65,22 @@ pub fn block_config(base: &Config, b: &Block) -> Config {
     c
 }
 
+/// `base` with the targets of the block called `name` (its grid too), for replaying one of its
+/// runs; an unknown name is an error that lists the blocks.
+pub fn block_named(base: &Config, name: &str) -> Result<Config> {
+    let blocks = stress_blocks();
+    match blocks.iter().find(|b| b.name == name) {
+        Some(b) => Ok(block_config(base, b)),
+        None => {
+            let names: Vec<&str> = blocks.iter().map(|b| b.name).collect();
+            anyhow::bail!(
+                "--block {name}: not a stress block (one of {})",
+                names.join(", ")
+            )
+        }
+    }
+}
+
 /// Run every block for every controller; each block's tables and heat maps go to
 /// `out/<block>`, and the summary (per block and controller: diverging runs, collisions, lost
 /// targets; cells where the first controller's mean is below the second's) is returned.
@@ -125,7 +141,7 @@ pub fn run_suite(
             let _ = write!(s, " {below} of {cells} |");
         }
         s.push('\n');
-        diverging.push_str(&diverging_runs(b.name, &results));
+        diverging.push_str(&diverging_runs(Some(b.name), &results));
     }
     if !diverging.is_empty() {
         let _ = write!(s, "\n{DIVERGING_HEADING}\n{diverging}");
@@ -137,20 +153,27 @@ pub fn run_suite(
 
 /// The heading of the diverging runs' list.
 pub const DIVERGING_HEADING: &str =
-    "Diverging runs (replay one with `mavtrack plot episode --run N`):";
+    "Diverging runs; each cell's command (with --policy P) replays its first:";
 
-/// One markdown list item per cell and controller with a diverging run: its indices.
-pub fn diverging_runs(block: &str, results: &[CellResult]) -> String {
+/// One markdown list item per cell and controller with a diverging run: its indices and the
+/// `mavtrack plot episode` command that replays the first (`block`: a stress block's name, or
+/// None for the test grid).
+pub fn diverging_runs(block: Option<&str>, results: &[CellResult]) -> String {
     let mut s = String::new();
     for r in results.iter().filter(|r| !r.diverged_runs.is_empty()) {
         let runs: Vec<String> = r.diverged_runs.iter().map(usize::to_string).collect();
         let _ = writeln!(
             s,
-            "- {block}, {} at alpha {}, {:.0} ms: runs {}",
+            "- {}{} at alpha {}, {:.0} ms: runs {} (`mavtrack plot episode{} --alpha {} --delay {} --run {}`)",
+            block.map_or(String::new(), |b| format!("{b}, ")),
             r.method,
             r.alpha,
             r.delay * 1000.0,
-            runs.join(", ")
+            runs.join(", "),
+            block.map_or(String::new(), |b| format!(" --block {b}")),
+            r.alpha,
+            r.delay,
+            r.diverged_runs[0]
         );
     }
     s
