@@ -886,42 +886,52 @@ fn a_checkpoint_of_another_format_version_is_refused_by_name() {
 }
 
 /// The run's `policy.safetensors` is the policy its selection cells chose among those measured
-/// (`metrics.csv`'s selection columns): the smallest geometric mean of the median-run errors,
-/// the earlier on a tie; measured again it scores the same. Without selection cells
+/// (`metrics.csv`'s selection columns) by `train.select_rule`, the earlier on a tie; measured
+/// again it scores the same. Without selection cells
 /// it is the latest policy; a selection seed equal to the test grid's is refused.
 #[test]
 fn the_run_ships_the_policy_its_selection_cells_chose() {
-    let c = tiny_config();
-    let out = dir("select");
-    train(&c, &opts(&out, false, None), &stop_flag()).unwrap();
-    let mut rdr = csv::Reader::from_path(out.join("metrics.csv")).unwrap();
-    let rows: Vec<MetricsRow> = rdr.deserialize().map(|r| r.unwrap()).collect();
-    let measured: Vec<(u64, f64, f64)> = rows
-        .iter()
-        .filter(|r| r.select_cm.is_finite())
-        .map(|r| (r.updates, r.select_diverged, r.select_cm))
-        .collect();
-    assert_eq!(
-        measured.iter().map(|m| m.0).collect::<Vec<_>>(),
-        [100, 200, 300]
-    );
-    let best = measured
-        .iter()
-        .copied()
-        .reduce(|b, m| if m.2 < b.2 { m } else { b })
-        .unwrap();
-    let p = Policy::load(&out.join("policy.safetensors")).unwrap();
-    assert_eq!(p.meta.provenance["updates"], best.0.to_string());
-    assert!(
-        p.meta.provenance["selected"].contains(&format!("at update {}:", best.0)),
-        "{}",
-        p.meta.provenance["selected"]
-    );
-    let again = mavtrack::train::select::select_score(&c, &p, best.0).unwrap();
-    assert_eq!(
-        (again.diverged as f64, again.geo_median_cm),
-        (best.1, best.2)
-    );
+    use mavtrack::config::SelectRule;
+    let mut c = tiny_config();
+    let mut out = PathBuf::new();
+    for rule in [SelectRule::FewestDivergences, SelectRule::Median] {
+        c.train.select_rule = rule;
+        out = dir(&format!("select-{rule:?}"));
+        train(&c, &opts(&out, false, None), &stop_flag()).unwrap();
+        let mut rdr = csv::Reader::from_path(out.join("metrics.csv")).unwrap();
+        let rows: Vec<MetricsRow> = rdr.deserialize().map(|r| r.unwrap()).collect();
+        let measured: Vec<(u64, f64, f64)> = rows
+            .iter()
+            .filter(|r| r.select_cm.is_finite())
+            .map(|r| (r.updates, r.select_diverged, r.select_cm))
+            .collect();
+        assert_eq!(
+            measured.iter().map(|m| m.0).collect::<Vec<_>>(),
+            [100, 200, 300]
+        );
+        // The rule over the measured rows, the earlier on a tie.
+        let key = |m: (u64, f64, f64)| match rule {
+            SelectRule::Median => (0.0, m.2),
+            SelectRule::FewestDivergences => (m.1, m.2),
+        };
+        let best = measured
+            .iter()
+            .copied()
+            .reduce(|b, m| if key(m) < key(b) { m } else { b })
+            .unwrap();
+        let p = Policy::load(&out.join("policy.safetensors")).unwrap();
+        assert_eq!(p.meta.provenance["updates"], best.0.to_string(), "{rule:?}");
+        assert!(
+            p.meta.provenance["selected"].contains(&format!("at update {}:", best.0)),
+            "{}",
+            p.meta.provenance["selected"]
+        );
+        let again = mavtrack::train::select::select_score(&c, &p, best.0).unwrap();
+        assert_eq!(
+            (again.diverged as f64, again.geo_median_cm),
+            (best.1, best.2)
+        );
+    }
     let latest = Policy::load(&out.join("policy_latest.safetensors")).unwrap();
     assert_eq!(latest.meta.provenance["updates"], "300");
 
