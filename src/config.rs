@@ -99,6 +99,10 @@ pub enum SelectRule {
     /// The smaller geometric mean over the cells of the median-run error.
     #[default]
     Median,
+    /// The smaller geometric mean over the cells of the cell's mean error, the test's metric
+    /// per cell: a diverging run raises its cell's mean by orders of magnitude, the score by
+    /// a factor of that to the power 1 / cells.
+    Mean,
     /// Fewer diverging runs over all selection cells; among equals, [`SelectRule::Median`].
     FewestDivergences,
 }

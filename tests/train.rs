@@ -894,24 +894,29 @@ fn the_run_ships_the_policy_its_selection_cells_chose() {
     use mavtrack::config::SelectRule;
     let mut c = tiny_config();
     let mut out = PathBuf::new();
-    for rule in [SelectRule::FewestDivergences, SelectRule::Median] {
+    for rule in [
+        SelectRule::FewestDivergences,
+        SelectRule::Mean,
+        SelectRule::Median,
+    ] {
         c.train.select_rule = rule;
         out = dir(&format!("select-{rule:?}"));
         train(&c, &opts(&out, false, None), &stop_flag()).unwrap();
         let mut rdr = csv::Reader::from_path(out.join("metrics.csv")).unwrap();
         let rows: Vec<MetricsRow> = rdr.deserialize().map(|r| r.unwrap()).collect();
-        let measured: Vec<(u64, f64, f64)> = rows
+        let measured: Vec<(u64, f64, f64, f64)> = rows
             .iter()
             .filter(|r| r.select_cm.is_finite())
-            .map(|r| (r.updates, r.select_diverged, r.select_cm))
+            .map(|r| (r.updates, r.select_diverged, r.select_cm, r.select_mean_cm))
             .collect();
         assert_eq!(
             measured.iter().map(|m| m.0).collect::<Vec<_>>(),
             [100, 200, 300]
         );
         // The rule over the measured rows, the earlier on a tie.
-        let key = |m: (u64, f64, f64)| match rule {
+        let key = |m: (u64, f64, f64, f64)| match rule {
             SelectRule::Median => (0.0, m.2),
+            SelectRule::Mean => (0.0, m.3),
             SelectRule::FewestDivergences => (m.1, m.2),
         };
         let best = measured

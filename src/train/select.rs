@@ -6,7 +6,8 @@
 //! cell's median-run error: each cell's relative gain counts alike, so the hard cells do not
 //! drown the nominal ones, and a diverging run moves a cell's median by one rank while a cell
 //! where most runs fail moves it a lot. `train.select_rule` says what is better: the smaller
-//! score, or fewer diverging runs first and then the smaller score.
+//! score, the smaller geometric mean of the cells' mean errors (the test's metric), or fewer
+//! diverging runs first and then the smaller score.
 
 use crate::config::{Config, SelectRule};
 use crate::eval::suite::{FAST_PERIOD_FACTOR, FAST_RAMP_SPEED};
@@ -36,6 +37,7 @@ impl SelectScore {
     pub fn better_than(&self, other: &SelectScore, rule: SelectRule) -> bool {
         match rule {
             SelectRule::Median => self.geo_median_cm < other.geo_median_cm,
+            SelectRule::Mean => self.geo_mean_cm < other.geo_mean_cm,
             SelectRule::FewestDivergences => {
                 (self.diverged, self.geo_median_cm) < (other.diverged, other.geo_median_cm)
             }
@@ -99,6 +101,15 @@ mod tests {
             !score(1, 3.0).better_than(&score(0, 3.0), rule),
             "a tie keeps the earlier"
         );
+    }
+
+    #[test]
+    fn the_mean_rule_compares_the_cells_mean_errors() {
+        // score(d, m): geo_mean_cm = 1000 d, so the fewer divergences win here.
+        assert!(score(0, 9.0).better_than(&score(1, 2.0), SelectRule::Mean));
+        let (mut a, b) = (score(1, 2.0), score(1, 9.0));
+        a.geo_mean_cm = 999.0;
+        assert!(a.better_than(&b, SelectRule::Mean) && !b.better_than(&a, SelectRule::Mean));
     }
 
     #[test]
