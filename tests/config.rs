@@ -236,7 +236,10 @@ fn every_validation_error_names_field_value_and_range() {
         "sac.learning_rate_final",
     );
     expect_err(
-        |c| c.train.select_fast_alphas = vec![1.0],
+        |c| {
+            c.train.select_fast_alphas = vec![1.0];
+            c.train.select_fast_delays = vec![];
+        },
         "train.select_fast_delays",
     );
     expect_err(
