@@ -372,6 +372,18 @@ fn evaluation_cells_spawn_the_target_with_the_test_sets_noise() {
     expect_err(|c| c.eval.spawn_std = -1.0, "eval.spawn_std");
 }
 
+/// `text` (TOML) without its lines that start with `prefix`, as a file written before those
+/// keys existed; there must have been some.
+fn without_keys(text: &str, prefix: &str) -> String {
+    let old: String = text
+        .lines()
+        .filter(|l| !l.starts_with(prefix))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert_ne!(old.len(), text.len(), "the {prefix} keys were written");
+    old
+}
+
 /// The test set draws its sinusoids' k its own way: a recipe that trains with log-uniform k
 /// is tested on Table I's uniform draw; the training-distribution evaluation takes the
 /// training's; a file without the keys reads as uniform.
@@ -383,13 +395,7 @@ fn evaluation_cells_draw_k_the_test_sets_way() {
     let (test, training) = test_and_training_cells(&c);
     assert_eq!(test.target.period_draw, PeriodDraw::Uniform);
     assert_eq!(training.target.period_draw, PeriodDraw::LogUniform);
-    let text = toml::to_string(&c).unwrap();
-    let old: String = text
-        .lines()
-        .filter(|l| !l.starts_with("period_draw"))
-        .map(|l| format!("{l}\n"))
-        .collect();
-    assert_ne!(old.len(), text.len(), "the keys were written");
+    let old = without_keys(&toml::to_string(&c).unwrap(), "period_draw");
     let parsed = Config::from_toml_str(&old).unwrap();
     assert_eq!(parsed.target.period_draw, PeriodDraw::Uniform);
     assert_eq!(parsed.eval.period_draw, PeriodDraw::Uniform);
@@ -416,12 +422,7 @@ fn evaluation_cells_draw_the_test_sets_amplitudes() {
     let text = toml::to_string(&Config::default()).unwrap();
     let at = text.find("[eval]").expect("an [eval] table");
     let (head, eval) = text.split_at(at);
-    let old: String = eval
-        .lines()
-        .filter(|l| !l.starts_with("amplitude_"))
-        .map(|l| format!("{l}\n"))
-        .collect();
-    assert_ne!(old.len(), eval.len(), "the keys were written");
+    let old = without_keys(eval, "amplitude_");
     let parsed = Config::from_toml_str(&format!("{head}{old}")).unwrap();
     assert_eq!(parsed, Config::default());
     expect_err(|c| c.eval.amplitude_z = [0.0, 30.0], "eval.amplitude_z");

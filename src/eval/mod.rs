@@ -68,7 +68,7 @@ pub struct CellResult {
     /// Median over runs of each run's mean |e|, cm: what a typical run sees (one diverging run
     /// dominates `mean_cm`, as in the paper's metric, but moves this by at most one rank).
     pub median_run_cm: f64,
-    /// Indices of the runs that diverged, ascending: what `mavtrack plot episode --run N`
+    /// Indices of the runs that diverged, ascending: the index `mavtrack plot episode --run`
     /// replays. Written to CSV and JSON as one space-separated field ("" for none).
     #[serde(serialize_with = "run_list")]
     pub diverged_runs: Vec<usize>,

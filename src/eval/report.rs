@@ -135,11 +135,9 @@ pub fn evaluate_and_report(
 ) -> Result<String> {
     let t0 = std::time::Instant::now();
     let (results, table) = grid_and_report(c, ctrls, out, progress)?;
-    let diverging = super::suite::diverging_runs(None, &results);
-    let diverging = if diverging.is_empty() {
-        diverging
-    } else {
-        format!("{}\n{diverging}\n", super::suite::DIVERGING_HEADING)
+    let diverging = match super::suite::diverging_runs(None, &results) {
+        list if list.is_empty() => list,
+        list => format!("{}\n", super::suite::diverging_section(&list)),
     };
     Ok(format!(
         "{table}\n{diverging}{} cells x {} runs x {} s in {:.1} s -> {}",

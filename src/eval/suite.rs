@@ -144,16 +144,17 @@ pub fn run_suite(
         diverging.push_str(&diverging_runs(Some(b.name), &results));
     }
     if !diverging.is_empty() {
-        let _ = write!(s, "\n{DIVERGING_HEADING}\n{diverging}");
+        let _ = write!(s, "\n{}", diverging_section(&diverging));
     }
     std::fs::create_dir_all(out)?;
     std::fs::write(out.join("summary.md"), &s)?;
     Ok(s)
 }
 
-/// The heading of the diverging runs' list.
-pub const DIVERGING_HEADING: &str =
-    "Diverging runs; each cell's command (with --policy P) replays its first:";
+/// The list of [`diverging_runs`] under its heading.
+pub fn diverging_section(list: &str) -> String {
+    format!("Diverging runs; each cell's command (with --policy P) replays its first:\n{list}")
+}
 
 /// One markdown list item per cell and controller with a diverging run: its indices and the
 /// `mavtrack plot episode` command that replays the first (`block`: a stress block's name, or

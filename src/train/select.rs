@@ -10,7 +10,7 @@
 //! diverging runs first and then the smaller score.
 
 use crate::config::{Config, SelectRule};
-use crate::eval::suite::{FAST_PERIOD_FACTOR, FAST_RAMP_SPEED};
+use crate::eval::suite::{block_config, Block};
 use crate::eval::{run_grid, CellResult, Controller};
 use crate::sac::policy::Policy;
 use anyhow::Result;
@@ -57,11 +57,13 @@ pub fn select_score(config: &Config, policy: &Policy, updates: u64) -> Result<Se
     let ctrl = [Controller::Policy(Box::new(policy.clone()))];
     let mut results = run_grid(&base, &ctrl, false)?;
     if !t.select_fast_alphas.is_empty() {
-        base.eval.alphas.clone_from(&t.select_fast_alphas);
-        base.eval.delays.clone_from(&t.select_fast_delays);
-        base.eval.period_factor = FAST_PERIOD_FACTOR;
-        base.eval.ramp_speed = FAST_RAMP_SPEED;
-        results.extend(run_grid(&base, &ctrl, false)?);
+        let fast = Block {
+            name: "select_fast",
+            alphas: t.select_fast_alphas.clone(),
+            delays: t.select_fast_delays.clone(),
+            fast_targets: true,
+        };
+        results.extend(run_grid(&block_config(&base, &fast), &ctrl, false)?);
     }
     // Geometric means; a cell's errors are positive (a cell whose runs all diverged at the
     // first step has no steps: its mean is 0 and its median infinite).
