@@ -1,5 +1,6 @@
-//! Figures with plotters, each as PNG and SVG: evaluation heat maps, one episode's 3-D
-//! trajectories and its error/distance curves (paper Figs. 2-5), and training curves.
+//! Figures with plotters, each as PNG and SVG: evaluation heat maps and the approach (error
+//! per second since the start), one episode's 3-D trajectories and its error/distance curves
+//! (paper Figs. 2-5), and training curves.
 
 use crate::config::Config;
 use crate::eval::{CellResult, Trace};
@@ -111,6 +112,78 @@ pub fn heatmap(
                 }
             }
         }
+        Ok(())
+    })
+}
+
+/// The approach: mean |e| per second since the start ([`CellResult::mean_cm_by_second`]) of
+/// every method at each of `cells` (alpha, delay), log scale.
+pub fn approach(path_stem: &Path, rs: &[CellResult], cells: &[(f64, f64)]) -> Result<()> {
+    let mut curves = Vec::new();
+    for &(a, d) in cells {
+        for r in rs
+            .iter()
+            .filter(|r| (r.alpha - a).abs() < 1e-9 && (r.delay - d).abs() < 1e-9)
+        {
+            let pts: Vec<(f64, f64)> = (r.mean_cm_by_second.iter().enumerate())
+                .filter(|(_, e)| e.is_finite() && **e > 0.0)
+                .map(|(i, &e)| (i as f64 + 0.5, e))
+                .collect();
+            let label = format!("{} alpha {a:.1}, {:.0} ms", r.method, 1000.0 * d);
+            curves.push((label, pts));
+        }
+    }
+    let all = || curves.iter().flat_map(|(_, p)| p.iter().copied());
+    let t_max = all().map(|x| x.0 + 0.5).fold(1.0, f64::max);
+    let e_hi = all().map(|x| x.1).fold(1.0, f64::max);
+    let e_lo = all().map(|x| x.1).fold(e_hi, f64::min);
+    log_curves(
+        path_stem,
+        "the approach: mean |e| per second",
+        ("time since the start [s]", "mean |e| over the runs [cm]"),
+        (t_max, 0.5 * e_lo, 2.0 * e_hi),
+        &[
+            0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 1e3, 1e4, 1e5,
+        ],
+        &curves,
+    )
+}
+
+/// Labelled curves over `0..x_max` on a log-scale y axis `y_lo..y_hi` with tick labels at
+/// `keys`, and their legend.
+fn log_curves(
+    path_stem: &Path,
+    caption: &str,
+    (x_desc, y_desc): (&str, &str),
+    (x_max, y_lo, y_hi): (f64, f64, f64),
+    keys: &[f64],
+    curves: &[(String, Vec<(f64, f64)>)],
+) -> Result<()> {
+    twice!(path_stem, (900, 450), |root| {
+        let mut c = ChartBuilder::on(root)
+            .caption(caption, ("sans-serif", 22))
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(60)
+            .build_cartesian_2d(
+                0.0..x_max,
+                (y_lo..y_hi).log_scale().with_key_points(keys.to_vec()),
+            )?;
+        c.configure_mesh()
+            .x_desc(x_desc)
+            .y_desc(y_desc)
+            .y_label_formatter(&|y| format!("{y}"))
+            .draw()?;
+        for (k, (label, pts)) in curves.iter().enumerate() {
+            let colour = Palette99::pick(k).to_rgba();
+            c.draw_series(LineSeries::new(pts.iter().copied(), colour.stroke_width(2)))?
+                .label(label.as_str())
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 18, y)], colour));
+        }
+        c.configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()?;
         Ok(())
     })
 }
@@ -291,35 +364,16 @@ pub fn learning_curves(path_stem: &Path, runs: &[(String, std::path::PathBuf)]) 
     let t_max = all().map(|x| x.0).fold(0.1, f64::max);
     let e_hi = all().map(|x| x.1).fold(1.0, f64::max);
     let e_lo = all().map(|x| x.1).fold(e_hi, f64::min);
-    twice!(path_stem, (900, 450), |root| {
-        let mut c = ChartBuilder::on(root)
-            .caption(caption, ("sans-serif", 22))
-            .margin(10)
-            .x_label_area_size(35)
-            .y_label_area_size(60)
-            .build_cartesian_2d(
-                0.0..t_max,
-                (0.5 * e_lo..e_hi).log_scale().with_key_points(vec![
-                    1.0, 2.0, 3.0, 5.0, 10.0, 20.0, 30.0, 50.0, 100.0, 200.0, 500.0, 1e3, 1e4,
-                ]),
-            )?;
-        c.configure_mesh()
-            .x_desc("training wall-clock [min]")
-            .y_desc(y_desc)
-            .y_label_formatter(&|y| format!("{y:.0}"))
-            .draw()?;
-        for (k, (label, pts)) in curves.iter().enumerate() {
-            let colour = Palette99::pick(k).to_rgba();
-            c.draw_series(LineSeries::new(pts.iter().copied(), colour.stroke_width(2)))?
-                .label(label.as_str())
-                .legend(move |(x, y)| PathElement::new([(x, y), (x + 18, y)], colour));
-        }
-        c.configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()?;
-        Ok(())
-    })
+    log_curves(
+        path_stem,
+        caption,
+        ("training wall-clock [min]", y_desc),
+        (t_max, 0.5 * e_lo, e_hi),
+        &[
+            1.0, 2.0, 3.0, 5.0, 10.0, 20.0, 30.0, 50.0, 100.0, 200.0, 500.0, 1e3, 1e4,
+        ],
+        &curves,
+    )
 }
 
 /// Training curves from a run's `metrics.csv`, its columns read by name: the episode return

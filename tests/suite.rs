@@ -122,3 +122,45 @@ fn the_report_names_each_diverging_run() {
     assert!(diverging_runs(None, &[r])
         .starts_with("- RL at alpha 1, 0 ms: runs 1, 3 (`mavtrack plot episode --alpha 1"));
 }
+
+#[test]
+fn the_approach_bins_average_to_the_cell_mean_and_show_the_lqg_settle() {
+    let c = Config::default();
+    let lqg = Controller::Lqg(Box::new(
+        LqgDesign::new(&c.lqg, &SimParams::from_config(&c)).unwrap(),
+    ));
+    let mut cell = cell_config(&c, 1.0, 0.0);
+    cell.eval.duration = 10.0;
+    cell.task.episode_duration = 10.0;
+    let (r, _) = mavtrack::eval::run_cell(&cell, &lqg, 4, None).unwrap();
+    assert_eq!(r.diverged, 0);
+    let bins = &r.mean_cm_by_second;
+    assert_eq!(bins.len(), 10, "one bin per second of 10 s");
+    // No run diverged, so every bin counts the same steps: their mean is the cell's.
+    let avg = bins.iter().sum::<f64>() / bins.len() as f64;
+    assert!(
+        (avg - r.mean_cm).abs() < 1e-9 * r.mean_cm,
+        "{avg} vs {}",
+        r.mean_cm
+    );
+    // The runs start 0.1 m (spawn noise) off the set point with the target moving: the first
+    // second's error is several times the settled one's.
+    assert!(bins[0] > 3.0 * bins[9], "{bins:?}");
+
+    // The report writes every cell's bins and draws the approach of the nominal cell and the
+    // light, delayed corner.
+    let mut g = Config::default();
+    (g.eval.alphas, g.eval.delays) = (vec![0.6, 1.0], vec![0.0, 0.05]);
+    (g.eval.runs, g.eval.duration) = (2, 3.0);
+    let dir = std::env::temp_dir().join(format!("mavtrack-approach-{}", std::process::id()));
+    let (results, _) = mavtrack::eval::report::grid_and_report(&g, &[lqg], &dir, false).unwrap();
+    let csv = std::fs::read_to_string(dir.join("approach.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + results.len() * 3, "{csv}");
+    assert!(csv.starts_with("method,alpha,delay,t_start_s,t_end_s,mean_cm\n"));
+    assert!(dir.join("approach.png").exists() && dir.join("approach.svg").exists());
+    assert_eq!(
+        mavtrack::eval::report::approach_cells(&g.eval.alphas, &g.eval.delays),
+        vec![(1.0, 0.0), (0.6, 0.05)]
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -72,6 +72,18 @@ pub struct CellResult {
     /// replays. Written to CSV and JSON as one space-separated field ("" for none).
     #[serde(serialize_with = "run_list")]
     pub diverged_runs: Vec<usize>,
+    /// The approach: mean |e| over the counted steps of each second since the start, cm
+    /// (bin `i`: steps `i n + 1 ..= (i + 1) n`, `n` = [`steps_per_second`]; a diverged run
+    /// stops counting). Written to `approach.csv` by [`report::write_all`], not to
+    /// results.csv / .json.
+    #[serde(skip)]
+    pub mean_cm_by_second: Vec<f64>,
+}
+
+/// Steps per bin of [`CellResult::mean_cm_by_second`]: one second at the sampling time `ts`
+/// (s), at least one step.
+pub fn steps_per_second(ts: f32) -> usize {
+    ((1.0 / f64::from(ts)).round() as usize).max(1)
 }
 
 /// Serialise run indices as one space-separated field, so that the CSV keeps one column.
@@ -226,6 +238,11 @@ fn simulate(
     // Per-run sums of |e| and step counts; the cell's totals are their sums.
     let mut sum_sq = 0.0f64;
     let (mut run_sum, mut run_count) = (vec![0.0f64; runs], vec![0u64; runs]);
+    let per_bin = steps_per_second(sim.ts);
+    let (mut bin_sum, mut bin_count) = (
+        vec![0.0f64; (steps as usize).div_ceil(per_bin)],
+        vec![0u64; (steps as usize).div_ceil(per_bin)],
+    );
     let mut actions = vec![0.0f32; runs * 4];
     let mut tr = trace.map(|_| Trace::default());
     for _ in 0..steps {
@@ -265,6 +282,9 @@ fn simulate(
             sum_sq += e * e;
             run_sum[r] += e;
             run_count[r] += 1;
+            let bin = ((s.step as usize).saturating_sub(1) / per_bin).min(bin_sum.len() - 1);
+            bin_sum[bin] += e;
+            bin_count[bin] += 1;
             collided[r] |= d < sim.min_distance;
             lost[r] |= d > sim.lost_distance;
             newest[r] = stepped.noisy_error;
@@ -311,6 +331,17 @@ fn simulate(
         diverged: diverged.iter().filter(|&&c| c).count(),
         median_run_cm: 100.0 * median,
         diverged_runs: (0..runs).filter(|&r| diverged[r]).collect(),
+        mean_cm_by_second: bin_sum
+            .iter()
+            .zip(&bin_count)
+            .map(|(s, &n)| {
+                if n > 0 {
+                    100.0 * s / n as f64
+                } else {
+                    f64::NAN
+                }
+            })
+            .collect(),
     };
     Ok((res, tr))
 }

@@ -84,7 +84,40 @@ pub fn markdown(rs: &[CellResult], alphas: &[f64], delays: &[f64], methods: &[&s
     s
 }
 
-/// Write `results.csv`, `results.json` and `table.md` into `dir`.
+/// One row of `approach.csv`: a cell's mean |e| over one second of its runs.
+#[derive(serde::Serialize)]
+struct ApproachRow<'a> {
+    method: &'a str,
+    alpha: f64,
+    delay: f64,
+    t_start_s: usize,
+    t_end_s: usize,
+    mean_cm: f64,
+}
+
+/// The cells the approach figure draws: the one nearest alpha 1 at the smallest delay (the
+/// nominal cell) and the smallest alpha at the largest delay (Table II's worst corner).
+pub fn approach_cells(alphas: &[f64], delays: &[f64]) -> Vec<(f64, f64)> {
+    let (Some(d_lo), Some(d_hi)) = (
+        delays.iter().copied().reduce(f64::min),
+        delays.iter().copied().reduce(f64::max),
+    ) else {
+        return Vec::new();
+    };
+    let nominal = alphas
+        .iter()
+        .copied()
+        .min_by(|a, b| (a - 1.0).abs().total_cmp(&(b - 1.0).abs()));
+    let light = alphas.iter().copied().reduce(f64::min);
+    let mut cells: Vec<(f64, f64)> = nominal.map(|a| (a, d_lo)).into_iter().collect();
+    if let Some(a) = light.filter(|&a| (a, d_hi) != cells[0]) {
+        cells.push((a, d_hi));
+    }
+    cells
+}
+
+/// Write `results.csv`, `results.json`, `table.md` and `approach.csv` (every cell's mean |e|
+/// per second, [`CellResult::mean_cm_by_second`]) into `dir`.
 pub fn write_all(dir: &Path, c: &Config, rs: &[CellResult], methods: &[&str]) -> Result<String> {
     let (alphas, delays) = (&c.eval.alphas, &c.eval.delays);
     std::fs::create_dir_all(dir)?;
@@ -100,11 +133,26 @@ pub fn write_all(dir: &Path, c: &Config, rs: &[CellResult], methods: &[&str]) ->
         metric_note(c)
     );
     std::fs::write(dir.join("table.md"), &table)?;
+    let mut w = csv::Writer::from_path(dir.join("approach.csv"))?;
+    for r in rs {
+        for (i, &mean_cm) in r.mean_cm_by_second.iter().enumerate() {
+            w.serialize(ApproachRow {
+                method: &r.method,
+                alpha: r.alpha,
+                delay: r.delay,
+                t_start_s: i,
+                t_end_s: i + 1,
+                mean_cm,
+            })?;
+        }
+    }
+    w.flush()?;
     Ok(table)
 }
 
-/// The grid of `c` for every controller, its reports (markdown, CSV, JSON) and one heat map
-/// per controller written to `out`: the results and the markdown table.
+/// The grid of `c` for every controller, its reports (markdown, CSV, JSON), one heat map per
+/// controller and the approach figure ([`approach_cells`]) written to `out`: the results and
+/// the markdown table.
 pub fn grid_and_report(
     c: &Config,
     ctrls: &[super::Controller],
@@ -123,6 +171,8 @@ pub fn grid_and_report(
             &c.eval.delays,
         )?;
     }
+    let cells = approach_cells(&c.eval.alphas, &c.eval.delays);
+    crate::plot::approach(&out.join("approach"), &results, &cells)?;
     Ok((results, table))
 }
 
