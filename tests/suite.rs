@@ -107,6 +107,8 @@ fn the_report_names_each_diverging_run() {
     };
     let r = run_cell_acting(&cell, &policy, 4, &mut climb).unwrap();
     assert_eq!((r.diverged, r.diverged_runs.clone()), (2, vec![1, 3]));
+    // Beyond the lost distance every step earns the lost-target reward, -10.
+    assert!(r.mean_reward < 0.0, "{}", r.mean_reward);
     let mut w = csv::Writer::from_writer(vec![]);
     w.serialize(&r).unwrap();
     let csv = String::from_utf8(w.into_inner().unwrap()).unwrap();
@@ -146,6 +148,12 @@ fn the_approach_bins_average_to_the_cell_mean_and_show_the_lqg_settle() {
     // The runs start 0.1 m (spawn noise) off the set point with the target moving: the first
     // second's error is several times the settled one's.
     assert!(bins[0] > 3.0 * bins[9], "{bins:?}");
+    // Tracking within centimetres, no collision: eq. 11 near its maximum of 1 per step.
+    assert!(
+        r.mean_reward > 0.9 && r.mean_reward < 1.0,
+        "{}",
+        r.mean_reward
+    );
 
     // The report writes every cell's bins and draws the approach of the nominal cell and the
     // light, delayed corner.

@@ -6,7 +6,9 @@
 //! Metric: mean and standard deviation of the tracking error |e| (noise-free), in cm, over
 //! all steps of all runs of a cell. Runs are not cut at a collision; collisions (|y| < y_m
 //! at some step), losses (|y| > lost distance at some step) and divergences (a non-finite
-//! state or |y| > 1000 m, after which the run stops) are counted per cell.
+//! state or |y| > 1000 m, after which the run stops) are counted per cell. Beside it, each
+//! cell's mean reward per step (eq. 11: what the agent maximises) and its error per second
+//! since the start (the approach).
 
 pub mod report;
 pub mod suite;
@@ -68,6 +70,9 @@ pub struct CellResult {
     /// Median over runs of each run's mean |e|, cm: what a typical run sees (one diverging run
     /// dominates `mean_cm`, as in the paper's metric, but moves this by at most one rank).
     pub median_run_cm: f64,
+    /// Mean reward per counted step, paper eq. 11 with its collision and lost-target rewards
+    /// (under `eval.lost_distance`): what the agent was trained to maximise, on the test runs.
+    pub mean_reward: f64,
     /// Indices of the runs that diverged, ascending: the index `mavtrack plot episode --run`
     /// replays. Written to CSV and JSON as one space-separated field ("" for none).
     #[serde(serialize_with = "run_list")]
@@ -238,6 +243,7 @@ fn simulate(
     // Per-run sums of |e| and step counts; the cell's totals are their sums.
     let mut sum_sq = 0.0f64;
     let (mut run_sum, mut run_count) = (vec![0.0f64; runs], vec![0u64; runs]);
+    let mut reward_sum = 0.0f64;
     let per_bin = steps_per_second(sim.ts);
     let (mut bin_sum, mut bin_count) = (
         vec![0.0f64; (steps as usize).div_ceil(per_bin)],
@@ -282,6 +288,7 @@ fn simulate(
             sum_sq += e * e;
             run_sum[r] += e;
             run_count[r] += 1;
+            reward_sum += f64::from(stepped.terms.reward);
             let bin = ((s.step as usize).saturating_sub(1) / per_bin).min(bin_sum.len() - 1);
             bin_sum[bin] += e;
             bin_count[bin] += 1;
@@ -331,6 +338,7 @@ fn simulate(
         diverged: diverged.iter().filter(|&&c| c).count(),
         median_run_cm: 100.0 * median,
         diverged_runs: (0..runs).filter(|&r| diverged[r]).collect(),
+        mean_reward: reward_sum / count.max(1) as f64,
         mean_cm_by_second: bin_sum
             .iter()
             .zip(&bin_count)
