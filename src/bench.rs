@@ -308,6 +308,7 @@ pub fn update_steps_per_sec(
         terminated: vec![0.0; batch],
         next_obs: normal(batch * d),
         next_critic_obs: normal(batch * c),
+        steps: vec![1; batch],
     };
     let mut sac = Sac::new(&config.sac, d, &mut rng);
     let timed = |f: &mut dyn FnMut() -> Result<()>, per_call: usize| -> Result<f64> {

@@ -308,6 +308,10 @@ pub struct SacConfig {
     pub buffer_size: usize,
     /// Discount gamma (Table I: 0.99).
     pub gamma: f64,
+    /// Rewards per return of the critics' target, n-step returns (absent from a file: 1, the
+    /// paper's one-step SAC). CPU learner only.
+    #[serde(default = "one_step")]
+    pub n_step: usize,
     /// Polyak coefficient of the target critics (SB3: 0.005).
     pub tau: f64,
     /// Target entropy of the automatic temperature, on tanh's range (SB3: -dim(action) = -4).
@@ -410,6 +414,10 @@ pub struct TrainConfig {
 
 fn constant_learning_rate() -> f64 {
     1.0
+}
+
+fn one_step() -> usize {
+    1
 }
 
 fn default_steps_per_submit() -> usize {
@@ -606,6 +614,7 @@ impl Default for Config {
                 batch_size: 64,
                 buffer_size: 1_000_000,
                 gamma: 0.99,
+                n_step: 1,
                 tau: 0.005,
                 target_entropy: -4.0,
                 initial_temperature: 1.0,
@@ -1040,6 +1049,16 @@ impl Config {
                 "sac.learning_rate_final",
                 a.learning_rate_final,
                 "1 without an update budget (train.budget_updates = 0): the schedule runs over it",
+            ));
+        }
+        if !(1..=100).contains(&a.n_step) {
+            return Err(bad("sac.n_step", a.n_step, "in [1, 100]"));
+        }
+        if a.n_step != 1 && tr.learner == Learner::Device {
+            return Err(bad(
+                "sac.n_step",
+                a.n_step,
+                "1 with train.learner = \"device\" (its minibatch is gathered on the device, one step each)",
             ));
         }
         if a.learning_rate_final != 1.0 && tr.learner == Learner::Device {

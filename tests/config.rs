@@ -235,6 +235,14 @@ fn every_validation_error_names_field_value_and_range() {
         },
         "sac.learning_rate_final",
     );
+    expect_err(|c| c.sac.n_step = 0, "sac.n_step");
+    expect_err(
+        |c| {
+            c.sac.n_step = 3;
+            c.train.learner = mavtrack::config::Learner::Device;
+        },
+        "sac.n_step",
+    );
     expect_err(
         |c| {
             c.train.select_fast_alphas = vec![1.0];
@@ -382,6 +390,15 @@ fn without_keys(text: &str, prefix: &str) -> String {
         .collect();
     assert_ne!(old.len(), text.len(), "the {prefix} keys were written");
     old
+}
+
+/// A file written before `sac.n_step` existed trains with one-step returns.
+#[test]
+fn a_file_without_n_step_reads_as_one_step_returns() {
+    let mut c = Config::default();
+    c.sac.n_step = 3;
+    let old = without_keys(&toml::to_string(&c).unwrap(), "n_step");
+    assert_eq!(Config::from_toml_str(&old).unwrap().sac.n_step, 1);
 }
 
 /// The test set draws its sinusoids' k its own way: a recipe that trains with log-uniform k

@@ -3,6 +3,7 @@
 use mavtrack::config::Config;
 use mavtrack::env::{BatchedEnv, CpuEnv, StepOut};
 use mavtrack::rng::CounterRng;
+use mavtrack::sac::replay::NStep;
 use mavtrack::sac::{Batch, ReplayBuffer};
 
 fn push_n(r: &mut ReplayBuffer, from: usize, n: usize) {
@@ -42,6 +43,93 @@ fn ring_wraps_around_and_overwrites_the_oldest() {
     r.gather(&[3, 4], &mut b); // k = 3 (terminated), k = 4 (truncated)
     assert_eq!(b.terminated, vec![1.0, 0.0]);
     assert!(r.bytes() > 0);
+}
+
+#[test]
+fn n_step_returns_sum_an_environments_rewards_up_to_its_episode_end_and_the_ring_head() {
+    // Two environments, six steps, pushed step by step in environment order (slot 2 t + e)
+    // into a ring of exactly 12 slots. Environment 0 truncates at t = 3, environment 1
+    // terminates at t = 2; rewards r(e, t) = 1 + 10 e + t.
+    let mut r = ReplayBuffer::new(12, 6, 0, 9);
+    let id = |e: usize, t: usize| (100 * e + t) as f32;
+    for t in 0..6 {
+        for e in 0..2 {
+            let obs: Vec<f32> = (0..6).map(|j| 10.0 * id(e, t) + j as f32).collect();
+            let mut next = obs[3..].to_vec();
+            next.extend([id(e, t) + 0.5; 3]);
+            let (term, trunc) = ((e, t) == (1, 2), (e, t) == (0, 3));
+            let reward = 1.0 + 10.0 * e as f32 + t as f32;
+            r.push(
+                &obs,
+                &[id(e, t); 9],
+                &[id(e, t); 4],
+                reward,
+                term,
+                trunc,
+                &next,
+                &[-id(e, t); 9],
+            );
+        }
+    }
+    let ns = NStep {
+        n: 3,
+        stride: 2,
+        gamma: 0.5,
+    };
+    let mut b = Batch::default();
+    r.gather_n(&[0, 4, 1, 3, 8, 10], ns, &mut b);
+    let rew = |e: usize, t: usize| 1.0 + 10.0 * e as f32 + t as f32;
+    // (row, rewards summed, the last transition's (e, t), terminated)
+    let want = [
+        (
+            3,
+            rew(0, 0) + 0.5 * rew(0, 1) + 0.25 * rew(0, 2),
+            (0, 2),
+            0.0,
+        ), // three steps
+        (2, rew(0, 2) + 0.5 * rew(0, 3), (0, 3), 0.0), // cut by the truncation at t = 3
+        (
+            3,
+            rew(1, 0) + 0.5 * rew(1, 1) + 0.25 * rew(1, 2),
+            (1, 2),
+            1.0,
+        ), // ends on the termination
+        (2, rew(1, 1) + 0.5 * rew(1, 2), (1, 2), 1.0), // cut by the termination
+        (2, rew(0, 4) + 0.5 * rew(0, 5), (0, 5), 0.0), // cut by the ring head
+        (1, rew(0, 5), (0, 5), 0.0),                   // the newest transition of environment 0
+    ];
+    for (row, &(k, ret, (e, t), term)) in want.iter().enumerate() {
+        assert_eq!(b.steps[row], k, "row {row}");
+        assert!(
+            (b.rewards[row] - ret).abs() < 1e-6,
+            "row {row}: {} vs {ret}",
+            b.rewards[row]
+        );
+        assert_eq!(b.terminated[row], term, "row {row}");
+        // The next observation is the one after the last transition summed.
+        let o = 10.0 * id(e, t);
+        assert_eq!(
+            &b.next_obs[row * 6..row * 6 + 6],
+            &[
+                o + 3.0,
+                o + 4.0,
+                o + 5.0,
+                id(e, t) + 0.5,
+                id(e, t) + 0.5,
+                id(e, t) + 0.5
+            ],
+            "row {row}"
+        );
+        assert_eq!(&b.next_critic_obs[row * 9..row * 9 + 9], &[-id(e, t); 9]);
+    }
+    // The row's own observation and action are the first transition's.
+    assert_eq!((b.obs[6], b.actions[4]), (10.0 * id(0, 2), id(0, 2)));
+    // One step is the plain gather.
+    let (mut one, mut plain) = (Batch::default(), Batch::default());
+    r.gather_n(&[0, 4, 1, 3, 8, 10], NStep { n: 1, ..ns }, &mut one);
+    r.gather(&[0, 4, 1, 3, 8, 10], &mut plain);
+    assert_eq!(one, plain);
+    assert!(plain.steps.iter().all(|&k| k == 1));
 }
 
 #[test]

@@ -178,6 +178,24 @@ fn a_decaying_learning_rate_is_applied_and_resumes_exactly() {
     assert_ne!(actor_params(&straight), actor_params(&constant));
 }
 
+/// `sac.n_step`: a run with three-step returns differs from a one-step one, and a stopped
+/// and resumed run equals an uninterrupted one (the returns are rebuilt from the replay).
+#[test]
+fn n_step_returns_train_differently_and_resume_exactly() {
+    let mut c = tiny_config();
+    c.sac.n_step = 3;
+    let stop = AtomicBool::new(false);
+    let straight = dir("nstep-straight");
+    train(&c, &opts(&straight, false, None), &stop).unwrap();
+    let staged = dir("nstep-staged");
+    train(&c, &opts(&staged, false, Some(130)), &stop).unwrap();
+    train(&c, &opts(&staged, true, None), &stop).unwrap();
+    assert_eq!(actor_params(&straight), actor_params(&staged));
+    let one = dir("nstep-one");
+    train(&tiny_config(), &opts(&one, false, None), &stop).unwrap();
+    assert_ne!(actor_params(&straight), actor_params(&one));
+}
+
 #[test]
 fn policy_file_round_trips_and_checks_the_contract() {
     let c = tiny_config();

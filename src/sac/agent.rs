@@ -505,7 +505,8 @@ impl Sac {
         } = self;
 
         // 1. Soft Q target, no gradients:
-        //    y = r + gamma (1 - terminated) (min_k Q'_k(o_c', u') - alpha log pi(u' | o')), u' ~ pi(. | o')
+        //    y = r + gamma (1 - terminated) (min_k Q'_k(o_c', u') - alpha log pi(u' | o')), u' ~ pi(. | o');
+        //    with n-step returns r sums K rewards and the discount is gamma^K.
         ws.eps.resize(b * ACT, 0.0);
         rng.fill_normal(&mut ws.eps);
         forward_halves(
@@ -532,8 +533,13 @@ impl Sac {
         for i in 0..b {
             let min_q_next_target =
                 q1_next_target[i].min(q2_next_target[i]) - alpha * ws.pi.log_pi[i];
-            ws.next_q_value
-                .push(batch.rewards[i] + gamma * (1.0 - batch.terminated[i]) * min_q_next_target);
+            let discount = match batch.steps[i] {
+                1 => gamma,
+                k => gamma.powi(k as i32),
+            };
+            ws.next_q_value.push(
+                batch.rewards[i] + discount * (1.0 - batch.terminated[i]) * min_q_next_target,
+            );
         }
 
         // 2. Twin-Q loss L_Q = mean (Q_k(o_c, u) - y)^2 for k = 1, 2, one Adam step each, in parallel.

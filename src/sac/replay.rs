@@ -7,6 +7,13 @@
 //! kept. That keeps a transition at 3H + E + 3 + E + 9 + 9 + 4 + 2 floats (288 bytes for
 //! H = 15, E = 0) instead of 6H + 2E + 24.
 //! Terminations and truncations are stored apart: only terminations cut the bootstrap.
+//!
+//! n-step returns (`sac.n_step`): a sampled row's reward is the discounted sum of up to n
+//! rewards of its environment, `r_t + gamma r_{t+1} + ... + gamma^(K-1) r_{t+K-1}`, and its
+//! next observation the one after the K-th transition; K < n where the episode ends (a
+//! termination or a truncation) or the ring holds no later transition. The environment's
+//! next transition is `stride` slots on (the loop pushes one transition per environment per
+//! step, in environment order).
 
 use crate::rng::CounterRng;
 
@@ -34,6 +41,30 @@ pub struct Batch {
     pub next_obs: Vec<f32>,
     /// Next critic observations o_c', `[B, 9]`.
     pub next_critic_obs: Vec<f32>,
+    /// Rewards summed into `rewards`, K (1 without n-step returns): the bootstrap's discount
+    /// is gamma^K, `[B]`.
+    pub steps: Vec<u32>,
+}
+
+/// How rows are sampled: `n` rewards at most (1: one-step returns), the environment's next
+/// transition `stride` slots on, discount `gamma`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NStep {
+    /// Rewards per return, at least 1.
+    pub n: usize,
+    /// Slots between an environment's consecutive transitions (the number of environments).
+    pub stride: usize,
+    /// Discount gamma.
+    pub gamma: f32,
+}
+
+impl NStep {
+    /// One-step returns.
+    pub const ONE: NStep = NStep {
+        n: 1,
+        stride: 1,
+        gamma: 1.0,
+    };
 }
 
 /// Fixed-capacity ring of transitions.
@@ -167,8 +198,28 @@ impl ReplayBuffer {
         3 + self.extra_dim
     }
 
-    /// Write rows `idx` into `out`.
+    /// Write rows `idx` into `out` (one-step returns).
     pub fn gather(&self, idx: &[usize], out: &mut Batch) {
+        self.gather_n(idx, NStep::ONE, out);
+    }
+
+    /// The slot of the last transition of row `i`'s n-step return, the discounted sum of
+    /// its rewards, and their number K.
+    fn n_step_return(&self, i: usize, ns: NStep) -> (usize, f32, u32) {
+        // Pushes since slot i was written: the slot `m` on was written m pushes after it.
+        let age = (self.head + self.capacity - 1 - i) % self.capacity;
+        let (mut last, mut ret, mut disc, mut k) = (i, self.rewards[i], ns.gamma, 1);
+        while k < ns.n && self.flags[last] & 3 == 0 && age >= k * ns.stride {
+            last = (last + ns.stride) % self.capacity;
+            ret += disc * self.rewards[last];
+            disc *= ns.gamma;
+            k += 1;
+        }
+        (last, ret, k as u32)
+    }
+
+    /// Write rows `idx` into `out` with `ns`'s returns.
+    pub fn gather_n(&self, idx: &[usize], ns: NStep, out: &mut Batch) {
         let (h, c, t, b) = (self.obs_dim, self.critic_dim, self.tail_dim(), idx.len());
         let hd = h - self.extra_dim;
         out.len = b;
@@ -179,23 +230,31 @@ impl ReplayBuffer {
         out.actions.resize(b * 4, 0.0);
         out.rewards.resize(b, 0.0);
         out.terminated.resize(b, 0.0);
+        out.steps.resize(b, 1);
         for (r, &i) in idx.iter().enumerate() {
-            let o = &self.obs[i * h..(i + 1) * h];
-            out.obs[r * h..(r + 1) * h].copy_from_slice(o);
-            out.next_obs[r * h..r * h + hd - 3].copy_from_slice(&o[3..hd]);
-            out.next_obs[(r + 1) * h - t..(r + 1) * h]
-                .copy_from_slice(&self.next_tail[i * t..(i + 1) * t]);
+            let (last, ret, k) = if ns.n > 1 {
+                self.n_step_return(i, ns)
+            } else {
+                (i, self.rewards[i], 1)
+            };
+            out.obs[r * h..(r + 1) * h].copy_from_slice(&self.obs[i * h..(i + 1) * h]);
             out.critic_obs[r * c..(r + 1) * c]
                 .copy_from_slice(&self.critic_obs[i * c..(i + 1) * c]);
-            out.next_critic_obs[r * c..(r + 1) * c]
-                .copy_from_slice(&self.next_critic_obs[i * c..(i + 1) * c]);
             out.actions[r * 4..(r + 1) * 4].copy_from_slice(&self.actions[i * 4..(i + 1) * 4]);
-            out.rewards[r] = self.rewards[i];
-            out.terminated[r] = f32::from(self.flags[i] & 1);
+            // The next observation is the one after `last`: its history is last's shifted.
+            let o = &self.obs[last * h..(last + 1) * h];
+            out.next_obs[r * h..r * h + hd - 3].copy_from_slice(&o[3..hd]);
+            out.next_obs[(r + 1) * h - t..(r + 1) * h]
+                .copy_from_slice(&self.next_tail[last * t..(last + 1) * t]);
+            out.next_critic_obs[r * c..(r + 1) * c]
+                .copy_from_slice(&self.next_critic_obs[last * c..(last + 1) * c]);
+            out.rewards[r] = ret;
+            out.terminated[r] = f32::from(self.flags[last] & 1);
+            out.steps[r] = k;
         }
     }
 
-    /// Sample `batch` rows uniformly with replacement.
+    /// Sample `batch` rows uniformly with replacement (one-step returns).
     pub fn sample(
         &self,
         batch: usize,
@@ -203,9 +262,21 @@ impl ReplayBuffer {
         idx: &mut Vec<usize>,
         out: &mut Batch,
     ) {
+        self.sample_n(batch, NStep::ONE, rng, idx, out);
+    }
+
+    /// Sample `batch` rows uniformly with replacement, with `ns`'s returns.
+    pub fn sample_n(
+        &self,
+        batch: usize,
+        ns: NStep,
+        rng: &mut CounterRng,
+        idx: &mut Vec<usize>,
+        out: &mut Batch,
+    ) {
         assert!(self.len > 0, "sampling an empty replay buffer");
         idx.resize(batch, 0);
         rng.fill_index(self.len, idx);
-        self.gather(idx, out);
+        self.gather_n(idx, ns, out);
     }
 }

@@ -29,6 +29,7 @@ use crate::rng::CounterRng;
 use crate::rundir::RunLock;
 use crate::sac::checkpoint::remove_leftovers;
 use crate::sac::policy::scale_actions;
+use crate::sac::replay::NStep;
 use crate::sac::Batch;
 use crate::store::atomic_write;
 use anyhow::{bail, Context, Result};
@@ -194,6 +195,12 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
     let mut host = HostStep::new(&c, &run.sim);
     let mut batch = Batch::default();
     let mut idx = Vec::new();
+    // The environments push one transition each per step, in order: stride n (sac.n_step).
+    let n_step = NStep {
+        n: c.sac.n_step,
+        stride: n,
+        gamma: c.sac.gamma as f32,
+    };
     let mut last_eval = None;
     let mut device = match c.train.learner {
         crate::config::Learner::Cpu => None,
@@ -276,8 +283,9 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
                     if c.sac.learning_rate_final != 1.0 {
                         run.sac.set_learning_rate(learning_rate(&c, run.p.updates));
                     }
-                    run.replay.sample(
+                    run.replay.sample_n(
                         c.sac.batch_size,
+                        n_step,
                         &mut run.p.rng_replay,
                         &mut idx,
                         &mut batch,
