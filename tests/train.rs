@@ -166,16 +166,23 @@ fn a_decaying_learning_rate_is_applied_and_resumes_exactly() {
         close(lr(600), 3e-5),
         "held at the final rate past the budget"
     );
-    let stop = AtomicBool::new(false);
-    let straight = dir("lr-straight");
-    train(&c, &opts(&straight, false, None), &stop).unwrap();
-    let staged = dir("lr-staged");
-    train(&c, &opts(&staged, false, Some(130)), &stop).unwrap();
-    train(&c, &opts(&staged, true, None), &stop).unwrap();
-    assert_eq!(actor_params(&straight), actor_params(&staged));
+    let straight = resumes_exactly(&c, "lr");
     let constant = dir("lr-constant");
-    train(&tiny_config(), &opts(&constant, false, None), &stop).unwrap();
+    train(&tiny_config(), &opts(&constant, false, None), &stop_flag()).unwrap();
     assert_ne!(actor_params(&straight), actor_params(&constant));
+}
+
+/// Trains `c` straight through and stopped at 130 updates then resumed; asserts the two
+/// actors are equal and returns the straight run's directory.
+fn resumes_exactly(c: &Config, name: &str) -> PathBuf {
+    let stop = AtomicBool::new(false);
+    let straight = dir(&format!("{name}-straight"));
+    train(c, &opts(&straight, false, None), &stop).unwrap();
+    let staged = dir(&format!("{name}-staged"));
+    train(c, &opts(&staged, false, Some(130)), &stop).unwrap();
+    train(c, &opts(&staged, true, None), &stop).unwrap();
+    assert_eq!(actor_params(&straight), actor_params(&staged));
+    straight
 }
 
 /// `sac.n_step`: a run with three-step returns differs from a one-step one, and a stopped
@@ -184,15 +191,9 @@ fn a_decaying_learning_rate_is_applied_and_resumes_exactly() {
 fn n_step_returns_train_differently_and_resume_exactly() {
     let mut c = tiny_config();
     c.sac.n_step = 3;
-    let stop = AtomicBool::new(false);
-    let straight = dir("nstep-straight");
-    train(&c, &opts(&straight, false, None), &stop).unwrap();
-    let staged = dir("nstep-staged");
-    train(&c, &opts(&staged, false, Some(130)), &stop).unwrap();
-    train(&c, &opts(&staged, true, None), &stop).unwrap();
-    assert_eq!(actor_params(&straight), actor_params(&staged));
+    let straight = resumes_exactly(&c, "nstep");
     let one = dir("nstep-one");
-    train(&tiny_config(), &opts(&one, false, None), &stop).unwrap();
+    train(&tiny_config(), &opts(&one, false, None), &stop_flag()).unwrap();
     assert_ne!(actor_params(&straight), actor_params(&one));
 }
 
