@@ -309,6 +309,8 @@ pub fn update_steps_per_sec(
         next_obs: normal(batch * d),
         next_critic_obs: normal(batch * c),
         steps: vec![1; batch],
+        bootstrap_obs: Vec::new(),
+        bootstrap_critic_obs: Vec::new(),
     };
     let mut sac = Sac::new(&config.sac, d, &mut rng);
     let timed = |f: &mut dyn FnMut() -> Result<()>, per_call: usize| -> Result<f64> {

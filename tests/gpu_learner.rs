@@ -392,6 +392,8 @@ fn sac_batch(b: usize, d: usize, seed: u32) -> mavtrack::sac::replay::Batch {
         next_obs: half(b * d, seed + 5),
         next_critic_obs: half(b * CRITIC_OBS_DIM, seed + 6),
         steps: vec![1; b],
+        bootstrap_obs: Vec::new(),
+        bootstrap_critic_obs: Vec::new(),
     }
 }
 

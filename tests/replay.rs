@@ -52,23 +52,15 @@ fn n_step_returns_sum_an_environments_rewards_up_to_its_episode_end_and_the_ring
     // terminates at t = 2; rewards r(e, t) = 1 + 10 e + t.
     let mut r = ReplayBuffer::new(12, 6, 0, 9);
     let id = |e: usize, t: usize| (100 * e + t) as f32;
+    let rew = |e: usize, t: usize| 1.0 + 10.0 * e as f32 + t as f32;
     for t in 0..6 {
         for e in 0..2 {
             let obs: Vec<f32> = (0..6).map(|j| 10.0 * id(e, t) + j as f32).collect();
             let mut next = obs[3..].to_vec();
             next.extend([id(e, t) + 0.5; 3]);
             let (term, trunc) = ((e, t) == (1, 2), (e, t) == (0, 3));
-            let reward = 1.0 + 10.0 * e as f32 + t as f32;
-            r.push(
-                &obs,
-                &[id(e, t); 9],
-                &[id(e, t); 4],
-                reward,
-                term,
-                trunc,
-                &next,
-                &[-id(e, t); 9],
-            );
+            let (c, a, nc) = ([id(e, t); 9], [id(e, t); 4], [-id(e, t); 9]);
+            r.push(&obs, &c, &a, rew(e, t), term, trunc, &next, &nc);
         }
     }
     let ns = NStep {
@@ -76,60 +68,62 @@ fn n_step_returns_sum_an_environments_rewards_up_to_its_episode_end_and_the_ring
         stride: 2,
         gamma: 0.5,
     };
+    let rows = [0, 4, 1, 3, 8, 10];
     let mut b = Batch::default();
-    r.gather_n(&[0, 4, 1, 3, 8, 10], ns, &mut b);
-    let rew = |e: usize, t: usize| 1.0 + 10.0 * e as f32 + t as f32;
-    // (row, rewards summed, the last transition's (e, t), terminated)
+    r.gather_n(&rows, ns, &mut b);
+    // Per row: its first transition (e, t), the rewards summed, the last transition summed,
+    // whether that one terminated.
     let want = [
-        (
-            3,
-            rew(0, 0) + 0.5 * rew(0, 1) + 0.25 * rew(0, 2),
-            (0, 2),
-            0.0,
-        ), // three steps
-        (2, rew(0, 2) + 0.5 * rew(0, 3), (0, 3), 0.0), // cut by the truncation at t = 3
-        (
-            3,
-            rew(1, 0) + 0.5 * rew(1, 1) + 0.25 * rew(1, 2),
-            (1, 2),
-            1.0,
-        ), // ends on the termination
-        (2, rew(1, 1) + 0.5 * rew(1, 2), (1, 2), 1.0), // cut by the termination
-        (2, rew(0, 4) + 0.5 * rew(0, 5), (0, 5), 0.0), // cut by the ring head
-        (1, rew(0, 5), (0, 5), 0.0),                   // the newest transition of environment 0
+        // three steps
+        ((0, 0), 3, [rew(0, 0), rew(0, 1), rew(0, 2)], (0, 2), 0.0),
+        // cut by the truncation at t = 3
+        ((0, 2), 2, [rew(0, 2), rew(0, 3), 0.0], (0, 3), 0.0),
+        // ends on the termination
+        ((1, 0), 3, [rew(1, 0), rew(1, 1), rew(1, 2)], (1, 2), 1.0),
+        // cut by the termination
+        ((1, 1), 2, [rew(1, 1), rew(1, 2), 0.0], (1, 2), 1.0),
+        // cut by the ring head
+        ((0, 4), 2, [rew(0, 4), rew(0, 5), 0.0], (0, 5), 0.0),
+        // the newest transition of environment 0
+        ((0, 5), 1, [rew(0, 5), 0.0, 0.0], (0, 5), 0.0),
     ];
-    for (row, &(k, ret, (e, t), term)) in want.iter().enumerate() {
+    let after = |(e, t): (usize, usize)| {
+        let o = 10.0 * id(e, t);
+        let tail = id(e, t) + 0.5;
+        [o + 3.0, o + 4.0, o + 5.0, tail, tail, tail]
+    };
+    for (row, &(first, k, rs, last, term)) in want.iter().enumerate() {
+        let ret = rs[0] + 0.5 * rs[1] + 0.25 * rs[2];
         assert_eq!(b.steps[row], k, "row {row}");
         assert!(
             (b.rewards[row] - ret).abs() < 1e-6,
-            "row {row}: {} vs {ret}",
+            "row {row}: {}",
             b.rewards[row]
         );
         assert_eq!(b.terminated[row], term, "row {row}");
-        // The next observation is the one after the last transition summed.
-        let o = 10.0 * id(e, t);
+        // The target bootstraps from the observation after the last transition summed; the
+        // next observation (the CAPS temporal term's) stays the one after the first.
+        let (o, n) = (row * 6..row * 6 + 6, row * 9..row * 9 + 9);
+        assert_eq!(&b.bootstrap_obs[o.clone()], &after(last), "row {row}");
         assert_eq!(
-            &b.next_obs[row * 6..row * 6 + 6],
-            &[
-                o + 3.0,
-                o + 4.0,
-                o + 5.0,
-                id(e, t) + 0.5,
-                id(e, t) + 0.5,
-                id(e, t) + 0.5
-            ],
-            "row {row}"
+            &b.bootstrap_critic_obs[n.clone()],
+            &[-id(last.0, last.1); 9]
         );
-        assert_eq!(&b.next_critic_obs[row * 9..row * 9 + 9], &[-id(e, t); 9]);
+        assert_eq!(&b.next_obs[o], &after(first), "row {row}");
+        assert_eq!(&b.next_critic_obs[n], &[-id(first.0, first.1); 9]);
     }
     // The row's own observation and action are the first transition's.
     assert_eq!((b.obs[6], b.actions[4]), (10.0 * id(0, 2), id(0, 2)));
-    // One step is the plain gather.
+    // One step is the plain gather, bootstrapping from the next observation.
     let (mut one, mut plain) = (Batch::default(), Batch::default());
-    r.gather_n(&[0, 4, 1, 3, 8, 10], NStep { n: 1, ..ns }, &mut one);
-    r.gather(&[0, 4, 1, 3, 8, 10], &mut plain);
+    r.gather_n(&rows, NStep { n: 1, ..ns }, &mut one);
+    r.gather(&rows, &mut plain);
     assert_eq!(one, plain);
-    assert!(plain.steps.iter().all(|&k| k == 1));
+    assert!(plain.steps.iter().all(|&k| k == 1) && plain.bootstrap_obs.is_empty());
+    assert_eq!(
+        plain.bootstrap(),
+        (&plain.next_obs[..], &plain.next_critic_obs[..])
+    );
 }
 
 #[test]

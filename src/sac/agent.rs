@@ -506,20 +506,16 @@ impl Sac {
 
         // 1. Soft Q target, no gradients:
         //    y = r + gamma (1 - terminated) (min_k Q'_k(o_c', u') - alpha log pi(u' | o')), u' ~ pi(. | o');
-        //    with n-step returns r sums K rewards and the discount is gamma^K.
+        //    with n-step returns r sums K rewards, o' is the observation after the K-th
+        //    transition (`Batch::bootstrap`) and the discount is gamma^K.
         ws.eps.resize(b * ACT, 0.0);
         rng.fill_normal(&mut ws.eps);
-        forward_halves(
-            actor,
-            &batch.next_obs,
-            b,
-            &mut ws.actor_halves,
-            &mut ws.head,
-        );
+        let (target_obs, target_critic_obs) = batch.bootstrap();
+        forward_halves(actor, target_obs, b, &mut ws.actor_halves, &mut ws.head);
         squash::sample(&ws.head, &ws.eps, log_std_range, &mut ws.pi);
         critic_input(
-            &batch.next_critic_obs,
-            &batch.next_obs,
+            target_critic_obs,
+            target_obs,
             critic_extra,
             &ws.pi.a,
             &mut ws.critic_in,

@@ -44,6 +44,24 @@ pub struct Batch {
     /// Rewards summed into `rewards`, K (1 without n-step returns): the bootstrap's discount
     /// is gamma^K, `[B]`.
     pub steps: Vec<u32>,
+    /// With n-step returns, the actor observation after the K-th transition, where the
+    /// target bootstraps, `[B, 3H + E]`; empty with one-step returns (then `next_obs`).
+    /// `next_obs` stays the one-step next observation, which the CAPS temporal term reads.
+    pub bootstrap_obs: Vec<f32>,
+    /// Its critic observation, `[B, 9]`; empty with one-step returns.
+    pub bootstrap_critic_obs: Vec<f32>,
+}
+
+impl Batch {
+    /// The actor and critic observations the target bootstraps from: after the K-th
+    /// transition (n-step returns) or the next one.
+    pub fn bootstrap(&self) -> (&[f32], &[f32]) {
+        if self.bootstrap_obs.is_empty() {
+            (&self.next_obs, &self.next_critic_obs)
+        } else {
+            (&self.bootstrap_obs, &self.bootstrap_critic_obs)
+        }
+    }
 }
 
 /// How rows are sampled: `n` rewards at most (1: one-step returns), the environment's next
@@ -231,23 +249,34 @@ impl ReplayBuffer {
         out.rewards.resize(b, 0.0);
         out.terminated.resize(b, 0.0);
         out.steps.resize(b, 1);
+        let n_step = ns.n > 1;
+        out.bootstrap_obs
+            .resize(if n_step { b * h } else { 0 }, 0.0);
+        out.bootstrap_critic_obs
+            .resize(if n_step { b * c } else { 0 }, 0.0);
+        // The observation after slot j: its history is j's shifted, then j's stored tail.
+        let next_of = |j: usize, dst: &mut [f32]| {
+            dst[..hd - 3].copy_from_slice(&self.obs[j * h + 3..j * h + hd]);
+            dst[h - t..].copy_from_slice(&self.next_tail[j * t..(j + 1) * t]);
+        };
         for (r, &i) in idx.iter().enumerate() {
-            let (last, ret, k) = if ns.n > 1 {
+            out.obs[r * h..(r + 1) * h].copy_from_slice(&self.obs[i * h..(i + 1) * h]);
+            next_of(i, &mut out.next_obs[r * h..(r + 1) * h]);
+            out.critic_obs[r * c..(r + 1) * c]
+                .copy_from_slice(&self.critic_obs[i * c..(i + 1) * c]);
+            out.next_critic_obs[r * c..(r + 1) * c]
+                .copy_from_slice(&self.next_critic_obs[i * c..(i + 1) * c]);
+            out.actions[r * 4..(r + 1) * 4].copy_from_slice(&self.actions[i * 4..(i + 1) * 4]);
+            let (last, ret, k) = if n_step {
                 self.n_step_return(i, ns)
             } else {
                 (i, self.rewards[i], 1)
             };
-            out.obs[r * h..(r + 1) * h].copy_from_slice(&self.obs[i * h..(i + 1) * h]);
-            out.critic_obs[r * c..(r + 1) * c]
-                .copy_from_slice(&self.critic_obs[i * c..(i + 1) * c]);
-            out.actions[r * 4..(r + 1) * 4].copy_from_slice(&self.actions[i * 4..(i + 1) * 4]);
-            // The next observation is the one after `last`: its history is last's shifted.
-            let o = &self.obs[last * h..(last + 1) * h];
-            out.next_obs[r * h..r * h + hd - 3].copy_from_slice(&o[3..hd]);
-            out.next_obs[(r + 1) * h - t..(r + 1) * h]
-                .copy_from_slice(&self.next_tail[last * t..(last + 1) * t]);
-            out.next_critic_obs[r * c..(r + 1) * c]
-                .copy_from_slice(&self.next_critic_obs[last * c..(last + 1) * c]);
+            if n_step {
+                next_of(last, &mut out.bootstrap_obs[r * h..(r + 1) * h]);
+                out.bootstrap_critic_obs[r * c..(r + 1) * c]
+                    .copy_from_slice(&self.next_critic_obs[last * c..(last + 1) * c]);
+            }
             out.rewards[r] = ret;
             out.terminated[r] = f32::from(self.flags[last] & 1);
             out.steps[r] = k;
