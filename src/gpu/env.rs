@@ -1,6 +1,6 @@
 //! [`GpuEnv`]: the batched environment on a wgpu device. State and parameters stay in GPU
 //! buffers for the whole run; per step only the actions go up and the outputs come back.
-//! `step_k` runs K steps in one submission with the state in registers.
+//! `step_k` advances K steps in one submission with the state in registers.
 
 use super::learner::Op;
 use super::GpuContext;
