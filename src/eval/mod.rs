@@ -245,10 +245,8 @@ fn simulate(
     let (mut run_sum, mut run_count) = (vec![0.0f64; runs], vec![0u64; runs]);
     let mut reward_sum = 0.0f64;
     let per_bin = steps_per_second(sim.ts);
-    let (mut bin_sum, mut bin_count) = (
-        vec![0.0f64; (steps as usize).div_ceil(per_bin)],
-        vec![0u64; (steps as usize).div_ceil(per_bin)],
-    );
+    let bins = (steps as usize).div_ceil(per_bin);
+    let (mut bin_sum, mut bin_count) = (vec![0.0f64; bins], vec![0u64; bins]);
     let mut actions = vec![0.0f32; runs * 4];
     let mut tr = trace.map(|_| Trace::default());
     for _ in 0..steps {
@@ -289,7 +287,7 @@ fn simulate(
             run_sum[r] += e;
             run_count[r] += 1;
             reward_sum += f64::from(stepped.terms.reward);
-            let bin = ((s.step as usize).saturating_sub(1) / per_bin).min(bin_sum.len() - 1);
+            let bin = (s.step as usize - 1) / per_bin; // s.step counts this step: 1..=steps
             bin_sum[bin] += e;
             bin_count[bin] += 1;
             collided[r] |= d < sim.min_distance;

@@ -529,10 +529,7 @@ impl Sac {
         for i in 0..b {
             let min_q_next_target =
                 q1_next_target[i].min(q2_next_target[i]) - alpha * ws.pi.log_pi[i];
-            let discount = match batch.steps[i] {
-                1 => gamma,
-                k => gamma.powi(k as i32),
-            };
+            let discount = gamma.powi(batch.steps[i] as i32); // gamma itself for K = 1
             ws.next_q_value.push(
                 batch.rewards[i] + discount * (1.0 - batch.terminated[i]) * min_q_next_target,
             );

@@ -222,7 +222,7 @@ impl ReplayBuffer {
     }
 
     /// The slot of the last transition of row `i`'s n-step return, the discounted sum of
-    /// its rewards, and their number K.
+    /// its rewards, and their number K (`(i, r_i, 1)` for one-step returns).
     fn n_step_return(&self, i: usize, ns: NStep) -> (usize, f32, u32) {
         // Pushes since slot i was written: the slot `m` on was written m pushes after it.
         let age = (self.head + self.capacity - 1 - i) % self.capacity;
@@ -267,11 +267,7 @@ impl ReplayBuffer {
             out.next_critic_obs[r * c..(r + 1) * c]
                 .copy_from_slice(&self.next_critic_obs[i * c..(i + 1) * c]);
             out.actions[r * 4..(r + 1) * 4].copy_from_slice(&self.actions[i * 4..(i + 1) * 4]);
-            let (last, ret, k) = if n_step {
-                self.n_step_return(i, ns)
-            } else {
-                (i, self.rewards[i], 1)
-            };
+            let (last, ret, k) = self.n_step_return(i, ns);
             if n_step {
                 next_of(last, &mut out.bootstrap_obs[r * h..(r + 1) * h]);
                 out.bootstrap_critic_obs[r * c..(r + 1) * c]
