@@ -187,7 +187,8 @@ enum Command {
         #[arg(long, default_value = "runs/eval")]
         out: PathBuf,
         /// Run a suite of grids instead of the config's: `stress` (masses, delays and target
-        /// speeds outside the training box; one folder per block and summary.md).
+        /// speeds outside the training box), `far-start` (the target spawned 0.5-2 m from the
+        /// set point); one folder per block and summary.md.
         #[arg(long, value_enum, conflicts_with_all = ["alphas", "delays"])]
         suite: Option<Suite>,
         /// No progress bar.
@@ -210,6 +211,8 @@ enum Command {
 enum Suite {
     /// `eval::suite::stress_blocks`.
     Stress,
+    /// `eval::suite::far_start_blocks`.
+    FarStart,
 }
 
 /// The device learner's matrix product (`gpu::learner::MatmulKind`).
@@ -247,8 +250,8 @@ enum PlotWhat {
         /// Which run of the evaluation seed (its target trajectory).
         #[arg(long, default_value_t = 0)]
         run: usize,
-        /// A stress-suite block's targets (`mavtrack eval --suite stress`): mass, delay or
-        /// fast_targets.
+        /// A suite block's targets and spawn (`mavtrack eval --suite ...`): mass, delay,
+        /// fast_targets, spawn_0.5m, spawn_1m or spawn_2m.
         #[arg(long)]
         block: Option<String>,
         /// Start thrust (overrides eval.start_thrust).
@@ -694,10 +697,16 @@ fn run(cli: Cli) -> Result<()> {
             c.validate()?;
             let ctrls = controllers.build(&c)?;
             match suite {
-                Some(Suite::Stress) => println!(
-                    "{}",
-                    mavtrack::eval::suite::run_suite(&c, &ctrls, &out, !quiet)?
-                ),
+                Some(suite) => {
+                    let blocks = match suite {
+                        Suite::Stress => mavtrack::eval::suite::stress_blocks(),
+                        Suite::FarStart => mavtrack::eval::suite::far_start_blocks(),
+                    };
+                    println!(
+                        "{}",
+                        mavtrack::eval::suite::run_suite(&c, &blocks, &ctrls, &out, !quiet)?
+                    )
+                }
                 None => println!(
                     "{}",
                     mavtrack::eval::report::evaluate_and_report(&c, &ctrls, &out, !quiet)?

@@ -1,12 +1,14 @@
-//! The stress suite: its blocks are the cells outside Table I's box (the paper's training
+//! The suites: the stress blocks are the cells outside Table I's box (the paper's training
 //! range and the test grid's) that the robustness targets name, the fast block's targets are
-//! faster than the test grid's, and a run writes every block's tables and the summary.
+//! faster than the test grid's, the far-start blocks start the target metres from the set
+//! point, and a run writes every block's tables and the summary.
 
 use mavtrack::config::Config;
 use mavtrack::control::LqgDesign;
+use mavtrack::env::kernel::reset_env;
 use mavtrack::env::SimParams;
 use mavtrack::eval::suite::{
-    block_config, diverging_runs, run_suite, stress_blocks, FAST_PERIOD_FACTOR,
+    block_config, diverging_runs, far_start_blocks, run_suite, stress_blocks, FAST_PERIOD_FACTOR,
 };
 use mavtrack::eval::{cell_config, run_cell_acting, Controller};
 use mavtrack::nn::Mlp;
@@ -54,6 +56,48 @@ fn the_stress_blocks_are_the_cells_outside_table_one() {
 }
 
 #[test]
+fn the_far_start_blocks_move_only_the_targets_spawn() {
+    let c = Config::default();
+    let blocks = far_start_blocks();
+    assert_eq!(blocks.len(), 3);
+    let mut last_mean = 0.0;
+    for b in &blocks {
+        let std = b.spawn_std.unwrap();
+        let bc = block_config(&c, b);
+        assert!(bc.validate().is_ok());
+        // The block's config is the test grid's but for its cells and the spawn noise.
+        let mut back = bc.clone();
+        back.eval.spawn_std = c.eval.spawn_std;
+        back.eval.alphas.clone_from(&c.eval.alphas);
+        back.eval.delays.clone_from(&c.eval.delays);
+        assert_eq!(back, c, "{}", b.name);
+        // Its episodes start the target about 1.6 sigma_s from the set point (the mean of a
+        // 3-D normal's norm), far beyond the test grid's 0.1 m.
+        let cell = cell_config(&bc, 1.0, 0.0);
+        assert_eq!(cell.task.spawn_std, std);
+        let sim = SimParams::from_config(&cell);
+        let n = 400;
+        let mean = (0..n)
+            .map(|run| {
+                let (state, ep) = reset_env(&sim, run, 0);
+                let rel: Vec<f32> = (0..3).map(|i| ep.target_p0[i] - state.p[i]).collect();
+                let set = [c.task.set_point[0] as f32, 0.0, 0.0];
+                let d: f32 = (0..3).map(|i| (rel[i] - set[i]).powi(2)).sum();
+                f64::from(d.sqrt())
+            })
+            .sum::<f64>()
+            / f64::from(n);
+        assert!(
+            (mean / std - 1.6).abs() < 0.25 && mean > last_mean,
+            "{}: mean start offset {mean:.3} m",
+            b.name
+        );
+        last_mean = mean;
+    }
+    assert!(last_mean > 20.0 * c.eval.spawn_std);
+}
+
+#[test]
 fn a_suite_run_writes_every_block_and_a_summary() {
     let mut c = Config::default();
     c.eval.runs = 2;
@@ -62,7 +106,7 @@ fn a_suite_run_writes_every_block_and_a_summary() {
         LqgDesign::new(&c.lqg, &SimParams::from_config(&c)).unwrap(),
     ));
     let out = std::env::temp_dir().join(format!("mavtrack-suite-{}", std::process::id()));
-    let summary = run_suite(&c, &[lqg], &out, false).unwrap();
+    let summary = run_suite(&c, &stress_blocks(), &[lqg], &out, false).unwrap();
     let rows: Vec<&str> = summary
         .lines()
         .skip(2)

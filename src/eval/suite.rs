@@ -1,6 +1,8 @@
-//! The stress suite (`mavtrack eval --suite stress`): cells just outside the training box, where
-//! a controller that only interpolates may fly away. Three blocks, each a grid run like Table
-//! II on the validation model and reported the same way, then summarised side by side.
+//! The evaluation suites: grids of blocks, each run like Table II on the validation model and
+//! reported the same way, then summarised side by side. `mavtrack eval --suite stress`: cells
+//! just outside the training box, where a controller that only interpolates may fly away;
+//! `--suite far-start`: the test conditions with the target spawned metres from the set point,
+//! where a controller must come back from an error it never starts with in the test grid.
 
 use super::report::grid_and_report;
 use super::{CellResult, Controller};
@@ -20,6 +22,8 @@ pub struct Block {
     pub delays: Vec<f64>,
     /// Fast targets: sinusoids with k in [`FAST_PERIOD_FACTOR`] and ramps at [`FAST_RAMP_SPEED`].
     pub fast_targets: bool,
+    /// The target's spawn noise std sigma_s, m, in place of `eval.spawn_std` (None: that).
+    pub spawn_std: Option<f64>,
 }
 
 /// Period factor k of the fast sinusoids: per-axis peak speed 2 pi / k from 1.26 m/s (the
@@ -37,20 +41,39 @@ pub fn stress_blocks() -> Vec<Block> {
             alphas: vec![0.4, 0.5, 1.5, 1.6],
             delays: vec![0.0, 0.05, 0.08, 0.1],
             fast_targets: false,
+            spawn_std: None,
         },
         Block {
             name: "delay",
             alphas: vec![0.6, 1.0, 1.4],
             delays: vec![0.06, 0.08, 0.1],
             fast_targets: false,
+            spawn_std: None,
         },
         Block {
             name: "fast_targets",
             alphas: vec![0.6, 1.0, 1.4],
             delays: vec![0.0, 0.05],
             fast_targets: true,
+            spawn_std: None,
         },
     ]
+}
+
+/// The far-start blocks: Table II's corners and centre column (alpha {0.6, 1.0, 1.4} x {0,
+/// 50 ms}) with the target spawned at sigma_s = 0.5, 1 and 2 m (Table I: 0.1 m), a start
+/// error of 0.8, 1.6 and 3.2 m on average.
+pub fn far_start_blocks() -> Vec<Block> {
+    [("spawn_0.5m", 0.5), ("spawn_1m", 1.0), ("spawn_2m", 2.0)]
+        .into_iter()
+        .map(|(name, std)| Block {
+            name,
+            alphas: vec![0.6, 1.0, 1.4],
+            delays: vec![0.0, 0.05],
+            fast_targets: false,
+            spawn_std: Some(std),
+        })
+        .collect()
 }
 
 /// `base` with the block's grid (and target speeds); everything else as in `base.eval`.
@@ -62,30 +85,37 @@ pub fn block_config(base: &Config, b: &Block) -> Config {
         c.eval.period_factor = FAST_PERIOD_FACTOR;
         c.eval.ramp_speed = FAST_RAMP_SPEED;
     }
+    if let Some(std) = b.spawn_std {
+        c.eval.spawn_std = std;
+    }
     c
 }
 
-/// `base` with the targets of the block called `name` (its grid too), for replaying one of its
-/// runs; an unknown name is an error that lists the blocks.
+/// `base` with the targets of the block called `name` of either suite (its grid too), for
+/// replaying one of its runs; an unknown name is an error that lists the blocks.
 pub fn block_named(base: &Config, name: &str) -> Result<Config> {
-    let blocks = stress_blocks();
+    let blocks: Vec<Block> = stress_blocks()
+        .into_iter()
+        .chain(far_start_blocks())
+        .collect();
     match blocks.iter().find(|b| b.name == name) {
         Some(b) => Ok(block_config(base, b)),
         None => {
             let names: Vec<&str> = blocks.iter().map(|b| b.name).collect();
             anyhow::bail!(
-                "--block {name}: not a stress block (one of {})",
+                "--block {name}: not a suite's block (one of {})",
                 names.join(", ")
             )
         }
     }
 }
 
-/// Run every block for every controller; each block's tables and heat maps go to
+/// Run every block of `blocks` for every controller; each block's tables and heat maps go to
 /// `out/<block>`, and the summary (per block and controller: diverging runs, collisions, lost
 /// targets; cells where the first controller's mean is below the second's) is returned.
 pub fn run_suite(
     base: &Config,
+    blocks: &[Block],
     ctrls: &[Controller],
     out: &Path,
     progress: bool,
@@ -103,8 +133,8 @@ pub fn run_suite(
         "---:|".repeat(methods.len() + usize::from(methods.len() == 2))
     ));
     let mut diverging = String::new();
-    for b in stress_blocks() {
-        let c = block_config(base, &b);
+    for b in blocks {
+        let c = block_config(base, b);
         c.validate()?;
         let (results, _) = grid_and_report(&c, ctrls, &out.join(b.name), progress)?;
         let cells = b.alphas.len() * b.delays.len();

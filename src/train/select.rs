@@ -62,6 +62,7 @@ pub fn select_score(config: &Config, policy: &Policy, updates: u64) -> Result<Se
             alphas: t.select_fast_alphas.clone(),
             delays: t.select_fast_delays.clone(),
             fast_targets: true,
+            spawn_std: None,
         };
         results.extend(run_grid(&block_config(&base, &fast), &ctrl, false)?);
     }
