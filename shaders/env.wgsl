@@ -455,10 +455,14 @@ fn reset_env(i: u32, episode: u32) -> Env {
     }
 
     let nominal = rotate(q, set_point());
+    var spawn_std = sim.spawn_std;
+    if (uniforms(i, episode, 0u, STREAM_DOMAIN, 1u).x < sim.far_spawn_fraction) {
+        spawn_std = sim.far_spawn_std;
+    }
     var offset = nominal;
     for (var attempt = 0u; attempt < MAX_SPAWN_ATTEMPTS; attempt++) {
         let w = normals(i, episode, 0u, STREAM_SPAWN, attempt);
-        let cand = nominal + w.xyz * sim.spawn_std;
+        let cand = nominal + w.xyz * spawn_std;
         let r = sqrt(dot(cand, cand));
         if (r > sim.min_distance && r < sim.lost_distance) {
             offset = cand;

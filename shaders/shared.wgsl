@@ -50,6 +50,8 @@ struct SimParams {
     history_len: u32,
     noise_std: f32,
     spawn_std: f32,
+    far_spawn_fraction: f32,
+    far_spawn_std: f32,
     spawn_box: f32,
     yaw_min: f32,
     yaw_max: f32,
@@ -88,6 +90,8 @@ struct SimParams {
     thrust_washout_gain: f32,
     thrust_rate_mapping: u32,
     period_draw: u32,
+    pad0: u32,
+    pad1: u32,
 }
 
 struct EnvState {

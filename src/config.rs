@@ -224,6 +224,13 @@ pub struct TaskConfig {
     pub noise_std: f64,
     /// Target spawn noise std sigma_s, m (Table I: 0.1).
     pub spawn_std: f64,
+    /// Probability that a training episode spawns its target with `far_spawn_std` instead of
+    /// `spawn_std` (absent from a file: 0, Table I's single spawn). The test set never does.
+    #[serde(default)]
+    pub far_spawn_fraction: f64,
+    /// The far spawn's noise std, m (absent from a file: 0).
+    #[serde(default)]
+    pub far_spawn_std: f64,
     /// Tracker start position drawn in [-b, b]^3, m (authors: 2).
     pub spawn_box: f64,
     /// Tracker start yaw range, rad (authors: [0, 0], R(0) = I).
@@ -580,6 +587,8 @@ impl Default for Config {
                 thrust_rate_mapping: ThrustRateMapping::RelativeAboveHover,
                 noise_std: 0.003,
                 spawn_std: 0.1,
+                far_spawn_fraction: 0.0,
+                far_spawn_std: 0.0,
                 spawn_box: 2.0,
                 initial_yaw: [0.0, 0.0],
                 episode_duration: 20.0,
@@ -698,9 +707,10 @@ impl Config {
     }
 
     /// Give the training keys the test set's values (model, families, stops, target speeds and
-    /// amplitudes, spawn noise, lost distance): what an evaluation cell flies.
+    /// amplitudes, spawn noise, lost distance; no far spawn): what an evaluation cell flies.
     pub fn fly_the_test_set(&mut self) {
         self.copy_test_set_keys(true);
+        self.task.far_spawn_fraction = 0.0;
     }
 
     /// The keys the test set holds apart from the training's, listed once for both directions:
@@ -876,6 +886,14 @@ impl Config {
         non_negative("task.thrust_washout", t.thrust_washout, 1e3, "s")?;
         non_negative("task.noise_std", t.noise_std, 10.0, "m")?;
         non_negative("task.spawn_std", t.spawn_std, 10.0, "m")?;
+        if !(0.0..=1.0).contains(&t.far_spawn_fraction) {
+            return Err(bad(
+                "task.far_spawn_fraction",
+                t.far_spawn_fraction,
+                "in [0, 1]",
+            ));
+        }
+        non_negative("task.far_spawn_std", t.far_spawn_std, 10.0, "m")?;
         non_negative("task.spawn_box", t.spawn_box, 1e4, "m")?;
         interval(
             "task.initial_yaw",

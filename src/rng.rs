@@ -30,7 +30,8 @@ pub struct RngKey {
 pub enum Stream {
     /// Tracker start position and yaw.
     TrackerInit = 0,
-    /// Domain randomisation: alpha, delay, trajectory family, stop decision.
+    /// Domain randomisation: alpha, delay, trajectory family, stop decision (block 0); the far
+    /// spawn decision (block 1).
     Domain = 1,
     /// Target stop start time.
     TargetStop = 2,

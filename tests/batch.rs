@@ -194,3 +194,46 @@ fn non_finite_or_missized_actions_are_refused_and_change_nothing() {
         before
     );
 }
+
+/// `task.far_spawn_fraction` of the episodes spawn the target with `task.far_spawn_std`, the
+/// rest with `task.spawn_std`, and the other draws (alpha, delay, target path) do not move.
+#[test]
+fn a_far_spawn_fraction_spawns_that_share_of_the_targets_far_away() {
+    let mut c = Config::default();
+    c.task.far_spawn_fraction = 0.25;
+    c.task.far_spawn_std = 2.0;
+    let (near, far) = (
+        SimParams::from_config(&Config::default()),
+        SimParams::from_config(&c),
+    );
+    let n = 4000;
+    let (mut far_ones, mut far_sum) = (0, 0.0);
+    for env in 0..n {
+        let (s0, e0) = reset_env(&near, env, 3);
+        let (s1, e1) = reset_env(&far, env, 3);
+        assert_eq!(s0, s1);
+        assert_eq!(
+            (e0.alpha, e0.delay, e0.frequency),
+            (e1.alpha, e1.delay, e1.frequency)
+        );
+        let offset = |s: &mavtrack::env::EnvState, e: &mavtrack::env::EpisodeParams| {
+            norm(sub(sub(e.target_p0, s.p), near.set_point()))
+        };
+        assert!(
+            offset(&s0, &e0) < 0.6,
+            "Table I's spawn stays within 6 sigma_s"
+        );
+        if e1.target_p0 != e0.target_p0 {
+            far_ones += 1;
+            far_sum += offset(&s1, &e1);
+        }
+    }
+    let share = f64::from(far_ones) / f64::from(n);
+    assert!((share - 0.25).abs() < 0.03, "far spawns: {share}");
+    // A 3-D normal's norm averages 1.6 sigma.
+    let mean = far_sum / far_ones as f32;
+    assert!(
+        (mean / 2.0 - 1.6).abs() < 0.2,
+        "far spawns' mean offset {mean} m"
+    );
+}

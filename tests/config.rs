@@ -380,6 +380,36 @@ fn evaluation_cells_spawn_the_target_with_the_test_sets_noise() {
     expect_err(|c| c.eval.spawn_std = -1.0, "eval.spawn_std");
 }
 
+/// The far spawn is the training's alone: no evaluation cell draws it, on the test set or the
+/// training distribution (the far-start suite is the evaluation's far spawn); a file without
+/// its keys reads as no far spawn; the fraction is a probability and the std a length.
+#[test]
+fn the_far_spawn_is_the_trainings_and_older_files_have_none() {
+    let mut c = Config::default();
+    c.task.far_spawn_fraction = 0.25;
+    c.task.far_spawn_std = 1.0;
+    let (test, training) = test_and_training_cells(&c);
+    assert_eq!(test.task.far_spawn_fraction, 0.0);
+    assert_eq!(training.task.far_spawn_fraction, 0.0);
+    assert_eq!(training.task.spawn_std, c.task.spawn_std);
+    let text = toml::to_string(&c).unwrap();
+    let old = without_keys(&text, "far_spawn_");
+    let parsed = Config::from_toml_str(&old).unwrap();
+    assert_eq!(
+        (parsed.task.far_spawn_fraction, parsed.task.far_spawn_std),
+        (0.0, 0.0)
+    );
+    expect_err(
+        |c| c.task.far_spawn_fraction = 1.5,
+        "task.far_spawn_fraction",
+    );
+    expect_err(
+        |c| c.task.far_spawn_fraction = -0.1,
+        "task.far_spawn_fraction",
+    );
+    expect_err(|c| c.task.far_spawn_std = -1.0, "task.far_spawn_std");
+}
+
 /// `text` (TOML) without its lines that start with `prefix`, as a file written before those
 /// keys existed; there must have been some.
 fn without_keys(text: &str, prefix: &str) -> String {

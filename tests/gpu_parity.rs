@@ -144,6 +144,14 @@ fn same_reset_draws_with_log_uniform_periods() {
     same_reset_draws(&c);
 }
 
+#[test]
+fn same_reset_draws_with_a_far_spawn_for_some_episodes() {
+    let mut c = Config::default();
+    c.task.far_spawn_fraction = 0.5;
+    c.task.far_spawn_std = 1.5;
+    same_reset_draws(&c);
+}
+
 fn same_reset_draws(c: &Config) {
     let Some(ctx) = context() else { return };
     let n = 4096;

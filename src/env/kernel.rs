@@ -137,10 +137,15 @@ pub fn reset_env(sim: &SimParams, env: u32, episode: u32) -> (EnvState, EpisodeP
     }
 
     let nominal = rotate(q, sim.set_point());
+    let spawn_std = if uniforms(k, Stream::Domain, 1)[0] < sim.far_spawn_fraction {
+        sim.far_spawn_std
+    } else {
+        sim.spawn_std
+    };
     let mut offset = nominal;
     for attempt in 0..MAX_SPAWN_ATTEMPTS {
         let w = normals(k, Stream::Spawn, attempt);
-        let cand = add(nominal, scale([w[0], w[1], w[2]], sim.spawn_std));
+        let cand = add(nominal, scale([w[0], w[1], w[2]], spawn_std));
         let r = norm(cand);
         if r > sim.min_distance && r < sim.lost_distance {
             offset = cand;

@@ -49,6 +49,10 @@ crate::gpu_shared! {
         pub noise_std: f32,
         /// Spawn noise std, m.
         pub spawn_std: f32,
+        /// Probability of the far spawn per episode.
+        pub far_spawn_fraction: f32,
+        /// Far spawn noise std, m.
+        pub far_spawn_std: f32,
         /// Tracker start box half-width, m.
         pub spawn_box: f32,
         /// Start yaw range, rad.
@@ -130,6 +134,10 @@ crate::gpu_shared! {
         pub thrust_rate_mapping: u32,
         /// How k is drawn from [k_min, k_max]: a [`period_draw`] code (`target.period_draw`).
         pub period_draw: u32,
+        /// Padding to a multiple of 16 bytes.
+        pub pad0: u32,
+        /// Padding to a multiple of 16 bytes.
+        pub pad1: u32,
     }
 }
 
@@ -198,6 +206,8 @@ impl SimParams {
             history_len: c.task.history_len,
             noise_std: f(c.task.noise_std),
             spawn_std: f(c.task.spawn_std),
+            far_spawn_fraction: f(c.task.far_spawn_fraction),
+            far_spawn_std: f(c.task.far_spawn_std),
             spawn_box: f(c.task.spawn_box),
             yaw_min: f(c.task.initial_yaw[0]),
             yaw_max: f(c.task.initial_yaw[1]),
@@ -247,6 +257,8 @@ impl SimParams {
                 PeriodDraw::Uniform => period_draw::UNIFORM,
                 PeriodDraw::LogUniform => period_draw::LOG_UNIFORM,
             },
+            pad0: 0,
+            pad1: 0,
         }
     }
 
