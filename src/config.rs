@@ -886,13 +886,7 @@ impl Config {
         non_negative("task.thrust_washout", t.thrust_washout, 1e3, "s")?;
         non_negative("task.noise_std", t.noise_std, 10.0, "m")?;
         non_negative("task.spawn_std", t.spawn_std, 10.0, "m")?;
-        if !(0.0..=1.0).contains(&t.far_spawn_fraction) {
-            return Err(bad(
-                "task.far_spawn_fraction",
-                t.far_spawn_fraction,
-                "in [0, 1]",
-            ));
-        }
+        non_negative("task.far_spawn_fraction", t.far_spawn_fraction, 1.0, "")?; // a probability: in [0, 1]
         non_negative("task.far_spawn_std", t.far_spawn_std, 10.0, "m")?;
         non_negative("task.spawn_box", t.spawn_box, 1e4, "m")?;
         interval(
@@ -939,13 +933,7 @@ impl Config {
         interval("target.period_factor", g.period_factor, 1e-3, 1e4, true, "")?;
         interval("target.phase", g.phase, -10.0, 10.0, true, " rad")?;
         interval("target.ramp_speed", g.ramp_speed, 0.0, 100.0, true, " m/s")?;
-        if !(0.0..=1.0).contains(&g.stop_probability) {
-            return Err(bad(
-                "target.stop_probability",
-                g.stop_probability,
-                "in [0, 1]",
-            ));
-        }
+        non_negative("target.stop_probability", g.stop_probability, 1.0, "")?; // a probability: in [0, 1]
         non_negative("target.stop_duration", g.stop_duration, 1e5, "s")?;
 
         let a = &self.sac;
@@ -1171,13 +1159,7 @@ impl Config {
         if e.weights.fixed + e.weights.sinusoid + e.weights.ramp <= 0.0 {
             return Err(bad("eval.weights", "all zero", "at least one weight > 0"));
         }
-        if !(0.0..=1.0).contains(&e.stop_probability) {
-            return Err(bad(
-                "eval.stop_probability",
-                e.stop_probability,
-                "in [0, 1]",
-            ));
-        }
+        non_negative("eval.stop_probability", e.stop_probability, 1.0, "")?; // a probability: in [0, 1]
         if e.start_thrust == StartThrust::Hover {
             if let Some(a) = e.alphas.iter().find(|a| {
                 !(d.hover_thrust(**a) >= d.thrust_min && d.hover_thrust(**a) <= d.thrust_max)

@@ -399,13 +399,12 @@ fn the_far_spawn_is_the_trainings_and_older_files_have_none() {
         (parsed.task.far_spawn_fraction, parsed.task.far_spawn_std),
         (0.0, 0.0)
     );
+    for v in [1.5, -0.1, f64::NAN] {
+        expect_err(|c| c.task.far_spawn_fraction = v, "task.far_spawn_fraction");
+    }
     expect_err(
-        |c| c.task.far_spawn_fraction = 1.5,
-        "task.far_spawn_fraction",
-    );
-    expect_err(
-        |c| c.task.far_spawn_fraction = -0.1,
-        "task.far_spawn_fraction",
+        |c| c.task.far_spawn_fraction = 2.0,
+        "task.far_spawn_fraction = 2: must be in [0, 1]",
     );
     expect_err(|c| c.task.far_spawn_std = -1.0, "task.far_spawn_std");
 }
