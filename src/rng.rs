@@ -11,6 +11,8 @@
 //! Uniforms are `(bits >> 8) * 2^-24`, exact in `f32` on both sides; normals come from
 //! Box-Muller on two uniforms (transcendentals: equal to within a few ulps, not bit for bit).
 
+use rayon::prelude::*;
+
 /// The four words of a draw's key.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct RngKey {
@@ -110,6 +112,9 @@ pub fn lerp(lo: f32, hi: f32, u: f32) -> f32 {
     lo + (hi - lo) * u
 }
 
+/// Blocks of four normals per rayon task of [`CounterRng::fill_normal`].
+const NORMAL_BLOCKS_PER_TASK: usize = 256;
+
 /// A counter-based generator for the learner (actions, replay sampling, initialisation): its
 /// whole state is `(seed, stream, counter)`, so checkpoints store three integers.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -159,6 +164,24 @@ impl CounterRng {
 
     /// Fill `out` with standard normals.
     pub fn fill_normal(&mut self, out: &mut [f32]) {
+        // Block i of the fill is counter + i whoever computes it: long fills are split into
+        // tasks on the current rayon pool, the same draws on any thread count.
+        let base = self.counter;
+        let per_task = 4 * NORMAL_BLOCKS_PER_TASK;
+        out.par_chunks_mut(per_task)
+            .enumerate()
+            .for_each(|(t, part)| {
+                let mut g = CounterRng {
+                    counter: base + (t * NORMAL_BLOCKS_PER_TASK) as u64,
+                    ..*self
+                };
+                g.fill_normal_here(part);
+            });
+        self.counter = base + out.len().div_ceil(4) as u64;
+    }
+
+    /// [`Self::fill_normal`] on this thread.
+    fn fill_normal_here(&mut self, out: &mut [f32]) {
         for chunk in out.chunks_mut(4) {
             let b = self.next_bits();
             let (z0, z1) = box_muller(b[0], b[1]);
@@ -190,5 +213,29 @@ impl CounterRng {
     /// One uniform in `[0, 1)`.
     pub fn uniform(&mut self) -> f32 {
         unit_uniform(self.next_bits()[0])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::CounterRng;
+
+    /// A fill long enough to be split into tasks draws what block-by-block fills draw, and
+    /// leaves the counter where they leave it.
+    #[test]
+    fn a_long_normal_fill_on_two_threads_equals_fills_of_one_block() {
+        let n = 4 * 3 * super::NORMAL_BLOCKS_PER_TASK + 6;
+        let mut long = CounterRng::new(5, 3);
+        let mut out = vec![0.0f32; n];
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        pool.install(|| long.fill_normal(&mut out));
+        let mut short = CounterRng::new(5, 3);
+        let mut want = vec![0.0f32; n];
+        want.chunks_mut(4).for_each(|c| short.fill_normal(c));
+        assert_eq!(out, want);
+        assert_eq!(long.counter, short.counter);
     }
 }

@@ -1,5 +1,7 @@
 //! Adam (Kingma and Ba 2015) with bias correction, over a flat parameter vector.
 
+use rayon::prelude::*;
+
 /// Adam moments and step count for one parameter vector.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Adam {
@@ -33,30 +35,75 @@ impl Adam {
         }
     }
 
-    /// One step `params -= lr m_hat / (sqrt(v_hat) + eps)`.
+    /// One step `params -= lr m_hat / (sqrt(v_hat) + eps)`, element by element: in chunks
+    /// on the current rayon pool, the same result on any number of threads.
     pub fn step(&mut self, params: &mut [f32], grad: &[f32]) {
         assert_eq!(params.len(), self.m.len());
         assert_eq!(grad.len(), self.m.len());
         self.t += 1;
         let bc1 = 1.0 - self.beta1.powi(self.t as i32);
-        let bc2 = 1.0 - self.beta2.powi(self.t as i32);
-        let step = self.lr / bc1;
-        let (b1, b2, eps) = (self.beta1, self.beta2, self.eps);
-        for ((p, g), (m, v)) in params
-            .iter_mut()
-            .zip(grad)
-            .zip(self.m.iter_mut().zip(self.v.iter_mut()))
-        {
-            // Moments of parameters whose gradient stays zero (dead ReLUs) decay geometrically
-            // into subnormal floats, which made this loop 10x slower after ~1e5 updates
-            // (26% of a training profile): flush them to zero. Below 1e-30 they cannot move a
-            // parameter (eps = 1e-8 bounds the step).
-            let m_new = b1 * *m + (1.0 - b1) * g;
-            let v_new = b2 * *v + (1.0 - b2) * g * g;
-            *m = if m_new.abs() < 1e-30 { 0.0 } else { m_new };
-            *v = if v_new < 1e-30 { 0.0 } else { v_new };
-            *p -= step * *m / ((*v / bc2).sqrt() + eps);
-        }
+        let k = Consts {
+            b1: self.beta1,
+            b2: self.beta2,
+            eps: self.eps,
+            step: self.lr / bc1,
+            bc2: 1.0 - self.beta2.powi(self.t as i32),
+        };
+        params
+            .par_chunks_mut(CHUNK)
+            .zip(grad.par_chunks(CHUNK))
+            .zip(
+                self.m
+                    .par_chunks_mut(CHUNK)
+                    .zip(self.v.par_chunks_mut(CHUNK)),
+            )
+            .for_each(|((p, g), (m, v))| update(&k, p, g, m, v));
+    }
+}
+
+/// Parameters per rayon task of [`Adam::step`].
+const CHUNK: usize = 8192;
+
+/// What every element's update reads.
+struct Consts {
+    b1: f32,
+    b2: f32,
+    eps: f32,
+    /// lr / (1 - beta1^t).
+    step: f32,
+    /// 1 - beta2^t.
+    bc2: f32,
+}
+
+/// The update of one chunk, with the widest vectors the CPU has (the same IEEE operations,
+/// so the same result: Rust never fuses a multiply and an add by itself).
+fn update(k: &Consts, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, checked just above.
+        return unsafe { update_avx2(k, p, g, m, v) };
+    }
+    update_scalar(k, p, g, m, v)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn update_avx2(k: &Consts, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+    update_scalar(k, p, g, m, v)
+}
+
+#[inline(always)]
+fn update_scalar(k: &Consts, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+    for ((p, g), (m, v)) in p.iter_mut().zip(g).zip(m.iter_mut().zip(v.iter_mut())) {
+        // Moments of parameters whose gradient stays zero (dead ReLUs) decay geometrically
+        // into subnormal floats, which made this loop 10x slower after ~1e5 updates
+        // (26% of a training profile): flush them to zero. Below 1e-30 they cannot move a
+        // parameter (eps = 1e-8 bounds the step).
+        let m_new = k.b1 * *m + (1.0 - k.b1) * g;
+        let v_new = k.b2 * *v + (1.0 - k.b2) * g * g;
+        *m = if m_new.abs() < 1e-30 { 0.0 } else { m_new };
+        *v = if v_new < 1e-30 { 0.0 } else { v_new };
+        *p -= k.step * *m / ((*v / k.bc2).sqrt() + k.eps);
     }
 }
 
@@ -88,5 +135,42 @@ mod tests {
             a.v[0]
         );
         assert!(a.m[0].is_normal() || a.m[0] == 0.0);
+    }
+
+    /// A vector of several chunks on two threads gets, element for element, the step a
+    /// one-element optimiser computes: chunking and vector width change nothing.
+    #[test]
+    fn a_long_vector_on_two_threads_steps_as_each_element_alone() {
+        let n = 3 * super::CHUNK + 17;
+        let grads: Vec<Vec<f32>> = (0..3)
+            .map(|s| {
+                (0..n)
+                    .map(|i| ((i * 7 + s * 13) as f32 * 0.37).sin())
+                    .collect()
+            })
+            .collect();
+        let p0: Vec<f32> = (0..n).map(|i| (i as f32 * 0.11).cos()).collect();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let (mut a, mut p) = (Adam::new(n, 1e-3), p0.clone());
+        pool.install(|| grads.iter().for_each(|g| a.step(&mut p, g)));
+        for i in [
+            0,
+            1,
+            super::CHUNK - 1,
+            super::CHUNK,
+            2 * super::CHUNK + 5,
+            n - 1,
+        ] {
+            let (mut one, mut q) = (Adam::new(1, 1e-3), [p0[i]]);
+            grads.iter().for_each(|g| one.step(&mut q, &[g[i]]));
+            assert_eq!(
+                (p[i], a.m[i], a.v[i]),
+                (q[0], one.m[0], one.v[0]),
+                "element {i}"
+            );
+        }
     }
 }

@@ -5,6 +5,7 @@
 //! (`[out]`), so `z = h W + b`. The same layout will be mirrored by a WGSL learner.
 
 use super::linalg::matmul;
+use rayon::prelude::*;
 
 /// The parameters and layer sizes of an MLP.
 #[derive(Clone, Debug, PartialEq)]
@@ -195,9 +196,10 @@ impl Mlp {
     /// Polyak averaging `self <- tau src + (1 - tau) self` (target networks).
     pub fn polyak_from(&mut self, src: &Mlp, tau: f32) {
         assert_eq!(self.sizes, src.sizes);
+        // Element by element, in chunks on the current rayon pool: the same on any thread count.
         self.params
-            .iter_mut()
-            .zip(&src.params)
-            .for_each(|(t, s)| *t += tau * (s - *t));
+            .par_chunks_mut(8192)
+            .zip(src.params.par_chunks(8192))
+            .for_each(|(t, s)| t.iter_mut().zip(s).for_each(|(t, s)| *t += tau * (s - *t)));
     }
 }

@@ -131,13 +131,17 @@ pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<
             config.eval.seed
         );
     }
-    match config.train.threads {
-        0 => train_session(config, opts, stop),
-        t => rayon::ThreadPoolBuilder::new()
-            .num_threads(t)
-            .build()?
-            .install(|| train_session(config, opts, stop)),
-    }
+    // The session runs on a pool of its own, so the learner's joins start on a worker of
+    // that pool: a join from a thread outside it queues both halves on the pool and sleeps
+    // until they are done: a sleep and a wake-up per join.
+    let threads = match config.train.threads {
+        0 => rayon::current_num_threads(),
+        t => t,
+    };
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()?
+        .install(|| train_session(config, opts, stop))
 }
 
 /// [`train`] on the current thread pool.
