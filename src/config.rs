@@ -362,7 +362,8 @@ pub struct TrainConfig {
     /// Gradient updates after each batched environment step (SB3 with 8 envs: 1).
     pub updates_per_step: usize,
     /// Threads of the training session (learner and CPU environments); 0: every core. The
-    /// update splits its work the same way whatever the count, so results do not depend on it.
+    /// update splits its work the same way whatever the count, so results do not depend on it;
+    /// with more than one the learner runs on one thread while that is faster (`train::threads`).
     pub threads: usize,
     /// Environment steps collected with uniform random actions before learning starts.
     pub warmup_steps: u64,

@@ -16,6 +16,7 @@ pub mod limits;
 pub mod math;
 pub mod memory;
 pub mod nn;
+pub mod par;
 pub mod plot;
 pub mod progress;
 pub mod rng;

@@ -11,8 +11,6 @@
 //! Uniforms are `(bits >> 8) * 2^-24`, exact in `f32` on both sides; normals come from
 //! Box-Muller on two uniforms (transcendentals: equal to within a few ulps, not bit for bit).
 
-use rayon::prelude::*;
-
 /// The four words of a draw's key.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct RngKey {
@@ -112,7 +110,7 @@ pub fn lerp(lo: f32, hi: f32, u: f32) -> f32 {
     lo + (hi - lo) * u
 }
 
-/// Blocks of four normals per rayon task of [`CounterRng::fill_normal`].
+/// Blocks of four normals per task of [`CounterRng::fill_normal`].
 const NORMAL_BLOCKS_PER_TASK: usize = 256;
 
 /// A counter-based generator for the learner (actions, replay sampling, initialisation): its
@@ -164,20 +162,20 @@ impl CounterRng {
 
     /// Fill `out` with standard normals.
     pub fn fill_normal(&mut self, out: &mut [f32]) {
-        // Block i of the fill is counter + i whoever computes it: long fills are split into
-        // tasks on the current rayon pool, the same draws on any thread count.
-        let base = self.counter;
-        let per_task = 4 * NORMAL_BLOCKS_PER_TASK;
-        out.par_chunks_mut(per_task)
-            .enumerate()
-            .for_each(|(t, part)| {
-                let mut g = CounterRng {
-                    counter: base + (t * NORMAL_BLOCKS_PER_TASK) as u64,
+        // Block i of the fill is counter + i whoever computes it: long fills are split in
+        // halves forked through `par::join`, the same draws on any thread count.
+        match crate::par::split_point(out.len(), 4 * NORMAL_BLOCKS_PER_TASK) {
+            None => self.fill_normal_here(out),
+            Some(h) => {
+                let (a, b) = out.split_at_mut(h);
+                let mut second = CounterRng {
+                    counter: self.counter + (h / 4) as u64,
                     ..*self
                 };
-                g.fill_normal_here(part);
-            });
-        self.counter = base + out.len().div_ceil(4) as u64;
+                crate::par::join(|| self.fill_normal(a), || second.fill_normal(b));
+                *self = second;
+            }
+        }
     }
 
     /// [`Self::fill_normal`] on this thread.

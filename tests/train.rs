@@ -74,6 +74,68 @@ fn the_thread_count_does_not_change_a_run() {
     assert_eq!(params[0], params[1]);
 }
 
+/// The learner forked over a pool of two and run on its calling thread alone
+/// (`par::set_serial`, what a session switches to while it is faster) computes the same
+/// updates bit for bit.
+#[test]
+fn updates_on_one_thread_equal_updates_forked_over_two() {
+    use mavtrack::rng::CounterRng;
+    use mavtrack::sac::{Batch, ReplayBuffer, Sac};
+    let c = Config::default();
+    let sim = mavtrack::env::SimParams::from_config(&c);
+    let h = sim.actor_obs_dim();
+    let mut rng = CounterRng::new(3, 99);
+    let mut replay = ReplayBuffer::new(
+        2000,
+        h,
+        sim.command_obs_dim(),
+        mavtrack::env::CRITIC_OBS_DIM,
+    );
+    let (mut obs, mut rest) = (vec![0.0f32; h], vec![0.0f32; 22]);
+    for _ in 0..2000 {
+        rng.fill_normal(&mut obs);
+        rng.fill_normal(&mut rest);
+        replay.push(
+            &obs,
+            &rest[..9],
+            &rest[18..22],
+            rest[0],
+            false,
+            false,
+            &obs,
+            &rest[9..18],
+        );
+    }
+    let start = Sac::new(&c.sac, h, &mut rng);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    let learn = |serial: bool| {
+        pool.install(|| {
+            mavtrack::par::set_serial(serial);
+            let (mut sac, mut rng) = (start.clone(), CounterRng::new(4, 5));
+            let (mut batch, mut idx) = (Batch::default(), Vec::new());
+            for _ in 0..30 {
+                replay.sample(c.sac.batch_size, &mut rng, &mut idx, &mut batch);
+                sac.update(&batch, &mut rng);
+            }
+            mavtrack::par::set_serial(false);
+            (
+                sac.actor.params,
+                sac.actor_avg.params,
+                sac.q1.target.params,
+                sac.q2.net.params,
+                sac.log_alpha,
+                rng,
+            )
+        })
+    };
+    let (forked, alone) = (learn(false), learn(true));
+    assert!(forked == alone, "one thread and two threads differ");
+    assert_ne!(forked.0, start.actor.params, "the updates moved the actor");
+}
+
 #[test]
 fn a_stopped_and_resumed_run_equals_an_uninterrupted_one() {
     let c = tiny_config();

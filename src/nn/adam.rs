@@ -1,7 +1,5 @@
 //! Adam (Kingma and Ba 2015) with bias correction, over a flat parameter vector.
 
-use rayon::prelude::*;
-
 /// Adam moments and step count for one parameter vector.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Adam {
@@ -36,7 +34,7 @@ impl Adam {
     }
 
     /// One step `params -= lr m_hat / (sqrt(v_hat) + eps)`, element by element: in chunks
-    /// on the current rayon pool, the same result on any number of threads.
+    /// forked through [`crate::par::join`], the same result on any number of threads.
     pub fn step(&mut self, params: &mut [f32], grad: &[f32]) {
         assert_eq!(params.len(), self.m.len());
         assert_eq!(grad.len(), self.m.len());
@@ -49,19 +47,23 @@ impl Adam {
             step: self.lr / bc1,
             bc2: 1.0 - self.beta2.powi(self.t as i32),
         };
-        params
-            .par_chunks_mut(CHUNK)
-            .zip(grad.par_chunks(CHUNK))
-            .zip(
-                self.m
-                    .par_chunks_mut(CHUNK)
-                    .zip(self.v.par_chunks_mut(CHUNK)),
-            )
-            .for_each(|((p, g), (m, v))| update(&k, p, g, m, v));
+        chunks(&k, params, grad, &mut self.m, &mut self.v);
     }
 }
 
-/// Parameters per rayon task of [`Adam::step`].
+/// [`update`] over chunks of [`CHUNK`], halves forked.
+fn chunks(k: &Consts, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+    match crate::par::split_point(p.len(), CHUNK) {
+        None => update(k, p, g, m, v),
+        Some(h) => {
+            let ((p0, p1), (g0, g1)) = (p.split_at_mut(h), g.split_at(h));
+            let ((m0, m1), (v0, v1)) = (m.split_at_mut(h), v.split_at_mut(h));
+            crate::par::join(|| chunks(k, p0, g0, m0, v0), || chunks(k, p1, g1, m1, v1));
+        }
+    }
+}
+
+/// Parameters per task of [`Adam::step`].
 const CHUNK: usize = 8192;
 
 /// What every element's update reads.

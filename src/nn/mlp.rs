@@ -5,7 +5,6 @@
 //! (`[out]`), so `z = h W + b`. The same layout will be mirrored by a WGSL learner.
 
 use super::linalg::matmul;
-use rayon::prelude::*;
 
 /// The parameters and layer sizes of an MLP.
 #[derive(Clone, Debug, PartialEq)]
@@ -196,10 +195,18 @@ impl Mlp {
     /// Polyak averaging `self <- tau src + (1 - tau) self` (target networks).
     pub fn polyak_from(&mut self, src: &Mlp, tau: f32) {
         assert_eq!(self.sizes, src.sizes);
-        // Element by element, in chunks on the current rayon pool: the same on any thread count.
-        self.params
-            .par_chunks_mut(8192)
-            .zip(src.params.par_chunks(8192))
-            .for_each(|(t, s)| t.iter_mut().zip(s).for_each(|(t, s)| *t += tau * (s - *t)));
+        polyak(&mut self.params, &src.params, tau);
+    }
+}
+
+/// `t <- t + tau (s - t)` element by element, in chunks of 8192 with halves forked through
+/// [`crate::par::join`]: the same on any thread count.
+fn polyak(t: &mut [f32], s: &[f32], tau: f32) {
+    match crate::par::split_point(t.len(), 8192) {
+        None => t.iter_mut().zip(s).for_each(|(t, s)| *t += tau * (s - *t)),
+        Some(h) => {
+            let ((t0, t1), (s0, s1)) = (t.split_at_mut(h), s.split_at(h));
+            crate::par::join(|| polyak(t0, s0, tau), || polyak(t1, s1, tau));
+        }
     }
 }

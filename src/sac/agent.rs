@@ -195,7 +195,7 @@ struct Workspace {
 fn forward_halves(net: &Mlp, x: &[f32], b: usize, ws: &mut [Activations; 2], out: &mut Vec<f32>) {
     let (b0, d) = (b / 2, net.input_dim());
     let [w0, w1] = ws;
-    let (o0, o1) = rayon::join(
+    let (o0, o1) = crate::par::join(
         || net.forward(&x[..b0 * d], b0, w0).to_vec(),
         || net.forward(&x[b0 * d..], b - b0, w1).to_vec(),
     );
@@ -217,7 +217,7 @@ fn backward_halves(
     let [g0, g1] = grads;
     g0.resize(net.params.len(), 0.0);
     g1.resize(net.params.len(), 0.0);
-    rayon::join(
+    crate::par::join(
         || net.backward(w0, &d_out[..split], Some(g0), None),
         || net.backward(w1, &d_out[split..], Some(g1), None),
     );
@@ -313,7 +313,7 @@ fn actor_loss_grad(
         &mut ws.critic_in,
     );
     let pi_in = &ws.critic_in;
-    let (q1_pi, q2_pi) = rayon::join(
+    let (q1_pi, q2_pi) = crate::par::join(
         || q1.net.forward(pi_in, b, &mut q1.ws).to_vec(),
         || q2.net.forward(pi_in, b, &mut q2.ws).to_vec(),
     );
@@ -329,7 +329,7 @@ fn actor_loss_grad(
     // dL/du = -(1/B) dQ_min/du, through whichever critic is the min for each row.
     let scale = -1.0 / b as f32;
     let (use_q1, use_q2) = (&ws.use_q1, &ws.use_q2);
-    let (dq1, dq2) = rayon::join(
+    let (dq1, dq2) = crate::par::join(
         || q1.input_grad(use_q1, scale).to_vec(),
         || q2.input_grad(use_q2, scale).to_vec(),
     );
@@ -521,7 +521,7 @@ impl Sac {
             &mut ws.critic_in,
         );
         let next_in = &ws.critic_in;
-        let (q1_next_target, q2_next_target) = rayon::join(
+        let (q1_next_target, q2_next_target) = crate::par::join(
             || q1.target.forward(next_in, b, &mut q1.ws_target).to_vec(),
             || q2.target.forward(next_in, b, &mut q2.ws_target).to_vec(),
         );
@@ -545,7 +545,7 @@ impl Sac {
         );
         let (input, y) = (&ws.critic_in, &ws.next_q_value);
         let ((q1_loss, q_mean), (q2_loss, _)) =
-            rayon::join(|| q1.td_step(input, y), || q2.td_step(input, y));
+            crate::par::join(|| q1.td_step(input, y), || q2.td_step(input, y));
 
         // 3. Actor loss L_pi = mean (alpha log pi(u|o) - min_k Q_k(o_c, u)), u = tanh(mu + sigma eps),
         //    + L_T + L_S on the first n rows: o_next from the batch, o_perturbed = o + sigma_S n.

@@ -16,6 +16,7 @@ pub mod provenance;
 mod resume;
 mod run;
 pub mod select;
+mod threads;
 
 pub use evaluate::{evaluate, EvalResult};
 pub use metrics::peak_rss_mb;
@@ -245,6 +246,7 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
     let mut saved_at = None;
     // The update of its last selection measure: the final policy is measured once.
     let mut selected_at = None;
+    let mut ways = threads::ThreadChoice::new(rayon::current_num_threads());
 
     loop {
         run.p.wall_secs = wall0 + session_start.elapsed().as_secs_f64();
@@ -287,6 +289,7 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
                     if c.sac.learning_rate_final != 1.0 {
                         run.sac.set_learning_rate(learning_rate(&c, run.p.updates));
                     }
+                    let t0 = Instant::now();
                     run.replay.sample_n(
                         c.sac.batch_size,
                         n_step,
@@ -295,6 +298,7 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
                         &mut batch,
                     );
                     let stats = run.sac.update(&batch, &mut run.p.rng_update);
+                    ways.record(t0.elapsed().as_secs_f64());
                     run.p.window.record_update(&stats);
                 }
             }
@@ -350,10 +354,12 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
                 metrics
                     .write_all(&metrics::line(&row)?)
                     .with_context(|| format!("cannot append to {}", metrics_path.display()))?;
+                ways.at_row();
                 bar.set_message(format!(
-                    "{:.0} env-steps/s {:.0} upd/s | ep {} return {:.1} |e| {:.3} m | eval |e| {:.3}",
+                    "{:.0} env-steps/s {:.0} upd/s{} | ep {} return {:.1} |e| {:.3} m | eval |e| {:.3}",
                     row.env_steps_per_s,
                     row.updates_per_s,
+                    if ways.serial() { " (1 thread)" } else { "" },
                     p.episodes,
                     row.ep_return,
                     row.ep_mean_err,
@@ -376,6 +382,7 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
         bar.set_position((budget_fraction(&c, &run.p) * 1000.0) as u64);
     }
     bar.finish_and_clear();
+    crate::par::set_serial(false);
     if let Some(d) = &mut device {
         d.sync(&mut run)?;
     }
