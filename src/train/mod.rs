@@ -383,6 +383,9 @@ fn train_session(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Res
     }
     bar.finish_and_clear();
     crate::par::set_serial(false);
+    if let Some(line) = ways.summary().filter(|_| opts.progress) {
+        eprintln!("{line}");
+    }
     if let Some(d) = &mut device {
         d.sync(&mut run)?;
     }

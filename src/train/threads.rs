@@ -20,6 +20,9 @@ pub struct ThreadChoice {
     /// Seconds of updates and their count since the last row.
     secs: f64,
     updates: u64,
+    /// Rows whose updates ran on the session's thread alone, and all measured rows.
+    serial_rows: u64,
+    rows: u64,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -41,7 +44,19 @@ impl ThreadChoice {
             phase: Phase::Steady(PERIOD - 2),
             secs: 0.0,
             updates: 0,
+            serial_rows: 0,
+            rows: 0,
         }
+    }
+
+    /// What the session chose, for its last line: `None` without a choice.
+    pub fn summary(&self) -> Option<String> {
+        (self.enabled && self.rows > 0).then(|| {
+            format!(
+                "learner: on one thread for {} of {} metrics rows (a probe every {PERIOD} rows, kept where faster), forked over the pool for the rest",
+                self.serial_rows, self.rows
+            )
+        })
     }
 
     /// Whether the learner runs on the session's thread alone.
@@ -64,6 +79,8 @@ impl ThreadChoice {
         if !self.enabled || !measured {
             return false;
         }
+        self.rows += 1;
+        self.serial_rows += u64::from(self.serial);
         let before = self.serial;
         self.phase = match self.phase {
             Phase::Steady(n) if n + 1 >= PERIOD => Phase::Reference,
@@ -107,6 +124,11 @@ mod tests {
         let ways = drive(&mut c, 3 * PERIOD as usize, [1.0, 2.0]);
         let serial_rows = ways.iter().filter(|&&s| s).count();
         assert_eq!(serial_rows, 3, "{ways:?}");
+        assert!(
+            c.summary().unwrap().contains("3 of 60"),
+            "{:?}",
+            c.summary()
+        );
         assert!(!c.serial());
         // The machine changes: the serial way becomes faster, is chosen at the next
         // comparison and kept, the parallel way tried once a period.
@@ -126,5 +148,6 @@ mod tests {
         let mut c = ThreadChoice::new(1);
         let ways = drive(&mut c, 3 * PERIOD as usize, [2.0, 1.0]);
         assert!(ways.iter().all(|&s| !s));
+        assert_eq!(c.summary(), None);
     }
 }
