@@ -185,18 +185,20 @@ pub fn run_env_bench(
     Ok(rows)
 }
 
-/// SAC updates per second on a replay buffer of random transitions, on `threads` threads.
-pub fn sac_updates_per_sec(config: &Config, threads: usize, min_time: Duration) -> Result<f64> {
-    use crate::rng::CounterRng;
-    use crate::sac::{Batch, ReplayBuffer, Sac};
+/// A replay buffer of `n` random transitions (normal observations, each next history the
+/// previous one shifted by a step) for `config`'s observation widths, drawn from `rng`.
+pub fn random_replay(
+    config: &Config,
+    n: usize,
+    rng: &mut crate::rng::CounterRng,
+) -> crate::sac::ReplayBuffer {
     let sim = crate::env::SimParams::from_config(config);
     let h = sim.actor_obs_dim();
-    let mut rng = CounterRng::new(config.seed, 99);
     let mut replay =
-        ReplayBuffer::new(10_000, h, sim.command_obs_dim(), crate::env::CRITIC_OBS_DIM);
+        crate::sac::ReplayBuffer::new(n, h, sim.command_obs_dim(), crate::env::CRITIC_OBS_DIM);
     let mut obs = vec![0.0f32; h + 3];
     let mut rest = vec![0.0f32; 9 + 9 + 4];
-    for _ in 0..10_000 {
+    for _ in 0..n {
         rng.fill_normal(&mut obs);
         rng.fill_normal(&mut rest);
         let next: Vec<f32> = obs[3..].to_vec();
@@ -211,6 +213,16 @@ pub fn sac_updates_per_sec(config: &Config, threads: usize, min_time: Duration) 
             &rest[9..18],
         );
     }
+    replay
+}
+
+/// SAC updates per second on a replay buffer of random transitions, on `threads` threads.
+pub fn sac_updates_per_sec(config: &Config, threads: usize, min_time: Duration) -> Result<f64> {
+    use crate::rng::CounterRng;
+    use crate::sac::{Batch, Sac};
+    let h = crate::env::SimParams::from_config(config).actor_obs_dim();
+    let mut rng = CounterRng::new(config.seed, 99);
+    let replay = random_replay(config, 10_000, &mut rng);
     let mut sac = Sac::new(&config.sac, h, &mut rng);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)

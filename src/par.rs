@@ -38,6 +38,9 @@ where
     }
 }
 
+/// Elements per task of the learner's element-wise loops (Adam, Polyak).
+pub const ELEMENTS_PER_TASK: usize = 8192;
+
 /// Where to split `len` items into two tasks of whole chunks of `chunk`, or `None` when
 /// they fit one chunk.
 pub fn split_point(len: usize, chunk: usize) -> Option<usize> {

@@ -80,32 +80,11 @@ fn the_thread_count_does_not_change_a_run() {
 #[test]
 fn updates_on_one_thread_equal_updates_forked_over_two() {
     use mavtrack::rng::CounterRng;
-    use mavtrack::sac::{Batch, ReplayBuffer, Sac};
+    use mavtrack::sac::{Batch, Sac};
     let c = Config::default();
-    let sim = mavtrack::env::SimParams::from_config(&c);
-    let h = sim.actor_obs_dim();
+    let h = mavtrack::env::SimParams::from_config(&c).actor_obs_dim();
     let mut rng = CounterRng::new(3, 99);
-    let mut replay = ReplayBuffer::new(
-        2000,
-        h,
-        sim.command_obs_dim(),
-        mavtrack::env::CRITIC_OBS_DIM,
-    );
-    let (mut obs, mut rest) = (vec![0.0f32; h], vec![0.0f32; 22]);
-    for _ in 0..2000 {
-        rng.fill_normal(&mut obs);
-        rng.fill_normal(&mut rest);
-        replay.push(
-            &obs,
-            &rest[..9],
-            &rest[18..22],
-            rest[0],
-            false,
-            false,
-            &obs,
-            &rest[9..18],
-        );
-    }
+    let replay = mavtrack::bench::random_replay(&c, 2000, &mut rng);
     let start = Sac::new(&c.sac, h, &mut rng);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(2)

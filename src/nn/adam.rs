@@ -64,7 +64,7 @@ fn chunks(k: &Consts, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
 }
 
 /// Parameters per task of [`Adam::step`].
-const CHUNK: usize = 8192;
+const CHUNK: usize = crate::par::ELEMENTS_PER_TASK;
 
 /// What every element's update reads.
 struct Consts {

@@ -199,10 +199,10 @@ impl Mlp {
     }
 }
 
-/// `t <- t + tau (s - t)` element by element, in chunks of 8192 with halves forked through
+/// `t <- t + tau (s - t)` element by element, in chunks with halves forked through
 /// [`crate::par::join`]: the same on any thread count.
 fn polyak(t: &mut [f32], s: &[f32], tau: f32) {
-    match crate::par::split_point(t.len(), 8192) {
+    match crate::par::split_point(t.len(), crate::par::ELEMENTS_PER_TASK) {
         None => t.iter_mut().zip(s).for_each(|(t, s)| *t += tau * (s - *t)),
         Some(h) => {
             let ((t0, t1), (s0, s1)) = (t.split_at_mut(h), s.split_at(h));

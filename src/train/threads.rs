@@ -71,17 +71,16 @@ impl ThreadChoice {
     }
 
     /// At a metrics row: advance the schedule and set the way for the next row's updates on
-    /// this thread ([`crate::par::set_serial`]). Returns whether the way changed.
-    pub fn at_row(&mut self) -> bool {
+    /// this thread ([`crate::par::set_serial`]).
+    pub fn at_row(&mut self) {
         let per_update = self.secs / self.updates.max(1) as f64;
         let measured = self.updates > 0;
         (self.secs, self.updates) = (0.0, 0);
         if !self.enabled || !measured {
-            return false;
+            return;
         }
         self.rows += 1;
         self.serial_rows += u64::from(self.serial);
-        let before = self.serial;
         self.phase = match self.phase {
             Phase::Steady(n) if n + 1 >= PERIOD => Phase::Reference,
             Phase::Steady(n) => Phase::Steady(n + 1),
@@ -97,7 +96,6 @@ impl ThreadChoice {
             }
         };
         crate::par::set_serial(self.serial);
-        self.serial != before
     }
 }
 
