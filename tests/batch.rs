@@ -44,6 +44,7 @@ fn reset_draws_stay_inside_their_ranges() {
     c.target.weights.fixed = 1.0;
     c.target.weights.ramp = 1.0;
     c.task.initial_yaw = [-0.5, 0.5];
+    c.task.far_spawn_fraction = 0.0; // Table I's spawn (the far one has its own test below)
     let sim = SimParams::from_config(&c);
     let mut counts = [0usize; 3];
     let (mut amin, mut amax) = (f32::MAX, f32::MIN);
@@ -202,10 +203,9 @@ fn a_far_spawn_fraction_spawns_that_share_of_the_targets_far_away() {
     let mut c = Config::default();
     c.task.far_spawn_fraction = 0.25;
     c.task.far_spawn_std = 2.0;
-    let (near, far) = (
-        SimParams::from_config(&Config::default()),
-        SimParams::from_config(&c),
-    );
+    let mut table_i = c.clone();
+    table_i.task.far_spawn_fraction = 0.0;
+    let (near, far) = (SimParams::from_config(&table_i), SimParams::from_config(&c));
     let n = 4000;
     let (mut far_ones, mut far_sum) = (0, 0.0);
     for env in 0..n {

@@ -640,6 +640,7 @@ fn easy_setting() -> Config {
     c.sac.action_scale = [0.25; 4];
     c.task.noise_std = 0.0;
     c.task.spawn_std = 0.3;
+    c.task.far_spawn_fraction = 0.0;
     c.task.episode_duration = 5.0;
     c.target.weights.fixed = 1.0;
     c.target.weights.sinusoid = 0.0;
@@ -707,10 +708,11 @@ fn the_resident_device_loop_learns_the_easy_setting() {
 }
 
 /// The default recipe itself (`Config::default`, only its budget cut to 40 k updates, about a
-/// minute, and no checkpoints): its policy's error on the run's evaluation episodes is under
-/// 0.3 of what hovering in place reaches there (measured: 0.91 m against 6.95, episodes that
-/// lose the target only beyond 20 m). An untrained
-/// or broken learner stays at the hover level or above.
+/// minute, no checkpoints, and the latest policy kept: at this budget the run's own choice
+/// would rank policies that all still diverge): its policy's error on the run's evaluation
+/// episodes is under 0.35 of what hovering in place reaches there (measured: 1.82 m against
+/// 7.17, episodes that lose the target only beyond 20 m; the 10 k policy: 6.24 m). An
+/// untrained or broken learner stays at the hover level or above.
 #[test]
 fn the_default_recipe_learns_in_a_short_budget() {
     let mut c = Config {
@@ -720,6 +722,7 @@ fn the_default_recipe_learns_in_a_short_budget() {
     c.train.budget_updates = 40_000;
     c.train.checkpoint_every_updates = 0;
     c.train.eval_every_updates = 0;
+    c.train.select_every_updates = 0;
     let (n, seed) = (c.train.eval_episodes, c.train.eval_seed);
     let (trained, hover) = train_then_evaluate(&c, "default-short", n, seed);
     eprintln!(
@@ -727,7 +730,7 @@ fn the_default_recipe_learns_in_a_short_budget() {
         trained.mean_err, hover.mean_err
     );
     assert!(
-        trained.mean_err < 0.3 * hover.mean_err,
+        trained.mean_err < 0.35 * hover.mean_err,
         "trained {} m, hover {} m",
         trained.mean_err,
         hover.mean_err

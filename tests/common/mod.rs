@@ -13,6 +13,7 @@ pub fn easy_config() -> Config {
     c.domain.delay = [0.0, 0.0];
     c.task.noise_std = 0.0;
     c.task.spawn_std = 0.0;
+    c.task.far_spawn_fraction = 0.0;
     c.target.weights.fixed = 1.0;
     c.target.weights.sinusoid = 0.0;
     c.target.stop_probability = 0.0;
