@@ -401,13 +401,19 @@ fn reset_env(i: u32, episode: u32) -> Env {
     env.raw.thrust_lp = sim.initial_thrust;
 
     let d = uniforms(i, episode, 0u, STREAM_DOMAIN, 0u);
+    let d1 = uniforms(i, episode, 0u, STREAM_DOMAIN, 1u);
+    // The box of this episode's alpha and delay: the inner one with probability inner_fraction.
+    var box = vec4<f32>(sim.alpha_min, sim.alpha_max, sim.delay_min, sim.delay_max);
+    if (d1.y < sim.inner_fraction) {
+        box = vec4<f32>(sim.inner_alpha_min, sim.inner_alpha_max, sim.inner_delay_min, sim.inner_delay_max);
+    }
     var ep: Episode;
-    ep.alpha = lerp(sim.alpha_min, sim.alpha_max, d.x);
+    ep.alpha = lerp(box.x, box.y, d.x);
     if (sim.model != 1u) {
-        ep.delay = lerp(sim.delay_min, sim.delay_max, d.y);
+        ep.delay = lerp(box.z, box.w, d.y);
     } else {
-        let lo = ceil(sim.delay_min / sim.ts);
-        let hi = floor(sim.delay_max / sim.ts);
+        let lo = ceil(box.z / sim.ts);
+        let hi = floor(box.w / sim.ts);
         let n = min(lo + floor(d.y * (hi - lo + 1.0)), hi);
         ep.delay = n * sim.ts;
     }
@@ -456,7 +462,7 @@ fn reset_env(i: u32, episode: u32) -> Env {
 
     let nominal = rotate(q, set_point());
     var spawn_std = sim.spawn_std;
-    if (uniforms(i, episode, 0u, STREAM_DOMAIN, 1u).x < sim.far_spawn_fraction) {
+    if (d1.x < sim.far_spawn_fraction) {
         spawn_std = sim.far_spawn_std;
     }
     var offset = nominal;

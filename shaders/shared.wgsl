@@ -65,6 +65,11 @@ struct SimParams {
     alpha_max: f32,
     delay_min: f32,
     delay_max: f32,
+    inner_fraction: f32,
+    inner_alpha_min: f32,
+    inner_alpha_max: f32,
+    inner_delay_min: f32,
+    inner_delay_max: f32,
     cdf_fixed: f32,
     cdf_sinusoid: f32,
     amp_xy_min: f32,
@@ -91,7 +96,6 @@ struct SimParams {
     thrust_rate_mapping: u32,
     period_draw: u32,
     pad0: u32,
-    pad1: u32,
 }
 
 struct EnvState {

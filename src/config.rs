@@ -191,6 +191,17 @@ pub struct DomainConfig {
     pub alpha: [f64; 2],
     /// Range of the control delay delta, s (Table I: [0, 0.05]), drawn uniformly.
     pub delay: [f64; 2],
+    /// Probability that a training episode draws alpha and delay from the inner box
+    /// (`inner_alpha` x `inner_delay`) instead of `alpha` x `delay` (absent from a file: 0, one
+    /// box). No evaluation cell draws it.
+    #[serde(default)]
+    pub inner_fraction: f64,
+    /// The inner box's alpha range (absent from a file: Table I's [0.6, 1.4]).
+    #[serde(default = "table_i_alpha")]
+    pub inner_alpha: [f64; 2],
+    /// The inner box's delay range, s (absent from a file: Table I's [0, 0.05]).
+    #[serde(default = "table_i_delay")]
+    pub inner_delay: [f64; 2],
 }
 
 /// Task: set point, observation, termination, episode length.
@@ -420,6 +431,14 @@ pub struct TrainConfig {
     pub steps_per_submit: usize,
 }
 
+fn table_i_alpha() -> [f64; 2] {
+    [0.6, 1.4]
+}
+
+fn table_i_delay() -> [f64; 2] {
+    [0.0, 0.05]
+}
+
 fn constant_learning_rate() -> f64 {
     1.0
 }
@@ -576,6 +595,9 @@ impl Default for Config {
             domain: DomainConfig {
                 alpha: [0.4, 1.6],
                 delay: [0.0, 0.1],
+                inner_fraction: 0.0,
+                inner_alpha: table_i_alpha(),
+                inner_delay: table_i_delay(),
             },
             task: TaskConfig {
                 set_point: [0.75, 0.0, 0.0],
@@ -848,6 +870,23 @@ impl Config {
         interval(
             "domain.delay",
             self.domain.delay,
+            0.0,
+            max_delay,
+            true,
+            " s (the command buffer holds CMD_BUF_LEN = 4 steps of t_s)",
+        )?;
+        non_negative("domain.inner_fraction", self.domain.inner_fraction, 1.0, "")?; // a probability
+        interval(
+            "domain.inner_alpha",
+            self.domain.inner_alpha,
+            0.0,
+            10.0,
+            false,
+            "",
+        )?;
+        interval(
+            "domain.inner_delay",
+            self.domain.inner_delay,
             0.0,
             max_delay,
             true,

@@ -237,3 +237,36 @@ fn a_far_spawn_fraction_spawns_that_share_of_the_targets_far_away() {
         "far spawns' mean offset {mean} m"
     );
 }
+
+/// `domain.inner_fraction` of the episodes draw alpha and delay from the inner box, the rest
+/// from the outer box exactly as without it; the target's draws do not move.
+#[test]
+fn an_inner_fraction_draws_that_share_of_the_domains_from_the_inner_box() {
+    let mut c = Config::default();
+    c.domain.alpha = [0.4, 1.6];
+    c.domain.delay = [0.0, 0.1];
+    c.domain.inner_fraction = 0.5;
+    c.domain.inner_alpha = [0.6, 1.4];
+    c.domain.inner_delay = [0.0, 0.05];
+    let mut one_box = c.clone();
+    one_box.domain.inner_fraction = 0.0;
+    let (outer, mixed) = (SimParams::from_config(&one_box), SimParams::from_config(&c));
+    let n = 4000;
+    let mut inner = 0;
+    for env in 0..n {
+        let (s0, e0) = reset_env(&outer, env, 5);
+        let (s1, e1) = reset_env(&mixed, env, 5);
+        assert_eq!(s0, s1);
+        assert_eq!(
+            (e0.family, e0.frequency, e0.target_p0),
+            (e1.family, e1.frequency, e1.target_p0)
+        );
+        if (e0.alpha, e0.delay) != (e1.alpha, e1.delay) {
+            inner += 1;
+            assert!((0.6..=1.4).contains(&e1.alpha), "alpha {}", e1.alpha);
+            assert!((0.0..=0.05).contains(&e1.delay), "delay {}", e1.delay);
+        }
+    }
+    let share = f64::from(inner) / f64::from(n);
+    assert!((share - 0.5).abs() < 0.03, "inner-box episodes: {share}");
+}

@@ -416,6 +416,31 @@ fn the_far_spawn_is_the_trainings_and_older_files_have_none() {
 
 /// `text` (TOML) without its lines that start with `prefix`, as a file written before those
 /// keys existed; there must have been some.
+/// The inner box is the training's alone: no evaluation cell draws it; a file without its keys
+/// reads as one box; the fraction is a probability and the ranges are refused by name.
+#[test]
+fn the_inner_box_is_the_trainings_and_older_files_have_none() {
+    let mut c = Config::default();
+    c.domain.inner_fraction = 0.5;
+    let (test, training) = test_and_training_cells(&c);
+    assert_eq!(test.domain.inner_fraction, 0.0);
+    assert_eq!(training.domain.inner_fraction, 0.0);
+    let text = toml::to_string(&c).unwrap();
+    let old = without_keys(&text, "inner_");
+    let parsed = Config::from_toml_str(&old).unwrap();
+    assert_eq!(parsed.domain.inner_fraction, 0.0);
+    assert_eq!(
+        (parsed.domain.inner_alpha, parsed.domain.inner_delay),
+        ([0.6, 1.4], [0.0, 0.05])
+    );
+    for v in [1.5, -0.1, f64::NAN] {
+        expect_err(|c| c.domain.inner_fraction = v, "domain.inner_fraction");
+    }
+    expect_err(|c| c.domain.inner_alpha = [1.4, 0.6], "domain.inner_alpha");
+    expect_err(|c| c.domain.inner_alpha = [0.0, 1.0], "domain.inner_alpha");
+    expect_err(|c| c.domain.inner_delay = [0.0, 0.5], "domain.inner_delay");
+}
+
 fn without_keys(text: &str, prefix: &str) -> String {
     let old: String = text
         .lines()

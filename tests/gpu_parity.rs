@@ -152,6 +152,18 @@ fn same_reset_draws_with_a_far_spawn_for_some_episodes() {
     same_reset_draws(&c);
 }
 
+#[test]
+fn same_reset_draws_with_an_inner_box_for_some_episodes() {
+    let mut c = Config::default();
+    c.domain.inner_fraction = 0.5;
+    c.domain.inner_alpha = [0.9, 1.1];
+    c.domain.inner_delay = [0.01, 0.02];
+    same_reset_draws(&c);
+    c.dynamics.model = mavtrack::config::ModelVariant::Authors;
+    c.domain.inner_delay = [0.0, 0.05];
+    same_reset_draws(&c);
+}
+
 fn same_reset_draws(c: &Config) {
     let Some(ctx) = context() else { return };
     let n = 4096;

@@ -70,13 +70,21 @@ pub fn reset_env(sim: &SimParams, env: u32, episode: u32) -> (EnvState, EpisodeP
     let state = EnvState::start(p, [0.0; 3], q, sim.initial_thrust, episode);
 
     let d = uniforms(k, Stream::Domain, 0);
-    let alpha = lerp(sim.alpha_min, sim.alpha_max, d[0]);
+    let d1 = uniforms(k, Stream::Domain, 1);
+    // The box of this episode's alpha and delay: the inner one with probability inner_fraction.
+    let (alpha_min, alpha_max, delay_min, delay_max) = if d1[1] < sim.inner_fraction {
+        let i = (sim.inner_alpha_min, sim.inner_alpha_max);
+        (i.0, i.1, sim.inner_delay_min, sim.inner_delay_max)
+    } else {
+        (sim.alpha_min, sim.alpha_max, sim.delay_min, sim.delay_max)
+    };
+    let alpha = lerp(alpha_min, alpha_max, d[0]);
     let delay = if sim.model != 1 {
-        lerp(sim.delay_min, sim.delay_max, d[1])
+        lerp(delay_min, delay_max, d[1])
     } else {
         // Authors' model: a whole number of steps, uniform over those in the range.
-        let lo = (sim.delay_min / sim.ts).ceil();
-        let hi = (sim.delay_max / sim.ts).floor();
+        let lo = (delay_min / sim.ts).ceil();
+        let hi = (delay_max / sim.ts).floor();
         let n = (lo + (d[1] * (hi - lo + 1.0)).floor()).min(hi);
         n * sim.ts
     };
@@ -137,7 +145,7 @@ pub fn reset_env(sim: &SimParams, env: u32, episode: u32) -> (EnvState, EpisodeP
     }
 
     let nominal = rotate(q, sim.set_point());
-    let spawn_std = if uniforms(k, Stream::Domain, 1)[0] < sim.far_spawn_fraction {
+    let spawn_std = if d1[0] < sim.far_spawn_fraction {
         sim.far_spawn_std
     } else {
         sim.spawn_std

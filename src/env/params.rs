@@ -79,6 +79,16 @@ crate::gpu_shared! {
         pub delay_min: f32,
         /// Delay range, s.
         pub delay_max: f32,
+        /// Probability that an episode draws alpha and delay from the inner box.
+        pub inner_fraction: f32,
+        /// Inner box's alpha range.
+        pub inner_alpha_min: f32,
+        /// Inner box's alpha range.
+        pub inner_alpha_max: f32,
+        /// Inner box's delay range, s.
+        pub inner_delay_min: f32,
+        /// Inner box's delay range, s.
+        pub inner_delay_max: f32,
         /// Cumulative family probability: fixed.
         pub cdf_fixed: f32,
         /// Cumulative family probability: fixed + sinusoid.
@@ -136,8 +146,6 @@ crate::gpu_shared! {
         pub period_draw: u32,
         /// Padding to a multiple of 16 bytes.
         pub pad0: u32,
-        /// Padding to a multiple of 16 bytes.
-        pub pad1: u32,
     }
 }
 
@@ -221,6 +229,11 @@ impl SimParams {
             alpha_max: f(c.domain.alpha[1]),
             delay_min: f(c.domain.delay[0]),
             delay_max: f(c.domain.delay[1]),
+            inner_fraction: f(c.domain.inner_fraction),
+            inner_alpha_min: f(c.domain.inner_alpha[0]),
+            inner_alpha_max: f(c.domain.inner_alpha[1]),
+            inner_delay_min: f(c.domain.inner_delay[0]),
+            inner_delay_max: f(c.domain.inner_delay[1]),
             cdf_fixed: f(w.fixed / total),
             cdf_sinusoid: f((w.fixed + w.sinusoid) / total),
             amp_xy_min: f(c.target.amplitude_xy[0]),
@@ -258,7 +271,6 @@ impl SimParams {
                 PeriodDraw::LogUniform => period_draw::LOG_UNIFORM,
             },
             pad0: 0,
-            pad1: 0,
         }
     }
 

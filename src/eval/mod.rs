@@ -140,12 +140,13 @@ impl Trace {
 
 /// The config of one cell: the evaluation model, families, target speeds and amplitudes, spawn
 /// noise, lost distance and stop setting,
-/// alpha and the delay fixed, the start thrust `eval.start_thrust` (never randomised).
+/// alpha and the delay fixed (no inner box), the start thrust `eval.start_thrust` (never randomised).
 pub fn cell_config(base: &Config, alpha: f64, delay: f64) -> Config {
     let mut c = base.clone();
     c.fly_the_test_set();
     c.domain.alpha = [alpha, alpha];
     c.domain.delay = [delay, delay];
+    c.domain.inner_fraction = 0.0;
     c.task.episode_duration = base.eval.duration;
     if base.eval.start_thrust == StartThrust::Hover {
         c.dynamics.initial_thrust = base.dynamics.hover_thrust(alpha);
