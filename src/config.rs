@@ -867,13 +867,14 @@ impl Config {
 
         interval("domain.alpha", self.domain.alpha, 0.0, 10.0, false, "")?;
         let max_delay = CMD_BUF_LEN as f64 * d.sampling_time;
+        let delay_unit = " s (the command buffer holds CMD_BUF_LEN = 4 steps of t_s)";
         interval(
             "domain.delay",
             self.domain.delay,
             0.0,
             max_delay,
             true,
-            " s (the command buffer holds CMD_BUF_LEN = 4 steps of t_s)",
+            delay_unit,
         )?;
         non_negative("domain.inner_fraction", self.domain.inner_fraction, 1.0, "")?; // a probability
         interval(
@@ -890,7 +891,7 @@ impl Config {
             0.0,
             max_delay,
             true,
-            " s (the command buffer holds CMD_BUF_LEN = 4 steps of t_s)",
+            delay_unit,
         )?;
 
         let t = &self.task;

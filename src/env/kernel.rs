@@ -73,8 +73,12 @@ pub fn reset_env(sim: &SimParams, env: u32, episode: u32) -> (EnvState, EpisodeP
     let d1 = uniforms(k, Stream::Domain, 1);
     // The box of this episode's alpha and delay: the inner one with probability inner_fraction.
     let (alpha_min, alpha_max, delay_min, delay_max) = if d1[1] < sim.inner_fraction {
-        let i = (sim.inner_alpha_min, sim.inner_alpha_max);
-        (i.0, i.1, sim.inner_delay_min, sim.inner_delay_max)
+        (
+            sim.inner_alpha_min,
+            sim.inner_alpha_max,
+            sim.inner_delay_min,
+            sim.inner_delay_max,
+        )
     } else {
         (sim.alpha_min, sim.alpha_max, sim.delay_min, sim.delay_max)
     };
