@@ -285,6 +285,15 @@ fn noisy_error(env: u32, episode: u32, step: u32, e: vec3<f32>) -> vec3<f32> {
     return e + sim.noise_std * n.xyz;
 }
 
+// clip_reading: the actor's reading of a measurement, scaled down to norm error_clip (0: none).
+fn clip_reading(x: vec3<f32>) -> vec3<f32> {
+    let n = sqrt(dot(x, x));
+    if (sim.error_clip > 0.0 && n > sim.error_clip) {
+        return x * (sim.error_clip / n);
+    }
+    return x;
+}
+
 // ---- reward (src/env/reward.rs) ----
 
 struct RewardTerms {
@@ -567,7 +576,7 @@ struct Reset {
 fn env_reset(i: u32, episode: u32) -> Reset {
     let env = reset_env(i, episode);
     let obs = observe(env.ep, env.phys, 0u, vec3<f32>(0.0));
-    fill_history(i, noisy_error(i, episode, 0u, obs.e));
+    fill_history(i, clip_reading(noisy_error(i, episode, 0u, obs.e)));
     return Reset(env, obs);
 }
 
@@ -646,7 +655,8 @@ fn observe_step(i: u32, env: ptr<function, Env>, a: vec4<f32>) -> Stepped {
     let w = step_env(env, a);
     let obs = observe((*env).ep, (*env).phys, (*env).raw.step, w);
     let terms = reward(obs, a, (*env).raw.step);
-    (*env).raw.hist_head = push_history(i, (*env).raw.hist_head, noisy_error(i, (*env).raw.episode, (*env).raw.step, obs.e));
+    let reading = clip_reading(noisy_error(i, (*env).raw.episode, (*env).raw.step, obs.e));
+    (*env).raw.hist_head = push_history(i, (*env).raw.hist_head, reading);
     return Stepped(obs, terms);
 }
 

@@ -95,7 +95,7 @@ struct SimParams {
     thrust_washout_gain: f32,
     thrust_rate_mapping: u32,
     period_draw: u32,
-    pad0: u32,
+    error_clip: f32,
 }
 
 struct EnvState {

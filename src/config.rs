@@ -228,6 +228,11 @@ pub struct TaskConfig {
     /// washout that is zero in every steady state whatever the mass (ours, the default: 0.5 s).
     /// Without `observe_command` there is no observed thrust and it has no effect.
     pub thrust_washout: f64,
+    /// The actor's error readings e + w are scaled down to this norm where they exceed it, m,
+    /// direction kept: a target further away reads as one this far in its direction (absent
+    /// from a file: 0, no clip; the critic's errors are never clipped).
+    #[serde(default)]
+    pub error_clip: f64,
     /// How the thrust-rate action maps to N/s: the paper's absolute mapping or one scaled by
     /// the thrust ([`ThrustRateMapping`]; ours, the default: relative above hover).
     pub thrust_rate_mapping: ThrustRateMapping,
@@ -607,6 +612,7 @@ impl Default for Config {
                 history_len: 15,
                 observe_command: true,
                 thrust_washout: 0.5,
+                error_clip: 0.0,
                 thrust_rate_mapping: ThrustRateMapping::RelativeAboveHover,
                 noise_std: 0.003,
                 spawn_std: 0.1,
@@ -925,6 +931,7 @@ impl Config {
             ));
         }
         non_negative("task.thrust_washout", t.thrust_washout, 1e3, "s")?;
+        non_negative("task.error_clip", t.error_clip, 1e3, "m")?;
         non_negative("task.noise_std", t.noise_std, 10.0, "m")?;
         non_negative("task.spawn_std", t.spawn_std, 10.0, "m")?;
         non_negative("task.far_spawn_fraction", t.far_spawn_fraction, 1.0, "")?; // a probability: in [0, 1]

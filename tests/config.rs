@@ -504,3 +504,19 @@ fn evaluation_cells_draw_the_test_sets_amplitudes() {
     expect_err(|c| c.eval.amplitude_z = [0.0, 30.0], "eval.amplitude_z");
     expect_err(|c| c.eval.amplitude_xy = [30.0, 1.0], "eval.amplitude_xy");
 }
+
+/// A file without `task.error_clip` reads as no clip; a negative or non-finite clip is refused
+/// by name.
+#[test]
+fn a_file_without_error_clip_reads_as_no_clip() {
+    let mut c = Config::default();
+    c.task.error_clip = 3.0;
+    let text = toml::to_string(&c).unwrap();
+    let parsed = Config::from_toml_str(&without_keys(&text, "error_clip")).unwrap();
+    assert_eq!(parsed.task.error_clip, 0.0);
+    expect_err(
+        |c| c.task.error_clip = -1.0,
+        "task.error_clip = -1: must be in [0, 1000] m",
+    );
+    expect_err(|c| c.task.error_clip = f64::NAN, "task.error_clip");
+}

@@ -232,6 +232,13 @@ fn one_step_agrees_with_the_papers_absolute_thrust_rate() {
     one_step_agrees(&c);
 }
 
+#[test]
+fn one_step_agrees_with_the_error_readings_clipped() {
+    let mut c = Config::default();
+    c.task.error_clip = 0.5; // below many of the random-action errors
+    one_step_agrees(&c);
+}
+
 fn one_step_agrees(c: &Config) {
     let Some(ctx) = context() else { return };
     let n = 2048;

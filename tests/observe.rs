@@ -230,3 +230,58 @@ fn final_observation_is_reported_separately_across_auto_reset() {
         assert_eq!(&out.critic(i)[3..6], &[0.0; 3]);
     }
 }
+
+/// With `task.error_clip = r` every history entry is the unclipped run's entry, scaled down to
+/// norm r where it is longer (direction kept); the states and the critic's errors are the
+/// unclipped run's, since the clip is the actor's sensor alone.
+#[test]
+fn error_readings_longer_than_the_clip_are_scaled_to_it_direction_kept() {
+    let mut c = Config::default();
+    c.task.observe_command = false; // the observation is the history alone
+    c.task.far_spawn_fraction = 1.0;
+    c.task.far_spawn_std = 3.0; // targets from ~0.5 to ~8 m away: both sides of the clip
+    let mut clipped = c.clone();
+    clipped.task.error_clip = 2.0;
+    let n = 32;
+    let mut plain_env = CpuEnv::new(&c, n, Some(1)).unwrap();
+    let mut clip_env = CpuEnv::new(&clipped, n, Some(1)).unwrap();
+    let (mut po, mut co) = (
+        StepOut::new(n, plain_env.sim()),
+        StepOut::new(n, clip_env.sim()),
+    );
+    plain_env.reset(5, &mut po).unwrap();
+    clip_env.reset(5, &mut co).unwrap();
+    let (mut longer, mut shorter) = compare_clipped(&po, &co, 2.0);
+    for a in wobble_actions(20, 0.2) {
+        let batch: Vec<f32> = (0..n).flat_map(|_| a).collect();
+        plain_env.step(&batch, &mut po).unwrap();
+        clip_env.step(&batch, &mut co).unwrap();
+        assert_eq!(clip_env.states, plain_env.states);
+        assert_eq!(co.critic_obs, po.critic_obs);
+        let (l, s) = compare_clipped(&po, &co, 2.0);
+        (longer, shorter) = (longer + l, shorter + s);
+    }
+    assert!(longer > 0 && shorter > 0, "{longer} clipped, {shorter} not");
+}
+
+/// Check every entry of the clipped observations `co` against the unclipped `po` at clip `r`;
+/// how many were longer than `r` and how many not.
+fn compare_clipped(po: &StepOut, co: &StepOut, r: f32) -> (usize, usize) {
+    let (mut longer, mut shorter) = (0, 0);
+    for (p, q) in po.actor_obs.chunks(3).zip(co.actor_obs.chunks(3)) {
+        let len = p.iter().map(|x| x * x).sum::<f32>().sqrt();
+        if len > r {
+            longer += 1;
+            for j in 0..3 {
+                assert!(
+                    (q[j] - p[j] * r / len).abs() <= 1e-6 * len,
+                    "{q:?} vs {p:?}"
+                );
+            }
+        } else {
+            shorter += 1;
+            assert_eq!(p, q);
+        }
+    }
+    (longer, shorter)
+}

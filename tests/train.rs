@@ -1228,3 +1228,41 @@ fn a_resident_device_run_stores_what_the_host_stores_and_resumes_exactly() {
     assert_same(&x.obs, &y.obs, "the resumed run's replay");
     assert_eq!(x.flags, y.flags);
 }
+
+/// The error clip is the policy's own sensor: it is recorded in the file and applied whatever
+/// the evaluating config says; a file from before the clip has none, and a bad one is refused.
+#[test]
+fn an_error_clip_travels_with_the_policy() {
+    use mavtrack::env::SimParams;
+    use mavtrack::sac::policy::PolicyMeta;
+    let mut c = Config::default();
+    c.task.error_clip = 3.0;
+    let sim = SimParams::from_config(&c);
+    let p = Policy::new(
+        random_actor(sim.actor_obs_dim()),
+        &sim,
+        [0.25, 0.25, 0.25, 1.0],
+        Default::default(),
+    );
+    let out = dir("error_clip");
+    std::fs::create_dir_all(&out).unwrap();
+    p.save(&out.join("p.safetensors")).unwrap();
+    let loaded = Policy::load(&out.join("p.safetensors")).unwrap();
+    assert_eq!(loaded.meta.error_clip, 3.0);
+    let fitted = loaded.fitted_sim(&Config::default()).unwrap();
+    assert_eq!(
+        fitted.error_clip, 3.0,
+        "the policy's clip, not the config's 0"
+    );
+    let mut json = serde_json::to_value(&loaded.meta).unwrap();
+    json.as_object_mut().unwrap().remove("error_clip");
+    let old: PolicyMeta = serde_json::from_value(json).unwrap();
+    assert_eq!(old.error_clip, 0.0);
+    let mut bad = loaded.meta.clone();
+    bad.error_clip = -1.0;
+    let err = bad.validate().unwrap_err().to_string();
+    assert!(
+        err.contains("error_clip = -1: must be in [0, 1000]"),
+        "{err}"
+    );
+}

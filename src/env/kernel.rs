@@ -4,7 +4,7 @@
 //!
 //! | index | actor observation (3 H values, then 5 with `observe_command`) |
 //! |-------|--------------------------------------------------|
-//! | 3 j .. 3 j + 3 | e + w of step k - H + 1 + j (oldest first) |
+//! | 3 j .. 3 j + 3 | e + w of step k - H + 1 + j (oldest first), its norm clipped to `error_clip` |
 //! | 3 H            | f / (m0 g) - 1, or (f - f_lp) / (m0 g) with `thrust_washout` (only with `observe_command`) |
 //! | 3 H + 1 .. 3 H + 5 | u(k - 1) / saturation (only with `observe_command`) |
 //!
@@ -24,7 +24,7 @@
 
 use super::dynamics::{action_to_command, advance};
 use super::observe::{
-    actor_observation, fill_history, noisy_error, observe, push_history, Observation,
+    actor_observation, clip_reading, fill_history, noisy_error, observe, push_history, Observation,
     CRITIC_OBS_DIM,
 };
 use super::params::{family, period_draw, SimParams};
@@ -222,10 +222,8 @@ pub fn env_reset(
     *slot.state = s;
     *slot.ep = p;
     let obs = observe(sim, slot.ep, slot.state, [0.0; 3]);
-    slot.state.hist_head = fill_history(
-        slot.hist,
-        noisy_error(sim, key(sim, env, episode, 0), obs.e),
-    );
+    let first = noisy_error(sim, key(sim, env, episode, 0), obs.e);
+    slot.state.hist_head = fill_history(slot.hist, clip_reading(sim, first));
     actor_observation(sim, slot.hist, slot.state, actor_obs);
     critic_obs.copy_from_slice(&obs.critic);
 }
@@ -235,7 +233,7 @@ pub fn env_reset(
 pub struct Stepped {
     /// The noise-free observation of the state reached (y, e, y', the critic's o_c).
     pub obs: Observation,
-    /// The noisy error e + w pushed into the history (what a sensor reported).
+    /// The noisy error e + w (what a sensor reported; the history holds its clipped reading).
     pub noisy_error: Vec3,
     /// The reward terms and the termination flags of the state reached.
     pub terms: RewardTerms,
@@ -258,7 +256,7 @@ pub fn observe_step(
     let state = &mut *slot.state;
     *state = next;
     let noisy = noisy_error(sim, key(sim, env, state.episode, state.step), obs.e);
-    state.hist_head = push_history(slot.hist, state.hist_head, noisy);
+    state.hist_head = push_history(slot.hist, state.hist_head, clip_reading(sim, noisy));
     actor_observation(sim, slot.hist, state, actor_obs);
     Stepped {
         obs,

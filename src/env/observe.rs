@@ -7,7 +7,7 @@ use super::dynamics::acceleration;
 use super::params::SimParams;
 use super::state::{EnvState, EpisodeParams};
 use super::target::target_at;
-use crate::math::{cross, rotate_inv, scale, sub, Vec3};
+use crate::math::{cross, norm, rotate_inv, scale, sub, Vec3};
 use crate::rng::{normals, RngKey, Stream};
 
 /// Width of the critic observation o_c.
@@ -58,6 +58,18 @@ pub fn noisy_error(sim: &SimParams, key: RngKey, e: Vec3) -> Vec3 {
         e[1] + sim.noise_std * n[1],
         e[2] + sim.noise_std * n[2],
     ]
+}
+
+/// The actor's reading of a measurement `x` (e + w): `x` scaled down to norm
+/// `sim.error_clip` where it is longer, its direction kept; `x` itself with no clip (0).
+#[inline]
+pub fn clip_reading(sim: &SimParams, x: Vec3) -> Vec3 {
+    let n = norm(x);
+    if sim.error_clip > 0.0 && n > sim.error_clip {
+        scale(x, sim.error_clip / n)
+    } else {
+        x
+    }
 }
 
 /// The history is a ring of H entries of 3 values; `head` is the slot of the oldest entry.

@@ -144,8 +144,8 @@ crate::gpu_shared! {
         pub thrust_rate_mapping: u32,
         /// How k is drawn from [k_min, k_max]: a [`period_draw`] code (`target.period_draw`).
         pub period_draw: u32,
-        /// Padding to a multiple of 16 bytes.
-        pub pad0: u32,
+        /// Norm the actor's error readings are clipped to, m (`task.error_clip`; 0: no clip).
+        pub error_clip: f32,
     }
 }
 
@@ -270,7 +270,7 @@ impl SimParams {
                 PeriodDraw::Uniform => period_draw::UNIFORM,
                 PeriodDraw::LogUniform => period_draw::LOG_UNIFORM,
             },
-            pad0: 0,
+            error_clip: f(c.task.error_clip),
         }
     }
 

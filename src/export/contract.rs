@@ -140,6 +140,12 @@ pub fn describe(policy: &Policy) -> Vec<String> {
             m.history_len
         ),
     ];
+    if m.error_clip > 0.0 {
+        lines.push(format!(
+            "Each measurement longer than {} m is scaled down to that norm, its direction kept, before it enters the history.",
+            m.error_clip
+        ));
+    }
     if !washout.is_empty() {
         lines.push(washout);
     }

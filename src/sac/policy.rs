@@ -91,6 +91,10 @@ pub struct PolicyMeta {
     /// The observed thrust's low-pass gain per step (`SimParams::thrust_washout_gain`; 0: no
     /// washout).
     pub thrust_washout_gain: f32,
+    /// The norm each error reading in the history is clipped to, m (`SimParams::error_clip`;
+    /// 0, and absent from older files: no clip).
+    #[serde(default)]
+    pub error_clip: f32,
     /// [`ACTION_LAYOUT`] or [`ACTION_LAYOUT_RELATIVE_ABOVE_HOVER`]:
     /// the training environment's.
     pub action_layout: String,
@@ -167,6 +171,7 @@ impl PolicyMeta {
             0.999_999,
             false,
         )?;
+        in_range("error_clip", self.error_clip, 0.0, 1e3, false)?;
         for (i, v) in self.set_point.iter().enumerate() {
             in_range(&format!("set_point[{i}]"), *v, -100.0, 100.0, false)?;
         }
@@ -232,6 +237,7 @@ impl Policy {
             format_version: POLICY_FORMAT_VERSION,
             obs_layout: obs_layout(sim).into(),
             thrust_washout_gain: sim.thrust_washout_gain,
+            error_clip: sim.error_clip,
             action_layout: action_layout(sim).into(),
             history_len: sim.history_len,
             sampling_time: sim.ts,
@@ -314,12 +320,13 @@ impl Policy {
     }
 
     /// Give `sim` the sensor set and the action mapping this policy was trained with: whether
-    /// the actor observes its command state, the thrust washout, and how its thrust-rate action
+    /// the actor observes its command state, the thrust washout, the error clip, and how its thrust-rate action
     /// maps to N/s (an unknown layout leaves the mapping for [`Self::check_compatible`] to
     /// refuse). The plant's parameters stay as they are.
     pub fn fit_sensors(&self, sim: &mut SimParams) {
         sim.observe_command = u32::from(self.observes_command());
         sim.thrust_washout_gain = self.meta.thrust_washout_gain;
+        sim.error_clip = self.meta.error_clip;
         if let Some(code) = self.thrust_rate_mapping() {
             sim.thrust_rate_mapping = code;
         }
