@@ -114,6 +114,15 @@ fn the_c_header_documents_the_contract() {
     assert!(h.contains("measurement noise std 0.003 m") && h.contains("every 0.05 s"));
     let s = export::c::source(&p);
     assert!(!s.contains("malloc") && s.contains("tanhf("));
+    // The error clip: a macro, and a contract line only where there is one.
+    let clip = p.meta.error_clip;
+    assert!(h.contains(&format!("#define MAVTRACK_POLICY_ERROR_CLIP_M {clip:?}f\n")));
+    let mut clipped = p.clone();
+    clipped.meta.error_clip = 2.5;
+    let hc = export::c::header(&clipped);
+    assert!(hc.contains("#define MAVTRACK_POLICY_ERROR_CLIP_M 2.5f\n"));
+    assert!(hc.contains("longer than 2.5 m is scaled down to that norm"));
+    assert_eq!(h.contains("is scaled down to that norm"), clip > 0.0);
 }
 
 #[test]

@@ -63,6 +63,7 @@ pub fn header(policy: &Policy) -> String {
 #define MAVTRACK_POLICY_ACT_DIM {ACT}
 #define MAVTRACK_POLICY_HISTORY_LEN {hist}
 #define MAVTRACK_POLICY_SAMPLING_TIME_S {ts}
+#define MAVTRACK_POLICY_ERROR_CLIP_M {clip}
 #define MAVTRACK_POLICY_MAX_BODY_RATE {wmax}
 #define MAVTRACK_POLICY_MAX_THRUST_RATE {lmax}
 #define MAVTRACK_POLICY_NOMINAL_HOVER_THRUST {hover}
@@ -88,6 +89,7 @@ void mavtrack_policy_command(const float *action, float thrust, float *command);
         obs = policy.actor.input_dim(),
         hist = m.history_len,
         ts = lit(m.sampling_time),
+        clip = lit(m.error_clip),
         wmax = lit(m.max_body_rate),
         lmax = lit(m.max_thrust_rate),
         hover = lit(m.nominal_hover_thrust),
