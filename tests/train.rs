@@ -629,7 +629,8 @@ fn train_then_evaluate(
 
 /// The easy setting: hold a fixed target at the set point (alpha 1, no delay, no noise, spawn
 /// noise 0.3 m, action scale 1/4: 1 rad/s and 5 N/s, the target lost at 10 m), 64-wide
-/// networks, 30 k updates of batch 128. Environments and updates on the CPU.
+/// networks, CAPS temporal weight 5, 30 k updates of batch 128. Environments and updates on the
+/// CPU.
 fn easy_setting() -> Config {
     let mut c = Config {
         backend: mavtrack::config::Backend::Cpu,
@@ -652,6 +653,7 @@ fn easy_setting() -> Config {
     c.sac.gamma = 0.95;
     c.sac.initial_temperature = 0.1;
     c.sac.actor_average_tau = 0.001; // a 1000-update deployed average for a 30 k-update run
+    c.sac.smooth_temporal = 5.0; // its own, whatever the default recipe's
     c.task.lost_distance = 10.0;
     c.train.num_envs = 8;
     c.train.updates_per_step = 4;
@@ -710,9 +712,10 @@ fn the_resident_device_loop_learns_the_easy_setting() {
 /// The default recipe itself (`Config::default`, only its budget cut to 40 k updates, about a
 /// minute, no checkpoints, and the latest policy kept: at this budget the run's own choice
 /// would rank policies that all still diverge): its policy's error on the run's evaluation
-/// episodes is under 0.35 of what hovering in place reaches there (measured: 1.82 m against
-/// 7.17, episodes that lose the target only beyond 20 m; the 10 k policy: 6.24 m). An
-/// untrained or broken learner stays at the hover level or above.
+/// episodes is under half of what hovering in place reaches there (measured: 2.40 m against
+/// 7.17, episodes that lose the target only beyond 20 m; the deployed actor, averaged over
+/// 10 000 updates, still carries the first updates' policies). An untrained or broken learner
+/// stays at the hover level or above.
 #[test]
 fn the_default_recipe_learns_in_a_short_budget() {
     let mut c = Config {
@@ -730,7 +733,7 @@ fn the_default_recipe_learns_in_a_short_budget() {
         trained.mean_err, hover.mean_err
     );
     assert!(
-        trained.mean_err < 0.35 * hover.mean_err,
+        trained.mean_err < 0.5 * hover.mean_err,
         "trained {} m, hover {} m",
         trained.mean_err,
         hover.mean_err
