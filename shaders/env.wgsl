@@ -287,8 +287,11 @@ fn noisy_error(env: u32, episode: u32, step: u32, e: vec3<f32>) -> vec3<f32> {
 
 // clip_reading: the actor's reading of a measurement, scaled down to norm error_clip (0: none).
 fn clip_reading(x: vec3<f32>) -> vec3<f32> {
+    if (sim.error_clip == 0.0) {
+        return x;
+    }
     let n = sqrt(dot(x, x));
-    if (sim.error_clip > 0.0 && n > sim.error_clip) {
+    if (n > sim.error_clip) {
         return x * (sim.error_clip / n);
     }
     return x;

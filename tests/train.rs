@@ -387,6 +387,14 @@ fn a_policy_is_evaluated_with_the_observation_it_was_trained_with() {
     }
 }
 
+/// `p` written to a fresh directory `name` and read back.
+fn saved_and_loaded(p: &Policy, name: &str) -> Policy {
+    let out = dir(name);
+    std::fs::create_dir_all(&out).unwrap();
+    p.save(&out.join("p.safetensors")).unwrap();
+    Policy::load(&out.join("p.safetensors")).unwrap()
+}
+
 /// An untrained actor with `inputs` inputs, 16 and 8 (the head) units, deterministic weights.
 fn random_actor(inputs: usize) -> mavtrack::nn::Mlp {
     let mut x = 0.37f32;
@@ -440,16 +448,7 @@ fn a_trimmed_policy_is_zero_at_equilibrium_and_otherwise_unchanged() {
             trim[j % 4]
         );
     }
-    let out = dir("trim");
-    std::fs::create_dir_all(&out).unwrap();
-    t.save(&out.join("t.safetensors")).unwrap();
-    assert_eq!(
-        Policy::load(&out.join("t.safetensors"))
-            .unwrap()
-            .meta
-            .action_trim,
-        trim
-    );
+    assert_eq!(saved_and_loaded(&t, "trim").meta.action_trim, trim);
     assert_eq!(p.meta.action_trim, [0.0; 4], "trimming makes a copy");
     // The paper's layout can be trimmed; the absolute thrust cannot.
     let mut paper = Config::default();
@@ -499,10 +498,7 @@ fn a_thrust_washout_travels_with_the_policy_and_is_checked() {
         [0.25, 0.25, 0.25, 1.0],
         Default::default(),
     );
-    let out = dir("washout");
-    std::fs::create_dir_all(&out).unwrap();
-    p.save(&out.join("p.safetensors")).unwrap();
-    let loaded = Policy::load(&out.join("p.safetensors")).unwrap();
+    let loaded = saved_and_loaded(&p, "washout");
     assert_eq!(loaded.meta.obs_layout, OBS_LAYOUT_COMMAND_WASHOUT);
     assert_eq!(loaded.meta.thrust_washout_gain, sim.thrust_washout_gain);
     assert!(loaded.observes_command() && sim.thrust_washout_gain > 0.0);
@@ -1247,10 +1243,7 @@ fn an_error_clip_travels_with_the_policy() {
         [0.25, 0.25, 0.25, 1.0],
         Default::default(),
     );
-    let out = dir("error_clip");
-    std::fs::create_dir_all(&out).unwrap();
-    p.save(&out.join("p.safetensors")).unwrap();
-    let loaded = Policy::load(&out.join("p.safetensors")).unwrap();
+    let loaded = saved_and_loaded(&p, "error_clip");
     assert_eq!(loaded.meta.error_clip, 3.0);
     let fitted = loaded.fitted_sim(&Config::default()).unwrap();
     assert_eq!(

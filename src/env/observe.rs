@@ -64,8 +64,11 @@ pub fn noisy_error(sim: &SimParams, key: RngKey, e: Vec3) -> Vec3 {
 /// `sim.error_clip` where it is longer, its direction kept; `x` itself with no clip (0).
 #[inline]
 pub fn clip_reading(sim: &SimParams, x: Vec3) -> Vec3 {
+    if sim.error_clip == 0.0 {
+        return x; // no clip: no norm on the step's path
+    }
     let n = norm(x);
-    if sim.error_clip > 0.0 && n > sim.error_clip {
+    if n > sim.error_clip {
         scale(x, sim.error_clip / n)
     } else {
         x
