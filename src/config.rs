@@ -367,6 +367,11 @@ pub struct SacConfig {
     /// The critics also read the command state of the actor observation (f and u(k-1), exact
     /// values): input `[o_c, f / (m0 g) - 1, u(k-1), u]` (ours). Needs `task.observe_command`.
     pub critic_observes_command: bool,
+    /// The critics' hidden layers normalised per row before each ReLU, without gain or bias
+    /// (ours; Ba et al. 2016; [`crate::nn::Mlp::layer_norm`]). The actor and the policy file are
+    /// unchanged. Files without the key read it as false.
+    #[serde(default)]
+    pub critic_layer_norm: bool,
 }
 
 /// Training-loop settings the paper leaves open.
@@ -665,6 +670,7 @@ impl Default for Config {
                 smooth_spatial_std: 0.01,
                 smooth_rows: 64,
                 critic_observes_command: true,
+                critic_layer_norm: false,
             },
             train: TrainConfig {
                 num_envs: 64,
@@ -1113,6 +1119,13 @@ impl Config {
                 "sac.n_step",
                 a.n_step,
                 "1 with train.learner = \"device\" (its minibatch is gathered on the device, one step each)",
+            ));
+        }
+        if a.critic_layer_norm && tr.learner == Learner::Device {
+            return Err(bad(
+                "sac.critic_layer_norm",
+                true,
+                "false with train.learner = \"device\" (its kernels have no layer normalisation)",
             ));
         }
         if a.learning_rate_final != 1.0 && tr.learner == Learner::Device {

@@ -240,6 +240,13 @@ fn every_validation_error_names_field_value_and_range() {
         },
         "sac.learning_rate_final",
     );
+    expect_err(
+        |c| {
+            c.sac.critic_layer_norm = true;
+            c.train.learner = mavtrack::config::Learner::Device;
+        },
+        "sac.critic_layer_norm",
+    );
     expect_err(|c| c.sac.n_step = 0, "sac.n_step");
     expect_err(
         |c| {
@@ -503,6 +510,17 @@ fn evaluation_cells_draw_the_test_sets_amplitudes() {
     assert_eq!(parsed, Config::default());
     expect_err(|c| c.eval.amplitude_z = [0.0, 30.0], "eval.amplitude_z");
     expect_err(|c| c.eval.amplitude_xy = [30.0, 1.0], "eval.amplitude_xy");
+}
+
+/// A file without `sac.critic_layer_norm` reads as plain critics.
+#[test]
+fn a_file_without_critic_layer_norm_reads_as_plain_critics() {
+    let mut c = Config::default();
+    c.sac.critic_layer_norm = true;
+    let text = toml::to_string(&c).unwrap();
+    assert!(Config::from_toml_str(&text).unwrap().sac.critic_layer_norm);
+    let parsed = Config::from_toml_str(&without_keys(&text, "critic_layer_norm")).unwrap();
+    assert!(!parsed.sac.critic_layer_norm);
 }
 
 /// A file without `task.error_clip` reads as no clip; a negative or non-finite clip is refused

@@ -45,24 +45,12 @@ fn mlp_gradients_equal_dfdx() {
     let dev: Cpu = Default::default();
     type Net = (Linear<I, H>, ReLU, Linear<H, H>, ReLU, Linear<H, O>);
     let mut net = dev.build_module::<Net, f32>();
-    let transpose = |l: usize| {
-        let (w, _) = mlp.layer_offsets(l);
-        let (i, o) = (mlp.sizes[l], mlp.sizes[l + 1]);
-        (0..o)
-            .flat_map(|r| (0..i).map(move |k| (r, k)))
-            .map(|(r, k)| mlp.params[w + k * o + r])
-            .collect::<Vec<f32>>()
-    };
-    let bias = |l: usize| {
-        let (_, b) = mlp.layer_offsets(l);
-        mlp.params[b..b + mlp.sizes[l + 1]].to_vec()
-    };
-    net.0.weight.copy_from(&transpose(0));
-    net.0.bias.copy_from(&bias(0));
-    net.2.weight.copy_from(&transpose(1));
-    net.2.bias.copy_from(&bias(1));
-    net.4.weight.copy_from(&transpose(2));
-    net.4.bias.copy_from(&bias(2));
+    net.0.weight.copy_from(&weight_out_in(&mlp, &mlp.params, 0));
+    net.0.bias.copy_from(&bias_of(&mlp, &mlp.params, 0));
+    net.2.weight.copy_from(&weight_out_in(&mlp, &mlp.params, 1));
+    net.2.bias.copy_from(&bias_of(&mlp, &mlp.params, 1));
+    net.4.weight.copy_from(&weight_out_in(&mlp, &mlp.params, 2));
+    net.4.bias.copy_from(&bias_of(&mlp, &mlp.params, 2));
     let xt: Tensor<Rank2<B, I>, f32, _> = dev.tensor_from_vec(x.clone(), (Const::<B>, Const::<I>));
     let ct: Tensor<Rank2<B, O>, f32, _> = dev.tensor_from_vec(c.clone(), (Const::<B>, Const::<O>));
     let xg = xt.clone().leaky_traced();
@@ -93,34 +81,102 @@ fn mlp_gradients_equal_dfdx() {
     for (a, b) in out.iter().zip(&y_vals) {
         assert!(close(*a, *b, 1e-5, 1e-6), "forward {a} vs dfdx {b}");
     }
-    let check = |ours: &[f32], theirs: Vec<f32>, what: &str| {
-        assert_eq!(ours.len(), theirs.len());
-        for (k, (a, b)) in ours.iter().zip(&theirs).enumerate() {
-            assert!(
-                close(*a, *b, 1e-5, 1e-6),
-                "{what}[{k}]: ours {a} vs dfdx {b}"
-            );
-        }
-    };
-    let ours_w = |l: usize| {
-        let (w, _) = mlp.layer_offsets(l);
-        let (i, o) = (mlp.sizes[l], mlp.sizes[l + 1]);
-        (0..o)
-            .flat_map(|r| (0..i).map(move |k| (r, k)))
-            .map(|(r, k)| grad[w + k * o + r])
-            .collect::<Vec<f32>>()
-    };
-    let ours_b = |l: usize| {
-        let (_, b) = mlp.layer_offsets(l);
-        grad[b..b + mlp.sizes[l + 1]].to_vec()
-    };
-    check(&ours_w(0), g.get(&net.0.weight).as_vec(), "dW0");
-    check(&ours_b(0), g.get(&net.0.bias).as_vec(), "db0");
-    check(&ours_w(1), g.get(&net.2.weight).as_vec(), "dW1");
-    check(&ours_b(1), g.get(&net.2.bias).as_vec(), "db1");
-    check(&ours_w(2), g.get(&net.4.weight).as_vec(), "dW2");
-    check(&ours_b(2), g.get(&net.4.bias).as_vec(), "db2");
-    check(&d_x, g.get(&xt).as_vec(), "dx");
+    let w = |l| weight_out_in(&mlp, &grad, l);
+    let b = |l| bias_of(&mlp, &grad, l);
+    equal_to_dfdx(&w(0), g.get(&net.0.weight).as_vec(), "dW0");
+    equal_to_dfdx(&b(0), g.get(&net.0.bias).as_vec(), "db0");
+    equal_to_dfdx(&w(1), g.get(&net.2.weight).as_vec(), "dW1");
+    equal_to_dfdx(&b(1), g.get(&net.2.bias).as_vec(), "db1");
+    equal_to_dfdx(&w(2), g.get(&net.4.weight).as_vec(), "dW2");
+    equal_to_dfdx(&b(2), g.get(&net.4.bias).as_vec(), "db2");
+    equal_to_dfdx(&d_x, g.get(&xt).as_vec(), "dx");
+}
+
+/// `sac.critic_layer_norm`: the hidden layers normalised before the ReLU equal dfdx's
+/// `LayerNorm1D` at its initial gain 1 and bias 0, forward and backward.
+#[test]
+fn layer_normalised_mlp_gradients_equal_dfdx() {
+    let mut rng = CounterRng::new(4, 1);
+    let mut u = || rng.uniform();
+    let mlp = Mlp::new(&[I, H, H, O], &mut u).with_layer_norm(true);
+    let mut rng = CounterRng::new(4, 2);
+    let x = rng_vec(&mut rng, B * I, 1.0);
+    let c = rng_vec(&mut rng, B * O, 1.0);
+    let mut ws = Activations::default();
+    let out = mlp.forward(&x, B, &mut ws).to_vec();
+    let mut grad = vec![0.0; mlp.params.len()];
+    let mut d_x = vec![0.0; B * I];
+    mlp.backward(&mut ws, &c, Some(&mut grad), Some(&mut d_x));
+    // Without the normalisation the output differs: the test sees the layers.
+    let mut plain_ws = Activations::default();
+    let plain = mlp.clone().with_layer_norm(false);
+    let plain_out = plain.forward(&x, B, &mut plain_ws);
+    assert!(out
+        .iter()
+        .zip(plain_out)
+        .any(|(a, b)| !close(*a, *b, 1e-3, 1e-4)));
+
+    let dev: Cpu = Default::default();
+    type Net = (
+        (Linear<I, H>, LayerNorm1D<H>, ReLU),
+        (Linear<H, H>, LayerNorm1D<H>, ReLU),
+        Linear<H, O>,
+    );
+    let mut net = dev.build_module::<Net, f32>();
+    net.0
+         .0
+        .weight
+        .copy_from(&weight_out_in(&mlp, &mlp.params, 0));
+    net.0 .0.bias.copy_from(&bias_of(&mlp, &mlp.params, 0));
+    net.1
+         .0
+        .weight
+        .copy_from(&weight_out_in(&mlp, &mlp.params, 1));
+    net.1 .0.bias.copy_from(&bias_of(&mlp, &mlp.params, 1));
+    net.2.weight.copy_from(&weight_out_in(&mlp, &mlp.params, 2));
+    net.2.bias.copy_from(&bias_of(&mlp, &mlp.params, 2));
+    assert_eq!(net.0 .1.epsilon as f32, mavtrack::nn::LAYER_NORM_EPS);
+    let xt: Tensor<Rank2<B, I>, f32, _> = dev.tensor_from_vec(x.clone(), (Const::<B>, Const::<I>));
+    let ct: Tensor<Rank2<B, O>, f32, _> = dev.tensor_from_vec(c.clone(), (Const::<B>, Const::<O>));
+    let y = net.forward(xt.clone().leaky_traced());
+    equal_to_dfdx(&out, y.as_vec(), "out");
+    let g = (y * ct).sum().backward();
+    let w = |l| weight_out_in(&mlp, &grad, l);
+    let b = |l| bias_of(&mlp, &grad, l);
+    equal_to_dfdx(&w(0), g.get(&net.0 .0.weight).as_vec(), "dW0");
+    equal_to_dfdx(&b(0), g.get(&net.0 .0.bias).as_vec(), "db0");
+    equal_to_dfdx(&w(1), g.get(&net.1 .0.weight).as_vec(), "dW1");
+    equal_to_dfdx(&b(1), g.get(&net.1 .0.bias).as_vec(), "db1");
+    equal_to_dfdx(&w(2), g.get(&net.2.weight).as_vec(), "dW2");
+    equal_to_dfdx(&b(2), g.get(&net.2.bias).as_vec(), "db2");
+    equal_to_dfdx(&d_x, g.get(&xt).as_vec(), "dx");
+}
+
+/// Layer `l`'s weights of the flat vector `v` (laid out as `mlp.params`) as dfdx stores
+/// them, `[out, in]` (ours is `[in, out]`).
+fn weight_out_in(mlp: &Mlp, v: &[f32], l: usize) -> Vec<f32> {
+    let (w, _) = mlp.layer_offsets(l);
+    let (i, o) = (mlp.sizes[l], mlp.sizes[l + 1]);
+    (0..o)
+        .flat_map(|r| (0..i).map(move |k| (r, k)))
+        .map(|(r, k)| v[w + k * o + r])
+        .collect()
+}
+
+/// Layer `l`'s biases of the flat vector `v`.
+fn bias_of(mlp: &Mlp, v: &[f32], l: usize) -> Vec<f32> {
+    let (_, b) = mlp.layer_offsets(l);
+    v[b..b + mlp.sizes[l + 1]].to_vec()
+}
+
+fn equal_to_dfdx(ours: &[f32], theirs: Vec<f32>, what: &str) {
+    assert_eq!(ours.len(), theirs.len());
+    for (k, (a, b)) in ours.iter().zip(&theirs).enumerate() {
+        assert!(
+            close(*a, *b, 1e-5, 1e-6),
+            "{what}[{k}]: ours {a} vs dfdx {b}"
+        );
+    }
 }
 
 #[test]

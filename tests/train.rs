@@ -226,6 +226,19 @@ fn resumes_exactly(c: &Config, name: &str) -> PathBuf {
     straight
 }
 
+/// `sac.critic_layer_norm`: a run with normalised critics differs from a plain one, and a
+/// stopped and resumed run equals an uninterrupted one (the checkpoint's critics come back
+/// normalised).
+#[test]
+fn layer_normalised_critics_train_differently_and_resume_exactly() {
+    let mut c = tiny_config();
+    c.sac.critic_layer_norm = true;
+    let straight = resumes_exactly(&c, "layer-norm");
+    let plain = dir("layer-norm-plain");
+    train(&tiny_config(), &opts(&plain, false, None), &stop_flag()).unwrap();
+    assert_ne!(actor_params(&straight), actor_params(&plain));
+}
+
 /// `sac.n_step`: a run with three-step returns differs from a one-step one, and a stopped
 /// and resumed run equals an uninterrupted one (the returns are rebuilt from the replay).
 #[test]

@@ -11,7 +11,7 @@
 use super::GpuContext;
 use crate::nn::{Adam, Mlp};
 use crate::sac::squash::ACT;
-use anyhow::{anyhow, bail, Result};
+use anyhow::{anyhow, bail, ensure, Result};
 use bytemuck::{Pod, Zeroable};
 use wgpu::util::DeviceExt;
 
@@ -846,6 +846,10 @@ impl GpuMlp {
         batch: usize,
         opts: PassOptions,
     ) -> Result<Self> {
+        ensure!(
+            !mlp.layer_norm,
+            "the device learner has no layer normalisation (sac.critic_layer_norm = false)"
+        );
         let s = &mlp.sizes;
         let layers = mlp.num_layers();
         let widest = *s.iter().max().expect("an MLP has layers");

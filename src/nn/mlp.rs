@@ -3,6 +3,10 @@
 //!
 //! Parameters are one flat vector, layer by layer: `W_l` as `[in, out]` row-major, then `b_l`
 //! (`[out]`), so `z = h W + b`. The same layout will be mirrored by a WGSL learner.
+//!
+//! With [`Mlp::layer_norm`] each hidden layer normalises its pre-activation per row before the
+//! ReLU, `h = relu((z - mean z) / sqrt(var z + eps))` (Ba et al. 2016, without gain or bias,
+//! so the parameter layout is the same).
 
 use super::linalg::matmul;
 
@@ -13,7 +17,12 @@ pub struct Mlp {
     pub sizes: Vec<usize>,
     /// All weights and biases, see the module doc for the layout.
     pub params: Vec<f32>,
+    /// Hidden pre-activations normalised per row before the ReLU (no parameters).
+    pub layer_norm: bool,
 }
+
+/// The variance floor of the layer normalisation (PyTorch's and dfdx's default).
+pub const LAYER_NORM_EPS: f32 = 1e-5;
 
 /// Buffers of one forward pass, kept for the backward pass (reused across calls).
 #[derive(Clone, Debug, Default)]
@@ -24,6 +33,10 @@ pub struct Activations {
     pub h: Vec<Vec<f32>>,
     /// Network output `[batch, out]`.
     pub out: Vec<f32>,
+    /// With layer normalisation: `y[l]`, the normalised pre-activation of hidden layer `l`
+    /// (`[batch, out]`), and `inv_std[l]`, its rows' 1 / sqrt(var + eps).
+    y: Vec<Vec<f32>>,
+    inv_std: Vec<Vec<f32>>,
     d_a: Vec<f32>,
     d_b: Vec<f32>,
 }
@@ -45,7 +58,14 @@ impl Mlp {
         Mlp {
             sizes: sizes.to_vec(),
             params,
+            layer_norm: false,
         }
+    }
+
+    /// The same network with its hidden layers normalised (`on`) or not.
+    pub fn with_layer_norm(mut self, on: bool) -> Self {
+        self.layer_norm = on;
+        self
     }
 
     /// Number of linear layers.
@@ -82,6 +102,10 @@ impl Mlp {
         let layers = self.num_layers();
         ws.batch = batch;
         ws.h.resize(layers, Vec::new());
+        if self.layer_norm {
+            ws.y.resize(layers - 1, Vec::new());
+            ws.inv_std.resize(layers - 1, Vec::new());
+        }
         ws.h[0].clear();
         ws.h[0].extend_from_slice(x);
         for l in 0..layers {
@@ -108,6 +132,9 @@ impl Mlp {
                 true,
             );
             if l + 1 < layers {
+                if self.layer_norm {
+                    normalise_rows(&mut z, n_out, &mut ws.y[l], &mut ws.inv_std[l]);
+                }
                 z.iter_mut().for_each(|v| *v = v.max(0.0));
                 ws.h[l + 1] = z;
             } else {
@@ -181,6 +208,14 @@ impl Mlp {
                     for (g, &h) in d_prev.iter_mut().zip(&ws.h[l]) {
                         *g = if h > 0.0 { *g } else { 0.0 };
                     }
+                    if self.layer_norm {
+                        normalise_rows_backward(
+                            &mut d_prev,
+                            n_in,
+                            &ws.y[l - 1],
+                            &ws.inv_std[l - 1],
+                        );
+                    }
                 }
                 std::mem::swap(&mut d, &mut d_prev);
             }
@@ -196,6 +231,33 @@ impl Mlp {
     pub fn polyak_from(&mut self, src: &Mlp, tau: f32) {
         assert_eq!(self.sizes, src.sizes);
         polyak(&mut self.params, &src.params, tau);
+    }
+}
+
+/// Each `n`-wide row of `z` to `(z - mean) / sqrt(var + eps)` (biased variance), keeping the
+/// result in `y` and each row's `1 / sqrt(var + eps)` in `inv_std` for the backward pass.
+fn normalise_rows(z: &mut [f32], n: usize, y: &mut Vec<f32>, inv_std: &mut Vec<f32>) {
+    inv_std.clear();
+    for row in z.chunks_exact_mut(n) {
+        let mean = row.iter().sum::<f32>() / n as f32;
+        let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n as f32;
+        let s = 1.0 / (var + LAYER_NORM_EPS).sqrt();
+        row.iter_mut().for_each(|v| *v = (*v - mean) * s);
+        inv_std.push(s);
+    }
+    y.clear();
+    y.extend_from_slice(z);
+}
+
+/// The gradient `g = dL/dy` of each row, in place, to `dL/dz` through [`normalise_rows`]:
+/// `dz = s (g - mean g - y mean(g y))`.
+fn normalise_rows_backward(g: &mut [f32], n: usize, y: &[f32], inv_std: &[f32]) {
+    for ((g, y), &s) in g.chunks_exact_mut(n).zip(y.chunks_exact(n)).zip(inv_std) {
+        let mean_g = g.iter().sum::<f32>() / n as f32;
+        let mean_gy = g.iter().zip(y).map(|(g, y)| g * y).sum::<f32>() / n as f32;
+        g.iter_mut()
+            .zip(y)
+            .for_each(|(g, y)| *g = s * (*g - mean_g - y * mean_gy));
     }
 }
 

@@ -5,4 +5,4 @@ pub mod linalg;
 pub mod mlp;
 
 pub use adam::Adam;
-pub use mlp::{Activations, Mlp};
+pub use mlp::{Activations, Mlp, LAYER_NORM_EPS};

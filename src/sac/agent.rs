@@ -422,8 +422,8 @@ impl Sac {
         for j in 0..ACT {
             actor.params[b + ACT + j] = cfg.initial_log_std as f32;
         }
-        let q1 = Mlp::new(&critic_sizes, &mut uniform);
-        let q2 = Mlp::new(&critic_sizes, &mut uniform);
+        let q1 = Mlp::new(&critic_sizes, &mut uniform).with_layer_norm(cfg.critic_layer_norm);
+        let q2 = Mlp::new(&critic_sizes, &mut uniform).with_layer_norm(cfg.critic_layer_norm);
         let lr = cfg.learning_rate as f32;
         Sac {
             hyper: SacHyper {

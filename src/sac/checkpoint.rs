@@ -184,6 +184,7 @@ impl LoadedTensors {
         Ok(Mlp {
             sizes: sizes.to_vec(),
             params,
+            layer_norm: false,
         })
     }
 }
@@ -237,11 +238,12 @@ pub fn load_sac(t: &LoadedTensors, sac: &mut Sac) -> Result<()> {
     sac.actor_avg = t.mlp("actor_avg", &sac.actor.sizes.clone())?;
     sac.actor_opt = load_adam(t, "actor", sac.actor.params.len(), lr, get("actor")?)?;
     for (name, c) in [("q1", &mut sac.q1), ("q2", &mut sac.q2)] {
-        let sizes = c.net.sizes.clone();
-        let net = t.mlp(name, &sizes)?;
+        let (sizes, norm) = (c.net.sizes.clone(), c.net.layer_norm);
+        let net = t.mlp(name, &sizes)?.with_layer_norm(norm);
         let mut restored = Critic::from_parts(
             net,
-            t.mlp(&format!("{name}_target"), &sizes)?,
+            t.mlp(&format!("{name}_target"), &sizes)?
+                .with_layer_norm(norm),
             load_adam(t, name, c.net.params.len(), lr, get(name)?)?,
         );
         std::mem::swap(c, &mut restored);
