@@ -239,10 +239,11 @@ impl Mlp {
 fn normalise_rows(z: &mut [f32], n: usize, y: &mut Vec<f32>, inv_std: &mut Vec<f32>) {
     inv_std.clear();
     for row in z.chunks_exact_mut(n) {
-        let mean = row.iter().sum::<f32>() / n as f32;
-        let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n as f32;
+        let mean = dot_lanes(row, None) / n as f32;
+        row.iter_mut().for_each(|v| *v -= mean);
+        let var = dot_lanes(row, Some(row)) / n as f32;
         let s = 1.0 / (var + LAYER_NORM_EPS).sqrt();
-        row.iter_mut().for_each(|v| *v = (*v - mean) * s);
+        row.iter_mut().for_each(|v| *v *= s);
         inv_std.push(s);
     }
     y.clear();
@@ -253,12 +254,40 @@ fn normalise_rows(z: &mut [f32], n: usize, y: &mut Vec<f32>, inv_std: &mut Vec<f
 /// `dz = s (g - mean g - y mean(g y))`.
 fn normalise_rows_backward(g: &mut [f32], n: usize, y: &[f32], inv_std: &[f32]) {
     for ((g, y), &s) in g.chunks_exact_mut(n).zip(y.chunks_exact(n)).zip(inv_std) {
-        let mean_g = g.iter().sum::<f32>() / n as f32;
-        let mean_gy = g.iter().zip(y).map(|(g, y)| g * y).sum::<f32>() / n as f32;
+        let mean_g = dot_lanes(g, None) / n as f32;
+        let mean_gy = dot_lanes(g, Some(y)) / n as f32;
         g.iter_mut()
             .zip(y)
             .for_each(|(g, y)| *g = s * (*g - mean_g - y * mean_gy));
     }
+}
+
+/// `sum_i a_i b_i` (`b` = ones when `None`) over 8 partial sums, so it vectorises; the same
+/// order on every call.
+fn dot_lanes(a: &[f32], b: Option<&[f32]>) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (head, tail) = a.split_at(a.len() / 8 * 8);
+    let mut rest = match b {
+        Some(b) => {
+            let (bh, bt) = b.split_at(head.len());
+            for (x, y) in head.chunks_exact(8).zip(bh.chunks_exact(8)) {
+                for k in 0..8 {
+                    acc[k] += x[k] * y[k];
+                }
+            }
+            tail.iter().zip(bt).map(|(x, y)| x * y).sum::<f32>()
+        }
+        None => {
+            for x in head.chunks_exact(8) {
+                for k in 0..8 {
+                    acc[k] += x[k];
+                }
+            }
+            tail.iter().sum::<f32>()
+        }
+    };
+    rest += acc.iter().sum::<f32>();
+    rest
 }
 
 /// `t <- t + tau (s - t)` element by element, in chunks with halves forked through
