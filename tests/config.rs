@@ -76,7 +76,8 @@ fn paper_toml_is_the_default_recipe_less_our_changes() {
     );
 }
 
-/// The GPU recipe is the default one with the large-batch keys changed, no more.
+/// The GPU recipe is the default one with the large-batch keys changed and the critics the
+/// device learner can train, no more.
 #[test]
 fn gpu_toml_is_the_default_recipe_at_large_batch() {
     let gpu = config_file("gpu.toml");
@@ -101,6 +102,11 @@ fn gpu_toml_is_the_default_recipe_at_large_batch() {
         "train.log_every_updates",
         "train.select_every_updates",
         "sac.actor_average_tau",
+        // The device learner has no layer normalisation: plain critics, with the CAPS
+        // weights the default recipe had without it.
+        "sac.critic_layer_norm",
+        "sac.smooth_temporal",
+        "sac.smooth_spatial",
     ];
     expected.sort();
     assert_eq!(keys, expected);

@@ -408,6 +408,7 @@ fn the_device_sac_update_equals_sac_update() {
     let Some(ctx) = context() else { return };
     let k = LearnerKernels::new(&ctx).unwrap();
     let mut cfg = mavtrack::config::Config::default().sac;
+    cfg.critic_layer_norm = false; // the device learner's critics are plain
     cfg.actor_hidden = vec![64, 48];
     cfg.critic_hidden = vec![64, 48];
     cfg.smooth_rows = 24;
@@ -555,6 +556,7 @@ fn the_device_ring_gathers_the_host_buffers_minibatch() {
     host.gather(&idx, &mut want);
     // A learner's minibatch buffers as the destination.
     let mut cfg = mavtrack::config::Config::default().sac;
+    cfg.critic_layer_norm = false; // the device learner's critics are plain
     cfg.actor_hidden = vec![8];
     cfg.critic_hidden = vec![8];
     let sac = Sac::new(&cfg, h, &mut CounterRng::new(1, 1));

@@ -183,7 +183,20 @@ fn equal_to_dfdx(ours: &[f32], theirs: Vec<f32>, what: &str) {
 fn mlp_gradients_match_finite_differences_on_every_layer() {
     let mut rng = CounterRng::new(2, 1);
     let mut u = || rng.uniform();
-    let mut mlp = Mlp::new(&[I, H, H, O], &mut u);
+    finite_difference_check(Mlp::new(&[I, H, H, O], &mut u));
+}
+
+/// Layer normalisation over a width that is not a multiple of its 8 summing lanes.
+#[test]
+fn layer_normalised_gradients_match_finite_differences_at_an_odd_width() {
+    let mut rng = CounterRng::new(2, 3);
+    let mut u = || rng.uniform();
+    finite_difference_check(Mlp::new(&[I, 13, 13, O], &mut u).with_layer_norm(true));
+}
+
+/// A few weights and biases of each layer of `mlp`: the analytic gradient of
+/// `sum(out * c)` against central differences.
+fn finite_difference_check(mut mlp: Mlp) {
     let mut rng = CounterRng::new(2, 2);
     let x = rng_vec(&mut rng, B * I, 1.0);
     let c = rng_vec(&mut rng, B * O, 1.0);

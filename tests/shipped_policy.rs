@@ -158,15 +158,15 @@ fn shipped_policy_tracks_within_its_documented_error() {
 /// (alpha, delay, bound in cm) for 4 runs of 40 s: the nominal cell, the light corner at no
 /// delay, (0.8, 50 ms), the worst corner (0.6, 50 ms), and from the stress suite alpha 1.0
 /// under 80 ms and alpha 1.5 under 50 ms. The full tables (20 runs, docs/eval_default) have
-/// 2.6, 4.6, 3.5, 4.9, 3.3 and 6.5 cm there; these 4 runs measured 4.5, 5.5, 4.8, 5.8, 5.0
-/// and 8.0 cm. About 25% margin; a broken contract sends the error to metres.
+/// 2.8, 5.2, 3.8, 6.1, 3.7 and 7.5 cm there; these 4 runs measured 3.96, 6.33, 4.87, 7.51,
+/// 5.04 and 8.67 cm. About 25% margin; a broken contract sends the error to metres.
 const BOUNDS: [(f64, f64, f64); 6] = [
-    (1.0, 0.0, 5.6),
-    (0.6, 0.0, 6.9),
-    (0.8, 0.05, 6.0),
-    (0.6, 0.05, 7.3),
+    (1.0, 0.0, 5.0),
+    (0.6, 0.0, 7.9),
+    (0.8, 0.05, 6.1),
+    (0.6, 0.05, 9.4),
     (1.0, 0.08, 6.3),
-    (1.5, 0.05, 10.0),
+    (1.5, 0.05, 10.8),
 ];
 
 /// The hour recipe's policy (`policies/hour.safetensors`, 3 x 256, 200 k updates) fits the

@@ -234,8 +234,9 @@ fn layer_normalised_critics_train_differently_and_resume_exactly() {
     let mut c = tiny_config();
     c.sac.critic_layer_norm = true;
     let straight = resumes_exactly(&c, "layer-norm");
+    c.sac.critic_layer_norm = false;
     let plain = dir("layer-norm-plain");
-    train(&tiny_config(), &opts(&plain, false, None), &stop_flag()).unwrap();
+    train(&c, &opts(&plain, false, None), &stop_flag()).unwrap();
     assert_ne!(actor_params(&straight), actor_params(&plain));
 }
 
@@ -715,6 +716,7 @@ fn the_resident_device_loop_learns_the_easy_setting() {
     let mut c = easy_setting();
     c.backend = mavtrack::config::Backend::Wgpu;
     c.train.learner = mavtrack::config::Learner::Device;
+    c.sac.critic_layer_norm = false; // the device learner's critics are plain
     learns_the_easy_setting(&c, "learn-device");
 }
 
@@ -1109,6 +1111,7 @@ fn a_device_learner_run_resumes_exactly_and_follows_the_cpu_learner() {
     let cpu = dir("learner-cpu");
     train(&c, &opts(&cpu, false, None), &stop).unwrap();
     c.train.learner = mavtrack::config::Learner::Device;
+    c.sac.critic_layer_norm = false; // the device learner's critics are plain
     let straight = dir("learner-device");
     let s = train(&c, &opts(&straight, false, None), &stop).unwrap();
     assert_eq!(s.progress.updates, 150);
@@ -1177,6 +1180,7 @@ fn a_resident_device_run_stores_what_the_host_stores_and_resumes_exactly() {
     let host = dir("resident-host");
     train(&c, &opts(&host, false, None), &stop).unwrap();
     c.train.learner = mavtrack::config::Learner::Device;
+    c.sac.critic_layer_norm = false; // the device learner's critics are plain
     let straight = dir("resident-straight");
     let s = train(&c, &opts(&straight, false, None), &stop).unwrap();
     assert_eq!(s.progress.updates, 100);
