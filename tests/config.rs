@@ -50,6 +50,7 @@ fn paper_toml_is_the_default_recipe_less_our_changes() {
         "train.num_envs",
         "sac.buffer_size",
         "sac.critic_observes_command",
+        "sac.critic_layer_norm",
         "train.warmup_steps",
         "train.trim_policy",
         "domain.alpha",
@@ -235,6 +236,7 @@ fn every_validation_error_names_field_value_and_range() {
     expect_err(
         |c| {
             c.sac.learning_rate_final = 0.5;
+            c.sac.critic_layer_norm = false;
             c.train.learner = mavtrack::config::Learner::Device;
         },
         "sac.learning_rate_final",
@@ -257,6 +259,7 @@ fn every_validation_error_names_field_value_and_range() {
     expect_err(
         |c| {
             c.sac.n_step = 3;
+            c.sac.critic_layer_norm = false;
             c.train.learner = mavtrack::config::Learner::Device;
         },
         "sac.n_step",

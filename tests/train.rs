@@ -639,7 +639,7 @@ fn train_then_evaluate(
 
 /// The easy setting: hold a fixed target at the set point (alpha 1, no delay, no noise, spawn
 /// noise 0.3 m, action scale 1/4: 1 rad/s and 5 N/s, the target lost at 10 m), 64-wide
-/// networks, CAPS temporal weight 5, 30 k updates of batch 128. Environments and updates on the
+/// networks with plain critics, CAPS weights 5 and 1, 30 k updates of batch 128. Environments and updates on the
 /// CPU.
 fn easy_setting() -> Config {
     let mut c = Config {
@@ -663,7 +663,8 @@ fn easy_setting() -> Config {
     c.sac.gamma = 0.95;
     c.sac.initial_temperature = 0.1;
     c.sac.actor_average_tau = 0.001; // a 1000-update deployed average for a 30 k-update run
-    c.sac.smooth_temporal = 5.0; // its own, whatever the default recipe's
+    (c.sac.smooth_temporal, c.sac.smooth_spatial) = (5.0, 1.0); // its own, whatever the default's
+    c.sac.critic_layer_norm = false; // plain critics: the device learner runs it too
     c.task.lost_distance = 10.0;
     c.train.num_envs = 8;
     c.train.updates_per_step = 4;
@@ -716,14 +717,13 @@ fn the_resident_device_loop_learns_the_easy_setting() {
     let mut c = easy_setting();
     c.backend = mavtrack::config::Backend::Wgpu;
     c.train.learner = mavtrack::config::Learner::Device;
-    c.sac.critic_layer_norm = false; // the device learner's critics are plain
     learns_the_easy_setting(&c, "learn-device");
 }
 
 /// The default recipe itself (`Config::default`, only its budget cut to 40 k updates, about a
 /// minute, no checkpoints, and the latest policy kept: at this budget the run's own choice
 /// would rank policies that all still diverge): its policy's error on the run's evaluation
-/// episodes is under half of what hovering in place reaches there (measured: 2.40 m against
+/// episodes is under half of what hovering in place reaches there (measured: 2.24 m against
 /// 7.17, episodes that lose the target only beyond 20 m; the deployed actor, averaged over
 /// 10 000 updates, still carries the first updates' policies). An untrained or broken learner
 /// stays at the hover level or above.
@@ -1106,12 +1106,12 @@ fn a_device_learner_run_resumes_exactly_and_follows_the_cpu_learner() {
         return;
     }
     let mut c = tiny_config();
+    c.sac.critic_layer_norm = false; // the device learner's critics are plain: so are the CPU's
     c.train.budget_updates = 150;
     let stop = AtomicBool::new(false);
     let cpu = dir("learner-cpu");
     train(&c, &opts(&cpu, false, None), &stop).unwrap();
     c.train.learner = mavtrack::config::Learner::Device;
-    c.sac.critic_layer_norm = false; // the device learner's critics are plain
     let straight = dir("learner-device");
     let s = train(&c, &opts(&straight, false, None), &stop).unwrap();
     assert_eq!(s.progress.updates, 150);
@@ -1173,6 +1173,7 @@ fn a_resident_device_run_stores_what_the_host_stores_and_resumes_exactly() {
         return;
     }
     let mut c = tiny_config();
+    c.sac.critic_layer_norm = false; // the device learner's critics are plain: so are the host's
     c.backend = mavtrack::config::Backend::Wgpu;
     c.train.budget_updates = 100;
     c.train.steps_per_submit = 7; // a submission boundary inside metrics and checkpoint periods
@@ -1180,7 +1181,6 @@ fn a_resident_device_run_stores_what_the_host_stores_and_resumes_exactly() {
     let host = dir("resident-host");
     train(&c, &opts(&host, false, None), &stop).unwrap();
     c.train.learner = mavtrack::config::Learner::Device;
-    c.sac.critic_layer_norm = false; // the device learner's critics are plain
     let straight = dir("resident-straight");
     let s = train(&c, &opts(&straight, false, None), &stop).unwrap();
     assert_eq!(s.progress.updates, 100);
