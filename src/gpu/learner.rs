@@ -848,7 +848,7 @@ impl GpuMlp {
     ) -> Result<Self> {
         ensure!(
             !mlp.layer_norm,
-            "the device learner has no layer normalisation (sac.critic_layer_norm = false)"
+            "the device learner has no layer normalisation: it needs sac.critic_layer_norm = false"
         );
         let s = &mlp.sizes;
         let layers = mlp.num_layers();
