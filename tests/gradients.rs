@@ -34,12 +34,7 @@ fn mlp_gradients_equal_dfdx() {
     let x = rng_vec(&mut rng, B * I, 1.0);
     let c = rng_vec(&mut rng, B * O, 1.0);
 
-    // Ours: loss = sum(out * c), so d_out = c.
-    let mut ws = Activations::default();
-    let out = mlp.forward(&x, B, &mut ws).to_vec();
-    let mut grad = vec![0.0; mlp.params.len()];
-    let mut d_x = vec![0.0; B * I];
-    mlp.backward(&mut ws, &c, Some(&mut grad), Some(&mut d_x));
+    let (out, grad, d_x) = ours(&mlp, &x, &c);
 
     // dfdx: same weights (dfdx stores W as [out, in]; ours is [in, out]).
     let dev: Cpu = Default::default();
@@ -102,11 +97,7 @@ fn layer_normalised_mlp_gradients_equal_dfdx() {
     let mut rng = CounterRng::new(4, 2);
     let x = rng_vec(&mut rng, B * I, 1.0);
     let c = rng_vec(&mut rng, B * O, 1.0);
-    let mut ws = Activations::default();
-    let out = mlp.forward(&x, B, &mut ws).to_vec();
-    let mut grad = vec![0.0; mlp.params.len()];
-    let mut d_x = vec![0.0; B * I];
-    mlp.backward(&mut ws, &c, Some(&mut grad), Some(&mut d_x));
+    let (out, grad, d_x) = ours(&mlp, &x, &c);
     // Without the normalisation the output differs: the test sees the layers.
     let mut plain_ws = Activations::default();
     let plain = mlp.clone().with_layer_norm(false);
@@ -150,6 +141,17 @@ fn layer_normalised_mlp_gradients_equal_dfdx() {
     equal_to_dfdx(&w(2), g.get(&net.2.weight).as_vec(), "dW2");
     equal_to_dfdx(&b(2), g.get(&net.2.bias).as_vec(), "db2");
     equal_to_dfdx(&d_x, g.get(&xt).as_vec(), "dx");
+}
+
+/// Our forward pass of `x` (`[B, I]`) and the gradients of loss = sum(out * c) (so d_out = c):
+/// (out, dL/d(params), dL/dx).
+fn ours(mlp: &Mlp, x: &[f32], c: &[f32]) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let mut ws = Activations::default();
+    let out = mlp.forward(x, B, &mut ws).to_vec();
+    let mut grad = vec![0.0; mlp.params.len()];
+    let mut d_x = vec![0.0; B * I];
+    mlp.backward(&mut ws, c, Some(&mut grad), Some(&mut d_x));
+    (out, grad, d_x)
 }
 
 /// Layer `l`'s weights of the flat vector `v` (laid out as `mlp.params`) as dfdx stores
