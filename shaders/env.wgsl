@@ -525,12 +525,20 @@ fn unroll_history(i: u32, head: u32, base: u32) {
     }
 }
 
-// actor_observation: the unrolled history, then with observe_command the command state
-// (thrust over nominal hover, or over its low-pass with a washout; u(k-1) over the saturation).
+// actor_observation: the unrolled history, then with observe_command the attitude R^T e3
+// (with observe_attitude) and the command state (thrust over nominal hover, or over its
+// low-pass with a washout; u(k-1) over the saturation).
 fn write_actor(i: u32, env: Env, base: u32) {
     unroll_history(i, env.raw.hist_head, base);
     if (sim.observe_command != 0u) {
-        let b = base + 3u * sim.history_len;
+        var b = base + 3u * sim.history_len;
+        if (sim.observe_attitude != 0u) {
+            let up = rotate_inv(env.phys.q, vec3<f32>(0.0, 0.0, 1.0));
+            obs_out[b] = up.x;
+            obs_out[b + 1u] = up.y;
+            obs_out[b + 2u] = up.z;
+            b += ATTITUDE_OBS_DIM;
+        }
         let hover = nominal_hover_thrust();
         obs_out[b] = select(env.phys.thrust / hover - 1.0, (env.phys.thrust - env.raw.thrust_lp) / hover, sim.thrust_washout_gain > 0.0);
         obs_out[b + 1u] = env.c1.x / sim.max_body_rate;
@@ -554,7 +562,8 @@ fn write_critic(base: u32, obs: Observation) {
 
 // Offsets of the four regions of obs_out.
 fn actor_dim() -> u32 {
-    return 3u * sim.history_len + select(0u, COMMAND_OBS_DIM, sim.observe_command != 0u);
+    let attitude = select(0u, ATTITUDE_OBS_DIM, sim.observe_attitude != 0u);
+    return 3u * sim.history_len + select(0u, COMMAND_OBS_DIM + attitude, sim.observe_command != 0u);
 }
 fn actor_base(i: u32) -> u32 {
     return i * actor_dim();

@@ -4,6 +4,7 @@
 const CMD_BUF_LEN: u32 = 4u;
 const CRITIC_OBS_DIM: u32 = 9u;
 const COMMAND_OBS_DIM: u32 = 5u;
+const ATTITUDE_OBS_DIM: u32 = 3u;
 const MAX_SPAWN_ATTEMPTS: u32 = 16u;
 const FAMILY_FIXED: u32 = 0u;
 const FAMILY_SINUSOID: u32 = 1u;
@@ -96,6 +97,10 @@ struct SimParams {
     thrust_rate_mapping: u32,
     period_draw: u32,
     error_clip: f32,
+    observe_attitude: u32,
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
 }
 
 struct EnvState {

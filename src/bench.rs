@@ -220,10 +220,15 @@ pub fn random_replay(
 pub fn sac_updates_per_sec(config: &Config, threads: usize, min_time: Duration) -> Result<f64> {
     use crate::rng::CounterRng;
     use crate::sac::{Batch, Sac};
-    let h = crate::env::SimParams::from_config(config).actor_obs_dim();
+    let sim = crate::env::SimParams::from_config(config);
     let mut rng = CounterRng::new(config.seed, 99);
     let replay = random_replay(config, 10_000, &mut rng);
-    let mut sac = Sac::new(&config.sac, h, &mut rng);
+    let mut sac = Sac::with_own_state(
+        &config.sac,
+        sim.actor_obs_dim(),
+        sim.command_obs_dim(),
+        &mut rng,
+    );
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()?;
@@ -324,7 +329,7 @@ pub fn update_steps_per_sec(
         bootstrap_obs: Vec::new(),
         bootstrap_critic_obs: Vec::new(),
     };
-    let mut sac = Sac::new(&config.sac, d, &mut rng);
+    let mut sac = Sac::with_own_state(&config.sac, d, sim.command_obs_dim(), &mut rng);
     let timed = |f: &mut dyn FnMut() -> Result<()>, per_call: usize| -> Result<f64> {
         Ok(calls_per_sec(min_time, f)? * per_call as f64)
     };

@@ -228,6 +228,11 @@ pub struct TaskConfig {
     /// washout that is zero in every steady state whatever the mass (ours, the default: 0.5 s).
     /// Without `observe_command` there is no observed thrust and it has no effect.
     pub thrust_washout: f64,
+    /// With `observe_command`: the actor observation (and with `sac.critic_observes_command`
+    /// the critics') also reads the attitude as R^T e3, the world's up axis in the body frame,
+    /// noise-free like the LQG's attitude (ours; absent from a file: false, the paper's sensors).
+    #[serde(default)]
+    pub observe_attitude: bool,
     /// The actor's error readings e + w are scaled down to this norm where they exceed it, m,
     /// direction kept: a target further away reads as one this far in its direction (absent
     /// from a file: 0, no clip; the critic's errors are never clipped).
@@ -617,6 +622,7 @@ impl Default for Config {
                 history_len: 15,
                 observe_command: true,
                 thrust_washout: 0.5,
+                observe_attitude: true,
                 error_clip: 0.0,
                 thrust_rate_mapping: ThrustRateMapping::RelativeAboveHover,
                 noise_std: 0.003,
@@ -1032,6 +1038,9 @@ impl Config {
                 a.smooth_rows,
                 format!("in [1, batch_size = {}]", a.batch_size),
             ));
+        }
+        if self.task.observe_attitude && !self.task.observe_command {
+            return Err(bad("task.observe_attitude", true, "false unless task.observe_command = true (the attitude is read with the command state)"));
         }
         if a.critic_observes_command && !self.task.observe_command {
             return Err(bad("sac.critic_observes_command", true, "false unless task.observe_command = true (the critics read the command state from the actor observation)"));

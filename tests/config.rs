@@ -38,6 +38,7 @@ fn paper_toml_is_the_default_recipe_less_our_changes() {
     let expected = [
         "task.observe_command",
         "task.thrust_washout",
+        "task.observe_attitude",
         "task.thrust_rate_mapping",
         "task.episode_duration",
         "target.stop_duration",
@@ -104,8 +105,9 @@ fn gpu_toml_is_the_default_recipe_at_large_batch() {
         "train.select_every_updates",
         "sac.actor_average_tau",
         // The device learner has no layer normalisation: plain critics, with the CAPS
-        // weights the default recipe had without it.
+        // weights the default recipe had without it, and the sensors it was measured with.
         "sac.critic_layer_norm",
+        "task.observe_attitude",
         "sac.smooth_temporal",
         "sac.smooth_spatial",
     ];
@@ -205,8 +207,15 @@ fn every_validation_error_names_field_value_and_range() {
         "task.thrust_washout = -1: must be in [0, 1000] s",
     );
     expect_err(
-        |c| (c.task.observe_command, c.sac.critic_observes_command) = (false, true),
+        |c| {
+            c.task.observe_attitude = false; // refused by its own name first
+            (c.task.observe_command, c.sac.critic_observes_command) = (false, true);
+        },
         "sac.critic_observes_command = true: must be false unless task.observe_command = true",
+    );
+    expect_err(
+        |c| (c.task.observe_command, c.task.observe_attitude) = (false, true),
+        "task.observe_attitude = true: must be false unless task.observe_command = true",
     );
     expect_err(|c| c.target.weights.ramp = -1.0, "target.weights.ramp");
     expect_err(|c| c.target.weights.sinusoid = 0.0, "target.weights");
@@ -530,6 +539,17 @@ fn a_file_without_critic_layer_norm_reads_as_plain_critics() {
     assert!(Config::from_toml_str(&text).unwrap().sac.critic_layer_norm);
     let parsed = Config::from_toml_str(&without_keys(&text, "critic_layer_norm")).unwrap();
     assert!(!parsed.sac.critic_layer_norm);
+}
+
+/// A file without `task.observe_attitude` reads as the attitude unobserved.
+#[test]
+fn a_file_without_observe_attitude_reads_as_unobserved() {
+    let mut c = Config::default();
+    c.task.observe_attitude = true;
+    let text = toml::to_string(&c).unwrap();
+    assert!(Config::from_toml_str(&text).unwrap().task.observe_attitude);
+    let parsed = Config::from_toml_str(&without_keys(&text, "observe_attitude")).unwrap();
+    assert!(!parsed.task.observe_attitude);
 }
 
 /// A file without `task.error_clip` reads as no clip; a negative or non-finite clip is refused

@@ -213,6 +213,15 @@ fn one_step_agrees_with_the_papers_observation_layout() {
     one_step_agrees(&c);
 }
 
+/// The default observes the attitude (`one_step_from_identical_states_agrees`); here without.
+#[test]
+fn one_step_agrees_without_the_attitude_observed() {
+    let mut c = Config::default();
+    assert!(c.task.observe_attitude, "the default reads it");
+    c.task.observe_attitude = false;
+    one_step_agrees(&c);
+}
+
 #[test]
 fn one_step_agrees_with_the_absolute_thrust_observed() {
     let mut c = Config::default();

@@ -64,6 +64,7 @@ fn observed_command_state_is_the_thrust_and_the_last_applied_action() {
     base.task.thrust_rate_mapping = mavtrack::config::ThrustRateMapping::Absolute;
     let mut c = base.clone();
     c.task.observe_command = true;
+    c.task.observe_attitude = false; // the command state right after the history (its own test)
     c.task.thrust_washout = 0.0; // the absolute thrust (the washout has its own test)
     let n = 3;
     let mut env = CpuEnv::new(&c, n, Some(1)).unwrap();
@@ -128,6 +129,7 @@ fn washed_out_thrust_decays_to_zero_at_any_constant_thrust() {
     c.domain.delay = [0.0, 0.0];
     c.domain.alpha = [0.6, 1.4]; // Table I's masses: the 30 steps below end no episode
     c.task.thrust_washout = 2.0;
+    c.task.observe_attitude = false; // the thrust right after the history
     c.task.thrust_rate_mapping = mavtrack::config::ThrustRateMapping::Absolute; // the ramps' N/s below
     let n = 2;
     let mut env = CpuEnv::new(&c, n, Some(1)).unwrap();
@@ -284,4 +286,52 @@ fn compare_clipped(po: &StepOut, co: &StepOut, r: f32) -> (usize, usize) {
         }
     }
     (longer, shorter)
+}
+
+#[test]
+fn observed_attitude_is_the_up_axis_in_the_body_frame_before_the_command_state() {
+    let mut base = Config::default();
+    base.domain.delay = [0.0, 0.0];
+    base.task.observe_attitude = false;
+    let mut c = base.clone();
+    c.task.observe_attitude = true;
+    let n = 4;
+    let mut env = CpuEnv::new(&c, n, Some(1)).unwrap();
+    let sim = *env.sim();
+    assert_eq!(sim.actor_obs_dim(), 45 + 3 + 5);
+    assert_eq!(sim.command_obs_dim(), 3 + 5);
+    let mut out = StepOut::new(n, &sim);
+    env.reset(5, &mut out).unwrap();
+    let mut plain = CpuEnv::new(&base, n, Some(1)).unwrap();
+    let mut out_plain = StepOut::new(n, plain.sim());
+    plain.reset(5, &mut out_plain).unwrap();
+    let mut rng = mavtrack::rng::CounterRng::new(5, 6);
+    let mut tilted = 0;
+    for k in 0..20 {
+        for i in 0..n {
+            let (o, p) = (out.actor(i), out_plain.actor(i));
+            assert_eq!(&o[..45], &p[..45], "step {k} env {i}: the history");
+            assert_eq!(&o[48..], &p[45..], "step {k} env {i}: the command state");
+            let up = mavtrack::math::rotate_inv(env.states[i].q, [0.0, 0.0, 1.0]);
+            assert_eq!(&o[45..48], &up, "step {k} env {i}: R^T e3");
+            let norm = up.iter().map(|x| x * x).sum::<f32>().sqrt();
+            assert!((norm - 1.0).abs() < 1e-5, "a unit vector: {norm}");
+            if k == 0 {
+                // The start is level (initial yaw 0 by default): up is the body z axis.
+                assert!((up[2] - 1.0).abs() < 1e-6 && up[0].abs() < 1e-6, "{up:?}");
+            } else if up[2] < 0.999 {
+                tilted += 1;
+            }
+        }
+        let mut acts = vec![0.0f32; 4 * n];
+        for a in acts.iter_mut() {
+            *a = 2.0 * rng.uniform() - 1.0;
+        }
+        env.step(&acts, &mut out).unwrap();
+        plain.step(&acts, &mut out_plain).unwrap();
+    }
+    assert!(
+        tilted > 0,
+        "random body rates tilt the tracker, and the reading follows"
+    );
 }

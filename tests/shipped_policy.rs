@@ -37,12 +37,12 @@ fn shipped_policy_fits_the_default_config() {
         .unwrap();
     assert_eq!(
         shipped().meta.actor_sizes,
-        [&[45 + 5][..], &c.sac.actor_hidden, &[8]].concat(),
+        [&[45 + 3 + 5][..], &c.sac.actor_hidden, &[8]].concat(),
         "the default recipe's actor"
     );
     assert!(
-        shipped().observes_command(),
-        "trained with task.observe_command, the default"
+        shipped().observes_command() && shipped().observes_attitude(),
+        "trained with task.observe_command and task.observe_attitude, the default"
     );
     assert_eq!(
         shipped().meta.thrust_washout_gain,
@@ -112,8 +112,10 @@ fn equilibrium_action_reads_the_thrust_only_when_the_policy_observes_it() {
         j.equilibrium_action(&sim, light),
         j.equilibrium_action(&sim, heavy)
     );
-    let mut obs = vec![0.0f32; 50];
-    obs[45] = light / 9.8 - 1.0;
+    // The default observation: the history (45), the level attitude (0, 0, 1), the thrust.
+    let mut obs = vec![0.0f32; 53];
+    obs[47] = 1.0;
+    obs[48] = light / 9.8 - 1.0;
     let mut a = [0.0f32; 4];
     j.act(&obs, &mut a);
     let u = j.equilibrium_action(&sim, light);
@@ -158,28 +160,27 @@ fn shipped_policy_tracks_within_its_documented_error() {
 /// (alpha, delay, bound in cm) for 4 runs of 40 s: the nominal cell, the light corner at no
 /// delay, (0.8, 50 ms), the worst corner (0.6, 50 ms), and from the stress suite alpha 1.0
 /// under 80 ms and alpha 1.5 under 50 ms. The full tables (20 runs, docs/eval_default) have
-/// 2.8, 5.2, 3.8, 6.1, 3.7 and 7.5 cm there; these 4 runs measured 3.96, 6.33, 4.87, 7.51,
-/// 5.04 and 8.67 cm. About 25% margin; a broken contract sends the error to metres.
+/// 3.0, 4.8, 3.6, 5.2, 3.1 and 6.6 cm there; these 4 runs measured 5.91, 7.32, 6.15, 7.80,
+/// 6.07 and 9.15 cm. About 25% margin; a broken contract sends the error to metres.
 const BOUNDS: [(f64, f64, f64); 6] = [
-    (1.0, 0.0, 5.0),
-    (0.6, 0.0, 7.9),
-    (0.8, 0.05, 6.1),
-    (0.6, 0.05, 9.4),
-    (1.0, 0.08, 6.3),
-    (1.5, 0.05, 10.8),
+    (1.0, 0.0, 7.4),
+    (0.6, 0.0, 9.2),
+    (0.8, 0.05, 7.7),
+    (0.6, 0.05, 9.8),
+    (1.0, 0.08, 7.6),
+    (1.5, 0.05, 11.4),
 ];
 
 /// The hour recipe's policy (`policies/hour.safetensors`, 3 x 256, 200 k updates) fits the
-/// default config's contract and tracks as docs/RESULTS.md says: (alpha, delay, bound) as for
-/// the shipped policy; its full table has 2.4, 4.9, 4.2 and 7.1 cm there, these 4 runs
-/// measured 3.93, 6.68, 5.97 and 9.25 cm.
+/// default config's contract without the attitude (it reads the history and the command
+/// state) and tracks as docs/RESULTS.md says: (alpha, delay, bound) as for the shipped policy;
+/// its full table has 2.4, 4.9, 4.2 and 7.1 cm there, these 4 runs measured 3.93, 6.68, 5.97
+/// and 9.25 cm.
 #[test]
 fn hour_recipe_policy_tracks_within_its_documented_error() {
-    let p = load_fitting(
-        "hour.safetensors",
-        &Config::default(),
-        &[50, 256, 256, 256, 8],
-    );
+    let mut c = Config::default();
+    c.task.observe_attitude = false;
+    let p = load_fitting("hour.safetensors", &c, &[50, 256, 256, 256, 8]);
     tracks_within(p, &HOUR_BOUNDS);
 }
 

@@ -2,11 +2,12 @@
 //! observation history, reward and auto-reset. This is the CPU reference the WGSL kernel
 //! (`shaders/env.wgsl`, same function names, same order) is tested against.
 //!
-//! | index | actor observation (3 H values, then 5 with `observe_command`) |
+//! | index | actor observation (3 H values, then 5 with `observe_command`, 8 with `observe_attitude` too) |
 //! |-------|--------------------------------------------------|
 //! | 3 j .. 3 j + 3 | e + w of step k - H + 1 + j (oldest first), its norm clipped to `error_clip` |
-//! | 3 H            | f / (m0 g) - 1, or (f - f_lp) / (m0 g) with `thrust_washout` (only with `observe_command`) |
-//! | 3 H + 1 .. 3 H + 5 | u(k - 1) / saturation (only with `observe_command`) |
+//! | 3 H .. 3 H + 3 | R^T e3, the world's up axis in the body frame (only with `observe_attitude`; c = 3, else c = 0) |
+//! | 3 H + c        | f / (m0 g) - 1, or (f - f_lp) / (m0 g) with `thrust_washout` (only with `observe_command`) |
+//! | 3 H + c + 1 .. 3 H + c + 5 | u(k - 1) / saturation (only with `observe_command`) |
 //!
 //! | index | critic observation (9 values, noise-free)  |
 //! |-------|--------------------------------------------|

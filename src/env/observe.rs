@@ -1,7 +1,8 @@
 //! Observations, derived from the state and never stored: the output y (eq. 4), the error e
 //! (eq. 5), its noisy version for the actor history (eq. 6), the critic's privileged
 //! observation (eq. 9) and the analytic output rate y' used by the reward. With
-//! `observe_command` the actor observation also carries the tracker's own command state.
+//! `observe_command` the actor observation also carries the tracker's own command state, and
+//! with `observe_attitude` its attitude before it.
 
 use super::dynamics::acceleration;
 use super::params::SimParams;
@@ -14,6 +15,8 @@ use crate::rng::{normals, RngKey, Stream};
 pub const CRITIC_OBS_DIM: usize = 9;
 /// Command-state values appended to the actor observation with `observe_command`.
 pub const COMMAND_OBS_DIM: usize = 5;
+/// Attitude values before the command state with `observe_attitude`: R^T e3.
+pub const ATTITUDE_OBS_DIM: usize = 3;
 
 /// Everything derived from one state.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -126,13 +129,26 @@ pub fn command_features(sim: &SimParams, s: &EnvState) -> [f32; COMMAND_OBS_DIM]
     ]
 }
 
+/// The attitude as the tracker's attitude estimate gives it: R^T e3, the world's up axis in
+/// the body frame ([0, 0, 1] level, whatever the yaw).
+#[inline]
+pub fn attitude_features(s: &EnvState) -> [f32; ATTITUDE_OBS_DIM] {
+    rotate_inv(s.q, [0.0, 0.0, 1.0])
+}
+
 /// Write the actor observation of state `s` into `out`: the history ring `hist` unrolled
-/// oldest first, then (with `observe_command`) [`command_features`].
+/// oldest first, then (with `observe_command`) [`attitude_features`] with `observe_attitude`
+/// and [`command_features`].
 #[inline]
 pub fn actor_observation(sim: &SimParams, hist: &[f32], s: &EnvState, out: &mut [f32]) {
     let h = hist.len();
     unroll_history(hist, s.hist_head, &mut out[..h]);
     if sim.observe_command != 0 {
-        out[h..].copy_from_slice(&command_features(sim, s));
+        let mut k = h;
+        if sim.observe_attitude != 0 {
+            out[k..k + ATTITUDE_OBS_DIM].copy_from_slice(&attitude_features(s));
+            k += ATTITUDE_OBS_DIM;
+        }
+        out[k..].copy_from_slice(&command_features(sim, s));
     }
 }

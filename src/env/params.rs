@@ -1,7 +1,7 @@
 //! `SimParams`: the constants every environment of a batch shares (one uniform buffer on the
 //! GPU), derived once from the validated [`Config`].
 
-use super::observe::COMMAND_OBS_DIM;
+use super::observe::{ATTITUDE_OBS_DIM, COMMAND_OBS_DIM};
 use crate::config::{Config, ModelVariant, PeriodDraw, ThrustRateMapping};
 use bytemuck::{Pod, Zeroable};
 
@@ -146,6 +146,15 @@ crate::gpu_shared! {
         pub period_draw: u32,
         /// Norm the actor's error readings are clipped to, m (`task.error_clip`; 0: no clip).
         pub error_clip: f32,
+        /// 1: the command state is preceded by [`ATTITUDE_OBS_DIM`] values, the world's up axis
+        /// in the body frame R^T e3 (`task.observe_attitude`; only with `observe_command`).
+        pub observe_attitude: u32,
+        /// Padding to a multiple of 16 bytes.
+        pub pad0: u32,
+        /// Padding.
+        pub pad1: u32,
+        /// Padding.
+        pub pad2: u32,
     }
 }
 
@@ -271,6 +280,10 @@ impl SimParams {
                 PeriodDraw::LogUniform => period_draw::LOG_UNIFORM,
             },
             error_clip: f(c.task.error_clip),
+            observe_attitude: u32::from(c.task.observe_command && c.task.observe_attitude),
+            pad0: 0,
+            pad1: 0,
+            pad2: 0,
         }
     }
 
@@ -290,17 +303,20 @@ impl SimParams {
         3 * self.history_len as usize
     }
 
-    /// Values after the history in the actor observation: [`COMMAND_OBS_DIM`] with
-    /// `observe_command`, else 0.
+    /// Values after the history in the actor observation, the tracker's own state: with
+    /// `observe_command` the [`COMMAND_OBS_DIM`] command-state values, preceded by the
+    /// [`ATTITUDE_OBS_DIM`] attitude values with `observe_attitude`; else 0.
     pub fn command_obs_dim(&self) -> usize {
-        if self.observe_command != 0 {
-            COMMAND_OBS_DIM
-        } else {
+        if self.observe_command == 0 {
             0
+        } else if self.observe_attitude != 0 {
+            ATTITUDE_OBS_DIM + COMMAND_OBS_DIM
+        } else {
+            COMMAND_OBS_DIM
         }
     }
 
-    /// Actor observation width: 3 H, then the command state.
+    /// Actor observation width: 3 H, then the attitude and the command state.
     pub fn actor_obs_dim(&self) -> usize {
         self.history_dim() + self.command_obs_dim()
     }

@@ -49,6 +49,17 @@ pub fn observation(policy: &Policy) -> Vec<Entry> {
             });
         }
     }
+    if policy.observes_attitude() {
+        for axis in ["x", "y", "z"] {
+            out.push(Entry {
+                name: format!("up_{axis}"),
+                unit: "1",
+                meaning: format!(
+                    "the world's up axis in the body frame, R^T e3, {axis} (level: [0, 0, 1]), from the attitude estimate"
+                ),
+            });
+        }
+    }
     if policy.observes_command() {
         let thrust = if m.obs_layout == OBS_LAYOUT_COMMAND_WASHOUT {
             format!(

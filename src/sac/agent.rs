@@ -1,7 +1,8 @@
 //! Asymmetric Soft Actor-Critic (paper section III-C): the actor sees the noisy error
 //! history (eq. 6), followed by its command state with `task.observe_command`: together o;
 //! the twin critics see the privileged o_c (eq. 9) and the action, and with
-//! `sac.critic_observes_command` also the command state at the end of o.
+//! `sac.critic_observes_command` also the tracker's own state at the end of o (the command
+//! state, after the attitude with `task.observe_attitude`).
 //!
 //! [`Sac::update`] is the whole algorithm, top to bottom, in the order of CleanRL's
 //! `sac_continuous_action.py`: soft Q target, twin-Q loss, actor loss, temperature, Polyak.
@@ -391,15 +392,28 @@ impl Sac {
         (loss, self.ws.actor_grad.clone())
     }
 
-    /// Fresh networks for actor observations of width `obs_dim`, initialised from `rng`.
+    /// Fresh networks for actor observations of width `obs_dim` ending in the
+    /// [`COMMAND_OBS_DIM`] command-state values, initialised from `rng`.
     pub fn new(cfg: &SacConfig, obs_dim: usize, rng: &mut CounterRng) -> Self {
+        Self::with_own_state(cfg, obs_dim, COMMAND_OBS_DIM, rng)
+    }
+
+    /// Fresh networks for actor observations of width `obs_dim` whose last `own_dim` values
+    /// are the tracker's own state (`SimParams::command_obs_dim`: the attitude and the command
+    /// state), which the critics read with `sac.critic_observes_command`.
+    pub fn with_own_state(
+        cfg: &SacConfig,
+        obs_dim: usize,
+        own_dim: usize,
+        rng: &mut CounterRng,
+    ) -> Self {
         let mut uniform = || rng.uniform();
         let actor_sizes: Vec<usize> = std::iter::once(obs_dim)
             .chain(cfg.actor_hidden.iter().copied())
             .chain([2 * ACT])
             .collect();
         let critic_extra = if cfg.critic_observes_command {
-            COMMAND_OBS_DIM
+            own_dim
         } else {
             0
         };

@@ -5,7 +5,7 @@
 use super::checkpoint::{LoadedTensors, Tensors};
 use super::squash::{mean_action, ACT};
 use crate::env::dynamics::action_to_command;
-use crate::env::observe::{command_features, COMMAND_OBS_DIM};
+use crate::env::observe::{attitude_features, command_features, ATTITUDE_OBS_DIM, COMMAND_OBS_DIM};
 use crate::env::params::thrust_rate_mapping;
 use crate::env::SimParams;
 use crate::nn::{Activations, Mlp};
@@ -24,14 +24,46 @@ pub const OBS_LAYOUT_COMMAND: &str = "noisy-error-history-oldest-first+thrust+la
 /// ([`PolicyMeta::thrust_washout_gain`]).
 pub const OBS_LAYOUT_COMMAND_WASHOUT: &str =
     "noisy-error-history-oldest-first+thrust-washout+last-command/v1";
+/// Observation layout tag with `task.observe_attitude`: [`OBS_LAYOUT`], then R^T e3
+/// (`env::observe::attitude_features`), then as [`OBS_LAYOUT_COMMAND`].
+pub const OBS_LAYOUT_ATTITUDE_COMMAND: &str =
+    "noisy-error-history-oldest-first+up-in-body+thrust+last-command/v1";
+/// As [`OBS_LAYOUT_ATTITUDE_COMMAND`] with the thrust washout of [`OBS_LAYOUT_COMMAND_WASHOUT`].
+pub const OBS_LAYOUT_ATTITUDE_COMMAND_WASHOUT: &str =
+    "noisy-error-history-oldest-first+up-in-body+thrust-washout+last-command/v1";
+
+/// Each observation layout: its tag and the sensors it implies, `(tag, observe_command,
+/// thrust washout, observe_attitude)`.
+const OBS_LAYOUTS: [(&str, bool, bool, bool); 5] = [
+    (OBS_LAYOUT, false, false, false),
+    (OBS_LAYOUT_COMMAND, true, false, false),
+    (OBS_LAYOUT_COMMAND_WASHOUT, true, true, false),
+    (OBS_LAYOUT_ATTITUDE_COMMAND, true, false, true),
+    (OBS_LAYOUT_ATTITUDE_COMMAND_WASHOUT, true, true, true),
+];
 
 /// The observation layout tag of environments built from `sim`.
 pub fn obs_layout(sim: &SimParams) -> &'static str {
-    match (sim.observe_command != 0, sim.thrust_washout_gain > 0.0) {
-        (false, _) => OBS_LAYOUT,
-        (true, false) => OBS_LAYOUT_COMMAND,
-        (true, true) => OBS_LAYOUT_COMMAND_WASHOUT,
-    }
+    let command = sim.observe_command != 0;
+    let key = (
+        command,
+        command && sim.thrust_washout_gain > 0.0,
+        command && sim.observe_attitude != 0,
+    );
+    OBS_LAYOUTS
+        .iter()
+        .find(|l| (l.1, l.2, l.3) == key)
+        .expect("every sensor set has a layout")
+        .0
+}
+
+/// The sensors of a layout tag: `(observe_command, washout, observe_attitude)`; `None` for a
+/// tag this build does not know.
+fn layout_sensors(tag: &str) -> Option<(bool, bool, bool)> {
+    OBS_LAYOUTS
+        .iter()
+        .find(|l| l.0 == tag)
+        .map(|l| (l.1, l.2, l.3))
 }
 
 /// The time constant tau, s, of a low-pass gain `g` per step of `ts` s (inverts
@@ -85,8 +117,9 @@ pub const POLICY_FORMAT_VERSION: u32 = 1;
 pub struct PolicyMeta {
     /// [`POLICY_FORMAT_VERSION`] of the build that wrote the file.
     pub format_version: u32,
-    /// [`OBS_LAYOUT`], [`OBS_LAYOUT_COMMAND`] or [`OBS_LAYOUT_COMMAND_WASHOUT`]: the training
-    /// environment's.
+    /// [`OBS_LAYOUT`], [`OBS_LAYOUT_COMMAND`], [`OBS_LAYOUT_COMMAND_WASHOUT`] or one of them
+    /// with the attitude ([`OBS_LAYOUT_ATTITUDE_COMMAND`], [`OBS_LAYOUT_ATTITUDE_COMMAND_WASHOUT`]):
+    /// the training environment's.
     pub obs_layout: String,
     /// The observed thrust's low-pass gain per step (`SimParams::thrust_washout_gain`; 0: no
     /// washout).
@@ -127,7 +160,7 @@ impl PolicyMeta {
     /// Check every field against its range and the actor's shape against the layout; the first
     /// violation is returned, naming the field, its value and what is allowed.
     pub fn validate(&self) -> Result<()> {
-        let known_obs = [OBS_LAYOUT, OBS_LAYOUT_COMMAND, OBS_LAYOUT_COMMAND_WASHOUT];
+        let known_obs = OBS_LAYOUTS.map(|l| l.0);
         if !known_obs.contains(&self.obs_layout.as_str()) {
             bail!(
                 "obs_layout = {:?}: must be one of {known_obs:?}",
@@ -186,10 +219,10 @@ impl PolicyMeta {
         }
         let sizes = &self.actor_sizes;
         super::checkpoint::check_layer_sizes("actor_sizes", sizes)?;
-        let extra = if self.obs_layout == OBS_LAYOUT {
-            0
-        } else {
-            COMMAND_OBS_DIM
+        let extra = match layout_sensors(&self.obs_layout) {
+            Some((false, _, _)) | None => 0,
+            Some((true, _, false)) => COMMAND_OBS_DIM,
+            Some((true, _, true)) => ATTITUDE_OBS_DIM + COMMAND_OBS_DIM,
         };
         let width = 3 * self.history_len as usize + extra;
         ensure!(
@@ -306,8 +339,12 @@ impl Policy {
 
     /// Whether the policy reads the command state after the history (`task.observe_command`).
     pub fn observes_command(&self) -> bool {
-        self.meta.obs_layout == OBS_LAYOUT_COMMAND
-            || self.meta.obs_layout == OBS_LAYOUT_COMMAND_WASHOUT
+        layout_sensors(&self.meta.obs_layout).is_some_and(|l| l.0)
+    }
+
+    /// Whether the policy reads its attitude before the command state (`task.observe_attitude`).
+    pub fn observes_attitude(&self) -> bool {
+        layout_sensors(&self.meta.obs_layout).is_some_and(|l| l.2)
     }
 
     /// The [`thrust_rate_mapping`] code of the policy's thrust-rate action
@@ -325,6 +362,7 @@ impl Policy {
     /// refuse). The plant's parameters stay as they are.
     pub fn fit_sensors(&self, sim: &mut SimParams) {
         sim.observe_command = u32::from(self.observes_command());
+        sim.observe_attitude = u32::from(self.observes_attitude());
         sim.thrust_washout_gain = self.meta.thrust_washout_gain;
         sim.error_clip = self.meta.error_clip;
         if let Some(code) = self.thrust_rate_mapping() {
@@ -356,6 +394,12 @@ impl Policy {
             bail!(
                 "policy was trained with task.observe_command = {} but the environment has {} (observation layout {:?})",
                 self.observes_command(), sim.observe_command != 0, m.obs_layout
+            );
+        }
+        if self.observes_attitude() != (sim.observe_attitude != 0) {
+            bail!(
+                "policy was trained with task.observe_attitude = {} but the environment has {} (observation layout {:?})",
+                self.observes_attitude(), sim.observe_attitude != 0, m.obs_layout
             );
         }
         if m.thrust_washout_gain != sim.thrust_washout_gain {
@@ -424,8 +468,8 @@ impl Policy {
     }
 
     /// The observation of an equilibrium: an all-zero error history (the target held at the set
-    /// point, noise-free), no last command, and with the command state the thrust `thrust` N
-    /// (hover is alpha m0 g), its low-pass filter settled there, read through the policy's own
+    /// point, noise-free), level flight, no last command, and with the command state the thrust
+    /// `thrust` N (hover is alpha m0 g), its low-pass filter settled there, read through the policy's own
     /// sensors ([`Self::fit_sensors`]) whatever `sim`'s.
     pub fn equilibrium_observation(&self, sim: &SimParams, thrust: f32) -> Vec<f32> {
         let mut sensors = *sim;
@@ -436,6 +480,9 @@ impl Policy {
                 crate::env::EnvState::start([0.0; 3], [0.0; 3], [1.0, 0.0, 0.0, 0.0], thrust, 0);
             let start = obs.len() - COMMAND_OBS_DIM;
             obs[start..].copy_from_slice(&command_features(&sensors, &s));
+            if self.observes_attitude() {
+                obs[start - ATTITUDE_OBS_DIM..start].copy_from_slice(&attitude_features(&s));
+            }
         }
         obs
     }
@@ -477,7 +524,9 @@ impl Policy {
     /// observation is the same at every mass: the paper's and the washed-out thrust; with the
     /// absolute thrust it is not, and one trim would suit one mass (a clear error).
     pub fn trimmed(&self, sim: &SimParams) -> Result<Policy> {
-        if self.meta.obs_layout == OBS_LAYOUT_COMMAND {
+        if layout_sensors(&self.meta.obs_layout)
+            .is_some_and(|(command, washout, _)| command && !washout)
+        {
             bail!(
                 "a policy that observes its absolute thrust (layout {:?}) has a different equilibrium action at every mass; \
                  only policies trained with task.observe_command = false or task.thrust_washout > 0 can be trimmed",

@@ -155,9 +155,10 @@ impl Run {
 
 /// The learner of a fresh run: its initial weights are drawn from the run seed.
 fn new_learner(config: &Config, sim: &SimParams) -> Sac {
-    Sac::new(
+    Sac::with_own_state(
         &config.sac,
         sim.actor_obs_dim(),
+        sim.command_obs_dim(),
         &mut CounterRng::new(config.seed, stream::INIT),
     )
 }
