@@ -430,12 +430,15 @@ fn a_policy_trained_with_the_attitude_observed_carries_it() {
     let eq = p.equilibrium_observation(&sim, 9.8);
     assert_eq!(&eq[45..48], &[0.0, 0.0, 1.0], "level flight");
     assert_eq!(&eq[..45], &[0.0; 45]);
-    let names: Vec<String> = mavtrack::export::contract::observation(&p)
-        .into_iter()
-        .map(|e| e.name)
-        .collect();
+    let contract = mavtrack::export::contract::observation(&p);
+    let names: Vec<&str> = contract.iter().map(|e| e.name.as_str()).collect();
     assert_eq!(names.len(), 53);
     assert_eq!(&names[45..49], &["up_x", "up_y", "up_z", "thrust"]);
+    assert!(
+        contract[48].meaning.contains("low-pass"),
+        "the washed-out thrust: {}",
+        contract[48].meaning
+    );
     let mut without = sim;
     without.observe_attitude = 0;
     let err = p.check_compatible(&without).unwrap_err().to_string();

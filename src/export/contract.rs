@@ -3,7 +3,7 @@
 //! export's comment block, the CSV columns of `mavtrack act` and docs/DEPLOY.md all come from
 //! here, so they cannot disagree.
 
-use crate::sac::policy::{Policy, ACTION_LAYOUT_RELATIVE_ABOVE_HOVER, OBS_LAYOUT_COMMAND_WASHOUT};
+use crate::sac::policy::{Policy, ACTION_LAYOUT_RELATIVE_ABOVE_HOVER};
 use crate::sac::squash::ACT;
 
 /// One entry of the observation or action vector.
@@ -61,7 +61,7 @@ pub fn observation(policy: &Policy) -> Vec<Entry> {
         }
     }
     if policy.observes_command() {
-        let thrust = if m.obs_layout == OBS_LAYOUT_COMMAND_WASHOUT {
+        let thrust = if policy.observes_thrust_washout() {
             format!(
                 "(f - f_lp) / (m0 g): the thrust f minus its low-pass f_lp, over m0 g = {} N",
                 m.nominal_hover_thrust

@@ -342,6 +342,12 @@ impl Policy {
         layout_sensors(&self.meta.obs_layout).is_some_and(|l| l.0)
     }
 
+    /// Whether the policy reads its thrust washed out, `(f - f_lp) / (m0 g)`
+    /// (`task.thrust_washout` > 0), rather than `f / (m0 g) - 1`; false without the command state.
+    pub fn observes_thrust_washout(&self) -> bool {
+        layout_sensors(&self.meta.obs_layout).is_some_and(|l| l.1)
+    }
+
     /// Whether the policy reads its attitude before the command state (`task.observe_attitude`).
     pub fn observes_attitude(&self) -> bool {
         layout_sensors(&self.meta.obs_layout).is_some_and(|l| l.2)
