@@ -105,9 +105,8 @@ fn gpu_toml_is_the_default_recipe_at_large_batch() {
         "train.select_every_updates",
         "sac.actor_average_tau",
         // The device learner has no layer normalisation: plain critics, with the CAPS
-        // weights the default recipe had without it, and the sensors it was measured with.
+        // weights the default recipe had without it.
         "sac.critic_layer_norm",
-        "task.observe_attitude",
         "sac.smooth_temporal",
         "sac.smooth_spatial",
     ];
