@@ -31,6 +31,7 @@ const MATMUL_TILE: u32 = 16u;
 const MATMUL_BLOCK: u32 = 4u;
 const SQUASH_LN_2PI_HALF: f32 = 0.9189385;
 const SQUASH_GUARD: f32 = 1e-6;
+const LAYER_NORM_EPS: f32 = 1e-5;
 
 struct SimParams {
     gravity: f32,

@@ -373,13 +373,6 @@ pub fn run_update_bench(
     let adapter = device.map_or("none".to_string(), |(c, m)| {
         format!("{} ({:?}), {m:?} matmul", c.info.name, c.info.backend)
     });
-    // Like for like: the device update has no layer normalisation, so neither side uses it.
-    let mut plain = config.clone();
-    if device.is_some() && plain.sac.critic_layer_norm {
-        plain.sac.critic_layer_norm = false;
-        println!("critics without layer normalisation on both sides (the device update has none)");
-    }
-    let config = &plain;
     println!(
         "one SAC update (actor {:?}, critics {:?}); CPU: Sac::update on every core; device: {adapter}, {per_submit} per command buffer",
         config.sac.actor_hidden, config.sac.critic_hidden
@@ -512,10 +505,6 @@ pub fn train_rate(
     let mut c = config.clone();
     c.backend = backend;
     c.train.learner = learner;
-    if learner == crate::config::Learner::Device {
-        // Its kernels have no layer normalisation (run_train_bench says so).
-        c.sac.critic_layer_norm = false;
-    }
     c.train.num_envs = num_envs;
     c.sac.batch_size = batch;
     c.sac.buffer_size = c.sac.buffer_size.max(batch);
@@ -574,9 +563,6 @@ pub fn run_train_bench(
         let list = crate::gpu::summaries(&crate::gpu::enumerate().1);
         let a = &list[crate::gpu::choose(&list, selector)?];
         println!("device: {}", a.line());
-        if config.sac.critic_layer_norm && pairs.iter().any(|&(_, l)| l == Learner::Device) {
-            println!("device learner rows: plain critics (it has no layer normalisation)");
-        }
     }
     println!("| environments | learner | envs | batch | transitions/s | gradient samples/s |");
     println!("|---|---|---:|---:|---:|---:|");

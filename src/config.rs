@@ -1130,13 +1130,6 @@ impl Config {
                 "1 with train.learner = \"device\" (its minibatch is gathered on the device, one step each)",
             ));
         }
-        if a.critic_layer_norm && tr.learner == Learner::Device {
-            return Err(bad(
-                "sac.critic_layer_norm",
-                true,
-                "false with train.learner = \"device\" (its kernels have no layer normalisation)",
-            ));
-        }
         if a.learning_rate_final != 1.0 && tr.learner == Learner::Device {
             return Err(bad(
                 "sac.learning_rate_final",

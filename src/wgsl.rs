@@ -114,7 +114,11 @@ pub fn shared_constants() -> Vec<(&'static str, u32)> {
 /// The f32 constants both the CPU and the WGSL learner use, with their Rust values.
 pub fn shared_f32_constants() -> Vec<(&'static str, f32)> {
     use crate::sac::squash::{GUARD, LN_2PI_HALF};
-    vec![("SQUASH_LN_2PI_HALF", LN_2PI_HALF), ("SQUASH_GUARD", GUARD)]
+    vec![
+        ("SQUASH_LN_2PI_HALF", LN_2PI_HALF),
+        ("SQUASH_GUARD", GUARD),
+        ("LAYER_NORM_EPS", crate::nn::LAYER_NORM_EPS),
+    ]
 }
 
 /// The text of `shaders/shared.wgsl`: the shared constants and struct declarations.

@@ -78,8 +78,7 @@ fn paper_toml_is_the_default_recipe_less_our_changes() {
     );
 }
 
-/// The GPU recipe is the default one with the large-batch keys changed and the critics the
-/// device learner can train, no more.
+/// The GPU recipe is the default one with the large-batch keys changed, no more.
 #[test]
 fn gpu_toml_is_the_default_recipe_at_large_batch() {
     let gpu = config_file("gpu.toml");
@@ -104,11 +103,6 @@ fn gpu_toml_is_the_default_recipe_at_large_batch() {
         "train.log_every_updates",
         "train.select_every_updates",
         "sac.actor_average_tau",
-        // The device learner has no layer normalisation: plain critics, with the CAPS
-        // weights the default recipe had without it.
-        "sac.critic_layer_norm",
-        "sac.smooth_temporal",
-        "sac.smooth_spatial",
     ];
     expected.sort();
     assert_eq!(keys, expected);
@@ -244,7 +238,6 @@ fn every_validation_error_names_field_value_and_range() {
     expect_err(
         |c| {
             c.sac.learning_rate_final = 0.5;
-            c.sac.critic_layer_norm = false;
             c.train.learner = mavtrack::config::Learner::Device;
         },
         "sac.learning_rate_final",
@@ -256,18 +249,10 @@ fn every_validation_error_names_field_value_and_range() {
         },
         "sac.learning_rate_final",
     );
-    expect_err(
-        |c| {
-            c.sac.critic_layer_norm = true;
-            c.train.learner = mavtrack::config::Learner::Device;
-        },
-        "sac.critic_layer_norm",
-    );
     expect_err(|c| c.sac.n_step = 0, "sac.n_step");
     expect_err(
         |c| {
             c.sac.n_step = 3;
-            c.sac.critic_layer_norm = false;
             c.train.learner = mavtrack::config::Learner::Device;
         },
         "sac.n_step",
@@ -527,6 +512,15 @@ fn evaluation_cells_draw_the_test_sets_amplitudes() {
     assert_eq!(parsed, Config::default());
     expect_err(|c| c.eval.amplitude_z = [0.0, 30.0], "eval.amplitude_z");
     expect_err(|c| c.eval.amplitude_xy = [30.0, 1.0], "eval.amplitude_xy");
+}
+
+/// The device learner takes the default recipe's layer-normalised critics.
+#[test]
+fn the_device_learner_takes_layer_normalised_critics() {
+    let mut c = Config::default();
+    assert!(c.sac.critic_layer_norm);
+    c.train.learner = mavtrack::config::Learner::Device;
+    c.validate().unwrap();
 }
 
 /// A file without `sac.critic_layer_norm` reads as plain critics.

@@ -125,34 +125,67 @@ fn products_equal_the_gemm_path(ctx: &GpuContext, k: &LearnerKernels) {
 
 #[test]
 fn an_mlp_forward_and_backward_on_the_device_equal_the_cpu_passes() {
+    mlp_passes_equal_the_cpu_passes(&[50, 128, 128, 8], false);
+}
+
+/// With `layer_norm` (the default recipe's critics), at a width that is not a multiple of the
+/// 8 summation lanes too.
+#[test]
+fn a_layer_normalised_mlp_on_the_device_equals_the_cpu_passes() {
+    mlp_passes_equal_the_cpu_passes(&[50, 128, 128, 8], true);
+    mlp_passes_equal_the_cpu_passes(&[21, 37, 13, 1], true);
+}
+
+fn mlp_passes_equal_the_cpu_passes(sizes: &[usize], layer_norm: bool) {
     let Some(ctx) = context() else { return };
     let k = LearnerKernels::new(&ctx).unwrap();
     let mut rng = CounterRng::new(4, 1);
-    let mlp = Mlp::new(&[50, 128, 128, 8], &mut || rng.uniform());
+    let mlp = Mlp::new(sizes, &mut || rng.uniform()).with_layer_norm(layer_norm);
+    let (n_in, n_out) = (sizes[0], sizes[sizes.len() - 1]);
     let batch = 70;
-    let x = uniform(batch * 50, 5);
-    let d_out = uniform(batch * 8, 6);
+    let x = uniform(batch * n_in, 5);
+    let d_out = uniform(batch * n_out, 6);
     let mut ws = Activations::default();
     let want_out = mlp.forward(&x, batch, &mut ws).to_vec();
     let mut want_grad = vec![0.0f32; mlp.params.len()];
-    mlp.backward(&mut ws, &d_out, Some(&mut want_grad), None);
+    let mut want_d_in = vec![0.0f32; batch * n_in];
+    mlp.backward(&mut ws, &d_out, Some(&mut want_grad), Some(&mut want_d_in));
 
-    let g = GpuMlp::new(&ctx, &k, &mlp, batch).unwrap();
+    let opts = mavtrack::gpu::learner::PassOptions {
+        param_grad: true,
+        input_grad: true,
+    };
+    let params = mavtrack::gpu::learner::buffer_from(&ctx, "params", &mlp.params);
+    let grad = mavtrack::gpu::learner::buffer(&ctx, "grad", mlp.params.len());
+    let g = GpuMlp::over(&ctx, &k, &mlp, (params, grad), None, batch, opts).unwrap();
     assert_eq!(g.num_params(), mlp.params.len());
+    assert_eq!(g.ln.len(), if layer_norm { sizes.len() - 2 } else { 0 });
     ctx.queue.write_buffer(&g.h[0], 0, bytemuck::cast_slice(&x));
     run(&ctx, &g.forward_ops()).unwrap();
-    let out = read_f32(&ctx, &g.out, batch * 8).unwrap();
-    assert_close(&out, &want_out, "forward output");
-    for l in 1..3 {
-        let h = read_f32(&ctx, &g.h[l], batch * 128).unwrap();
-        assert_close(&h, &ws.h[l], &format!("hidden layer {l}"));
+    let out = read_f32(&ctx, &g.out, batch * n_out).unwrap();
+    assert_close(&out, &want_out, &format!("{sizes:?} forward output"));
+    for l in 1..sizes.len() - 1 {
+        let h = read_f32(&ctx, &g.h[l], batch * sizes[l]).unwrap();
+        assert_close(&h, &ws.h[l], &format!("{sizes:?} hidden layer {l}"));
+        // A normalised layer's ReLU output is zero in about half of its entries.
+        let zeros = h.iter().filter(|&&v| v == 0.0).count();
+        assert!(
+            zeros > 0 && zeros < h.len(),
+            "{sizes:?} layer {l}: {zeros} zeros"
+        );
     }
     ctx.queue
         .write_buffer(&g.d_out, 0, bytemuck::cast_slice(&d_out));
     run(&ctx, &g.backward_ops()).unwrap();
-    let grad = read_f32(&ctx, &g.grad, mlp.params.len()).unwrap();
-    assert_close(&grad, &want_grad, "parameter gradient");
+    let got_grad = read_f32(&ctx, &g.grad, mlp.params.len()).unwrap();
+    assert_close(
+        &got_grad,
+        &want_grad,
+        &format!("{sizes:?} parameter gradient"),
+    );
     assert!(want_grad.iter().any(|&x| x != 0.0));
+    let d_in = read_f32(&ctx, &g.d_in, batch * n_in).unwrap();
+    assert_close(&d_in, &want_d_in, &format!("{sizes:?} input gradient"));
 }
 
 #[test]
@@ -408,7 +441,10 @@ fn the_device_sac_update_equals_sac_update() {
     let Some(ctx) = context() else { return };
     let k = LearnerKernels::new(&ctx).unwrap();
     let mut cfg = mavtrack::config::Config::default().sac;
-    cfg.critic_layer_norm = false; // the device learner's critics are plain
+    assert!(
+        cfg.critic_layer_norm,
+        "the default recipe's critics are normalised"
+    );
     cfg.actor_hidden = vec![64, 48];
     cfg.critic_hidden = vec![64, 48];
     cfg.smooth_rows = 24;
@@ -419,6 +455,7 @@ fn the_device_sac_update_equals_sac_update() {
     cfg.smooth_temporal = 0.0;
     cfg.smooth_spatial = 0.0;
     cfg.critic_observes_command = false;
+    cfg.critic_layer_norm = false;
     check_device_update(&ctx, &k, &cfg, 45, 33);
 }
 
@@ -556,7 +593,6 @@ fn the_device_ring_gathers_the_host_buffers_minibatch() {
     host.gather(&idx, &mut want);
     // A learner's minibatch buffers as the destination.
     let mut cfg = mavtrack::config::Config::default().sac;
-    cfg.critic_layer_norm = false; // the device learner's critics are plain
     cfg.actor_hidden = vec![8];
     cfg.critic_hidden = vec![8];
     let sac = Sac::new(&cfg, h, &mut CounterRng::new(1, 1));

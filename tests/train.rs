@@ -719,7 +719,7 @@ fn easy_setting() -> Config {
     c.sac.initial_temperature = 0.1;
     c.sac.actor_average_tau = 0.001; // a 1000-update deployed average for a 30 k-update run
     (c.sac.smooth_temporal, c.sac.smooth_spatial) = (5.0, 1.0); // its own, whatever the default's
-    c.sac.critic_layer_norm = false; // plain critics: the device learner runs it too
+    c.sac.critic_layer_norm = false; // its own plain critics, whatever the default's
     c.task.lost_distance = 10.0;
     c.train.num_envs = 8;
     c.train.updates_per_step = 4;
@@ -1151,8 +1151,9 @@ fn fast_target_selection_cells_fly_the_stress_suites_targets() {
 /// on the way read the device's state), and its policy stays within 1e-3 of the CPU learner's
 /// run of the same seed. What separates them is the f32 rounding of the device's products and
 /// transcendentals, carried through acting and the updates; how far it grows depends on the
-/// training distribution (measured after 150 updates: 5e-8 on Table I's vertical amplitudes,
-/// 3.4e-5 on the default's 1-4 m, with the same episodes, collisions and losses in both).
+/// training distribution (measured after 150 updates with plain critics: 5e-8 on Table I's
+/// vertical amplitudes, 3.4e-5 on the default's 1-4 m, with the same episodes, collisions and
+/// losses in both; 8.7e-6 with the default's normalised critics and attitude).
 /// 150 Adam steps at 3e-4 move a weight by up to 4.5e-2: a learner wrong anywhere lands far
 /// outside the bound.
 #[test]
@@ -1161,7 +1162,6 @@ fn a_device_learner_run_resumes_exactly_and_follows_the_cpu_learner() {
         return;
     }
     let mut c = tiny_config();
-    c.sac.critic_layer_norm = false; // the device learner's critics are plain: so are the CPU's
     c.train.budget_updates = 150;
     let stop = AtomicBool::new(false);
     let cpu = dir("learner-cpu");
@@ -1228,7 +1228,6 @@ fn a_resident_device_run_stores_what_the_host_stores_and_resumes_exactly() {
         return;
     }
     let mut c = tiny_config();
-    c.sac.critic_layer_norm = false; // the device learner's critics are plain: so are the host's
     c.backend = mavtrack::config::Backend::Wgpu;
     c.train.budget_updates = 100;
     c.train.steps_per_submit = 7; // a submission boundary inside metrics and checkpoint periods

@@ -11,7 +11,7 @@
 use super::GpuContext;
 use crate::nn::{Adam, Mlp};
 use crate::sac::squash::ACT;
-use anyhow::{anyhow, bail, ensure, Result};
+use anyhow::{anyhow, bail, Result};
 use bytemuck::{Pod, Zeroable};
 use wgpu::util::DeviceExt;
 
@@ -347,6 +347,8 @@ pub struct LearnerKernels {
     bias_act: Kernel,
     relu_mask: Kernel,
     bias_grad: Kernel,
+    layer_norm_relu: Kernel,
+    layer_norm_backward: Kernel,
     adam: Kernel,
     adam_tick: Kernel,
     polyak: Kernel,
@@ -422,6 +424,8 @@ impl LearnerKernels {
             bias_act: kernel(MLP_WGSL, "bias_act_main", &[false, false]),
             relu_mask: kernel(MLP_WGSL, "relu_mask_main", &[false, false]),
             bias_grad: kernel(MLP_WGSL, "bias_grad_main", &[false, false]),
+            layer_norm_relu: kernel(MLP_WGSL, "layer_norm_relu_main", &[false, false]),
+            layer_norm_backward: kernel(MLP_WGSL, "layer_norm_backward_main", &[false, false]),
             adam: kernel(ADAM_WGSL, "adam_main", &[false, true, false, false, true]),
             adam_tick: kernel(ADAM_WGSL, "tick_main", &[false]),
             polyak: kernel(ADAM_WGSL, "polyak_main", &[false, true]),
@@ -571,6 +575,43 @@ impl LearnerKernels {
             ..Default::default()
         };
         self.layer_op(ctx, &self.relu_mask, rows * cols, p, d, h)
+    }
+
+    /// Each row of the pre-activation `x` (`[rows, cols]`, its bias added) normalised as
+    /// `nn::Mlp` does with `layer_norm`, then the ReLU, in place; `ln` keeps the normalised
+    /// rows (`rows * cols`) and then each row's inverse standard deviation (`rows`).
+    pub fn layer_norm_relu(
+        &self,
+        ctx: &GpuContext,
+        x: &wgpu::Buffer,
+        ln: &wgpu::Buffer,
+        (rows, cols): (u32, u32),
+    ) -> Result<Op> {
+        let p = LayerParams {
+            rows,
+            cols,
+            off: rows * cols,
+            ..Default::default()
+        };
+        self.layer_op(ctx, &self.layer_norm_relu, rows, p, x, ln)
+    }
+
+    /// The gradient `d` (`[rows, cols]`, dL/d of the normalised rows) in place to dL/d of the
+    /// pre-activation, through [`Self::layer_norm_relu`]'s normalisation as `ln` kept it.
+    pub fn layer_norm_backward(
+        &self,
+        ctx: &GpuContext,
+        d: &wgpu::Buffer,
+        ln: &wgpu::Buffer,
+        (rows, cols): (u32, u32),
+    ) -> Result<Op> {
+        let p = LayerParams {
+            rows,
+            cols,
+            off: rows * cols,
+            ..Default::default()
+        };
+        self.layer_op(ctx, &self.layer_norm_backward, rows, p, d, ln)
     }
 
     /// `grad[off + c] = sum_r d[r, c]`: a bias gradient.
@@ -812,6 +853,9 @@ pub struct GpuMlp {
     pub grad: wgpu::Buffer,
     /// `h[0]` the input `[batch, in]`, then each hidden layer's ReLU output.
     pub h: Vec<wgpu::Buffer>,
+    /// With `layer_norm`, each hidden layer's normalised rows `[batch, width]` followed by their
+    /// inverse standard deviations `[batch]` (the backward pass reads them); else empty.
+    pub ln: Vec<wgpu::Buffer>,
     /// The output `[batch, out]`.
     pub out: wgpu::Buffer,
     /// The gradient flowing back: write dL/d(out) here (`[batch, out]`) before the backward pass.
@@ -846,18 +890,18 @@ impl GpuMlp {
         batch: usize,
         opts: PassOptions,
     ) -> Result<Self> {
-        ensure!(
-            !mlp.layer_norm,
-            "the device learner has no layer normalisation: it needs sac.critic_layer_norm = false"
-        );
         let s = &mlp.sizes;
         let layers = mlp.num_layers();
         let widest = *s.iter().max().expect("an MLP has layers");
         let mut h: Vec<wgpu::Buffer> = vec![input
             .cloned()
             .unwrap_or_else(|| buffer(ctx, "mlp input", batch * s[0]))];
+        let mut ln = Vec::new();
         for &width in &s[1..layers] {
             h.push(buffer(ctx, "mlp activations", batch * width));
+            if mlp.layer_norm {
+                ln.push(buffer(ctx, "mlp normalised rows", batch * (width + 1)));
+            }
         }
         let out = buffer(ctx, "mlp out", batch * s[layers]);
         let d_out = buffer(ctx, "mlp gradient a", batch * widest);
@@ -881,7 +925,12 @@ impl GpuMlp {
                 ..Default::default()
             };
             forward.push(k.matmul(ctx, p, &h[l], &params, z)?);
-            forward.push(k.bias_act(ctx, z, &params, (b, n_out, bias as u32), l + 1 < layers)?);
+            let hidden = l + 1 < layers;
+            let relu_here = hidden && !mlp.layer_norm;
+            forward.push(k.bias_act(ctx, z, &params, (b, n_out, bias as u32), relu_here)?);
+            if hidden && mlp.layer_norm {
+                forward.push(k.layer_norm_relu(ctx, z, &ln[l], (b, n_out))?);
+            }
         }
         // Backward: the gradient ping-pongs between d_out and d_other, layer by layer.
         let mut backward = Vec::new();
@@ -914,6 +963,9 @@ impl GpuMlp {
             if l > 0 {
                 backward.push(k.matmul(ctx, dh, d, &params, d_prev)?);
                 backward.push(k.relu_mask(ctx, d_prev, &h[l], (b, n_in))?);
+                if mlp.layer_norm {
+                    backward.push(k.layer_norm_backward(ctx, d_prev, &ln[l - 1], (b, n_in))?);
+                }
                 std::mem::swap(&mut d, &mut d_prev);
             } else if opts.input_grad {
                 backward.push(k.matmul(ctx, dh, d, &params, &d_in)?);
@@ -925,6 +977,7 @@ impl GpuMlp {
             params,
             grad,
             h,
+            ln,
             out,
             d_out,
             d_in,
