@@ -530,9 +530,7 @@ impl Policy {
     /// observation is the same at every mass: the paper's and the washed-out thrust; with the
     /// absolute thrust it is not, and one trim would suit one mass (a clear error).
     pub fn trimmed(&self, sim: &SimParams) -> Result<Policy> {
-        if layout_sensors(&self.meta.obs_layout)
-            .is_some_and(|(command, washout, _)| command && !washout)
-        {
+        if self.observes_command() && !self.observes_thrust_washout() {
             bail!(
                 "a policy that observes its absolute thrust (layout {:?}) has a different equilibrium action at every mass; \
                  only policies trained with task.observe_command = false or task.thrust_washout > 0 can be trimmed",
