@@ -585,15 +585,9 @@ impl LearnerKernels {
         ctx: &GpuContext,
         x: &wgpu::Buffer,
         ln: &wgpu::Buffer,
-        (rows, cols): (u32, u32),
+        shape: (u32, u32),
     ) -> Result<Op> {
-        let p = LayerParams {
-            rows,
-            cols,
-            off: rows * cols,
-            ..Default::default()
-        };
-        self.layer_op(ctx, &self.layer_norm_relu, rows, p, x, ln)
+        self.row_op(ctx, &self.layer_norm_relu, x, ln, shape)
     }
 
     /// The gradient `d` (`[rows, cols]`, dL/d of the normalised rows) in place to dL/d of the
@@ -603,6 +597,19 @@ impl LearnerKernels {
         ctx: &GpuContext,
         d: &wgpu::Buffer,
         ln: &wgpu::Buffer,
+        shape: (u32, u32),
+    ) -> Result<Op> {
+        self.row_op(ctx, &self.layer_norm_backward, d, ln, shape)
+    }
+
+    /// A normalisation op of one invocation per row of `x` (`[rows, cols]`), with `ln` holding
+    /// the normalised rows and, from element `rows * cols` on, their inverse deviations.
+    fn row_op(
+        &self,
+        ctx: &GpuContext,
+        kernel: &Kernel,
+        x: &wgpu::Buffer,
+        ln: &wgpu::Buffer,
         (rows, cols): (u32, u32),
     ) -> Result<Op> {
         let p = LayerParams {
@@ -611,7 +618,7 @@ impl LearnerKernels {
             off: rows * cols,
             ..Default::default()
         };
-        self.layer_op(ctx, &self.layer_norm_backward, rows, p, d, ln)
+        self.layer_op(ctx, kernel, rows, p, x, ln)
     }
 
     /// `grad[off + c] = sum_r d[r, c]`: a bias gradient.
