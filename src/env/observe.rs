@@ -18,6 +18,17 @@ pub const COMMAND_OBS_DIM: usize = 5;
 /// Attitude values before the command state with `observe_attitude`: R^T e3.
 pub const ATTITUDE_OBS_DIM: usize = 3;
 
+/// Values after the history in the actor observation, the tracker's own state: with
+/// `command` the [`COMMAND_OBS_DIM`] command-state values, preceded by the [`ATTITUDE_OBS_DIM`]
+/// attitude values with `attitude` too; else 0.
+pub fn own_state_dim(command: bool, attitude: bool) -> usize {
+    match (command, attitude) {
+        (false, _) => 0,
+        (true, false) => COMMAND_OBS_DIM,
+        (true, true) => ATTITUDE_OBS_DIM + COMMAND_OBS_DIM,
+    }
+}
+
 /// Everything derived from one state.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Observation {

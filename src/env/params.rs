@@ -1,7 +1,7 @@
 //! `SimParams`: the constants every environment of a batch shares (one uniform buffer on the
 //! GPU), derived once from the validated [`Config`].
 
-use super::observe::{ATTITUDE_OBS_DIM, COMMAND_OBS_DIM};
+use super::observe::own_state_dim;
 use crate::config::{Config, ModelVariant, PeriodDraw, ThrustRateMapping};
 use bytemuck::{Pod, Zeroable};
 
@@ -303,17 +303,10 @@ impl SimParams {
         3 * self.history_len as usize
     }
 
-    /// Values after the history in the actor observation, the tracker's own state: with
-    /// `observe_command` the [`COMMAND_OBS_DIM`] command-state values, preceded by the
-    /// [`ATTITUDE_OBS_DIM`] attitude values with `observe_attitude`; else 0.
+    /// Values after the history in the actor observation, the tracker's own state
+    /// ([`own_state_dim`] of `observe_command` and `observe_attitude`).
     pub fn command_obs_dim(&self) -> usize {
-        if self.observe_command == 0 {
-            0
-        } else if self.observe_attitude != 0 {
-            ATTITUDE_OBS_DIM + COMMAND_OBS_DIM
-        } else {
-            COMMAND_OBS_DIM
-        }
+        own_state_dim(self.observe_command != 0, self.observe_attitude != 0)
     }
 
     /// Actor observation width: 3 H, then the attitude and the command state.

@@ -5,7 +5,7 @@
 use super::checkpoint::{LoadedTensors, Tensors};
 use super::squash::{mean_action, ACT};
 use crate::env::dynamics::action_to_command;
-use crate::env::observe::{attitude_features, command_features, ATTITUDE_OBS_DIM, COMMAND_OBS_DIM};
+use crate::env::observe::{actor_observation, own_state_dim};
 use crate::env::params::thrust_rate_mapping;
 use crate::env::SimParams;
 use crate::nn::{Activations, Mlp};
@@ -219,11 +219,8 @@ impl PolicyMeta {
         }
         let sizes = &self.actor_sizes;
         super::checkpoint::check_layer_sizes("actor_sizes", sizes)?;
-        let extra = match layout_sensors(&self.obs_layout) {
-            Some((false, _, _)) | None => 0,
-            Some((true, _, false)) => COMMAND_OBS_DIM,
-            Some((true, _, true)) => ATTITUDE_OBS_DIM + COMMAND_OBS_DIM,
-        };
+        let extra = layout_sensors(&self.obs_layout)
+            .map_or(0, |(command, _, attitude)| own_state_dim(command, attitude));
         let width = 3 * self.history_len as usize + extra;
         ensure!(
             sizes[0] == width,
@@ -481,15 +478,10 @@ impl Policy {
         let mut sensors = *sim;
         self.fit_sensors(&mut sensors);
         let mut obs = vec![0.0f32; self.actor.input_dim()];
-        if self.observes_command() {
-            let s =
-                crate::env::EnvState::start([0.0; 3], [0.0; 3], [1.0, 0.0, 0.0, 0.0], thrust, 0);
-            let start = obs.len() - COMMAND_OBS_DIM;
-            obs[start..].copy_from_slice(&command_features(&sensors, &s));
-            if self.observes_attitude() {
-                obs[start - ATTITUDE_OBS_DIM..start].copy_from_slice(&attitude_features(&s));
-            }
-        }
+        let history = vec![0.0f32; 3 * self.meta.history_len as usize];
+        let level =
+            crate::env::EnvState::start([0.0; 3], [0.0; 3], [1.0, 0.0, 0.0, 0.0], thrust, 0);
+        actor_observation(&sensors, &history, &level, &mut obs);
         obs
     }
 
