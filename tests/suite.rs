@@ -189,6 +189,14 @@ fn the_approach_bins_average_to_the_cell_mean_and_show_the_lqg_settle() {
         "{avg} vs {}",
         r.mean_cm
     );
+    // The per-axis figures split the same steps' mean square: x^2 + y^2 + z^2 = mean^2 + std^2.
+    let axes = r.rms_x_cm.powi(2) + r.rms_y_cm.powi(2) + r.rms_z_cm.powi(2);
+    let total = r.mean_cm.powi(2) + r.std_cm.powi(2);
+    assert!((axes - total).abs() < 1e-6 * total, "{axes} vs {total}");
+    assert!(
+        r.rms_x_cm > 0.0 && r.rms_y_cm > 0.0 && r.rms_z_cm > 0.0,
+        "{r:?}"
+    );
     // The runs start 0.1 m (spawn noise) off the set point with the target moving: the first
     // second's error is several times the settled one's.
     assert!(bins[0] > 3.0 * bins[9], "{bins:?}");

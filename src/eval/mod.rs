@@ -57,6 +57,14 @@ pub struct CellResult {
     pub mean_cm: f64,
     /// Standard deviation of |e| over the same steps, cm.
     pub std_cm: f64,
+    /// Root mean square of e's body-frame x component (the camera's optical axis) over the
+    /// same steps, cm; with `rms_y_cm` and `rms_z_cm`, which axis the error is on (their squares
+    /// sum to the mean of |e|^2).
+    pub rms_x_cm: f64,
+    /// The same for the body-frame y component (sideways in the image), cm.
+    pub rms_y_cm: f64,
+    /// The same for the body-frame z component (up and down in the image), cm.
+    pub rms_z_cm: f64,
     /// Runs.
     pub runs: usize,
     /// Steps counted.
@@ -243,6 +251,7 @@ fn simulate(
         (vec![false; runs], vec![false; runs], vec![false; runs]);
     // Per-run sums of |e| and step counts; the cell's totals are their sums.
     let mut sum_sq = 0.0f64;
+    let mut sum_sq_axis = [0.0f64; 3];
     let (mut run_sum, mut run_count) = (vec![0.0f64; runs], vec![0u64; runs]);
     let mut reward_sum = 0.0f64;
     let per_bin = steps_per_second(sim.ts);
@@ -285,6 +294,9 @@ fn simulate(
             }
             let e = norm(o.e) as f64;
             sum_sq += e * e;
+            for (acc, x) in sum_sq_axis.iter_mut().zip(o.e) {
+                *acc += f64::from(x) * f64::from(x);
+            }
             run_sum[r] += e;
             run_count[r] += 1;
             reward_sum += f64::from(stepped.terms.reward);
@@ -324,12 +336,16 @@ fn simulate(
         n => 0.5 * (run_means[n / 2 - 1] + run_means[n / 2]),
     };
     let var = (sum_sq / count.max(1) as f64 - mean * mean).max(0.0);
+    let rms_cm = sum_sq_axis.map(|s| 100.0 * (s / count.max(1) as f64).sqrt());
     let res = CellResult {
         method: controller.name().into(),
         alpha: cfg.domain.alpha[0],
         delay: cfg.domain.delay[0],
         mean_cm: 100.0 * mean,
         std_cm: 100.0 * var.sqrt(),
+        rms_x_cm: rms_cm[0],
+        rms_y_cm: rms_cm[1],
+        rms_z_cm: rms_cm[2],
         runs,
         steps: count,
         collisions: collided.iter().filter(|&&c| c).count(),
