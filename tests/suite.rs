@@ -170,6 +170,42 @@ fn the_report_names_each_diverging_run() {
 }
 
 #[test]
+fn the_per_axis_errors_split_the_cells_mean_square() {
+    let c = Config::default();
+    let lqg = Controller::Lqg(Box::new(
+        LqgDesign::new(&c.lqg, &SimParams::from_config(&c)).unwrap(),
+    ));
+    let mut cell = cell_config(&c, 1.4, 0.05);
+    cell.eval.duration = 10.0;
+    cell.task.episode_duration = 10.0;
+    let (r, _) = mavtrack::eval::run_cell(&cell, &lqg, 4, None).unwrap();
+    assert_eq!(r.diverged, 0);
+    // Over the same steps, x^2 + y^2 + z^2 of the per-axis RMS is the mean of |e|^2, mean^2 + std^2.
+    let axes = r.rms_x_cm.powi(2) + r.rms_y_cm.powi(2) + r.rms_z_cm.powi(2);
+    let total = r.mean_cm.powi(2) + r.std_cm.powi(2);
+    assert!((axes - total).abs() < 1e-6 * total, "{axes} vs {total}");
+    // A heavy vehicle from the fixed 9.8 N start sinks first: the vertical axis carries the most.
+    assert!(
+        r.rms_z_cm > r.rms_x_cm && r.rms_z_cm > r.rms_y_cm,
+        "x {} y {} z {}",
+        r.rms_x_cm,
+        r.rms_y_cm,
+        r.rms_z_cm
+    );
+    // The columns reach the CSV, between the standard deviation and the run count.
+    let mut w = csv::Writer::from_writer(vec![]);
+    w.serialize(&r).unwrap();
+    let csv = String::from_utf8(w.into_inner().unwrap()).unwrap();
+    assert!(
+        csv.lines()
+            .next()
+            .unwrap()
+            .contains(",std_cm,rms_x_cm,rms_y_cm,rms_z_cm,runs,"),
+        "{csv}"
+    );
+}
+
+#[test]
 fn the_approach_bins_average_to_the_cell_mean_and_show_the_lqg_settle() {
     let c = Config::default();
     let lqg = Controller::Lqg(Box::new(
@@ -188,14 +224,6 @@ fn the_approach_bins_average_to_the_cell_mean_and_show_the_lqg_settle() {
         (avg - r.mean_cm).abs() < 1e-9 * r.mean_cm,
         "{avg} vs {}",
         r.mean_cm
-    );
-    // The per-axis figures split the same steps' mean square: x^2 + y^2 + z^2 = mean^2 + std^2.
-    let axes = r.rms_x_cm.powi(2) + r.rms_y_cm.powi(2) + r.rms_z_cm.powi(2);
-    let total = r.mean_cm.powi(2) + r.std_cm.powi(2);
-    assert!((axes - total).abs() < 1e-6 * total, "{axes} vs {total}");
-    assert!(
-        r.rms_x_cm > 0.0 && r.rms_y_cm > 0.0 && r.rms_z_cm > 0.0,
-        "{r:?}"
     );
     // The runs start 0.1 m (spawn noise) off the set point with the target moving: the first
     // second's error is several times the settled one's.
