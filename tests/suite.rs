@@ -169,16 +169,25 @@ fn the_report_names_each_diverging_run() {
         .starts_with("- RL at alpha 1, 0 ms: runs 1, 3 (`mavtrack plot episode --alpha 1"));
 }
 
-#[test]
-fn the_per_axis_errors_split_the_cells_mean_square() {
+/// Our LQG designed for the default config.
+fn default_lqg() -> Controller {
     let c = Config::default();
-    let lqg = Controller::Lqg(Box::new(
+    Controller::Lqg(Box::new(
         LqgDesign::new(&c.lqg, &SimParams::from_config(&c)).unwrap(),
-    ));
-    let mut cell = cell_config(&c, 1.4, 0.05);
+    ))
+}
+
+/// `lqg` on 4 runs of 10 s (episodes of 10 s) of the default config's cell (alpha, delay).
+fn cell_10s(lqg: &Controller, alpha: f64, delay: f64) -> mavtrack::eval::CellResult {
+    let mut cell = cell_config(&Config::default(), alpha, delay);
     cell.eval.duration = 10.0;
     cell.task.episode_duration = 10.0;
-    let (r, _) = mavtrack::eval::run_cell(&cell, &lqg, 4, None).unwrap();
+    mavtrack::eval::run_cell(&cell, lqg, 4, None).unwrap().0
+}
+
+#[test]
+fn the_per_axis_errors_split_the_cells_mean_square() {
+    let r = cell_10s(&default_lqg(), 1.4, 0.05);
     assert_eq!(r.diverged, 0);
     // Over the same steps, x^2 + y^2 + z^2 of the per-axis RMS is the mean of |e|^2, mean^2 + std^2.
     let axes = r.rms_x_cm.powi(2) + r.rms_y_cm.powi(2) + r.rms_z_cm.powi(2);
@@ -207,14 +216,8 @@ fn the_per_axis_errors_split_the_cells_mean_square() {
 
 #[test]
 fn the_approach_bins_average_to_the_cell_mean_and_show_the_lqg_settle() {
-    let c = Config::default();
-    let lqg = Controller::Lqg(Box::new(
-        LqgDesign::new(&c.lqg, &SimParams::from_config(&c)).unwrap(),
-    ));
-    let mut cell = cell_config(&c, 1.0, 0.0);
-    cell.eval.duration = 10.0;
-    cell.task.episode_duration = 10.0;
-    let (r, _) = mavtrack::eval::run_cell(&cell, &lqg, 4, None).unwrap();
+    let lqg = default_lqg();
+    let r = cell_10s(&lqg, 1.0, 0.0);
     assert_eq!(r.diverged, 0);
     let bins = &r.mean_cm_by_second;
     assert_eq!(bins.len(), 10, "one bin per second of 10 s");
