@@ -297,6 +297,48 @@ fn clip_reading(x: vec3<f32>) -> vec3<f32> {
     return x;
 }
 
+// ---- filter (src/env/filter.rs): the relative position's steady-state Kalman filter ----
+
+fn nominal_acceleration(q: vec4<f32>, thrust: f32) -> vec3<f32> {
+    let up = rotate(q, vec3<f32>(0.0, 0.0, 1.0));
+    let k = thrust / sim.nominal_mass;
+    return vec3<f32>(k * up.x, k * up.y, k * up.z - sim.gravity);
+}
+
+fn measured_offset(q: vec4<f32>, x: vec3<f32>) -> vec3<f32> {
+    return rotate(q, set_point() - x);
+}
+
+fn filter_start(env: ptr<function, Env>, x: vec3<f32>) {
+    let z = measured_offset((*env).phys.q, x);
+    for (var i = 0u; i < 3u; i++) {
+        (*env).raw.kf[3u * i] = z[i];
+        (*env).raw.kf[3u * i + 1u] = 0.0;
+        (*env).raw.kf[3u * i + 2u] = 0.0;
+    }
+    let a = nominal_acceleration((*env).phys.q, (*env).phys.thrust);
+    (*env).raw.kf_acc = array<f32, 3>(a.x, a.y, a.z);
+}
+
+fn filter_update(env: ptr<function, Env>, x: vec3<f32>) {
+    let t = sim.ts;
+    let z = measured_offset((*env).phys.q, x);
+    let a1 = nominal_acceleration((*env).phys.q, (*env).phys.thrust);
+    for (var i = 0u; i < 3u; i++) {
+        let d = (*env).raw.kf[3u * i];
+        let v = (*env).raw.kf[3u * i + 1u];
+        let b = (*env).raw.kf[3u * i + 2u];
+        let a0 = (*env).raw.kf_acc[i];
+        let d_pred = d + t * v + t * t * (0.5 * b - a0 / 3.0 - a1[i] / 6.0);
+        let v_pred = v + t * (b - 0.5 * (a0 + a1[i]));
+        let innovation = z[i] - d_pred;
+        (*env).raw.kf[3u * i] = d_pred + sim.filter_gain_d * innovation;
+        (*env).raw.kf[3u * i + 1u] = v_pred + sim.filter_gain_v * innovation;
+        (*env).raw.kf[3u * i + 2u] = b + sim.filter_gain_b * innovation;
+    }
+    (*env).raw.kf_acc = array<f32, 3>(a1.x, a1.y, a1.z);
+}
+
 // ---- reward (src/env/reward.rs) ----
 
 struct RewardTerms {
@@ -526,7 +568,8 @@ fn unroll_history(i: u32, head: u32, base: u32) {
 }
 
 // actor_observation: the unrolled history, then with observe_command the attitude R^T e3
-// (with observe_attitude) and the command state (thrust over nominal hover, or over its
+// (with observe_attitude), the filter's R^T (v - v_r), R^T (a - a_r) (with observe_filter too)
+// and the command state (thrust over nominal hover, or over its
 // low-pass with a washout; u(k-1) over the saturation).
 fn write_actor(i: u32, env: Env, base: u32) {
     unroll_history(i, env.raw.hist_head, base);
@@ -538,6 +581,19 @@ fn write_actor(i: u32, env: Env, base: u32) {
             obs_out[b + 1u] = up.y;
             obs_out[b + 2u] = up.z;
             b += ATTITUDE_OBS_DIM;
+            if (sim.observe_filter != 0u) {
+                let kf = env.raw.kf;
+                let v_rel = rotate_inv(env.phys.q, vec3<f32>(-kf[1], -kf[4], -kf[7]));
+                let acc = env.raw.kf_acc;
+                let a_rel = rotate_inv(env.phys.q, vec3<f32>(acc[0] - kf[2], acc[1] - kf[5], acc[2] - kf[8]));
+                obs_out[b] = v_rel.x;
+                obs_out[b + 1u] = v_rel.y;
+                obs_out[b + 2u] = v_rel.z;
+                obs_out[b + 3u] = a_rel.x;
+                obs_out[b + 4u] = a_rel.y;
+                obs_out[b + 5u] = a_rel.z;
+                b += FILTER_OBS_DIM;
+            }
         }
         let hover = nominal_hover_thrust();
         obs_out[b] = select(env.phys.thrust / hover - 1.0, (env.phys.thrust - env.raw.thrust_lp) / hover, sim.thrust_washout_gain > 0.0);
@@ -562,7 +618,8 @@ fn write_critic(base: u32, obs: Observation) {
 
 // Offsets of the four regions of obs_out.
 fn actor_dim() -> u32 {
-    let attitude = select(0u, ATTITUDE_OBS_DIM, sim.observe_attitude != 0u);
+    let rates = select(0u, FILTER_OBS_DIM, sim.observe_filter != 0u);
+    let attitude = select(0u, ATTITUDE_OBS_DIM + rates, sim.observe_attitude != 0u);
     return 3u * sim.history_len + select(0u, COMMAND_OBS_DIM + attitude, sim.observe_command != 0u);
 }
 fn actor_base(i: u32) -> u32 {
@@ -586,9 +643,13 @@ struct Reset {
 }
 
 fn env_reset(i: u32, episode: u32) -> Reset {
-    let env = reset_env(i, episode);
+    var env = reset_env(i, episode);
     let obs = observe(env.ep, env.phys, 0u, vec3<f32>(0.0));
-    fill_history(i, clip_reading(noisy_error(i, episode, 0u, obs.e)));
+    let first = noisy_error(i, episode, 0u, obs.e);
+    fill_history(i, clip_reading(first));
+    if (sim.observe_filter != 0u) {
+        filter_start(&env, first);
+    }
     return Reset(env, obs);
 }
 
@@ -661,14 +722,18 @@ struct Stepped {
 }
 
 // observe_step (src/env/kernel.rs): one step without termination or reset: the physics, the
-// observation, the reward, the noisy error pushed into the history. (The actor observation is
-// written once after the last of the dispatch's K steps, not after every step.)
+// observation, the reward, the noisy error pushed into the history (and into the filter). (The
+// actor observation is written once after the last of the dispatch's K steps, not after every
+// step.)
 fn observe_step(i: u32, env: ptr<function, Env>, a: vec4<f32>) -> Stepped {
     let w = step_env(env, a);
     let obs = observe((*env).ep, (*env).phys, (*env).raw.step, w);
     let terms = reward(obs, a, (*env).raw.step);
-    let reading = clip_reading(noisy_error(i, (*env).raw.episode, (*env).raw.step, obs.e));
-    (*env).raw.hist_head = push_history(i, (*env).raw.hist_head, reading);
+    let noisy = noisy_error(i, (*env).raw.episode, (*env).raw.step, obs.e);
+    (*env).raw.hist_head = push_history(i, (*env).raw.hist_head, clip_reading(noisy));
+    if (sim.observe_filter != 0u) {
+        filter_update(env, noisy);
+    }
     return Stepped(obs, terms);
 }
 

@@ -5,6 +5,7 @@ const CMD_BUF_LEN: u32 = 4u;
 const CRITIC_OBS_DIM: u32 = 9u;
 const COMMAND_OBS_DIM: u32 = 5u;
 const ATTITUDE_OBS_DIM: u32 = 3u;
+const FILTER_OBS_DIM: u32 = 6u;
 const MAX_SPAWN_ATTEMPTS: u32 = 16u;
 const FAMILY_FIXED: u32 = 0u;
 const FAMILY_SINUSOID: u32 = 1u;
@@ -99,6 +100,10 @@ struct SimParams {
     period_draw: u32,
     error_clip: f32,
     observe_attitude: u32,
+    observe_filter: u32,
+    filter_gain_d: f32,
+    filter_gain_v: f32,
+    filter_gain_b: f32,
     pad0: u32,
     pad1: u32,
     pad2: u32,
@@ -117,6 +122,8 @@ struct EnvState {
     hist_head: u32,
     w_s: array<f32, 3>,
     thrust_lp: f32,
+    kf: array<f32, 9>,
+    kf_acc: array<f32, 3>,
 }
 
 struct EpisodeParams {

@@ -233,6 +233,17 @@ pub struct TaskConfig {
     /// noise-free like the LQG's attitude (ours; absent from a file: false, the paper's sensors).
     #[serde(default)]
     pub observe_attitude: bool,
+    /// With `observe_attitude`: the actor observation (and the critics' with
+    /// `sac.critic_observes_command`) also reads the relative velocity and acceleration in the
+    /// body frame as a steady-state Kalman filter estimates them from the error readings, the
+    /// attitude and the thrust ([`crate::env::filter`]; ours; absent from a file: false).
+    #[serde(default)]
+    pub observe_filter: bool,
+    /// That filter's process noise: the std of the jerk of the relative acceleration it does
+    /// not explain, m/s^3 (absent from a file: 1, our LQG's `lqg.accel_jerk_std`); its
+    /// measurement noise std is `noise_std`.
+    #[serde(default = "default_filter_jerk_std")]
+    pub filter_jerk_std: f64,
     /// The actor's error readings e + w are scaled down to this norm where they exceed it, m,
     /// direction kept: a target further away reads as one this far in its direction (absent
     /// from a file: 0, no clip; the critic's errors are never clipped).
@@ -446,6 +457,10 @@ pub struct TrainConfig {
     pub steps_per_submit: usize,
 }
 
+fn default_filter_jerk_std() -> f64 {
+    1.0
+}
+
 fn table_i_alpha() -> [f64; 2] {
     [0.6, 1.4]
 }
@@ -623,6 +638,8 @@ impl Default for Config {
                 observe_command: true,
                 thrust_washout: 0.5,
                 observe_attitude: true,
+                observe_filter: false,
+                filter_jerk_std: default_filter_jerk_std(),
                 error_clip: 0.0,
                 thrust_rate_mapping: ThrustRateMapping::RelativeAboveHover,
                 noise_std: 0.003,
@@ -945,6 +962,7 @@ impl Config {
         non_negative("task.thrust_washout", t.thrust_washout, 1e3, "s")?;
         non_negative("task.error_clip", t.error_clip, 1e3, "m")?;
         non_negative("task.noise_std", t.noise_std, 10.0, "m")?;
+        positive("task.filter_jerk_std", t.filter_jerk_std, 1e4, "m/s^3")?;
         non_negative("task.spawn_std", t.spawn_std, 10.0, "m")?;
         non_negative("task.far_spawn_fraction", t.far_spawn_fraction, 1.0, "")?; // a probability: in [0, 1]
         non_negative("task.far_spawn_std", t.far_spawn_std, 10.0, "m")?;
@@ -1041,6 +1059,30 @@ impl Config {
         }
         if self.task.observe_attitude && !self.task.observe_command {
             return Err(bad("task.observe_attitude", true, "false unless task.observe_command = true (the attitude is read with the command state)"));
+        }
+        if self.task.observe_filter && !self.task.observe_attitude {
+            return Err(bad("task.observe_filter", true, "false unless task.observe_attitude = true (the filter reads the attitude and the thrust)"));
+        }
+        if self.task.observe_filter && self.task.noise_std <= 0.0 {
+            return Err(bad(
+                "task.noise_std",
+                self.task.noise_std,
+                "> 0 with task.observe_filter = true (the filter's measurement noise)",
+            ));
+        }
+        if self.task.observe_filter {
+            let t = &self.task;
+            if let Err(e) = crate::env::filter::steady_state_gain(
+                self.dynamics.sampling_time,
+                t.filter_jerk_std,
+                t.noise_std,
+            ) {
+                return Err(bad(
+                    "task.filter_jerk_std",
+                    t.filter_jerk_std,
+                    format!("a value whose filter has a steady-state gain with task.noise_std = {} m ({e})", t.noise_std),
+                ));
+            }
         }
         if a.critic_observes_command && !self.task.observe_command {
             return Err(bad("sac.critic_observes_command", true, "false unless task.observe_command = true (the critics read the command state from the actor observation)"));

@@ -81,6 +81,7 @@ pub fn shared_constants() -> Vec<(&'static str, u32)> {
         ("CRITIC_OBS_DIM", CRITIC_OBS_DIM as u32),
         ("COMMAND_OBS_DIM", observe::COMMAND_OBS_DIM as u32),
         ("ATTITUDE_OBS_DIM", observe::ATTITUDE_OBS_DIM as u32),
+        ("FILTER_OBS_DIM", crate::env::filter::FILTER_OBS_DIM as u32),
         ("MAX_SPAWN_ATTEMPTS", crate::env::kernel::MAX_SPAWN_ATTEMPTS),
         ("FAMILY_FIXED", family::FIXED),
         ("FAMILY_SINUSOID", family::SINUSOID),

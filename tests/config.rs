@@ -210,6 +210,18 @@ fn every_validation_error_names_field_value_and_range() {
         |c| (c.task.observe_command, c.task.observe_attitude) = (false, true),
         "task.observe_attitude = true: must be false unless task.observe_command = true",
     );
+    expect_err(
+        |c| (c.task.observe_attitude, c.task.observe_filter) = (false, true),
+        "task.observe_filter = true: must be false unless task.observe_attitude = true",
+    );
+    expect_err(
+        |c| (c.task.observe_filter, c.task.noise_std) = (true, 0.0),
+        "task.noise_std = 0: must be > 0 with task.observe_filter = true",
+    );
+    expect_err(
+        |c| c.task.filter_jerk_std = 0.0,
+        "task.filter_jerk_std = 0: must be in (0, 10000] m/s^3",
+    );
     expect_err(|c| c.target.weights.ramp = -1.0, "target.weights.ramp");
     expect_err(|c| c.target.weights.sinusoid = 0.0, "target.weights");
     expect_err(

@@ -11,7 +11,7 @@
 mod common;
 use common::*;
 use mavtrack::config::Config;
-use mavtrack::env::{flags, BatchedEnv, CpuEnv, EpisodeParams, StepOut};
+use mavtrack::env::{flags, BatchedEnv, CpuEnv, EnvState, EpisodeParams, SimParams, StepOut};
 use mavtrack::gpu::{GpuContext, GpuEnv};
 use mavtrack::rng::CounterRng;
 
@@ -69,17 +69,73 @@ fn floats_except<T: mavtrack::wgsl::WgslStruct + bytemuck::Pod>(
     out
 }
 
-/// CPU and GPU outputs of one step agree within `tol`, the reward relative to its conditioning
-/// under the reward exponent `beta`.
-fn check_out(cpu: &StepOut, gpu: &StepOut, beta: f32, tol: f32, what: &str) {
-    for (name, a, b) in [
-        ("actor_obs", &cpu.actor_obs, &gpu.actor_obs),
-        ("critic_obs", &cpu.critic_obs, &gpu.critic_obs),
+/// How far a difference of `tol` relative in the state moves the filter's estimates of one
+/// environment: the innovation `z - d-` (two values of the order of the relative distance
+/// |d|) enters the velocity estimate times L_v and the acceleration estimate times L_b, so
+/// those may differ by `tol (max(1, |x|) + L max(1, |d|))`. `d` bounds |d| (|y| <= |y_r| + |e|).
+fn filter_allowed(sim: &SimParams, x: f32, d: f32, tol: f32, acceleration: bool) -> f32 {
+    let gain = if acceleration {
+        sim.filter_gain_b
+    } else {
+        sim.filter_gain_v
+    };
+    tol * (x.abs().max(1.0) + gain * d.max(1.0))
+}
+
+/// `a` and `b` (actor observations, `dim` values per environment, `critic` the matching
+/// critic observations) agree within `tol` relative, the filter's entries within
+/// [`filter_allowed`]; returns the worst ratio of a difference to its allowance.
+fn worst_actor(sim: &SimParams, a: &[f32], b: &[f32], critic: &[f32], tol: f32) -> (f32, usize) {
+    let dim = sim.actor_obs_dim();
+    let start = sim.history_dim() + 3; // after the attitude
+    let rates = if sim.observe_filter != 0 {
+        start..start + mavtrack::env::filter::FILTER_OBS_DIM
+    } else {
+        0..0
+    };
+    let y_r = sim.set_point();
+    let mut worst = (0.0f32, 0usize);
+    for (i, (x, y)) in a.iter().zip(b).enumerate() {
+        let (env, k) = (i / dim, i % dim);
+        let allowed = if rates.contains(&k) {
+            let e = &critic[env * mavtrack::env::CRITIC_OBS_DIM..][..3];
+            let d = (0..3).map(|j| (y_r[j] - e[j]).powi(2)).sum::<f32>().sqrt();
+            filter_allowed(sim, x.abs().max(y.abs()), d, tol, k >= rates.start + 3)
+        } else {
+            tol * 1f32.max(x.abs()).max(y.abs())
+        };
+        let r = (x - y).abs() / allowed;
+        if r > worst.0 || r.is_nan() {
+            worst = (r, i);
+        }
+    }
+    worst
+}
+
+/// CPU and GPU outputs of one step agree within `tol` (the filter's estimates within
+/// [`filter_allowed`]), the reward relative to its conditioning under the reward exponent beta.
+fn check_out(cpu: &StepOut, gpu: &StepOut, sim: &SimParams, tol: f32, what: &str) {
+    let beta = sim.beta;
+    for (name, a, b, critic) in [
+        ("actor_obs", &cpu.actor_obs, &gpu.actor_obs, &cpu.critic_obs),
         (
             "final_actor_obs",
             &cpu.final_actor_obs,
             &gpu.final_actor_obs,
+            &cpu.final_critic_obs,
         ),
+    ] {
+        let (r, i) = worst_actor(sim, a, b, critic, tol);
+        eprintln!("{what}: {name} worst difference {r:.2} of its allowance");
+        assert!(
+            r <= 1.0,
+            "{what}: {name}[{i}] cpu {} vs gpu {} ({r} of the allowance)",
+            a[i],
+            b[i]
+        );
+    }
+    for (name, a, b) in [
+        ("critic_obs", &cpu.critic_obs, &gpu.critic_obs),
         (
             "final_critic_obs",
             &cpu.final_critic_obs,
@@ -121,6 +177,32 @@ fn check_out(cpu: &StepOut, gpu: &StepOut, beta: f32, tol: f32, what: &str) {
     );
 }
 
+/// The filter's estimates `[d, d', b]` of two batches agree: `d` within `tol` relative, `d'`
+/// and `b` within [`filter_allowed`] of their axis's `d`.
+fn check_filter_states(sim: &SimParams, cpu: &[EnvState], gpu: &[EnvState], tol: f32) {
+    let mut worst = 0.0f32;
+    for (k, (c, g)) in cpu.iter().zip(gpu).enumerate() {
+        for axis in 0..3 {
+            let d = c.kf[3 * axis].abs().max(g.kf[3 * axis].abs());
+            for j in 0..3 {
+                let (x, y) = (c.kf[3 * axis + j], g.kf[3 * axis + j]);
+                let allowed = match j {
+                    0 => tol * d.max(1.0),
+                    _ => filter_allowed(sim, x.abs().max(y.abs()), d, tol, j == 2),
+                };
+                let r = (x - y).abs() / allowed;
+                assert!(
+                    r <= 1.0,
+                    "env {k}: kf[{}] cpu {x} vs gpu {y} ({r} of the allowance)",
+                    3 * axis + j
+                );
+                worst = worst.max(r);
+            }
+        }
+    }
+    eprintln!("filter states: worst difference {worst:.2} of its allowance");
+}
+
 fn random_actions(rng: &mut CounterRng, n: usize) -> Vec<f32> {
     let mut a = vec![0.0f32; n * 4];
     rng.fill_uniform(&mut a);
@@ -133,6 +215,15 @@ fn same_seed_gives_the_same_reset_draws() {
     let mut c = Config::default();
     c.target.weights.fixed = 1.0;
     c.target.weights.ramp = 1.0;
+    c.task.initial_yaw = [-3.0, 3.0];
+    same_reset_draws(&c);
+}
+
+/// The filter starts from the first reading at a reset.
+#[test]
+fn same_reset_draws_with_the_filter_observed() {
+    let mut c = Config::default();
+    c.task.observe_filter = true;
     c.task.initial_yaw = [-3.0, 3.0];
     same_reset_draws(&c);
 }
@@ -172,7 +263,7 @@ fn same_reset_draws(c: &Config) {
     let (mut og, mut oc) = (StepOut::new(n, gpu.sim()), StepOut::new(n, cpu.sim()));
     gpu.reset(11, &mut og).unwrap();
     cpu.reset(11, &mut oc).unwrap();
-    check_out(&oc, &og, cpu.sim().beta, TOL, "reset");
+    check_out(&oc, &og, cpu.sim(), TOL, "reset");
     let (sg, eg, hg) = gpu.read_state().unwrap();
     let fam_mismatch = eg
         .iter()
@@ -219,6 +310,15 @@ fn one_step_agrees_without_the_attitude_observed() {
     let mut c = Config::default();
     assert!(c.task.observe_attitude, "the default reads it");
     c.task.observe_attitude = false;
+    one_step_agrees(&c);
+}
+
+/// The filter's estimates in the observation and its state (`task.observe_filter`), stepped
+/// and at the resets inside the step.
+#[test]
+fn one_step_agrees_with_the_filter_observed() {
+    let mut c = Config::default();
+    c.task.observe_filter = true;
     one_step_agrees(&c);
 }
 
@@ -304,10 +404,11 @@ fn one_step_agrees(c: &Config) {
         // The return adds this step's reward, whose difference `check_out` bounds by the
         // reward's conditioning; every other state float within TOL.
         let (r, i) = worst_rel(
-            &floats_except(&cpu2.states, &["ep_return"]),
-            &floats_except(&sg, &["ep_return"]),
+            &floats_except(&cpu2.states, &["ep_return", "kf"]),
+            &floats_except(&sg, &["ep_return", "kf"]),
         );
-        assert!(r <= TOL, "state float {i} (ep_return skipped): rel {r}");
+        assert!(r <= TOL, "state float {i} (ep_return, kf skipped): rel {r}");
+        check_filter_states(cpu2.sim(), &cpu2.states, &sg, TOL);
         for (k, (c, g)) in cpu2.states.iter().zip(&sg).enumerate() {
             let step_diff = (oc2.info[k].reward - og.info[k].reward).abs();
             let diff = (c.ep_return - g.ep_return).abs();
@@ -320,13 +421,7 @@ fn one_step_agrees(c: &Config) {
         }
         let (rh, _) = worst_rel(&cpu2.history, &hg);
         assert!(rh <= TOL);
-        check_out(
-            &oc2,
-            &og,
-            cpu2.sim().beta,
-            TOL,
-            &format!("step after {target}"),
-        );
+        check_out(&oc2, &og, cpu2.sim(), TOL, &format!("step after {target}"));
         worst = worst.max(r);
     }
     assert!(
@@ -456,7 +551,7 @@ fn k_steps_per_submission_equals_k_single_steps() {
     let (r, _) = worst_rel(&floats(&cpu.states), &floats(&s_k));
     eprintln!("8 steps in one submission: worst state relative difference {r:.2e}");
     assert!(r < 1e-4);
-    check_out(&oc, &o, cpu.sim().beta, 1e-4, "k-step");
+    check_out(&oc, &o, cpu.sim(), 1e-4, "k-step");
 }
 
 #[test]

@@ -333,3 +333,84 @@ fn a_policy_is_refused_by_a_config_it_was_not_trained_for_naming_key_and_values(
         "{err}"
     );
 }
+
+/// A policy that reads the filter's estimates (`task.observe_filter`) records the filter's
+/// gains and gravity, is refused with bad ones, runs on a config whose noise gives other gains
+/// (the policy's own filter is run), and its contract names the six estimates after the
+/// attitude and says how to run the filter.
+#[test]
+fn a_filtered_rates_policy_carries_its_filter_and_refuses_a_bad_one() {
+    let mut c = Config::default();
+    c.task.observe_filter = true;
+    let sim = SimParams::from_config(&c);
+    let mut rng = CounterRng::new(7, 2);
+    let actor = Mlp::new(&[sim.actor_obs_dim(), 16, 8], &mut || rng.uniform());
+    let p = Policy::new(actor, &sim, [0.25, 0.25, 0.25, 1.0], Default::default());
+    let path = tmp("filtered-valid.safetensors");
+    p.save(&path).unwrap();
+    let loaded = Policy::load(&path).unwrap();
+    assert!(loaded.observes_filter());
+    assert_eq!(loaded.actor.input_dim(), 3 * 15 + 3 + 6 + 5);
+    let gains = [sim.filter_gain_d, sim.filter_gain_v, sim.filter_gain_b];
+    assert!(gains.iter().all(|g| *g > 0.0), "{gains:?}");
+    assert_eq!(loaded.meta.filter_gain, gains);
+
+    let good = std::fs::read(&path).unwrap();
+    type Edit = fn(&mut Value);
+    let cases: [(&str, Edit, &[&str]); 4] = [
+        (
+            "a zero velocity gain",
+            |m| m["filter_gain"][1] = serde_json::json!(0.0),
+            &["filter_gain[1] (L_v) = 0", "(0, 1000000]"],
+        ),
+        (
+            "a position gain above 1",
+            |m| m["filter_gain"][0] = serde_json::json!(1.5),
+            &["filter_gain[0] (L_d) = 1.5", "(0, 1]"],
+        ),
+        (
+            "no gravity",
+            |m| drop(m.as_object_mut().unwrap().remove("gravity")),
+            &["gravity = 0"],
+        ),
+        (
+            "the width of the layout without the filter",
+            |m| m["actor_sizes"] = serde_json::json!([53, 16, 8]),
+            &["actor_sizes[0] = 53", "= 59"],
+        ),
+    ];
+    for (what, edit, expect) in cases {
+        refused(&with_meta(&good, edit), what, expect);
+    }
+
+    // Another noise level gives the config other gains; the policy brings its own.
+    let mut noisier = c.clone();
+    noisier.task.noise_std = 0.01;
+    let other = SimParams::from_config(&noisier);
+    assert_ne!(other.filter_gain_v, sim.filter_gain_v);
+    let err = loaded.check_compatible(&other).unwrap_err().to_string();
+    assert!(err.contains("filter gain"), "{err}");
+    let fitted = loaded.fitted_sim(&noisier).unwrap();
+    assert_eq!(fitted.filter_gain_v, sim.filter_gain_v);
+    // The sensor itself is part of the contract.
+    let mut without = sim;
+    without.observe_filter = 0;
+    let err = loaded.check_compatible(&without).unwrap_err().to_string();
+    assert!(err.contains("task.observe_filter = true"), "{err}");
+
+    let names: Vec<String> = mavtrack::export::contract::observation(&loaded)
+        .into_iter()
+        .map(|e| e.name)
+        .collect();
+    assert_eq!(
+        names[48..54],
+        ["v_rel_x", "v_rel_y", "v_rel_z", "a_rel_x", "a_rel_y", "a_rel_z"]
+    );
+    assert_eq!(names[54], "thrust");
+    let text = mavtrack::export::contract::describe(&loaded).join("\n");
+    assert!(text.contains("Filter, per world axis"), "{text}");
+    assert!(
+        text.contains(&format!("d' = d'- + {} n", gains[1])),
+        "{text}"
+    );
+}

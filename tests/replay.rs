@@ -147,33 +147,41 @@ fn sampling_is_uniform_over_the_stored_transitions() {
 
 #[test]
 fn stored_next_observation_equals_the_environments_final_observation() {
-    next_observation_round_trips(false, false);
+    next_observation_round_trips(false, false, false);
 }
 
 #[test]
 fn stored_next_observation_keeps_the_observed_command_state() {
-    next_observation_round_trips(true, false);
+    next_observation_round_trips(true, false, false);
 }
 
 #[test]
 fn stored_next_observation_keeps_the_observed_attitude() {
-    next_observation_round_trips(true, true);
+    next_observation_round_trips(true, true, false);
+}
+
+#[test]
+fn stored_next_observation_keeps_the_filters_estimates() {
+    next_observation_round_trips(true, true, true);
 }
 
 /// Every transition's reconstructed o' equals the environment's final observation, across
-/// auto-resets, with or without the command state (and the attitude) after the history.
-fn next_observation_round_trips(observe_command: bool, observe_attitude: bool) {
+/// auto-resets, with or without the command state (and the attitude, and the filter's
+/// estimates) after the history.
+fn next_observation_round_trips(observe_command: bool, observe_attitude: bool, filter: bool) {
     let mut c = Config::default();
     c.task.observe_command = observe_command;
     c.task.observe_attitude = observe_attitude;
+    c.task.observe_filter = filter;
     let n = 8;
     let mut env = CpuEnv::new(&c, n, Some(1)).unwrap();
     let sim = *env.sim();
     let (h, extra) = (sim.actor_obs_dim(), sim.actor_obs_dim() - sim.history_dim());
-    let want = match (observe_command, observe_attitude) {
-        (false, _) => 0,
-        (true, false) => 5,
-        (true, true) => 8,
+    let want = match (observe_command, observe_attitude, filter) {
+        (false, _, _) => 0,
+        (true, false, _) => 5,
+        (true, true, false) => 8,
+        (true, true, true) => 14,
     };
     assert_eq!(extra, want);
     let mut out = StepOut::new(n, &sim);
@@ -214,7 +222,7 @@ fn next_observation_round_trips(observe_command: bool, observe_attitude: bool) {
     assert!(resets > 0, "the check must cross auto-resets");
     // The replay file keeps the extra values and reads back equal.
     let path = std::env::temp_dir().join(format!(
-        "mavtrack_replay_{}_{observe_command}_{observe_attitude}.bin",
+        "mavtrack_replay_{}_{observe_command}_{observe_attitude}_{filter}.bin",
         std::process::id()
     ));
     let like = ReplayBuffer::new(r.capacity, r.obs_dim, r.extra_dim, r.critic_dim);

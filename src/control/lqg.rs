@@ -24,8 +24,9 @@
 //!
 //! Commands saturate like the policy's.
 
-use super::riccati::{kalman_gain, lqr_gain, spectral_radius};
+use super::riccati::{lqr_gain, spectral_radius};
 use crate::config::LqgConfig;
+use crate::env::filter::steady_state_gain;
 use crate::env::SimParams;
 use crate::math::{rotate, rotate_inv, Quat, Vec3};
 use anyhow::Result;
@@ -74,7 +75,13 @@ impl LqgDesign {
         let w = &b_jerk * b_jerk.transpose() * cfg.accel_jerk_std.powi(2);
         let c = DMatrix::from_row_slice(1, 3, &[1.0, 0.0, 0.0]);
         let v = DMatrix::from_element(1, 1, cfg.meas_std.powi(2));
-        let l = kalman_gain(&a, &c, &w, &v)?;
+        // The steady-state gain is the environment filter's (`task.observe_filter`) for the
+        // same noise model.
+        let l = DMatrix::from_column_slice(
+            3,
+            1,
+            &steady_state_gain(t, cfg.accel_jerk_std, cfg.meas_std)?,
+        );
         let p0 = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![
             cfg.meas_std.powi(2),
             cfg.initial_velocity_std.powi(2),

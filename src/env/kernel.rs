@@ -2,10 +2,11 @@
 //! observation history, reward and auto-reset. This is the CPU reference the WGSL kernel
 //! (`shaders/env.wgsl`, same function names, same order) is tested against.
 //!
-//! | index | actor observation (3 H values, then 5 with `observe_command`, 8 with `observe_attitude` too) |
+//! | index | actor observation (3 H values, then 5 with `observe_command`, 8 with `observe_attitude` too, 14 with `observe_filter` as well) |
 //! |-------|--------------------------------------------------|
 //! | 3 j .. 3 j + 3 | e + w of step k - H + 1 + j (oldest first), its norm clipped to `error_clip` |
 //! | 3 H .. 3 H + 3 | R^T e3, the world's up axis in the body frame (only with `observe_attitude`; c = 3, else c = 0) |
+//! | 3 H + 3 .. 3 H + 9 | the filter's R^T (v - v_r), R^T (a - a_r) (only with `observe_filter`, `env::filter`; then c = 9) |
 //! | 3 H + c        | f / (m0 g) - 1, or (f - f_lp) / (m0 g) with `thrust_washout` (only with `observe_command`) |
 //! | 3 H + c + 1 .. 3 H + c + 5 | u(k - 1) / saturation (only with `observe_command`) |
 //!
@@ -24,6 +25,7 @@
 //! (|y| > lost distance) terminates, or truncates when `lost_terminal` is off.
 
 use super::dynamics::{action_to_command, advance};
+use super::filter::{filter_start, filter_update};
 use super::observe::{
     actor_observation, clip_reading, fill_history, noisy_error, observe, push_history, Observation,
     CRITIC_OBS_DIM,
@@ -225,6 +227,9 @@ pub fn env_reset(
     let obs = observe(sim, slot.ep, slot.state, [0.0; 3]);
     let first = noisy_error(sim, key(sim, env, episode, 0), obs.e);
     slot.state.hist_head = fill_history(slot.hist, clip_reading(sim, first));
+    if sim.observe_filter != 0 {
+        filter_start(sim, slot.state, first);
+    }
     actor_observation(sim, slot.hist, slot.state, actor_obs);
     critic_obs.copy_from_slice(&obs.critic);
 }
@@ -241,7 +246,8 @@ pub struct Stepped {
 }
 
 /// One step of one environment, without termination or reset: the physics (`step_env`), the
-/// observation, the noisy error pushed into the history ring `hist`, the reward, and the new
+/// observation, the noisy error pushed into the history ring `hist` (and into the filter with
+/// `observe_filter`), the reward, and the new
 /// actor observation written into `actor_obs`. The batched step ([`env_step`]), the Monte Carlo
 /// evaluation and the open-loop replay all step through it.
 pub fn observe_step(
@@ -258,6 +264,9 @@ pub fn observe_step(
     *state = next;
     let noisy = noisy_error(sim, key(sim, env, state.episode, state.step), obs.e);
     state.hist_head = push_history(slot.hist, state.hist_head, clip_reading(sim, noisy));
+    if sim.observe_filter != 0 {
+        filter_update(sim, state, noisy);
+    }
     actor_observation(sim, slot.hist, state, actor_obs);
     Stepped {
         obs,

@@ -2,11 +2,13 @@
 //!
 //! Files follow the order of one step: [`dynamics`] (eqs. 1-3),
 //! [`target`],
-//! [`observe`] (eqs. 4-6, 9), [`reward`] (eqs. 7-11), [`kernel`] (reset, step, auto-reset)
+//! [`observe`] (eqs. 4-6, 9), [`filter`] (the tracker's estimate of the relative velocity and
+//! acceleration), [`reward`] (eqs. 7-11), [`kernel`] (reset, step, auto-reset)
 //! and [`batch`] (many environments at once).
 
 pub mod batch;
 pub mod dynamics;
+pub mod filter;
 pub mod kernel;
 pub mod observe;
 pub mod params;

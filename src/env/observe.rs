@@ -1,10 +1,12 @@
 //! Observations, derived from the state and never stored: the output y (eq. 4), the error e
 //! (eq. 5), its noisy version for the actor history (eq. 6), the critic's privileged
 //! observation (eq. 9) and the analytic output rate y' used by the reward. With
-//! `observe_command` the actor observation also carries the tracker's own command state, and
-//! with `observe_attitude` its attitude before it.
+//! `observe_command` the actor observation also carries the tracker's own command state, with
+//! `observe_attitude` its attitude before it, and with `observe_filter` the filter's relative
+//! velocity and acceleration ([`super::filter`]) between the two.
 
 use super::dynamics::acceleration;
+use super::filter::{filter_features, FILTER_OBS_DIM};
 use super::params::SimParams;
 use super::state::{EnvState, EpisodeParams};
 use super::target::target_at;
@@ -20,12 +22,14 @@ pub const ATTITUDE_OBS_DIM: usize = 3;
 
 /// Values after the history in the actor observation, the tracker's own state: with
 /// `command` the [`COMMAND_OBS_DIM`] command-state values, preceded by the [`ATTITUDE_OBS_DIM`]
-/// attitude values with `attitude` too; else 0.
-pub fn own_state_dim(command: bool, attitude: bool) -> usize {
-    match (command, attitude) {
-        (false, _) => 0,
-        (true, false) => COMMAND_OBS_DIM,
-        (true, true) => ATTITUDE_OBS_DIM + COMMAND_OBS_DIM,
+/// attitude values with `attitude` too, and by the [`FILTER_OBS_DIM`] filter estimates after
+/// the attitude with `filter` as well; else 0.
+pub fn own_state_dim(command: bool, attitude: bool, filter: bool) -> usize {
+    match (command, attitude, filter) {
+        (false, _, _) => 0,
+        (true, false, _) => COMMAND_OBS_DIM,
+        (true, true, false) => ATTITUDE_OBS_DIM + COMMAND_OBS_DIM,
+        (true, true, true) => ATTITUDE_OBS_DIM + FILTER_OBS_DIM + COMMAND_OBS_DIM,
     }
 }
 
@@ -148,8 +152,8 @@ pub fn attitude_features(s: &EnvState) -> [f32; ATTITUDE_OBS_DIM] {
 }
 
 /// Write the actor observation of state `s` into `out`: the history ring `hist` unrolled
-/// oldest first, then (with `observe_command`) [`attitude_features`] with `observe_attitude`
-/// and [`command_features`].
+/// oldest first, then (with `observe_command`) [`attitude_features`] with `observe_attitude`,
+/// [`filter_features`] with `observe_filter` too, and [`command_features`].
 #[inline]
 pub fn actor_observation(sim: &SimParams, hist: &[f32], s: &EnvState, out: &mut [f32]) {
     let h = hist.len();
@@ -159,6 +163,10 @@ pub fn actor_observation(sim: &SimParams, hist: &[f32], s: &EnvState, out: &mut 
         if sim.observe_attitude != 0 {
             out[k..k + ATTITUDE_OBS_DIM].copy_from_slice(&attitude_features(s));
             k += ATTITUDE_OBS_DIM;
+            if sim.observe_filter != 0 {
+                out[k..k + FILTER_OBS_DIM].copy_from_slice(&filter_features(s));
+                k += FILTER_OBS_DIM;
+            }
         }
         out[k..].copy_from_slice(&command_features(sim, s));
     }

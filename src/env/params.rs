@@ -1,6 +1,7 @@
 //! `SimParams`: the constants every environment of a batch shares (one uniform buffer on the
 //! GPU), derived once from the validated [`Config`].
 
+use super::filter::steady_state_gain;
 use super::observe::own_state_dim;
 use crate::config::{Config, ModelVariant, PeriodDraw, ThrustRateMapping};
 use bytemuck::{Pod, Zeroable};
@@ -149,6 +150,16 @@ crate::gpu_shared! {
         /// 1: the command state is preceded by [`ATTITUDE_OBS_DIM`] values, the world's up axis
         /// in the body frame R^T e3 (`task.observe_attitude`; only with `observe_command`).
         pub observe_attitude: u32,
+        /// 1: the attitude is followed by [`crate::env::filter::FILTER_OBS_DIM`] values, the relative velocity and
+        /// acceleration the filter estimates (`task.observe_filter`; only with
+        /// `observe_attitude`).
+        pub observe_filter: u32,
+        /// The filter's steady-state gain on the relative position (`filter::steady_state_gain`).
+        pub filter_gain_d: f32,
+        /// Its gain on the relative velocity, 1/s.
+        pub filter_gain_v: f32,
+        /// Its gain on the unexplained relative acceleration, 1/s^2.
+        pub filter_gain_b: f32,
         /// Padding to a multiple of 16 bytes.
         pub pad0: u32,
         /// Padding.
@@ -200,6 +211,15 @@ impl SimParams {
         let w = &c.target.weights;
         let total = w.fixed + w.sinusoid + w.ramp;
         let f = |x: f64| x as f32;
+        let t = &c.task;
+        let filter = t.observe_command && t.observe_attitude && t.observe_filter;
+        // Validated: a positive jerk and measurement noise have a stabilising gain.
+        let gain = if filter {
+            steady_state_gain(c.dynamics.sampling_time, t.filter_jerk_std, t.noise_std)
+                .expect("a validated config has a steady-state filter gain")
+        } else {
+            [0.0; 3]
+        };
         SimParams {
             gravity: f(c.dynamics.gravity),
             nominal_mass: f(c.dynamics.nominal_mass),
@@ -281,6 +301,10 @@ impl SimParams {
             },
             error_clip: f(c.task.error_clip),
             observe_attitude: u32::from(c.task.observe_command && c.task.observe_attitude),
+            observe_filter: u32::from(filter),
+            filter_gain_d: f(gain[0]),
+            filter_gain_v: f(gain[1]),
+            filter_gain_b: f(gain[2]),
             pad0: 0,
             pad1: 0,
             pad2: 0,
@@ -304,12 +328,17 @@ impl SimParams {
     }
 
     /// Values after the history in the actor observation, the tracker's own state
-    /// ([`own_state_dim`] of `observe_command` and `observe_attitude`).
+    /// ([`own_state_dim`] of `observe_command`, `observe_attitude` and `observe_filter`).
     pub fn command_obs_dim(&self) -> usize {
-        own_state_dim(self.observe_command != 0, self.observe_attitude != 0)
+        own_state_dim(
+            self.observe_command != 0,
+            self.observe_attitude != 0,
+            self.observe_filter != 0,
+        )
     }
 
-    /// Actor observation width: 3 H, then the attitude and the command state.
+    /// Actor observation width: 3 H, then the attitude, the filter's estimates and the command
+    /// state.
     pub fn actor_obs_dim(&self) -> usize {
         self.history_dim() + self.command_obs_dim()
     }

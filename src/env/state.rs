@@ -40,12 +40,19 @@ crate::gpu_shared! {
         /// The thrust low-passed for the observation's washout (`SimParams::thrust_washout_gain`),
         /// N; equal to the thrust at the start of an episode.
         pub thrust_lp: f32,
+        /// With `observe_filter`: the filter's estimate `[d, d', b]` of each world axis
+        /// ([`crate::env::filter`]), m, m/s, m/s^2; `kf[3 i .. 3 i + 3]` is axis i.
+        pub kf: [f32; 9],
+        /// With `observe_filter`: the own acceleration at the nominal mass at the filter's
+        /// last update, world frame, m/s^2.
+        pub kf_acc: [f32; 3],
     }
 }
 
 impl EnvState {
     /// The start of an episode: position `p`, velocity `v`, attitude `q`, thrust `thrust`;
-    /// no past commands (they hold), empty counters and return, the thrust filter at `thrust`.
+    /// no past commands (they hold), empty counters and return, the thrust filter at `thrust`,
+    /// the relative-position filter empty (`filter::filter_start` fills it from a reading).
     pub fn start(p: [f32; 3], v: [f32; 3], q: [f32; 4], thrust: f32, episode: u32) -> Self {
         EnvState {
             p,
@@ -60,6 +67,8 @@ impl EnvState {
             hist_head: 0,
             w_s: [0.0; 3],
             thrust_lp: thrust,
+            kf: [0.0; 9],
+            kf_acc: [0.0; 3],
         }
     }
 }

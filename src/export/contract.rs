@@ -60,6 +60,28 @@ pub fn observation(policy: &Policy) -> Vec<Entry> {
             });
         }
     }
+    if policy.observes_filter() {
+        for (name, unit, what) in [
+            (
+                "v_rel",
+                "m/s",
+                "relative velocity R^T (v - v_target) = -R^T d'",
+            ),
+            (
+                "a_rel",
+                "m/s^2",
+                "relative acceleration R^T (a - a_target) = R^T (a_nom - b)",
+            ),
+        ] {
+            for axis in ["x", "y", "z"] {
+                out.push(Entry {
+                    name: format!("{name}_{axis}"),
+                    unit,
+                    meaning: format!("{what}, {axis}, body frame, from the filter's estimate"),
+                });
+            }
+        }
+    }
     if policy.observes_command() {
         let thrust = if policy.observes_thrust_washout() {
             format!(
@@ -127,6 +149,25 @@ pub fn action(policy: &Policy) -> Vec<Entry> {
     out
 }
 
+/// How the vehicle runs the relative-position filter whose estimates the policy reads
+/// (`env::filter`): per world axis, in the order of one step.
+fn filter_lines(policy: &Policy) -> Vec<String> {
+    let m = &policy.meta;
+    let [l_d, l_v, l_b] = m.filter_gain;
+    vec![
+        format!(
+            "Filter, per world axis i, state [d, d', b] (d = p_target - p, world frame, m): every step, with the new measurement e (unclipped) and z = R (y_r - e), the measured d, and a_nom = {g} (f / {hover} N) R e3 - {g} e3 (m/s^2, the own acceleration at the nominal mass; f the commanded thrust, N):",
+            g = m.gravity,
+            hover = m.nominal_hover_thrust
+        ),
+        format!(
+            "  d- = d + t d' + t^2 (b / 2 - a_last / 3 - a_nom / 6); d'- = d' + t (b - (a_last + a_nom) / 2); then with n = z - d-: d = d- + {l_d} n; d' = d'- + {l_v} n; b = b + {l_b} n; a_last = a_nom (t = {} s).",
+            m.sampling_time
+        ),
+        "  At the first step: d = z, d' = 0, b = 0, a_last = a_nom. The policy reads -R^T d' and R^T (a_last - b).".to_string(),
+    ]
+}
+
 /// The contract as plain text lines: how the vector is made, then one line per entry.
 pub fn describe(policy: &Policy) -> Vec<String> {
     let m = &policy.meta;
@@ -159,6 +200,9 @@ pub fn describe(policy: &Policy) -> Vec<String> {
     }
     if !washout.is_empty() {
         lines.push(washout);
+    }
+    if policy.observes_filter() {
+        lines.extend(filter_lines(policy));
     }
     for (i, e) in observation(policy).iter().enumerate() {
         lines.push(format!(

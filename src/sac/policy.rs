@@ -32,38 +32,82 @@ pub const OBS_LAYOUT_ATTITUDE_COMMAND: &str =
 pub const OBS_LAYOUT_ATTITUDE_COMMAND_WASHOUT: &str =
     "noisy-error-history-oldest-first+up-in-body+thrust-washout+last-command/v1";
 
-/// Each observation layout: its tag and the sensors it implies, `(tag, observe_command,
-/// thrust washout, observe_attitude)`.
-const OBS_LAYOUTS: [(&str, bool, bool, bool); 5] = [
-    (OBS_LAYOUT, false, false, false),
-    (OBS_LAYOUT_COMMAND, true, false, false),
-    (OBS_LAYOUT_COMMAND_WASHOUT, true, true, false),
-    (OBS_LAYOUT_ATTITUDE_COMMAND, true, false, true),
-    (OBS_LAYOUT_ATTITUDE_COMMAND_WASHOUT, true, true, true),
+/// With `task.observe_filter`: as [`OBS_LAYOUT_ATTITUDE_COMMAND`] with the filter's relative
+/// velocity and acceleration (`env::filter::filter_features`) after the attitude.
+pub const OBS_LAYOUT_ATTITUDE_FILTER_COMMAND: &str =
+    "noisy-error-history-oldest-first+up-in-body+filtered-rates+thrust+last-command/v1";
+/// As [`OBS_LAYOUT_ATTITUDE_FILTER_COMMAND`] with the thrust washout.
+pub const OBS_LAYOUT_ATTITUDE_FILTER_COMMAND_WASHOUT: &str =
+    "noisy-error-history-oldest-first+up-in-body+filtered-rates+thrust-washout+last-command/v1";
+
+/// What an observation layout reads after the error history.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Sensors {
+    /// The command state (`task.observe_command`).
+    command: bool,
+    /// The thrust relative to its low-pass (`task.thrust_washout` > 0).
+    washout: bool,
+    /// The attitude R^T e3 (`task.observe_attitude`).
+    attitude: bool,
+    /// The filter's estimates (`task.observe_filter`).
+    filter: bool,
+}
+
+const fn sensors(command: bool, washout: bool, attitude: bool, filter: bool) -> Sensors {
+    Sensors {
+        command,
+        washout,
+        attitude,
+        filter,
+    }
+}
+
+/// Each observation layout: its tag and the sensors it implies.
+const OBS_LAYOUTS: [(&str, Sensors); 7] = [
+    (OBS_LAYOUT, sensors(false, false, false, false)),
+    (OBS_LAYOUT_COMMAND, sensors(true, false, false, false)),
+    (
+        OBS_LAYOUT_COMMAND_WASHOUT,
+        sensors(true, true, false, false),
+    ),
+    (
+        OBS_LAYOUT_ATTITUDE_COMMAND,
+        sensors(true, false, true, false),
+    ),
+    (
+        OBS_LAYOUT_ATTITUDE_COMMAND_WASHOUT,
+        sensors(true, true, true, false),
+    ),
+    (
+        OBS_LAYOUT_ATTITUDE_FILTER_COMMAND,
+        sensors(true, false, true, true),
+    ),
+    (
+        OBS_LAYOUT_ATTITUDE_FILTER_COMMAND_WASHOUT,
+        sensors(true, true, true, true),
+    ),
 ];
 
 /// The observation layout tag of environments built from `sim`.
 pub fn obs_layout(sim: &SimParams) -> &'static str {
     let command = sim.observe_command != 0;
-    let key = (
+    let attitude = command && sim.observe_attitude != 0;
+    let key = sensors(
         command,
         command && sim.thrust_washout_gain > 0.0,
-        command && sim.observe_attitude != 0,
+        attitude,
+        attitude && sim.observe_filter != 0,
     );
     OBS_LAYOUTS
         .iter()
-        .find(|l| (l.1, l.2, l.3) == key)
+        .find(|l| l.1 == key)
         .expect("every sensor set has a layout")
         .0
 }
 
-/// The sensors of a layout tag: `(observe_command, washout, observe_attitude)`; `None` for a
-/// tag this build does not know.
-fn layout_sensors(tag: &str) -> Option<(bool, bool, bool)> {
-    OBS_LAYOUTS
-        .iter()
-        .find(|l| l.0 == tag)
-        .map(|l| (l.1, l.2, l.3))
+/// The sensors of a layout tag; `None` for a tag this build does not know.
+fn layout_sensors(tag: &str) -> Option<Sensors> {
+    OBS_LAYOUTS.iter().find(|l| l.0 == tag).map(|l| l.1)
 }
 
 /// The time constant tau, s, of a low-pass gain `g` per step of `ts` s (inverts
@@ -124,6 +168,14 @@ pub struct PolicyMeta {
     /// The observed thrust's low-pass gain per step (`SimParams::thrust_washout_gain`; 0: no
     /// washout).
     pub thrust_washout_gain: f32,
+    /// With a filtered-rates layout: the filter's steady-state gain `[L_d, L_v, L_b]`
+    /// (`env::filter`; absent from older files: zero, no filter).
+    #[serde(default)]
+    pub filter_gain: [f32; 3],
+    /// Gravity g, m/s^2: with the filter, the own acceleration is `g (f / (m0 g)) R e3 - g e3`
+    /// (absent from older files: 0, unused without the filter).
+    #[serde(default)]
+    pub gravity: f32,
     /// The norm each error reading in the history is clipped to, m (`SimParams::error_clip`;
     /// 0, and absent from older files: no clip).
     #[serde(default)]
@@ -219,8 +271,21 @@ impl PolicyMeta {
         }
         let sizes = &self.actor_sizes;
         super::checkpoint::check_layer_sizes("actor_sizes", sizes)?;
-        let extra = layout_sensors(&self.obs_layout)
-            .map_or(0, |(command, _, attitude)| own_state_dim(command, attitude));
+        let sensors = layout_sensors(&self.obs_layout).expect("checked above");
+        let extra = own_state_dim(sensors.command, sensors.attitude, sensors.filter);
+        if sensors.filter {
+            for (i, name) in ["d", "v", "b"].iter().enumerate() {
+                let hi = if i == 0 { 1.0 } else { 1e6 };
+                in_range(
+                    &format!("filter_gain[{i}] (L_{name})"),
+                    self.filter_gain[i],
+                    0.0,
+                    hi,
+                    true,
+                )?;
+            }
+            in_range("gravity", self.gravity, 0.0, 100.0, true)?;
+        }
         let width = 3 * self.history_len as usize + extra;
         ensure!(
             sizes[0] == width,
@@ -267,6 +332,12 @@ impl Policy {
             format_version: POLICY_FORMAT_VERSION,
             obs_layout: obs_layout(sim).into(),
             thrust_washout_gain: sim.thrust_washout_gain,
+            filter_gain: if sim.observe_filter != 0 {
+                [sim.filter_gain_d, sim.filter_gain_v, sim.filter_gain_b]
+            } else {
+                [0.0; 3]
+            },
+            gravity: sim.gravity,
             error_clip: sim.error_clip,
             action_layout: action_layout(sim).into(),
             history_len: sim.history_len,
@@ -336,18 +407,24 @@ impl Policy {
 
     /// Whether the policy reads the command state after the history (`task.observe_command`).
     pub fn observes_command(&self) -> bool {
-        layout_sensors(&self.meta.obs_layout).is_some_and(|l| l.0)
+        layout_sensors(&self.meta.obs_layout).is_some_and(|l| l.command)
     }
 
     /// Whether the policy reads its thrust washed out, `(f - f_lp) / (m0 g)`
     /// (`task.thrust_washout` > 0), rather than `f / (m0 g) - 1`; false without the command state.
     pub fn observes_thrust_washout(&self) -> bool {
-        layout_sensors(&self.meta.obs_layout).is_some_and(|l| l.1)
+        layout_sensors(&self.meta.obs_layout).is_some_and(|l| l.washout)
     }
 
     /// Whether the policy reads its attitude before the command state (`task.observe_attitude`).
     pub fn observes_attitude(&self) -> bool {
-        layout_sensors(&self.meta.obs_layout).is_some_and(|l| l.2)
+        layout_sensors(&self.meta.obs_layout).is_some_and(|l| l.attitude)
+    }
+
+    /// Whether the policy reads the filter's relative velocity and acceleration after the
+    /// attitude (`task.observe_filter`).
+    pub fn observes_filter(&self) -> bool {
+        layout_sensors(&self.meta.obs_layout).is_some_and(|l| l.filter)
     }
 
     /// The [`thrust_rate_mapping`] code of the policy's thrust-rate action
@@ -360,12 +437,15 @@ impl Policy {
     }
 
     /// Give `sim` the sensor set and the action mapping this policy was trained with: whether
-    /// the actor observes its command state, the thrust washout, the error clip, and how its thrust-rate action
+    /// the actor observes its command state, the thrust washout, the attitude, the filter (and its
+    /// gains), the error clip, and how its thrust-rate action
     /// maps to N/s (an unknown layout leaves the mapping for [`Self::check_compatible`] to
     /// refuse). The plant's parameters stay as they are.
     pub fn fit_sensors(&self, sim: &mut SimParams) {
         sim.observe_command = u32::from(self.observes_command());
         sim.observe_attitude = u32::from(self.observes_attitude());
+        sim.observe_filter = u32::from(self.observes_filter());
+        [sim.filter_gain_d, sim.filter_gain_v, sim.filter_gain_b] = self.meta.filter_gain;
         sim.thrust_washout_gain = self.meta.thrust_washout_gain;
         sim.error_clip = self.meta.error_clip;
         if let Some(code) = self.thrust_rate_mapping() {
@@ -404,6 +484,21 @@ impl Policy {
                 "policy was trained with task.observe_attitude = {} but the environment has {} (observation layout {:?})",
                 self.observes_attitude(), sim.observe_attitude != 0, m.obs_layout
             );
+        }
+        if self.observes_filter() != (sim.observe_filter != 0) {
+            bail!(
+                "policy was trained with task.observe_filter = {} but the environment has {} (observation layout {:?})",
+                self.observes_filter(), sim.observe_filter != 0, m.obs_layout
+            );
+        }
+        if self.observes_filter() {
+            let config = [sim.filter_gain_d, sim.filter_gain_v, sim.filter_gain_b];
+            ensure!(
+                m.filter_gain == config,
+                "policy was trained with the filter gain {:?} but the config's task.filter_jerk_std and task.noise_std give {config:?}",
+                m.filter_gain
+            );
+            same("dynamics.gravity", m.gravity, sim.gravity, "m/s^2")?;
         }
         if m.thrust_washout_gain != sim.thrust_washout_gain {
             bail!(
