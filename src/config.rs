@@ -638,7 +638,7 @@ impl Default for Config {
                 observe_command: true,
                 thrust_washout: 0.5,
                 observe_attitude: true,
-                observe_filter: false,
+                observe_filter: true,
                 filter_jerk_std: default_filter_jerk_std(),
                 error_clip: 0.0,
                 thrust_rate_mapping: ThrustRateMapping::RelativeAboveHover,

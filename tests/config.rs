@@ -39,6 +39,7 @@ fn paper_toml_is_the_default_recipe_less_our_changes() {
         "task.observe_command",
         "task.thrust_washout",
         "task.observe_attitude",
+        "task.observe_filter",
         "task.thrust_rate_mapping",
         "task.episode_duration",
         "target.stop_duration",
@@ -201,7 +202,8 @@ fn every_validation_error_names_field_value_and_range() {
     );
     expect_err(
         |c| {
-            c.task.observe_attitude = false; // refused by its own name first
+            // Each refused by its own name first.
+            (c.task.observe_attitude, c.task.observe_filter) = (false, false);
             (c.task.observe_command, c.sac.critic_observes_command) = (false, true);
         },
         "sac.critic_observes_command = true: must be false unless task.observe_command = true",
@@ -551,10 +553,26 @@ fn a_file_without_critic_layer_norm_reads_as_plain_critics() {
 fn a_file_without_observe_attitude_reads_as_unobserved() {
     let mut c = Config::default();
     c.task.observe_attitude = true;
+    c.task.observe_filter = false; // it needs the attitude
     let text = toml::to_string(&c).unwrap();
     assert!(Config::from_toml_str(&text).unwrap().task.observe_attitude);
     let parsed = Config::from_toml_str(&without_keys(&text, "observe_attitude")).unwrap();
     assert!(!parsed.task.observe_attitude);
+}
+
+/// A file without `task.observe_filter` and `task.filter_jerk_std` reads as no filter, its
+/// jerk std at our LQG's 1 m/s^3.
+#[test]
+fn a_file_without_the_filter_keys_reads_as_no_filter() {
+    let mut c = Config::default();
+    (c.task.observe_filter, c.task.filter_jerk_std) = (true, 3.0);
+    let text = toml::to_string(&c).unwrap();
+    let parsed = Config::from_toml_str(&text).unwrap();
+    assert!(parsed.task.observe_filter && parsed.task.filter_jerk_std == 3.0);
+    let text = without_keys(&without_keys(&text, "observe_filter"), "filter_jerk_std");
+    let parsed = Config::from_toml_str(&text).unwrap();
+    assert!(!parsed.task.observe_filter);
+    assert_eq!(parsed.task.filter_jerk_std, 1.0);
 }
 
 /// A file without `task.error_clip` reads as no clip; a negative or non-finite clip is refused

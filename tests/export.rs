@@ -4,6 +4,8 @@
 //! model's nominal and worst-corner cells to the Rust policy's tracking error; `mavtrack act`
 //! reads the contract's CSV columns.
 
+mod common;
+use common::OneEnv;
 use mavtrack::config::Config;
 use mavtrack::env::{BatchedEnv, CpuEnv, StepOut, ACT_DIM};
 use mavtrack::eval::{cell_config, run_cell, run_cell_acting, Controller};
@@ -239,4 +241,44 @@ fn act_reads_the_contract_columns_and_refuses_bad_rows() {
         export::act_csv(&mut p, &input, &output).unwrap_err()
     );
     assert!(err.contains("row 1") && err.contains("\"abc\""), "{err}");
+}
+
+/// The exported filter (`mavtrack_policy_filter`) fed what a vehicle has (the unclipped
+/// measurement, the attitude, the commanded thrust) gives the six estimates the environment
+/// put in the observation, step after step over flown episodes, from the first measurement on.
+#[test]
+fn the_c_filter_gives_the_environments_estimates() {
+    use mavtrack::env::SimParams;
+    use mavtrack::export::c::FILTER_STATE;
+    let mut config = Config::default();
+    config.task.observe_filter = true;
+    let sim = SimParams::from_config(&config);
+    let mut rng = mavtrack::rng::CounterRng::new(5, 5);
+    let actor = mavtrack::nn::Mlp::new(&[sim.actor_obs_dim(), 16, 8], &mut || rng.uniform());
+    let policy = Policy::new(actor, &sim, [0.25, 0.25, 0.25, 1.0], Default::default());
+    let c = compile_c(&policy, "c-filter");
+    let at = sim.history_dim() + 3;
+    let mut worst = 0.0f32;
+    let mut p = policy.clone();
+    for env in 0..8u32 {
+        let mut one = OneEnv::reset(&sim, env);
+        let mut fs = [0.0f32; FILTER_STATE];
+        let mut actions = [0.0f32; 4];
+        for k in 0..200 {
+            let (q, thrust) = (one.state.q, one.state.thrust);
+            let got = c.filter(&mut fs, k == 0, one.reading, q, thrust).unwrap();
+            let want = &one.obs[at..at + 6];
+            for (g, w) in got.iter().zip(want) {
+                let r = (g - w).abs() / w.abs().max(1.0);
+                assert!(r <= 1e-5, "env {env} step {k}: C {got:?}, kernel {want:?}");
+                worst = worst.max(r);
+            }
+            p.act(&one.obs, &mut actions);
+            let stepped = one.step(&sim, actions);
+            if stepped.terms.flags & mavtrack::env::flags::TERMINATED != 0 {
+                break;
+            }
+        }
+    }
+    eprintln!("worst relative difference {worst:.2e}");
 }

@@ -2,11 +2,12 @@
 //! the actor observation against the critic's noise-free relative velocity and acceleration,
 //! and against the LQG baseline's own estimator fed the same readings.
 
+mod common;
+use common::OneEnv;
 use mavtrack::config::Config;
 use mavtrack::control::lqg::{Lqg, LqgDesign};
 use mavtrack::env::filter::FILTER_OBS_DIM;
-use mavtrack::env::kernel::{env_reset, observe_step, EnvSlot};
-use mavtrack::env::{BatchedEnv, CpuEnv, EnvState, EpisodeParams, SimParams, StepOut};
+use mavtrack::env::{BatchedEnv, CpuEnv, SimParams, StepOut};
 
 /// A filtered-rates config whose tracker hovers at mass `alpha m0` under the zero action,
 /// without delay, the target on sinusoids and ramps within reach.
@@ -116,32 +117,19 @@ fn the_filter_is_the_lqg_estimator_in_steady_state() {
     let sim = SimParams::from_config(&c);
     let design = LqgDesign::new(&c.lqg, &sim).unwrap();
     for env in 0..4u32 {
-        let mut state: EnvState = bytemuck::Zeroable::zeroed();
-        let mut ep: EpisodeParams = bytemuck::Zeroable::zeroed();
-        let mut hist = vec![0.0f32; sim.history_dim()];
-        let mut obs = vec![0.0f32; sim.actor_obs_dim()];
-        let mut critic = [0.0f32; 9];
-        let mut slot = EnvSlot {
-            state: &mut state,
-            ep: &mut ep,
-            hist: &mut hist,
-        };
-        env_reset(&sim, env, 0, &mut slot, &mut obs, &mut critic);
-        let hd = sim.history_dim();
-        let mut reading = [obs[hd - 3], obs[hd - 2], obs[hd - 1]];
+        let mut one = OneEnv::reset(&sim, env);
         let mut lqg = Lqg::new(&design, &sim);
         let mut worst = [0.0f64; 3];
         for k in 0..300 {
-            let (q, thrust) = (slot.state.q, slot.state.thrust);
-            let a = lqg.act(&sim, reading, q, thrust);
+            let a = lqg.act(&sim, one.reading, one.state.q, one.state.thrust);
             if k >= 200 {
-                for (theirs, ours) in lqg.estimate().iter().zip(slot.state.kf.chunks_exact(3)) {
+                for (theirs, ours) in lqg.estimate().iter().zip(one.state.kf.chunks_exact(3)) {
                     for (w, (t, o)) in worst.iter_mut().zip(theirs.iter().zip(ours)) {
                         *w = w.max((f64::from(*o) - t).abs());
                     }
                 }
             }
-            reading = observe_step(&sim, env, &mut slot, a, &mut obs).noisy_error;
+            one.step(&sim, a);
         }
         eprintln!(
             "env {env}: worst |difference| d {:.2e} m, d' {:.2e} m/s, b {:.2e} m/s^2",

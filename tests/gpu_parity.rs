@@ -309,16 +309,17 @@ fn one_step_agrees_with_the_papers_observation_layout() {
 fn one_step_agrees_without_the_attitude_observed() {
     let mut c = Config::default();
     assert!(c.task.observe_attitude, "the default reads it");
-    c.task.observe_attitude = false;
+    (c.task.observe_attitude, c.task.observe_filter) = (false, false);
     one_step_agrees(&c);
 }
 
-/// The filter's estimates in the observation and its state (`task.observe_filter`), stepped
-/// and at the resets inside the step.
+/// The default observes the filter's estimates (`one_step_from_identical_states_agrees`, with
+/// its state compared by `check_filter_states`); here without.
 #[test]
-fn one_step_agrees_with_the_filter_observed() {
+fn one_step_agrees_without_the_filter_observed() {
     let mut c = Config::default();
-    c.task.observe_filter = true;
+    assert!(c.task.observe_filter, "the default reads it");
+    c.task.observe_filter = false;
     one_step_agrees(&c);
 }
 

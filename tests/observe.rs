@@ -65,6 +65,7 @@ fn observed_command_state_is_the_thrust_and_the_last_applied_action() {
     let mut c = base.clone();
     c.task.observe_command = true;
     c.task.observe_attitude = false; // the command state right after the history (its own test)
+    c.task.observe_filter = false;
     c.task.thrust_washout = 0.0; // the absolute thrust (the washout has its own test)
     let n = 3;
     let mut env = CpuEnv::new(&c, n, Some(1)).unwrap();
@@ -130,6 +131,7 @@ fn washed_out_thrust_decays_to_zero_at_any_constant_thrust() {
     c.domain.alpha = [0.6, 1.4]; // Table I's masses: the 30 steps below end no episode
     c.task.thrust_washout = 2.0;
     c.task.observe_attitude = false; // the thrust right after the history
+    c.task.observe_filter = false;
     c.task.thrust_rate_mapping = mavtrack::config::ThrustRateMapping::Absolute; // the ramps' N/s below
     let n = 2;
     let mut env = CpuEnv::new(&c, n, Some(1)).unwrap();
@@ -293,6 +295,7 @@ fn observed_attitude_is_the_up_axis_in_the_body_frame_before_the_command_state()
     let mut base = Config::default();
     base.domain.delay = [0.0, 0.0];
     base.task.observe_attitude = false;
+    base.task.observe_filter = false; // the attitude right before the command state
     let mut c = base.clone();
     c.task.observe_attitude = true;
     let n = 4;

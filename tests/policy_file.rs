@@ -137,15 +137,15 @@ fn wrong_dtypes_shapes_and_non_finite_weights_are_refused() {
         h["actor.l0.weight"]["dtype"] = Value::String(dtype.into());
         // F64 and I32 keep the byte count only with a changed shape; safetensors refuses a
         // mismatch itself, so halve the second dimension where the element is 8 bytes (the
-        // default observation is 53 wide).
+        // default observation is 59 wide).
         if dtype == "F64" {
-            h["actor.l0.weight"]["shape"] = serde_json::json!([53, 8]);
+            h["actor.l0.weight"]["shape"] = serde_json::json!([59, 8]);
         }
         if dtype == "U8" {
-            h["actor.l0.weight"]["shape"] = serde_json::json!([53 * 16 * 4]);
+            h["actor.l0.weight"]["shape"] = serde_json::json!([59 * 16 * 4]);
         }
         if dtype == "F16" || dtype == "BF16" {
-            h["actor.l0.weight"]["shape"] = serde_json::json!([106, 16]);
+            h["actor.l0.weight"]["shape"] = serde_json::json!([118, 16]);
         }
         refused(
             &join(&h, &data),
@@ -191,22 +191,22 @@ fn metadata_out_of_range_is_refused_naming_the_field() {
         ),
         (
             "a zero-width layer",
-            |m| m["actor_sizes"] = serde_json::json!([53, 0, 8]),
+            |m| m["actor_sizes"] = serde_json::json!([59, 0, 8]),
             &["actor_sizes", "[1, 8192]"],
         ),
         (
             "a width-49 input",
             |m| m["actor_sizes"] = serde_json::json!([49, 16, 8]),
-            &["actor_sizes[0] = 49", "53"],
+            &["actor_sizes[0] = 49", "59"],
         ),
         (
             "a 6-wide head",
-            |m| m["actor_sizes"] = serde_json::json!([53, 16, 6]),
+            |m| m["actor_sizes"] = serde_json::json!([59, 16, 6]),
             &["last width must be 8"],
         ),
         (
             "a huge layer",
-            |m| m["actor_sizes"] = serde_json::json!([53, 1usize << 40, 8]),
+            |m| m["actor_sizes"] = serde_json::json!([59, 1usize << 40, 8]),
             &["actor_sizes"],
         ),
         (

@@ -37,12 +37,12 @@ fn shipped_policy_fits_the_default_config() {
         .unwrap();
     assert_eq!(
         shipped().meta.actor_sizes,
-        [&[45 + 3 + 5][..], &c.sac.actor_hidden, &[8]].concat(),
+        [&[45 + 3 + 6 + 5][..], &c.sac.actor_hidden, &[8]].concat(),
         "the default recipe's actor"
     );
     assert!(
-        shipped().observes_command() && shipped().observes_attitude(),
-        "trained with task.observe_command and task.observe_attitude, the default"
+        shipped().observes_command() && shipped().observes_attitude() && shipped().observes_filter(),
+        "trained with task.observe_command, task.observe_attitude and task.observe_filter, the default"
     );
     assert_eq!(
         shipped().meta.thrust_washout_gain,
@@ -112,10 +112,11 @@ fn equilibrium_action_reads_the_thrust_only_when_the_policy_observes_it() {
         j.equilibrium_action(&sim, light),
         j.equilibrium_action(&sim, heavy)
     );
-    // The default observation: the history (45), the level attitude (0, 0, 1), the thrust.
-    let mut obs = vec![0.0f32; 53];
+    // The default observation: the history (45), the level attitude (0, 0, 1), the filter's
+    // estimates (zero at rest), the thrust.
+    let mut obs = vec![0.0f32; 59];
     obs[47] = 1.0;
-    obs[48] = light / 9.8 - 1.0;
+    obs[54] = light / 9.8 - 1.0;
     let mut a = [0.0f32; 4];
     j.act(&obs, &mut a);
     let u = j.equilibrium_action(&sim, light);
@@ -160,15 +161,16 @@ fn shipped_policy_tracks_within_its_documented_error() {
 /// (alpha, delay, bound in cm) for 4 runs of 40 s: the nominal cell, the light corner at no
 /// delay, (0.8, 50 ms), the worst corner (0.6, 50 ms), and from the stress suite alpha 1.0
 /// under 80 ms and alpha 1.5 under 50 ms. The full tables (20 runs, docs/eval_default) have
-/// 3.0, 4.8, 3.6, 5.2, 3.1 and 6.6 cm there; these 4 runs measured 5.91, 7.32, 6.15, 7.80,
-/// 6.07 and 9.15 cm. About 25% margin; a broken contract sends the error to metres.
+/// 1.9, 5.1, 2.8, 5.9, 2.3 and 5.3 cm there; these 4 runs measured 3.21, 6.21, 3.93, 7.09,
+/// 3.49 and 6.56 cm. About 25% margin; a broken contract (the filter's estimates among it)
+/// sends the error to metres.
 const BOUNDS: [(f64, f64, f64); 6] = [
-    (1.0, 0.0, 7.4),
-    (0.6, 0.0, 9.2),
-    (0.8, 0.05, 7.7),
-    (0.6, 0.05, 9.8),
-    (1.0, 0.08, 7.6),
-    (1.5, 0.05, 11.4),
+    (1.0, 0.0, 4.0),
+    (0.6, 0.0, 7.8),
+    (0.8, 0.05, 4.9),
+    (0.6, 0.05, 8.9),
+    (1.0, 0.08, 4.4),
+    (1.5, 0.05, 8.2),
 ];
 
 /// The hour recipe's policy (`policies/hour.safetensors`, 3 x 256, 200 k updates) fits the
@@ -179,7 +181,7 @@ const BOUNDS: [(f64, f64, f64); 6] = [
 #[test]
 fn hour_recipe_policy_tracks_within_its_documented_error() {
     let mut c = Config::default();
-    c.task.observe_attitude = false;
+    (c.task.observe_attitude, c.task.observe_filter) = (false, false);
     let p = load_fitting("hour.safetensors", &c, &[50, 256, 256, 256, 8]);
     tracks_within(p, &HOUR_BOUNDS);
 }

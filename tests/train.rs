@@ -351,12 +351,13 @@ fn policy_file_round_trips_and_checks_the_contract() {
 }
 
 /// A policy trained with the command state observed (by the critics too) says so in its
-/// file, reads 3 H + 3 + 5 values (the attitude, the command state), and the evaluation gives it that observation whatever the evaluation config's
+/// file, reads 3 H + 3 + 6 + 5 values (the attitude, the filter's estimates, the command
+/// state), and the evaluation gives it that observation whatever the evaluation config's
 /// `task.observe_command` (the observation belongs to the controller, not the plant).
 #[test]
 fn a_policy_is_evaluated_with_the_observation_it_was_trained_with() {
     use mavtrack::eval::{cell_config, run_cell, Controller};
-    use mavtrack::sac::policy::{OBS_LAYOUT, OBS_LAYOUT_ATTITUDE_COMMAND_WASHOUT};
+    use mavtrack::sac::policy::{OBS_LAYOUT, OBS_LAYOUT_ATTITUDE_FILTER_COMMAND_WASHOUT};
     let c = tiny_config();
     assert!(c.task.observe_command, "the default");
     assert!(
@@ -367,15 +368,16 @@ fn a_policy_is_evaluated_with_the_observation_it_was_trained_with() {
     train(&c, &opts(&out, false, None), &stop_flag()).unwrap();
     let with = Policy::load(&out.join("policy.safetensors")).unwrap();
     assert_eq!(
-        with.meta.obs_layout, OBS_LAYOUT_ATTITUDE_COMMAND_WASHOUT,
-        "the default: the attitude, the thrust washed out"
+        with.meta.obs_layout, OBS_LAYOUT_ATTITUDE_FILTER_COMMAND_WASHOUT,
+        "the default: the attitude, the filter's estimates, the thrust washed out"
     );
-    assert_eq!(with.meta.actor_sizes[0], 45 + 3 + 5);
+    assert_eq!(with.meta.actor_sizes[0], 45 + 3 + 6 + 5);
     assert!(with.observes_command());
     let plain_out = dir("policy_plain");
     let mut paper_layout = tiny_config();
     paper_layout.task.observe_command = false;
     paper_layout.task.observe_attitude = false;
+    paper_layout.task.observe_filter = false;
     paper_layout.sac.critic_observes_command = false;
     train(&paper_layout, &opts(&plain_out, false, None), &stop_flag()).unwrap();
     let plain = Policy::load(&plain_out.join("policy.safetensors")).unwrap();
@@ -402,50 +404,64 @@ fn a_policy_is_evaluated_with_the_observation_it_was_trained_with() {
     }
 }
 
-/// A policy trained with the attitude observed says so in its file and reads 3 H + 3 + 5
-/// values; its critics read the attitude too; its equilibrium observation is level; its
-/// contract names the three values; an environment without the attitude is refused by the
-/// key's name, and the evaluation gives the policy its own sensors.
+/// A policy trained with the attitude and the filter's estimates observed says so in its file
+/// and reads 3 H + 3 + 6 + 5 values; its critics read them too; its equilibrium observation
+/// is level and still (the estimates zero); its contract names the nine values; an
+/// environment without the attitude or the filter is refused by the key's name, and the
+/// evaluation gives the policy its own sensors.
 #[test]
-fn a_policy_trained_with_the_attitude_observed_carries_it() {
+fn a_policy_trained_with_the_attitude_and_filter_observed_carries_them() {
     use mavtrack::eval::{cell_config, run_cell, Controller};
-    use mavtrack::sac::policy::OBS_LAYOUT_ATTITUDE_COMMAND_WASHOUT;
+    use mavtrack::sac::policy::OBS_LAYOUT_ATTITUDE_FILTER_COMMAND_WASHOUT;
     let c = tiny_config();
-    assert!(c.task.observe_attitude, "the default");
+    assert!(
+        c.task.observe_attitude && c.task.observe_filter,
+        "the default"
+    );
     let out = dir("policy_attitude");
     train(&c, &opts(&out, false, None), &stop_flag()).unwrap();
     let p = Policy::load(&out.join("policy.safetensors")).unwrap();
-    assert_eq!(p.meta.obs_layout, OBS_LAYOUT_ATTITUDE_COMMAND_WASHOUT);
-    assert_eq!(p.meta.actor_sizes[0], 45 + 3 + 5);
-    assert!(p.observes_attitude() && p.observes_command());
+    assert_eq!(
+        p.meta.obs_layout,
+        OBS_LAYOUT_ATTITUDE_FILTER_COMMAND_WASHOUT
+    );
+    assert_eq!(p.meta.actor_sizes[0], 45 + 3 + 6 + 5);
+    assert!(p.observes_attitude() && p.observes_filter() && p.observes_command());
     use mavtrack::sac::checkpoint::{checkpoint_dir, LoadedTensors};
     let latest = checkpoint_dir(&out.join("ckpt"), "latest")
         .unwrap()
         .unwrap();
     let ckpt = LoadedTensors::read(&latest.join("model.safetensors")).unwrap();
-    let critic_in = 9 + 3 + 5 + 4; // o_c, the attitude and the command state, u
+    let critic_in = 9 + 3 + 6 + 5 + 4; // o_c, the attitude, the estimates, the command state, u
     let w = ckpt.f32("q1.l0.weight", &[critic_in, c.sac.critic_hidden[0]]);
     assert!(w.is_ok(), "{w:?}");
     let sim = p.fitted_sim(&c).unwrap();
     let eq = p.equilibrium_observation(&sim, 9.8);
     assert_eq!(&eq[45..48], &[0.0, 0.0, 1.0], "level flight");
+    assert_eq!(&eq[48..54], &[0.0; 6], "at rest relative to the target");
     assert_eq!(&eq[..45], &[0.0; 45]);
     let contract = mavtrack::export::contract::observation(&p);
     let names: Vec<&str> = contract.iter().map(|e| e.name.as_str()).collect();
-    assert_eq!(names.len(), 53);
-    assert_eq!(&names[45..49], &["up_x", "up_y", "up_z", "thrust"]);
+    assert_eq!(names.len(), 59);
+    assert_eq!(&names[45..49], &["up_x", "up_y", "up_z", "v_rel_x"]);
+    assert_eq!(names[54], "thrust");
     assert!(
-        contract[48].meaning.contains("low-pass"),
+        contract[54].meaning.contains("low-pass"),
         "the washed-out thrust: {}",
-        contract[48].meaning
+        contract[54].meaning
     );
     let mut without = sim;
     without.observe_attitude = 0;
     let err = p.check_compatible(&without).unwrap_err().to_string();
     assert!(err.contains("task.observe_attitude = true"), "{err}");
+    let mut without = sim;
+    without.observe_filter = 0;
+    let err = p.check_compatible(&without).unwrap_err().to_string();
+    assert!(err.contains("task.observe_filter = true"), "{err}");
     let mut e = Config::default();
     e.eval.duration = 2.0;
-    e.task.observe_attitude = false; // an evaluation config without it
+    // An evaluation config without them.
+    (e.task.observe_attitude, e.task.observe_filter) = (false, false);
     let (r, _) = run_cell(
         &cell_config(&e, 1.0, 0.0),
         &Controller::Policy(Box::new(p.clone())),
@@ -553,7 +569,9 @@ fn a_trimmed_policy_is_zero_at_equilibrium_and_otherwise_unchanged() {
 fn a_thrust_washout_travels_with_the_policy_and_is_checked() {
     use mavtrack::env::SimParams;
     use mavtrack::eval::{cell_config, run_cell, Controller};
-    use mavtrack::sac::policy::{OBS_LAYOUT_ATTITUDE_COMMAND, OBS_LAYOUT_ATTITUDE_COMMAND_WASHOUT};
+    use mavtrack::sac::policy::{
+        OBS_LAYOUT_ATTITUDE_FILTER_COMMAND, OBS_LAYOUT_ATTITUDE_FILTER_COMMAND_WASHOUT,
+    };
     let mut c = Config::default();
     assert_eq!(c.task.thrust_washout, 0.5, "the default");
     // The equilibrium commands below are compared in N/s at two thrusts: the mapping that
@@ -568,7 +586,10 @@ fn a_thrust_washout_travels_with_the_policy_and_is_checked() {
         Default::default(),
     );
     let loaded = saved_and_loaded(&p, "washout");
-    assert_eq!(loaded.meta.obs_layout, OBS_LAYOUT_ATTITUDE_COMMAND_WASHOUT);
+    assert_eq!(
+        loaded.meta.obs_layout,
+        OBS_LAYOUT_ATTITUDE_FILTER_COMMAND_WASHOUT
+    );
     assert_eq!(loaded.meta.thrust_washout_gain, sim.thrust_washout_gain);
     assert!(loaded.observes_command() && sim.thrust_washout_gain > 0.0);
     loaded.check_compatible(&sim).unwrap();
@@ -601,7 +622,7 @@ fn a_thrust_washout_travels_with_the_policy_and_is_checked() {
             plain.meta.obs_layout.as_str(),
             plain.meta.thrust_washout_gain
         ),
-        (OBS_LAYOUT_ATTITUDE_COMMAND, 0.0)
+        (OBS_LAYOUT_ATTITUDE_FILTER_COMMAND, 0.0)
     );
     assert!(plain
         .check_compatible(&sim)
@@ -705,6 +726,7 @@ fn easy_setting() -> Config {
     c.domain.delay = [0.0, 0.0];
     c.sac.action_scale = [0.25; 4];
     c.task.noise_std = 0.0;
+    c.task.observe_filter = false; // no measurement noise to filter
     c.task.spawn_std = 0.3;
     c.task.far_spawn_fraction = 0.0;
     c.task.episode_duration = 5.0;

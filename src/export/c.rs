@@ -3,7 +3,11 @@
 //! function with stack buffers (no allocation, no libm but `tanhf`), and the header's comment
 //! block is the observation and action contract ([`super::contract`]).
 //!
-//! The function computes what [`super::vehicle_action`] does: the actor's mean head
+//! With the filter's estimates in the observation (`task.observe_filter`) the export also has
+//! `mavtrack_policy_filter`, the filter itself (`env::filter`), so the vehicle builds those six
+//! values with the policy's own gains.
+//!
+//! The act function computes what [`super::vehicle_action`] does: the actor's mean head
 //! `mu = W_L h_{L-1} + b_L` (ReLU hidden layers, `z = h W + b` with `W` stored `[in, out]`
 //! row-major, as in [`crate::nn::Mlp`]), then `clamp(scale tanh(mu) - trim, -1, 1)`. Only the
 //! mean half of the last layer is exported: the log-std half is unused when acting.
@@ -68,6 +72,7 @@ pub fn header(policy: &Policy) -> String {
 #define MAVTRACK_POLICY_MAX_THRUST_RATE {lmax}
 #define MAVTRACK_POLICY_NOMINAL_HOVER_THRUST {hover}
 #define MAVTRACK_POLICY_THRUST_RATE_RELATIVE_ABOVE_HOVER {rel}
+#define MAVTRACK_POLICY_FILTER {filter}
 
 #ifdef __cplusplus
 extern \"C\" {{
@@ -79,7 +84,7 @@ void mavtrack_policy_act(const float *obs, float *action);
 /* The vehicle's command from an action: command[0..3] body rates in rad/s, command[3] the
  * thrust rate in N/s at the current thrust `thrust` N (the mapping of the contract above). */
 void mavtrack_policy_command(const float *action, float thrust, float *command);
-
+{filter_decl}
 #ifdef __cplusplus
 }}
 #endif
@@ -94,8 +99,109 @@ void mavtrack_policy_command(const float *action, float thrust, float *command);
         lmax = lit(m.max_thrust_rate),
         hover = lit(m.nominal_hover_thrust),
         rel = u8::from(relative),
+        filter = u8::from(policy.observes_filter()),
+        filter_decl = if policy.observes_filter() {
+            "
+/* With MAVTRACK_POLICY_FILTER: one step of the relative-position filter of the contract above.
+ * state[MAVTRACK_POLICY_FILTER_STATE]: [d, d', b] of each world axis, then the last own
+ * acceleration; start != 0 (the first step) starts it from this measurement. e: the
+ * measurement y_r - y (unclipped), q: the attitude quaternion [w, x, y, z] (body to world),
+ * thrust: the commanded thrust, N. Writes the six estimates the observation reads after the
+ * attitude (R^T (v - v_r), R^T (a - a_r)) into out[6]. */
+#define MAVTRACK_POLICY_FILTER_STATE 12
+void mavtrack_policy_filter(float *state, int start, const float *e, const float *q, float thrust,
+                            float *out);
+"
+        } else {
+            ""
+        },
     );
     h
+}
+
+/// With the filter: its gains, the set point and gravity, and `mavtrack_policy_filter`, in the
+/// order of operations of `env::filter` (the quaternion rotations of `math::rotate`).
+fn filter_source(policy: &Policy) -> String {
+    let m = &policy.meta;
+    let [l_d, l_v, l_b] = m.filter_gain.map(lit);
+    let [y0, y1, y2] = m.set_point.map(lit);
+    format!(
+        "
+/* The relative-position filter (the contract above; env::filter in mavtrack). */
+static const float SET_POINT[3] = {{{y0}, {y1}, {y2}}};
+#define GRAVITY {g}
+#define NOMINAL_MASS {mass}
+#define L_D {l_d}
+#define L_V {l_v}
+#define L_B {l_b}
+
+static void cross(const float *a, const float *b, float *c)
+{{
+    c[0] = a[1] * b[2] - a[2] * b[1];
+    c[1] = a[2] * b[0] - a[0] * b[2];
+    c[2] = a[0] * b[1] - a[1] * b[0];
+}}
+
+/* R(q) v for sign = 1, R(q)^T v for sign = -1 (the conjugate quaternion). */
+static void rotate(const float *q, float sign, const float *v, float *out)
+{{
+    const float u[3] = {{sign * q[1], sign * q[2], sign * q[3]}};
+    float t[3], ut[3];
+    int i;
+    cross(u, v, t);
+    for (i = 0; i < 3; ++i) {{
+        t[i] *= 2.0f;
+    }}
+    cross(u, t, ut);
+    for (i = 0; i < 3; ++i) {{
+        out[i] = (v[i] + q[0] * t[i]) + ut[i];
+    }}
+}}
+
+void mavtrack_policy_filter(float *state, int start, const float *e, const float *q, float thrust,
+                            float *out)
+{{
+    const float t = MAVTRACK_POLICY_SAMPLING_TIME_S;
+    const float e3[3] = {{0.0f, 0.0f, 1.0f}};
+    float y[3], z[3], up[3], a1[3], v_rel[3], a_rel[3];
+    int i;
+    for (i = 0; i < 3; ++i) {{
+        y[i] = SET_POINT[i] - e[i];
+    }}
+    rotate(q, 1.0f, y, z);
+    rotate(q, 1.0f, e3, up);
+    for (i = 0; i < 3; ++i) {{
+        a1[i] = thrust / NOMINAL_MASS * up[i];
+    }}
+    a1[2] -= GRAVITY;
+    for (i = 0; i < 3; ++i) {{
+        float *x = state + 3 * i;
+        if (start) {{
+            x[0] = z[i];
+            x[1] = 0.0f;
+            x[2] = 0.0f;
+        }} else {{
+            const float a0 = state[9 + i];
+            const float d_pred = x[0] + t * x[1] + t * t * (0.5f * x[2] - a0 / 3.0f - a1[i] / 6.0f);
+            const float v_pred = x[1] + t * (x[2] - 0.5f * (a0 + a1[i]));
+            const float n = z[i] - d_pred;
+            x[0] = d_pred + L_D * n;
+            x[1] = v_pred + L_V * n;
+            x[2] = x[2] + L_B * n;
+        }}
+        state[9 + i] = a1[i];
+    }}
+    for (i = 0; i < 3; ++i) {{
+        v_rel[i] = -state[3 * i + 1];
+        a_rel[i] = state[9 + i] - state[3 * i + 2];
+    }}
+    rotate(q, -1.0f, v_rel, out);
+    rotate(q, -1.0f, a_rel, out + 3);
+}}
+",
+        g = lit(m.gravity),
+        mass = lit(m.nominal_hover_thrust / m.gravity),
+    )
 }
 
 /// The source: weights, one dense layer, the two functions.
@@ -201,6 +307,9 @@ void mavtrack_policy_command(const float *action, float thrust, float *command)
 }}
 "
     );
+    if policy.observes_filter() {
+        s.push_str(&filter_source(policy));
+    }
     s
 }
 
@@ -219,6 +328,10 @@ pub fn export_c(policy: &Policy, dir: &Path) -> Result<[PathBuf; 2]> {
 
 type ActFn = unsafe extern "C" fn(*const f32, *mut f32);
 type CommandFn = unsafe extern "C" fn(*const f32, f32, *mut f32);
+type FilterFn = unsafe extern "C" fn(*mut f32, i32, *const f32, *const f32, f32, *mut f32);
+
+/// Floats of the C filter's state: `[d, d', b]` per world axis, then the last own acceleration.
+pub const FILTER_STATE: usize = 12;
 
 /// The C export compiled by the system C compiler (`$CC`, else `cc`; `-std=c99 -pedantic
 /// -Wall -Wextra -Werror -O2`) as a shared library and loaded: how the tests and the latency
@@ -226,6 +339,7 @@ type CommandFn = unsafe extern "C" fn(*const f32, f32, *mut f32);
 pub struct Native {
     act: ActFn,
     command: CommandFn,
+    filter: Option<FilterFn>,
     obs_dim: usize,
 }
 
@@ -257,9 +371,9 @@ impl Native {
             String::from_utf8_lossy(&out.stderr)
         );
         let path = std::ffi::CString::new(lib.to_string_lossy().as_bytes())?;
-        // SAFETY: the library was just built from the generated source, whose two functions
-        // have the signatures of ActFn and CommandFn; the handle is never closed, so the
-        // pointers stay valid for the life of the process.
+        // SAFETY: the library was just built from the generated source, whose functions have
+        // the signatures of ActFn, CommandFn and (with the filter) FilterFn; the handle is
+        // never closed, so the pointers stay valid for the life of the process.
         unsafe {
             let handle = libc::dlopen(path.as_ptr(), libc::RTLD_NOW | libc::RTLD_LOCAL);
             ensure!(!handle.is_null(), "cannot load {}", lib.display());
@@ -274,6 +388,13 @@ impl Native {
                 command: std::mem::transmute::<*mut libc::c_void, CommandFn>(sym(
                     "mavtrack_policy_command",
                 )?),
+                filter: if policy.observes_filter() {
+                    Some(std::mem::transmute::<*mut libc::c_void, FilterFn>(sym(
+                        "mavtrack_policy_filter",
+                    )?))
+                } else {
+                    None
+                },
                 obs_dim: policy.actor.input_dim(),
             })
         }
@@ -290,6 +411,33 @@ impl Native {
             // and writes.
             unsafe { (self.act)(o.as_ptr(), a.as_mut_ptr()) }
         }
+    }
+
+    /// `mavtrack_policy_filter`: one step of the exported filter on `state` (started from this
+    /// measurement with `start`), the six estimates the observation reads; `None` for a policy
+    /// without the filter.
+    pub fn filter(
+        &self,
+        state: &mut [f32; FILTER_STATE],
+        start: bool,
+        e: [f32; 3],
+        q: [f32; 4],
+        thrust: f32,
+    ) -> Option<[f32; 6]> {
+        let f = self.filter?;
+        let mut out = [0.0f32; 6];
+        // SAFETY: FILTER_STATE floats of state, 3 of e, 4 of q, 6 out, as the function uses.
+        unsafe {
+            f(
+                state.as_mut_ptr(),
+                i32::from(start),
+                e.as_ptr(),
+                q.as_ptr(),
+                thrust,
+                out.as_mut_ptr(),
+            )
+        };
+        Some(out)
     }
 
     /// `mavtrack_policy_command`: the command (rad/s, N/s) of `action` at thrust `thrust` N.

@@ -164,7 +164,7 @@ fn filter_lines(policy: &Policy) -> Vec<String> {
             "  d- = d + t d' + t^2 (b / 2 - a_last / 3 - a_nom / 6); d'- = d' + t (b - (a_last + a_nom) / 2); then with n = z - d-: d = d- + {l_d} n; d' = d'- + {l_v} n; b = b + {l_b} n; a_last = a_nom (t = {} s).",
             m.sampling_time
         ),
-        "  At the first step: d = z, d' = 0, b = 0, a_last = a_nom. The policy reads -R^T d' and R^T (a_last - b).".to_string(),
+        "  At the first step: d = z, d' = 0, b = 0, a_last = a_nom. The policy reads -R^T d' and R^T (a_last - b). The C export's mavtrack_policy_filter runs this filter.".to_string(),
     ]
 }
 

@@ -12,6 +12,7 @@ pub fn easy_config() -> Config {
     c.domain.alpha = [1.0, 1.0];
     c.domain.delay = [0.0, 0.0];
     c.task.noise_std = 0.0;
+    c.task.observe_filter = false; // no measurement noise to filter
     c.task.spawn_std = 0.0;
     c.task.far_spawn_fraction = 0.0;
     c.target.weights.fixed = 1.0;
@@ -140,5 +141,55 @@ pub fn gpu_context(what: &str) -> Option<mavtrack::gpu::GpuContext> {
             eprintln!("skipping {what}: {e:#}");
             None
         }
+    }
+}
+
+/// One environment stepped by the kernel's own functions (`env_reset`, `observe_step`), as the
+/// evaluation steps it: its state, episode, history ring, actor observation, and the newest
+/// noisy error reading (unclipped), what a controller measures.
+pub struct OneEnv {
+    pub env: u32,
+    pub state: EnvState,
+    pub ep: EpisodeParams,
+    pub hist: Vec<f32>,
+    pub obs: Vec<f32>,
+    pub reading: [f32; 3],
+}
+
+impl OneEnv {
+    /// Environment `env` reset into episode 0 of `sim`'s seed.
+    pub fn reset(sim: &SimParams, env: u32) -> Self {
+        use mavtrack::env::kernel::{env_reset, EnvSlot};
+        let mut e = OneEnv {
+            env,
+            state: bytemuck::Zeroable::zeroed(),
+            ep: bytemuck::Zeroable::zeroed(),
+            hist: vec![0.0; sim.history_dim()],
+            obs: vec![0.0; sim.actor_obs_dim()],
+            reading: [0.0; 3],
+        };
+        let mut critic = [0.0f32; mavtrack::env::CRITIC_OBS_DIM];
+        let mut slot = EnvSlot {
+            state: &mut e.state,
+            ep: &mut e.ep,
+            hist: &mut e.hist,
+        };
+        env_reset(sim, env, 0, &mut slot, &mut e.obs, &mut critic);
+        let hd = sim.history_dim();
+        e.reading = [e.obs[hd - 3], e.obs[hd - 2], e.obs[hd - 1]];
+        e
+    }
+
+    /// One step under the action `a`, without termination or reset.
+    pub fn step(&mut self, sim: &SimParams, a: [f32; 4]) -> mavtrack::env::kernel::Stepped {
+        use mavtrack::env::kernel::{observe_step, EnvSlot};
+        let mut slot = EnvSlot {
+            state: &mut self.state,
+            ep: &mut self.ep,
+            hist: &mut self.hist,
+        };
+        let stepped = observe_step(sim, self.env, &mut slot, a, &mut self.obs);
+        self.reading = stepped.noisy_error;
+        stepped
     }
 }
