@@ -318,12 +318,49 @@ fn filter_start(env: ptr<function, Env>, x: vec3<f32>) {
     }
     let a = nominal_acceleration((*env).phys.q, (*env).phys.thrust);
     (*env).raw.kf_acc = array<f32, 3>(a.x, a.y, a.z);
+    (*env).raw.kf_p = array<f32, 6>(sim.filter_meas_var, 0.0, 0.0, sim.filter_prior_v, 0.0, sim.filter_prior_b);
+}
+
+// covariance_step: the time-varying filter's gain for this step and the covariance after it.
+struct CovarianceStep {
+    gain: vec3<f32>,
+    p: array<f32, 6>,
+}
+
+fn covariance_step(p: array<f32, 6>) -> CovarianceStep {
+    let t = sim.ts;
+    let h = 0.5 * t * t;
+    let dd = p[0];
+    let dv = p[1];
+    let db = p[2];
+    let vv = p[3];
+    let vb = p[4];
+    let bb = p[5];
+    let r0 = vec3<f32>(dd + t * dv + h * db, dv + t * vv + h * vb, db + t * vb + h * bb);
+    let r1 = vec3<f32>(dv + t * db, vv + t * vb, vb + t * bb);
+    let g = vec3<f32>(t * t * t / 6.0, h, t);
+    let q = sim.filter_jerk_var;
+    let m0 = r0.x + t * r0.y + h * r0.z + q * g.x * g.x;
+    let m1 = r0.y + t * r0.z + q * g.x * g.y;
+    let m2 = r0.z + q * g.x * g.z;
+    let m3 = r1.y + t * r1.z + q * g.y * g.y;
+    let m4 = r1.z + q * g.y * g.z;
+    let m5 = bb + q * g.z * g.z;
+    let s = m0 + sim.filter_meas_var;
+    let l = vec3<f32>(m0 / s, m1 / s, m2 / s);
+    return CovarianceStep(l, array<f32, 6>(m0 - l.x * m0, m1 - l.x * m1, m2 - l.x * m2, m3 - l.y * m1, m4 - l.y * m2, m5 - l.z * m2));
 }
 
 fn filter_update(env: ptr<function, Env>, x: vec3<f32>) {
     let t = sim.ts;
     let z = measured_offset((*env).phys.q, x);
     let a1 = nominal_acceleration((*env).phys.q, (*env).phys.thrust);
+    var gain = vec3<f32>(sim.filter_gain_d, sim.filter_gain_v, sim.filter_gain_b);
+    if (sim.filter_prior_v > 0.0) {
+        let c = covariance_step((*env).raw.kf_p);
+        (*env).raw.kf_p = c.p;
+        gain = c.gain;
+    }
     for (var i = 0u; i < 3u; i++) {
         let d = (*env).raw.kf[3u * i];
         let v = (*env).raw.kf[3u * i + 1u];
@@ -332,9 +369,9 @@ fn filter_update(env: ptr<function, Env>, x: vec3<f32>) {
         let d_pred = d + t * v + t * t * (0.5 * b - a0 / 3.0 - a1[i] / 6.0);
         let v_pred = v + t * (b - 0.5 * (a0 + a1[i]));
         let innovation = z[i] - d_pred;
-        (*env).raw.kf[3u * i] = d_pred + sim.filter_gain_d * innovation;
-        (*env).raw.kf[3u * i + 1u] = v_pred + sim.filter_gain_v * innovation;
-        (*env).raw.kf[3u * i + 2u] = b + sim.filter_gain_b * innovation;
+        (*env).raw.kf[3u * i] = d_pred + gain.x * innovation;
+        (*env).raw.kf[3u * i + 1u] = v_pred + gain.y * innovation;
+        (*env).raw.kf[3u * i + 2u] = b + gain.z * innovation;
     }
     (*env).raw.kf_acc = array<f32, 3>(a1.x, a1.y, a1.z);
 }

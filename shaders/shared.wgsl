@@ -104,6 +104,10 @@ struct SimParams {
     filter_gain_d: f32,
     filter_gain_v: f32,
     filter_gain_b: f32,
+    filter_jerk_var: f32,
+    filter_meas_var: f32,
+    filter_prior_v: f32,
+    filter_prior_b: f32,
     pad0: u32,
     pad1: u32,
     pad2: u32,
@@ -124,6 +128,7 @@ struct EnvState {
     thrust_lp: f32,
     kf: array<f32, 9>,
     kf_acc: array<f32, 3>,
+    kf_p: array<f32, 6>,
 }
 
 struct EpisodeParams {

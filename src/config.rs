@@ -244,6 +244,13 @@ pub struct TaskConfig {
     /// measurement noise std is `noise_std`.
     #[serde(default = "default_filter_jerk_std")]
     pub filter_jerk_std: f64,
+    /// The filter's prior at the first reading: the std of the relative velocity and of the
+    /// unexplained relative acceleration, m/s and m/s^2 (the position's is `noise_std`); the
+    /// gain then follows the covariance step by step to its steady state, as our LQG's
+    /// (`lqg.initial_velocity_std`, `lqg.initial_accel_std`). [0, 0] (absent from a file): the
+    /// steady-state gain from the first reading on.
+    #[serde(default)]
+    pub filter_prior: [f64; 2],
     /// The actor's error readings e + w are scaled down to this norm where they exceed it, m,
     /// direction kept: a target further away reads as one this far in its direction (absent
     /// from a file: 0, no clip; the critic's errors are never clipped).
@@ -640,6 +647,7 @@ impl Default for Config {
                 observe_attitude: true,
                 observe_filter: true,
                 filter_jerk_std: default_filter_jerk_std(),
+                filter_prior: [0.0, 0.0],
                 error_clip: 0.0,
                 thrust_rate_mapping: ThrustRateMapping::RelativeAboveHover,
                 noise_std: 0.003,
@@ -963,6 +971,15 @@ impl Config {
         non_negative("task.error_clip", t.error_clip, 1e3, "m")?;
         non_negative("task.noise_std", t.noise_std, 10.0, "m")?;
         positive("task.filter_jerk_std", t.filter_jerk_std, 1e4, "m/s^3")?;
+        let prior = t.filter_prior;
+        let off = prior == [0.0, 0.0];
+        if !(off || prior.iter().all(|x| *x > 0.0 && *x <= 1e3)) {
+            return Err(bad(
+                "task.filter_prior",
+                format!("{prior:?}"),
+                "[0, 0] (the steady-state gain from the start) or two stds in (0, 1000] (m/s, m/s^2)",
+            ));
+        }
         non_negative("task.spawn_std", t.spawn_std, 10.0, "m")?;
         non_negative("task.far_spawn_fraction", t.far_spawn_fraction, 1.0, "")?; // a probability: in [0, 1]
         non_negative("task.far_spawn_std", t.far_spawn_std, 10.0, "m")?;

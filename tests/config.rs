@@ -221,6 +221,10 @@ fn every_validation_error_names_field_value_and_range() {
         "task.noise_std = 0: must be > 0 with task.observe_filter = true",
     );
     expect_err(
+        |c| c.task.filter_prior = [0.5, 0.0],
+        "task.filter_prior = [0.5, 0.0]: must be [0, 0] (the steady-state gain from the start) or two stds in (0, 1000]",
+    );
+    expect_err(
         |c| c.task.filter_jerk_std = 0.0,
         "task.filter_jerk_std = 0: must be in (0, 10000] m/s^3",
     );

@@ -248,15 +248,25 @@ fn act_reads_the_contract_columns_and_refuses_bad_rows() {
 /// put in the observation, step after step over flown episodes, from the first measurement on.
 #[test]
 fn the_c_filter_gives_the_environments_estimates() {
+    c_filter_gives_the_environments_estimates([0.0, 0.0]);
+}
+
+/// The same with a prior (`task.filter_prior`): the C code's time-varying gains.
+#[test]
+fn the_c_filter_with_a_prior_gives_the_environments_estimates() {
+    c_filter_gives_the_environments_estimates([0.5, 10.0]);
+}
+
+fn c_filter_gives_the_environments_estimates(prior: [f64; 2]) {
     use mavtrack::env::SimParams;
     use mavtrack::export::c::FILTER_STATE;
     let mut config = Config::default();
-    config.task.observe_filter = true;
+    (config.task.observe_filter, config.task.filter_prior) = (true, prior);
     let sim = SimParams::from_config(&config);
     let mut rng = mavtrack::rng::CounterRng::new(5, 5);
     let actor = mavtrack::nn::Mlp::new(&[sim.actor_obs_dim(), 16, 8], &mut || rng.uniform());
     let policy = Policy::new(actor, &sim, [0.25, 0.25, 0.25, 1.0], Default::default());
-    let c = compile_c(&policy, "c-filter");
+    let c = compile_c(&policy, &format!("c-filter-{}", prior[0]));
     let at = sim.history_dim() + 3;
     let mut worst = 0.0f32;
     let mut p = policy.clone();

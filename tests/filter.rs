@@ -110,8 +110,22 @@ fn the_filter_absorbs_a_mass_error() {
 /// to the environment's steady-state filter (f32): the two estimates of [d, d', b] agree.
 #[test]
 fn the_filter_is_the_lqg_estimator_in_steady_state() {
+    agrees_with_the_lqg_estimator([0.0, 0.0], 200);
+}
+
+/// With the LQG's prior (`task.filter_prior`) the environment's filter is the LQG's
+/// time-varying one from the first reading on.
+#[test]
+fn the_filter_with_a_prior_is_the_lqg_estimator_from_the_first_reading() {
+    let lqg = Config::default().lqg;
+    agrees_with_the_lqg_estimator([lqg.initial_velocity_std, lqg.initial_accel_std], 0);
+}
+
+/// The environment filter with prior `prior` and the LQG's estimator, fed the same readings
+/// while the LQG flies, agree on [d, d', b] from step `from` on, in 4 environments.
+fn agrees_with_the_lqg_estimator(prior: [f64; 2], from: usize) {
     let mut c = Config::default();
-    c.task.observe_filter = true;
+    (c.task.observe_filter, c.task.filter_prior) = (true, prior);
     c.lqg.meas_std = c.task.noise_std;
     c.lqg.accel_jerk_std = c.task.filter_jerk_std;
     let sim = SimParams::from_config(&c);
@@ -122,7 +136,7 @@ fn the_filter_is_the_lqg_estimator_in_steady_state() {
         let mut worst = [0.0f64; 3];
         for k in 0..300 {
             let a = lqg.act(&sim, one.reading, one.state.q, one.state.thrust);
-            if k >= 200 {
+            if k >= from {
                 for (theirs, ours) in lqg.estimate().iter().zip(one.state.kf.chunks_exact(3)) {
                     for (w, (t, o)) in worst.iter_mut().zip(theirs.iter().zip(ours)) {
                         *w = w.max((f64::from(*o) - t).abs());

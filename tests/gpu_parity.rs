@@ -72,14 +72,34 @@ fn floats_except<T: mavtrack::wgsl::WgslStruct + bytemuck::Pod>(
 /// How far a difference of `tol` relative in the state moves the filter's estimates of one
 /// environment: the innovation `z - d-` (two values of the order of the relative distance
 /// |d|) enters the velocity estimate times L_v and the acceleration estimate times L_b, so
-/// those may differ by `tol (max(1, |x|) + L max(1, |d|))`. `d` bounds |d| (|y| <= |y_r| + |e|).
+/// those may differ by `tol (max(1, |x|) + L max(1, |d|))`, L the largest gain the filter
+/// uses ([`largest_gains`]). `d` bounds |d| (|y| <= |y_r| + |e|).
 fn filter_allowed(sim: &SimParams, x: f32, d: f32, tol: f32, acceleration: bool) -> f32 {
-    let gain = if acceleration {
-        sim.filter_gain_b
-    } else {
-        sim.filter_gain_v
-    };
+    let [_, l_v, l_b] = largest_gains(sim);
+    let gain = if acceleration { l_b } else { l_v };
     tol * (x.abs().max(1.0) + gain * d.max(1.0))
+}
+
+/// The filter's largest gains: the steady-state ones, or with a prior the largest of the
+/// time-varying gains over an episode from the prior on.
+fn largest_gains(sim: &SimParams) -> [f32; 3] {
+    let mut largest = [sim.filter_gain_d, sim.filter_gain_v, sim.filter_gain_b];
+    if sim.filter_prior_v > 0.0 {
+        let mut p = [
+            sim.filter_meas_var,
+            0.0,
+            0.0,
+            sim.filter_prior_v,
+            0.0,
+            sim.filter_prior_b,
+        ];
+        for _ in 0..sim.max_steps {
+            let (l, next) = mavtrack::env::filter::covariance_step(sim, p);
+            largest.iter_mut().zip(l).for_each(|(m, g)| *m = m.max(g));
+            p = next;
+        }
+    }
+    largest
 }
 
 /// `a` and `b` (actor observations, `dim` values per environment, `critic` the matching
@@ -320,6 +340,14 @@ fn one_step_agrees_without_the_filter_observed() {
     let mut c = Config::default();
     assert!(c.task.observe_filter, "the default reads it");
     c.task.observe_filter = false;
+    one_step_agrees(&c);
+}
+
+/// The time-varying filter (`task.filter_prior`): its covariance and gains in the state.
+#[test]
+fn one_step_agrees_with_the_filters_prior() {
+    let mut c = Config::default();
+    (c.task.observe_filter, c.task.filter_prior) = (true, [0.5, 10.0]);
     one_step_agrees(&c);
 }
 

@@ -410,7 +410,53 @@ fn a_filtered_rates_policy_carries_its_filter_and_refuses_a_bad_one() {
     let text = mavtrack::export::contract::describe(&loaded).join("\n");
     assert!(text.contains("Filter, per world axis"), "{text}");
     assert!(
-        text.contains(&format!("d' = d'- + {} n", gains[1])),
+        text.contains(&format!("L = [{}, {}, {}]", gains[0], gains[1], gains[2])),
+        "{text}"
+    );
+    assert!(!text.contains("covariance P"), "no prior: {text}");
+}
+
+/// With a filter prior (`task.filter_prior`) the policy file records the covariance model the
+/// time-varying gains follow, refuses a bad one by name, brings it to an evaluation config
+/// without the prior, and its contract gives the covariance recursion.
+#[test]
+fn a_policy_with_a_filter_prior_carries_its_covariance_model() {
+    let mut c = Config::default();
+    (c.task.observe_filter, c.task.filter_prior) = (true, [0.5, 10.0]);
+    let sim = SimParams::from_config(&c);
+    let mut rng = CounterRng::new(7, 3);
+    let actor = Mlp::new(&[sim.actor_obs_dim(), 16, 8], &mut || rng.uniform());
+    let p = Policy::new(actor, &sim, [0.25, 0.25, 0.25, 1.0], Default::default());
+    let path = tmp("prior-valid.safetensors");
+    p.save(&path).unwrap();
+    let loaded = Policy::load(&path).unwrap();
+    assert_eq!(
+        loaded.meta.filter_covariance,
+        [sim.filter_jerk_var, sim.filter_meas_var, 0.25, 100.0]
+    );
+    let good = std::fs::read(&path).unwrap();
+    refused(
+        &with_meta(&good, |m| {
+            m["filter_covariance"][3] = serde_json::json!(-1.0)
+        }),
+        "a negative prior variance",
+        &["filter_covariance[3] (prior acceleration variance) = -1"],
+    );
+    let mut plain = c.clone();
+    plain.task.filter_prior = [0.0, 0.0];
+    let err = loaded
+        .check_compatible(&SimParams::from_config(&plain))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("filter covariance model"), "{err}");
+    let fitted = loaded.fitted_sim(&plain).unwrap();
+    assert_eq!(
+        (fitted.filter_prior_v, fitted.filter_prior_b),
+        (0.25, 100.0)
+    );
+    let text = mavtrack::export::contract::describe(&loaded).join("\n");
+    assert!(
+        text.contains("covariance P") && text.contains("diag(0.000009, 0.25, 100)"),
         "{text}"
     );
 }

@@ -17,7 +17,11 @@
 //!
 //! `L` is the steady-state gain of the dual Riccati equation for a jerk of std
 //! `task.filter_jerk_std` held over each step and a measurement noise of std `task.noise_std`.
-//! At a reset the filter starts at `x = [z, 0, 0]`. The actor reads `R^T (v - v_r) = -R^T d'`
+//! At a reset the filter starts at `x = [z, 0, 0]`. With a prior (`task.filter_prior`) the gain
+//! is the time-varying filter's instead, as our LQG's: the covariance `P` (the same for the
+//! three axes) starts at `diag(sigma_w^2, sigma_v^2, sigma_b^2)` and each step
+//! `P- = A P A' + W`, `L = P-[:, 0] / (P-[0, 0] + sigma_w^2)`, `P = P- - L P-[0, :]`, with
+//! `W = sigma_j^2 g g'`, `g = [t^3 / 6, t^2 / 2, t]`; it converges to the steady-state `L`. The actor reads `R^T (v - v_r) = -R^T d'`
 //! and `R^T (a - a_r) = R^T (a - b)`: the critic's relative velocity and acceleration
 //! (eq. 9), estimated.
 
@@ -59,7 +63,8 @@ pub fn measured_offset(sim: &SimParams, s: &EnvState, x: Vec3) -> Vec3 {
     rotate(s.q, sub(sim.set_point(), x))
 }
 
-/// Start the filter of `s` at its first reading `x`: `[z, 0, 0]` per axis.
+/// Start the filter of `s` at its first reading `x`: `[z, 0, 0]` per axis, with a prior its
+/// covariance at the prior's.
 #[inline]
 pub fn filter_start(sim: &SimParams, s: &mut EnvState, x: Vec3) {
     let z = measured_offset(sim, s, x);
@@ -67,6 +72,52 @@ pub fn filter_start(sim: &SimParams, s: &mut EnvState, x: Vec3) {
         axis.copy_from_slice(&[d, 0.0, 0.0]);
     }
     s.kf_acc = nominal_acceleration(sim, s);
+    s.kf_p = [
+        sim.filter_meas_var,
+        0.0,
+        0.0,
+        sim.filter_prior_v,
+        0.0,
+        sim.filter_prior_b,
+    ];
+}
+
+/// The time-varying filter's step of the covariance `p` (`[dd, dd', db, d'd', d'b, bb]`, after
+/// the last update): the gain of this step and the covariance after it.
+#[inline]
+pub fn covariance_step(sim: &SimParams, p: [f32; 6]) -> ([f32; 3], [f32; 6]) {
+    let t = sim.ts;
+    let h = 0.5 * t * t;
+    let [dd, dv, db, vv, vb, bb] = p;
+    // A P, row by row.
+    let r0 = [
+        dd + t * dv + h * db,
+        dv + t * vv + h * vb,
+        db + t * vb + h * bb,
+    ];
+    let r1 = [dv + t * db, vv + t * vb, vb + t * bb];
+    // (A P) A' + W.
+    let g = [t * t * t / 6.0, h, t];
+    let w = |i: usize, j: usize| sim.filter_jerk_var * g[i] * g[j];
+    let m = [
+        r0[0] + t * r0[1] + h * r0[2] + w(0, 0),
+        r0[1] + t * r0[2] + w(0, 1),
+        r0[2] + w(0, 2),
+        r1[1] + t * r1[2] + w(1, 1),
+        r1[2] + w(1, 2),
+        bb + w(2, 2),
+    ];
+    let s = m[0] + sim.filter_meas_var;
+    let l = [m[0] / s, m[1] / s, m[2] / s];
+    let next = [
+        m[0] - l[0] * m[0],
+        m[1] - l[0] * m[1],
+        m[2] - l[0] * m[2],
+        m[3] - l[1] * m[1],
+        m[4] - l[1] * m[2],
+        m[5] - l[2] * m[2],
+    ];
+    (l, next)
 }
 
 /// One predict-correct step of the filter of `s` (already advanced to the new step) with its
@@ -76,15 +127,22 @@ pub fn filter_update(sim: &SimParams, s: &mut EnvState, x: Vec3) {
     let t = sim.ts;
     let z = measured_offset(sim, s, x);
     let a1 = nominal_acceleration(sim, s);
+    let gain = if sim.filter_prior_v > 0.0 {
+        let (l, p) = covariance_step(sim, s.kf_p);
+        s.kf_p = p;
+        l
+    } else {
+        [sim.filter_gain_d, sim.filter_gain_v, sim.filter_gain_b]
+    };
     for i in 0..3 {
         let (d, v, b) = (s.kf[3 * i], s.kf[3 * i + 1], s.kf[3 * i + 2]);
         let a0 = s.kf_acc[i];
         let d_pred = d + t * v + t * t * (0.5 * b - a0 / 3.0 - a1[i] / 6.0);
         let v_pred = v + t * (b - 0.5 * (a0 + a1[i]));
         let innovation = z[i] - d_pred;
-        s.kf[3 * i] = d_pred + sim.filter_gain_d * innovation;
-        s.kf[3 * i + 1] = v_pred + sim.filter_gain_v * innovation;
-        s.kf[3 * i + 2] = b + sim.filter_gain_b * innovation;
+        s.kf[3 * i] = d_pred + gain[0] * innovation;
+        s.kf[3 * i + 1] = v_pred + gain[1] * innovation;
+        s.kf[3 * i + 2] = b + gain[2] * innovation;
     }
     s.kf_acc = a1;
 }

@@ -160,6 +160,16 @@ crate::gpu_shared! {
         pub filter_gain_v: f32,
         /// Its gain on the unexplained relative acceleration, 1/s^2.
         pub filter_gain_b: f32,
+        /// With a prior (`task.filter_prior`), the filter's covariance model: the variance of
+        /// the jerk held over a step, m^2/s^6 (`task.filter_jerk_std`^2).
+        pub filter_jerk_var: f32,
+        /// The measurement variance per axis, m^2 (`task.noise_std`^2).
+        pub filter_meas_var: f32,
+        /// The prior variance of the relative velocity at the first reading, m^2/s^2; 0: no
+        /// prior, the steady-state gains from the first reading on.
+        pub filter_prior_v: f32,
+        /// The prior variance of the unexplained relative acceleration, m^2/s^4.
+        pub filter_prior_b: f32,
         /// Padding to a multiple of 16 bytes.
         pub pad0: u32,
         /// Padding.
@@ -305,6 +315,18 @@ impl SimParams {
             filter_gain_d: f(gain[0]),
             filter_gain_v: f(gain[1]),
             filter_gain_b: f(gain[2]),
+            filter_jerk_var: f(t.filter_jerk_std.powi(2)),
+            filter_meas_var: f(t.noise_std.powi(2)),
+            filter_prior_v: if filter {
+                f(t.filter_prior[0].powi(2))
+            } else {
+                0.0
+            },
+            filter_prior_b: if filter {
+                f(t.filter_prior[1].powi(2))
+            } else {
+                0.0
+            },
             pad0: 0,
             pad1: 0,
             pad2: 0,

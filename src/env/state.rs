@@ -46,6 +46,9 @@ crate::gpu_shared! {
         /// With `observe_filter`: the own acceleration at the nominal mass at the filter's
         /// last update, world frame, m/s^2.
         pub kf_acc: [f32; 3],
+        /// With a filter prior: the estimate's covariance after the last update (the same for
+        /// the three axes), `[dd, dd', db, d'd', d'b, bb]`.
+        pub kf_p: [f32; 6],
     }
 }
 
@@ -69,6 +72,7 @@ impl EnvState {
             thrust_lp: thrust,
             kf: [0.0; 9],
             kf_acc: [0.0; 3],
+            kf_p: [0.0; 6],
         }
     }
 }

@@ -103,12 +103,12 @@ void mavtrack_policy_command(const float *action, float thrust, float *command);
         filter_decl = if policy.observes_filter() {
             "
 /* With MAVTRACK_POLICY_FILTER: one step of the relative-position filter of the contract above.
- * state[MAVTRACK_POLICY_FILTER_STATE]: [d, d', b] of each world axis, then the last own
- * acceleration; start != 0 (the first step) starts it from this measurement. e: the
+ * state[MAVTRACK_POLICY_FILTER_STATE]: [d, d', b] of each world axis, the last own
+ * acceleration, the covariance; start != 0 (the first step) starts it from this measurement. e: the
  * measurement y_r - y (unclipped), q: the attitude quaternion [w, x, y, z] (body to world),
  * thrust: the commanded thrust, N. Writes the six estimates the observation reads after the
  * attitude (R^T (v - v_r), R^T (a - a_r)) into out[6]. */
-#define MAVTRACK_POLICY_FILTER_STATE 12
+#define MAVTRACK_POLICY_FILTER_STATE 18
 void mavtrack_policy_filter(float *state, int start, const float *e, const float *q, float thrust,
                             float *out);
 "
@@ -125,6 +125,7 @@ fn filter_source(policy: &Policy) -> String {
     let m = &policy.meta;
     let [l_d, l_v, l_b] = m.filter_gain.map(lit);
     let [y0, y1, y2] = m.set_point.map(lit);
+    let [q_j, r_w, p_v, p_b] = m.filter_covariance.map(lit);
     format!(
         "
 /* The relative-position filter (the contract above; env::filter in mavtrack). */
@@ -134,6 +135,12 @@ static const float SET_POINT[3] = {{{y0}, {y1}, {y2}}};
 #define L_D {l_d}
 #define L_V {l_v}
 #define L_B {l_b}
+/* With a prior (PRIOR_V > 0) the gain follows the covariance: jerk, measurement and prior
+   variances. */
+#define JERK_VAR {q_j}
+#define MEAS_VAR {r_w}
+#define PRIOR_V {p_v}
+#define PRIOR_B {p_b}
 
 static void cross(const float *a, const float *b, float *c)
 {{
@@ -164,6 +171,8 @@ void mavtrack_policy_filter(float *state, int start, const float *e, const float
     const float t = MAVTRACK_POLICY_SAMPLING_TIME_S;
     const float e3[3] = {{0.0f, 0.0f, 1.0f}};
     float y[3], z[3], up[3], a1[3], v_rel[3], a_rel[3];
+    float l[3] = {{L_D, L_V, L_B}};
+    float *p = state + 12;
     int i;
     for (i = 0; i < 3; ++i) {{
         y[i] = SET_POINT[i] - e[i];
@@ -174,6 +183,38 @@ void mavtrack_policy_filter(float *state, int start, const float *e, const float
         a1[i] = thrust / NOMINAL_MASS * up[i];
     }}
     a1[2] -= GRAVITY;
+    if (start) {{
+        p[0] = MEAS_VAR;
+        p[1] = 0.0f;
+        p[2] = 0.0f;
+        p[3] = PRIOR_V;
+        p[4] = 0.0f;
+        p[5] = PRIOR_B;
+    }} else if (PRIOR_V > 0.0f) {{
+        /* P- = A P A' + W, L = P-[:, 0] / (P-[0, 0] + MEAS_VAR), P = P- - L P-[0, :] */
+        const float h = 0.5f * t * t;
+        const float g[3] = {{t * t * t / 6.0f, h, t}};
+        const float r0[3] = {{p[0] + t * p[1] + h * p[2], p[1] + t * p[3] + h * p[4],
+                              p[2] + t * p[4] + h * p[5]}};
+        const float r1[3] = {{p[1] + t * p[2], p[3] + t * p[4], p[4] + t * p[5]}};
+        float m[6], s;
+        m[0] = r0[0] + t * r0[1] + h * r0[2] + JERK_VAR * g[0] * g[0];
+        m[1] = r0[1] + t * r0[2] + JERK_VAR * g[0] * g[1];
+        m[2] = r0[2] + JERK_VAR * g[0] * g[2];
+        m[3] = r1[1] + t * r1[2] + JERK_VAR * g[1] * g[1];
+        m[4] = r1[2] + JERK_VAR * g[1] * g[2];
+        m[5] = p[5] + JERK_VAR * g[2] * g[2];
+        s = m[0] + MEAS_VAR;
+        for (i = 0; i < 3; ++i) {{
+            l[i] = m[i] / s;
+        }}
+        p[0] = m[0] - l[0] * m[0];
+        p[1] = m[1] - l[0] * m[1];
+        p[2] = m[2] - l[0] * m[2];
+        p[3] = m[3] - l[1] * m[1];
+        p[4] = m[4] - l[1] * m[2];
+        p[5] = m[5] - l[2] * m[2];
+    }}
     for (i = 0; i < 3; ++i) {{
         float *x = state + 3 * i;
         if (start) {{
@@ -185,9 +226,9 @@ void mavtrack_policy_filter(float *state, int start, const float *e, const float
             const float d_pred = x[0] + t * x[1] + t * t * (0.5f * x[2] - a0 / 3.0f - a1[i] / 6.0f);
             const float v_pred = x[1] + t * (x[2] - 0.5f * (a0 + a1[i]));
             const float n = z[i] - d_pred;
-            x[0] = d_pred + L_D * n;
-            x[1] = v_pred + L_V * n;
-            x[2] = x[2] + L_B * n;
+            x[0] = d_pred + l[0] * n;
+            x[1] = v_pred + l[1] * n;
+            x[2] = x[2] + l[2] * n;
         }}
         state[9 + i] = a1[i];
     }}
@@ -330,8 +371,9 @@ type ActFn = unsafe extern "C" fn(*const f32, *mut f32);
 type CommandFn = unsafe extern "C" fn(*const f32, f32, *mut f32);
 type FilterFn = unsafe extern "C" fn(*mut f32, i32, *const f32, *const f32, f32, *mut f32);
 
-/// Floats of the C filter's state: `[d, d', b]` per world axis, then the last own acceleration.
-pub const FILTER_STATE: usize = 12;
+/// Floats of the C filter's state: `[d, d', b]` per world axis, the last own acceleration, the
+/// covariance (with a prior).
+pub const FILTER_STATE: usize = 18;
 
 /// The C export compiled by the system C compiler (`$CC`, else `cc`; `-std=c99 -pedantic
 /// -Wall -Wextra -Werror -O2`) as a shared library and loaded: how the tests and the latency

@@ -154,18 +154,30 @@ pub fn action(policy: &Policy) -> Vec<Entry> {
 fn filter_lines(policy: &Policy) -> Vec<String> {
     let m = &policy.meta;
     let [l_d, l_v, l_b] = m.filter_gain;
-    vec![
+    let [q_j, r_w, p_v, p_b] = m.filter_covariance;
+    let gains = if p_v > 0.0 {
+        "the time-varying gains L below".to_string()
+    } else {
+        format!("L = [{l_d}, {l_v}, {l_b}], the steady-state gains")
+    };
+    let mut lines = vec![
         format!(
             "Filter, per world axis i, state [d, d', b] (d = p_target - p, world frame, m): every step, with the new measurement e (unclipped) and z = R (y_r - e), the measured d, and a_nom = {g} (f / {hover} N) R e3 - {g} e3 (m/s^2, the own acceleration at the nominal mass; f the commanded thrust, N):",
             g = m.gravity,
             hover = m.nominal_hover_thrust
         ),
         format!(
-            "  d- = d + t d' + t^2 (b / 2 - a_last / 3 - a_nom / 6); d'- = d' + t (b - (a_last + a_nom) / 2); then with n = z - d-: d = d- + {l_d} n; d' = d'- + {l_v} n; b = b + {l_b} n; a_last = a_nom (t = {} s).",
+            "  d- = d + t d' + t^2 (b / 2 - a_last / 3 - a_nom / 6); d'- = d' + t (b - (a_last + a_nom) / 2); then with n = z - d- and {gains}: d = d- + L_d n; d' = d'- + L_v n; b = b + L_b n; a_last = a_nom (t = {} s).",
             m.sampling_time
         ),
         "  At the first step: d = z, d' = 0, b = 0, a_last = a_nom. The policy reads -R^T d' and R^T (a_last - b). The C export's mavtrack_policy_filter runs this filter.".to_string(),
-    ]
+    ];
+    if p_v > 0.0 {
+        lines.push(format!(
+            "  Gains: the covariance P of [d, d', b] (the same for every axis) is diag({r_w}, {p_v}, {p_b}) at the first step; then each step P- = A P A' + {q_j} g g' (A the triple integrator over t, g = [t^3 / 6, t^2 / 2, t]), L = P-[:, 0] / (P-[0, 0] + {r_w}), P = P- - L P-[0, :]."
+        ));
+    }
+    lines
 }
 
 /// The contract as plain text lines: how the vector is made, then one line per entry.

@@ -176,6 +176,12 @@ pub struct PolicyMeta {
     /// (absent from older files: 0, unused without the filter).
     #[serde(default)]
     pub gravity: f32,
+    /// With the filter and a prior (`task.filter_prior`): its covariance model
+    /// `[sigma_j^2, sigma_w^2, sigma_v^2, sigma_b^2]` (`SimParams::filter_jerk_var`,
+    /// `filter_meas_var`, `filter_prior_v`, `filter_prior_b`); zero (and absent from older
+    /// files): the steady-state `filter_gain` from the first reading on.
+    #[serde(default)]
+    pub filter_covariance: [f32; 4],
     /// The norm each error reading in the history is clipped to, m (`SimParams::error_clip`;
     /// 0, and absent from older files: no clip).
     #[serde(default)]
@@ -285,6 +291,25 @@ impl PolicyMeta {
                 )?;
             }
             in_range("gravity", self.gravity, 0.0, 100.0, true)?;
+            if self.filter_covariance != [0.0; 4] {
+                for (i, name) in [
+                    "jerk",
+                    "measurement",
+                    "prior velocity",
+                    "prior acceleration",
+                ]
+                .iter()
+                .enumerate()
+                {
+                    in_range(
+                        &format!("filter_covariance[{i}] ({name} variance)"),
+                        self.filter_covariance[i],
+                        0.0,
+                        1e12,
+                        true,
+                    )?;
+                }
+            }
         }
         let width = 3 * self.history_len as usize + extra;
         ensure!(
@@ -338,6 +363,16 @@ impl Policy {
                 [0.0; 3]
             },
             gravity: sim.gravity,
+            filter_covariance: if sim.observe_filter != 0 && sim.filter_prior_v > 0.0 {
+                [
+                    sim.filter_jerk_var,
+                    sim.filter_meas_var,
+                    sim.filter_prior_v,
+                    sim.filter_prior_b,
+                ]
+            } else {
+                [0.0; 4]
+            },
             error_clip: sim.error_clip,
             action_layout: action_layout(sim).into(),
             history_len: sim.history_len,
@@ -446,6 +481,14 @@ impl Policy {
         sim.observe_attitude = u32::from(self.observes_attitude());
         sim.observe_filter = u32::from(self.observes_filter());
         [sim.filter_gain_d, sim.filter_gain_v, sim.filter_gain_b] = self.meta.filter_gain;
+        if self.observes_filter() {
+            [
+                sim.filter_jerk_var,
+                sim.filter_meas_var,
+                sim.filter_prior_v,
+                sim.filter_prior_b,
+            ] = self.meta.filter_covariance;
+        }
         sim.thrust_washout_gain = self.meta.thrust_washout_gain;
         sim.error_clip = self.meta.error_clip;
         if let Some(code) = self.thrust_rate_mapping() {
@@ -499,6 +542,21 @@ impl Policy {
                 m.filter_gain
             );
             same("dynamics.gravity", m.gravity, sim.gravity, "m/s^2")?;
+            let config = if sim.filter_prior_v > 0.0 {
+                [
+                    sim.filter_jerk_var,
+                    sim.filter_meas_var,
+                    sim.filter_prior_v,
+                    sim.filter_prior_b,
+                ]
+            } else {
+                [0.0; 4]
+            };
+            ensure!(
+                m.filter_covariance == config,
+                "policy was trained with the filter covariance model {:?} but the config's task.filter_prior, task.filter_jerk_std and task.noise_std give {config:?}",
+                m.filter_covariance
+            );
         }
         if m.thrust_washout_gain != sim.thrust_washout_gain {
             bail!(
