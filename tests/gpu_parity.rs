@@ -85,14 +85,7 @@ fn filter_allowed(sim: &SimParams, x: f32, d: f32, tol: f32, acceleration: bool)
 fn largest_gains(sim: &SimParams) -> [f32; 3] {
     let mut largest = [sim.filter_gain_d, sim.filter_gain_v, sim.filter_gain_b];
     if sim.filter_prior_v > 0.0 {
-        let mut p = [
-            sim.filter_meas_var,
-            0.0,
-            0.0,
-            sim.filter_prior_v,
-            0.0,
-            sim.filter_prior_b,
-        ];
+        let mut p = mavtrack::env::filter::prior_covariance(sim);
         for _ in 0..sim.max_steps {
             let (l, next) = mavtrack::env::filter::covariance_step(sim, p);
             largest.iter_mut().zip(l).for_each(|(m, g)| *m = m.max(g));

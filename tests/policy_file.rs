@@ -17,6 +17,18 @@ fn tmp(name: &str) -> PathBuf {
     d.join(name)
 }
 
+/// A small policy for `c`'s environments written to a file named for `name`: the
+/// environment parameters and the file.
+fn saved_for(c: &Config, name: &str) -> (SimParams, PathBuf) {
+    let sim = SimParams::from_config(c);
+    let mut rng = CounterRng::new(7, 2);
+    let actor = Mlp::new(&[sim.actor_obs_dim(), 16, 8], &mut || rng.uniform());
+    let p = Policy::new(actor, &sim, [0.25, 0.25, 0.25, 1.0], Default::default());
+    let path = tmp(&format!("{name}-valid.safetensors"));
+    p.save(&path).unwrap();
+    (sim, path)
+}
+
 /// A small valid policy for the default config, written to a file named for `test`; its bytes.
 fn valid_file(test: &str) -> (PathBuf, Vec<u8>) {
     let sim = SimParams::from_config(&Config::default());
@@ -342,12 +354,7 @@ fn a_policy_is_refused_by_a_config_it_was_not_trained_for_naming_key_and_values(
 fn a_filtered_rates_policy_carries_its_filter_and_refuses_a_bad_one() {
     let mut c = Config::default();
     c.task.observe_filter = true;
-    let sim = SimParams::from_config(&c);
-    let mut rng = CounterRng::new(7, 2);
-    let actor = Mlp::new(&[sim.actor_obs_dim(), 16, 8], &mut || rng.uniform());
-    let p = Policy::new(actor, &sim, [0.25, 0.25, 0.25, 1.0], Default::default());
-    let path = tmp("filtered-valid.safetensors");
-    p.save(&path).unwrap();
+    let (sim, path) = saved_for(&c, "filtered");
     let loaded = Policy::load(&path).unwrap();
     assert!(loaded.observes_filter());
     assert_eq!(loaded.actor.input_dim(), 3 * 15 + 3 + 6 + 5);
@@ -423,12 +430,7 @@ fn a_filtered_rates_policy_carries_its_filter_and_refuses_a_bad_one() {
 fn a_policy_with_a_filter_prior_carries_its_covariance_model() {
     let mut c = Config::default();
     (c.task.observe_filter, c.task.filter_prior) = (true, [0.5, 10.0]);
-    let sim = SimParams::from_config(&c);
-    let mut rng = CounterRng::new(7, 3);
-    let actor = Mlp::new(&[sim.actor_obs_dim(), 16, 8], &mut || rng.uniform());
-    let p = Policy::new(actor, &sim, [0.25, 0.25, 0.25, 1.0], Default::default());
-    let path = tmp("prior-valid.safetensors");
-    p.save(&path).unwrap();
+    let (sim, path) = saved_for(&c, "prior");
     let loaded = Policy::load(&path).unwrap();
     assert_eq!(
         loaded.meta.filter_covariance,

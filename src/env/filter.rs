@@ -72,14 +72,15 @@ pub fn filter_start(sim: &SimParams, s: &mut EnvState, x: Vec3) {
         axis.copy_from_slice(&[d, 0.0, 0.0]);
     }
     s.kf_acc = nominal_acceleration(sim, s);
-    s.kf_p = [
-        sim.filter_meas_var,
-        0.0,
-        0.0,
-        sim.filter_prior_v,
-        0.0,
-        sim.filter_prior_b,
-    ];
+    s.kf_p = prior_covariance(sim);
+}
+
+/// The covariance at the first reading, `diag(sigma_w^2, sigma_v^2, sigma_b^2)` as
+/// `[dd, dd', db, d'd', d'b, bb]` (zero velocity and acceleration terms without a prior).
+#[inline]
+pub fn prior_covariance(sim: &SimParams) -> [f32; 6] {
+    let (w, v, b) = (sim.filter_meas_var, sim.filter_prior_v, sim.filter_prior_b);
+    [w, 0.0, 0.0, v, 0.0, b]
 }
 
 /// The time-varying filter's step of the covariance `p` (`[dd, dd', db, d'd', d'b, bb]`, after

@@ -153,6 +153,21 @@ pub fn action_layout(sim: &SimParams) -> &'static str {
         .map_or(ACTION_LAYOUT, |l| l.1)
 }
 
+/// The covariance model of `sim`'s filter as a policy file records it
+/// ([`PolicyMeta::filter_covariance`]): zero without a prior.
+fn filter_covariance(sim: &SimParams) -> [f32; 4] {
+    if sim.filter_prior_v > 0.0 {
+        [
+            sim.filter_jerk_var,
+            sim.filter_meas_var,
+            sim.filter_prior_v,
+            sim.filter_prior_b,
+        ]
+    } else {
+        [0.0; 4]
+    }
+}
+
 /// Version of the policy file format this build writes and reads (`PolicyMeta::format_version`).
 pub const POLICY_FORMAT_VERSION: u32 = 1;
 
@@ -363,13 +378,8 @@ impl Policy {
                 [0.0; 3]
             },
             gravity: sim.gravity,
-            filter_covariance: if sim.observe_filter != 0 && sim.filter_prior_v > 0.0 {
-                [
-                    sim.filter_jerk_var,
-                    sim.filter_meas_var,
-                    sim.filter_prior_v,
-                    sim.filter_prior_b,
-                ]
+            filter_covariance: if sim.observe_filter != 0 {
+                filter_covariance(sim)
             } else {
                 [0.0; 4]
             },
@@ -542,16 +552,7 @@ impl Policy {
                 m.filter_gain
             );
             same("dynamics.gravity", m.gravity, sim.gravity, "m/s^2")?;
-            let config = if sim.filter_prior_v > 0.0 {
-                [
-                    sim.filter_jerk_var,
-                    sim.filter_meas_var,
-                    sim.filter_prior_v,
-                    sim.filter_prior_b,
-                ]
-            } else {
-                [0.0; 4]
-            };
+            let config = filter_covariance(sim);
             ensure!(
                 m.filter_covariance == config,
                 "policy was trained with the filter covariance model {:?} but the config's task.filter_prior, task.filter_jerk_std and task.noise_std give {config:?}",
