@@ -647,7 +647,7 @@ impl Default for Config {
                 observe_attitude: true,
                 observe_filter: true,
                 filter_jerk_std: default_filter_jerk_std(),
-                filter_prior: [0.0, 0.0],
+                filter_prior: [0.5, 10.0],
                 error_clip: 0.0,
                 thrust_rate_mapping: ThrustRateMapping::RelativeAboveHover,
                 noise_std: 0.003,

@@ -40,6 +40,7 @@ fn paper_toml_is_the_default_recipe_less_our_changes() {
         "task.thrust_washout",
         "task.observe_attitude",
         "task.observe_filter",
+        "task.filter_prior",
         "task.thrust_rate_mapping",
         "task.episode_duration",
         "target.stop_duration",

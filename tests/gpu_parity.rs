@@ -570,9 +570,14 @@ fn k_steps_per_submission_equals_k_single_steps() {
         cpu.step(&rows[r * n * 4..(r + 1) * n * 4], &mut oc)
             .unwrap();
     }
-    let (r, _) = worst_rel(&floats(&cpu.states), &floats(&s_k));
+    // The filter's estimates within their conditioning (`check_filter_states`), the rest plain.
+    let (r, _) = worst_rel(
+        &floats_except(&cpu.states, &["kf"]),
+        &floats_except(&s_k, &["kf"]),
+    );
     eprintln!("8 steps in one submission: worst state relative difference {r:.2e}");
     assert!(r < 1e-4);
+    check_filter_states(cpu.sim(), &cpu.states, &s_k, 1e-4);
     check_out(&oc, &o, cpu.sim(), 1e-4, "k-step");
 }
 

@@ -353,7 +353,7 @@ fn a_policy_is_refused_by_a_config_it_was_not_trained_for_naming_key_and_values(
 #[test]
 fn a_filtered_rates_policy_carries_its_filter_and_refuses_a_bad_one() {
     let mut c = Config::default();
-    c.task.observe_filter = true;
+    (c.task.observe_filter, c.task.filter_prior) = (true, [0.0, 0.0]); // the steady-state gain
     let (sim, path) = saved_for(&c, "filtered");
     let loaded = Policy::load(&path).unwrap();
     assert!(loaded.observes_filter());

@@ -161,16 +161,16 @@ fn shipped_policy_tracks_within_its_documented_error() {
 /// (alpha, delay, bound in cm) for 4 runs of 40 s: the nominal cell, the light corner at no
 /// delay, (0.8, 50 ms), the worst corner (0.6, 50 ms), and from the stress suite alpha 1.0
 /// under 80 ms and alpha 1.5 under 50 ms. The full tables (20 runs, docs/eval_default) have
-/// 1.9, 5.1, 2.8, 5.9, 2.3 and 5.3 cm there; these 4 runs measured 3.21, 6.21, 3.93, 7.09,
-/// 3.49 and 6.56 cm. About 25% margin; a broken contract (the filter's estimates among it)
+/// 1.8, 3.1, 2.3, 4.7, 2.2 and 4.0 cm there; these 4 runs measured 2.65, 4.16, 3.49, 5.56,
+/// 3.05 and 4.66 cm. About 25% margin; a broken contract (the filter's estimates among it)
 /// sends the error to metres.
 const BOUNDS: [(f64, f64, f64); 6] = [
-    (1.0, 0.0, 4.0),
-    (0.6, 0.0, 7.8),
-    (0.8, 0.05, 4.9),
-    (0.6, 0.05, 8.9),
-    (1.0, 0.08, 4.4),
-    (1.5, 0.05, 8.2),
+    (1.0, 0.0, 3.3),
+    (0.6, 0.0, 5.2),
+    (0.8, 0.05, 4.4),
+    (0.6, 0.05, 7.0),
+    (1.0, 0.08, 3.8),
+    (1.5, 0.05, 5.8),
 ];
 
 /// The hour recipe's policy (`policies/hour.safetensors`, 3 x 256, 200 k updates) fits the
