@@ -1,6 +1,6 @@
 //! The tracker's own estimate of the relative velocity and acceleration (`task.observe_filter`):
-//! a steady-state Kalman filter per world axis on the noisy relative position, the same model
-//! as the LQG baseline's estimator ([`crate::control::lqg`]), run inside the environment so
+//! a Kalman filter per world axis on the noisy relative position, the same model as the LQG
+//! baseline's estimator ([`crate::control::lqg`]), run inside the environment so
 //! that the actor can read its estimates.
 //!
 //! Per world axis, state `x = [d, d', b]` with `d = p_r - p` the relative position,
@@ -21,9 +21,9 @@
 //! is the time-varying filter's instead, as our LQG's: the covariance `P` (the same for the
 //! three axes) starts at `diag(sigma_w^2, sigma_v^2, sigma_b^2)` and each step
 //! `P- = A P A' + W`, `L = P-[:, 0] / (P-[0, 0] + sigma_w^2)`, `P = P- - L P-[0, :]`, with
-//! `W = sigma_j^2 g g'`, `g = [t^3 / 6, t^2 / 2, t]`; it converges to the steady-state `L`. The actor reads `R^T (v - v_r) = -R^T d'`
-//! and `R^T (a - a_r) = R^T (a - b)`: the critic's relative velocity and acceleration
-//! (eq. 9), estimated.
+//! `W = sigma_j^2 g g'`, `g = [t^3 / 6, t^2 / 2, t]`; it converges to the steady-state `L`.
+//! The actor reads `R^T (v - v_r) = -R^T d'` and `R^T (a - a_r) = R^T (a - b)`: the critic's
+//! relative velocity and acceleration (eq. 9), estimated.
 
 use super::params::SimParams;
 use super::state::EnvState;
