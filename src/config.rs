@@ -235,8 +235,8 @@ pub struct TaskConfig {
     pub observe_attitude: bool,
     /// With `observe_attitude`: the actor observation (and the critics' with
     /// `sac.critic_observes_command`) also reads the relative velocity and acceleration in the
-    /// body frame as a steady-state Kalman filter estimates them from the error readings, the
-    /// attitude and the thrust ([`crate::env::filter`]; ours; absent from a file: false).
+    /// body frame as a Kalman filter estimates them from the error readings, the attitude and
+    /// the thrust ([`crate::env::filter`]; ours; absent from a file: false).
     #[serde(default)]
     pub observe_filter: bool,
     /// That filter's process noise: the std of the jerk of the relative acceleration it does

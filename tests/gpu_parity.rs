@@ -73,10 +73,9 @@ fn floats_except<T: mavtrack::wgsl::WgslStruct + bytemuck::Pod>(
 /// environment: the innovation `z - d-` (two values of the order of the relative distance
 /// |d|) enters the velocity estimate times L_v and the acceleration estimate times L_b, so
 /// those may differ by `tol (max(1, |x|) + L max(1, |d|))`, L the largest gain the filter
-/// uses ([`largest_gains`]). `d` bounds |d| (|y| <= |y_r| + |e|).
-fn filter_allowed(sim: &SimParams, x: f32, d: f32, tol: f32, acceleration: bool) -> f32 {
-    let [_, l_v, l_b] = largest_gains(sim);
-    let gain = if acceleration { l_b } else { l_v };
+/// uses (`gains`, from [`largest_gains`]). `d` bounds |d| (|y| <= |y_r| + |e|).
+fn filter_allowed(gains: [f32; 3], x: f32, d: f32, tol: f32, acceleration: bool) -> f32 {
+    let gain = if acceleration { gains[2] } else { gains[1] };
     tol * (x.abs().max(1.0) + gain * d.max(1.0))
 }
 
@@ -107,13 +106,14 @@ fn worst_actor(sim: &SimParams, a: &[f32], b: &[f32], critic: &[f32], tol: f32) 
         0..0
     };
     let y_r = sim.set_point();
+    let gains = largest_gains(sim);
     let mut worst = (0.0f32, 0usize);
     for (i, (x, y)) in a.iter().zip(b).enumerate() {
         let (env, k) = (i / dim, i % dim);
         let allowed = if rates.contains(&k) {
             let e = &critic[env * mavtrack::env::CRITIC_OBS_DIM..][..3];
             let d = (0..3).map(|j| (y_r[j] - e[j]).powi(2)).sum::<f32>().sqrt();
-            filter_allowed(sim, x.abs().max(y.abs()), d, tol, k >= rates.start + 3)
+            filter_allowed(gains, x.abs().max(y.abs()), d, tol, k >= rates.start + 3)
         } else {
             tol * 1f32.max(x.abs()).max(y.abs())
         };
@@ -193,6 +193,7 @@ fn check_out(cpu: &StepOut, gpu: &StepOut, sim: &SimParams, tol: f32, what: &str
 /// The filter's estimates `[d, d', b]` of two batches agree: `d` within `tol` relative, `d'`
 /// and `b` within [`filter_allowed`] of their axis's `d`.
 fn check_filter_states(sim: &SimParams, cpu: &[EnvState], gpu: &[EnvState], tol: f32) {
+    let gains = largest_gains(sim);
     let mut worst = 0.0f32;
     for (k, (c, g)) in cpu.iter().zip(gpu).enumerate() {
         for axis in 0..3 {
@@ -201,7 +202,7 @@ fn check_filter_states(sim: &SimParams, cpu: &[EnvState], gpu: &[EnvState], tol:
                 let (x, y) = (c.kf[3 * axis + j], g.kf[3 * axis + j]);
                 let allowed = match j {
                     0 => tol * d.max(1.0),
-                    _ => filter_allowed(sim, x.abs().max(y.abs()), d, tol, j == 2),
+                    _ => filter_allowed(gains, x.abs().max(y.abs()), d, tol, j == 2),
                 };
                 let r = (x - y).abs() / allowed;
                 assert!(

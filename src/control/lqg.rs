@@ -26,7 +26,7 @@
 
 use super::riccati::{lqr_gain, spectral_radius};
 use crate::config::LqgConfig;
-use crate::env::filter::steady_state_gain;
+use crate::env::filter::FilterModel;
 use crate::env::SimParams;
 use crate::math::{rotate, rotate_inv, Quat, Vec3};
 use anyhow::Result;
@@ -63,25 +63,17 @@ impl LqgDesign {
     /// Solve the Riccati equations for sampling time `sim.ts`.
     pub fn new(cfg: &LqgConfig, sim: &SimParams) -> Result<Self> {
         let t = sim.ts as f64;
-        let a = DMatrix::from_row_slice(3, 3, &[1.0, t, t * t / 2.0, 0.0, 1.0, t, 0.0, 0.0, 1.0]);
-        let b_jerk = DMatrix::from_row_slice(3, 1, &[t * t * t / 6.0, t * t / 2.0, t]);
-        let b = -&b_jerk;
+        // The estimator's model, the environment filter's (`task.observe_filter`): the jerk of
+        // `b`, held over a step, enters like the control input does.
+        let model = FilterModel::new(t, cfg.accel_jerk_std, cfg.meas_std);
+        let l = model.steady_state_gain()?;
+        let FilterModel { a, g, w, c, v } = model;
+        let b = -g;
         let q = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![
             cfg.q_pos, cfg.q_vel, cfg.q_acc,
         ]));
         let r = DMatrix::from_element(1, 1, cfg.r_jerk);
         let k = lqr_gain(&a, &b, &q, &r)?;
-        // Process noise: the jerk of `b`, held over a step, enters like the input does.
-        let w = &b_jerk * b_jerk.transpose() * cfg.accel_jerk_std.powi(2);
-        let c = DMatrix::from_row_slice(1, 3, &[1.0, 0.0, 0.0]);
-        let v = DMatrix::from_element(1, 1, cfg.meas_std.powi(2));
-        // The steady-state gain is the environment filter's (`task.observe_filter`) for the
-        // same noise model.
-        let l = DMatrix::from_column_slice(
-            3,
-            1,
-            &steady_state_gain(t, cfg.accel_jerk_std, cfg.meas_std)?,
-        );
         let p0 = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![
             cfg.meas_std.powi(2),
             cfg.initial_velocity_std.powi(2),

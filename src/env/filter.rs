@@ -35,16 +35,49 @@ use nalgebra::DMatrix;
 /// Values the filter adds to the actor observation: `R^T (v - v_r)`, then `R^T (a - a_r)`.
 pub const FILTER_OBS_DIM: usize = 6;
 
-/// The steady-state Kalman gain `L = [L_d, L_v, L_b]` for sampling time `ts` s, process jerk
-/// std `jerk_std` m/s^3 and measurement std `meas_std` m.
+/// The filter's model of one axis, `x+ = A x + g j`, `z = C x + n`: the estimator of the LQG
+/// baseline and of `task.observe_filter` alike.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FilterModel {
+    /// The triple integrator over one step `t`.
+    pub a: DMatrix<f64>,
+    /// How a jerk held over the step enters: `g = [t^3 / 6, t^2 / 2, t]`.
+    pub g: DMatrix<f64>,
+    /// Process noise covariance per step, `sigma_j^2 g g'`.
+    pub w: DMatrix<f64>,
+    /// Measurement matrix `C = [1, 0, 0]`.
+    pub c: DMatrix<f64>,
+    /// Measurement noise variance, m^2.
+    pub v: DMatrix<f64>,
+}
+
+impl FilterModel {
+    /// The model for sampling time `ts` s, process jerk std `jerk_std` m/s^3 and measurement
+    /// std `meas_std` m.
+    pub fn new(ts: f64, jerk_std: f64, meas_std: f64) -> Self {
+        let t = ts;
+        let a = DMatrix::from_row_slice(3, 3, &[1.0, t, t * t / 2.0, 0.0, 1.0, t, 0.0, 0.0, 1.0]);
+        let g = DMatrix::from_row_slice(3, 1, &[t * t * t / 6.0, t * t / 2.0, t]);
+        let w = &g * g.transpose() * jerk_std.powi(2);
+        FilterModel {
+            a,
+            g,
+            w,
+            c: DMatrix::from_row_slice(1, 3, &[1.0, 0.0, 0.0]),
+            v: DMatrix::from_element(1, 1, meas_std.powi(2)),
+        }
+    }
+
+    /// The steady-state Kalman gain `L = [L_d, L_v, L_b]` (a column).
+    pub fn steady_state_gain(&self) -> Result<DMatrix<f64>> {
+        kalman_gain(&self.a, &self.c, &self.w, &self.v)
+    }
+}
+
+/// The steady-state Kalman gain `L = [L_d, L_v, L_b]` of [`FilterModel::new`]`(ts, jerk_std,
+/// meas_std)`.
 pub fn steady_state_gain(ts: f64, jerk_std: f64, meas_std: f64) -> Result<[f64; 3]> {
-    let t = ts;
-    let a = DMatrix::from_row_slice(3, 3, &[1.0, t, t * t / 2.0, 0.0, 1.0, t, 0.0, 0.0, 1.0]);
-    let b_jerk = DMatrix::from_row_slice(3, 1, &[t * t * t / 6.0, t * t / 2.0, t]);
-    let w = &b_jerk * b_jerk.transpose() * jerk_std.powi(2);
-    let c = DMatrix::from_row_slice(1, 3, &[1.0, 0.0, 0.0]);
-    let v = DMatrix::from_element(1, 1, meas_std.powi(2));
-    let l = kalman_gain(&a, &c, &w, &v)?;
+    let l = FilterModel::new(ts, jerk_std, meas_std).steady_state_gain()?;
     Ok([l[(0, 0)], l[(1, 0)], l[(2, 0)]])
 }
 

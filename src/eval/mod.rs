@@ -203,8 +203,10 @@ fn simulate(
     // mapping whatever `task.thrust_rate_mapping` says.
     let sim = match controller {
         Controller::Policy(p) => p.fitted_sim(cfg)?,
+        // The LQG runs its own estimator on the newest reading: no filter in the environment.
         Controller::Lqg(_) => SimParams {
             thrust_rate_mapping: thrust_rate_mapping::ABSOLUTE,
+            observe_filter: 0,
             ..SimParams::from_config(cfg)
         },
     };
