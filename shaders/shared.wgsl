@@ -1,5 +1,5 @@
 // Generated from the Rust definitions by `mavtrack::wgsl::shared_declarations` (src/wgsl.rs):
-// do not edit. `UPDATE_WGSL=1 cargo test --release --test gpu_layout` rewrites it.
+// do not edit. `UPDATE_WGSL=1 cargo test --release --test integration gpu_layout::` rewrites it.
 
 const CMD_BUF_LEN: u32 = 4u;
 const CRITIC_OBS_DIM: u32 = 9u;

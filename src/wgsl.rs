@@ -3,7 +3,7 @@
 //! declarations of those structs and of the shared constants are generated from them
 //! ([`shared_declarations`]) into `shaders/shared.wgsl`, which the kernel is compiled with
 //! (`gpu::ENV_WGSL` = `shared.wgsl` + `env.wgsl`). A test compares the checked-in file with the
-//! generator's output (`UPDATE_WGSL=1 cargo test --release --test gpu_layout` rewrites it)
+//! generator's output (`UPDATE_WGSL=1 cargo test --release --test integration gpu_layout::` rewrites it)
 //! and the layouts through naga.
 
 use std::fmt::Write as _;
@@ -131,7 +131,7 @@ pub fn shared_declarations() -> String {
     use crate::gpu::DispatchParams;
     let mut s = String::from(
         "// Generated from the Rust definitions by `mavtrack::wgsl::shared_declarations` (src/wgsl.rs):\n\
-         // do not edit. `UPDATE_WGSL=1 cargo test --release --test gpu_layout` rewrites it.\n\n",
+         // do not edit. `UPDATE_WGSL=1 cargo test --release --test integration gpu_layout::` rewrites it.\n\n",
     );
     for (name, value) in shared_constants() {
         let _ = writeln!(s, "const {name}: u32 = {value}u;");

@@ -5,7 +5,7 @@ Builds the per-axis models of `src/control/lqg.rs` for the `[lqg]` section of
 configs/default.toml and the sampling time t_s = 0.05 s, solves both Riccati equations with
 scipy.linalg.solve_discrete_are (a Schur-method solver, independent of our fixed-point
 iteration) and prints the LQR gain K, the steady-state Kalman gain L and the closed-loop
-eigenvalues. `tests/lqg_reference.rs` pins the printed numbers.
+eigenvalues. `tests/integration/lqg_reference.rs` pins the printed numbers.
 
     pip install numpy scipy   # one-off; not needed to build or test
     python3 tools/lqg_reference.py

@@ -6,7 +6,7 @@
 //! times as it runs; nothing goes back to the host but what a caller reads
 //! ([`read_f32`]). Each kernel equals its CPU reference (`nn::linalg::matmul`, `nn::Mlp`,
 //! `sac::squash`, `nn::Adam`, `rng::CounterRng::fill_index`) within f32 rounding (the indices
-//! exactly): `tests/gpu_learner.rs`.
+//! exactly): `tests/integration/gpu_learner.rs`.
 
 use super::GpuContext;
 use crate::nn::{Adam, Mlp};

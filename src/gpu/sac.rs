@@ -12,7 +12,7 @@
 //!
 //! The noise the update draws (u', the actor's reparameterisation, the CAPS perturbation) is
 //! read from [`GpuNoise`]; the statistics of [`crate::sac::agent::UpdateStats`] land in a
-//! small buffer that a caller reads when it wants them. `tests/gpu_learner.rs` checks one and
+//! small buffer that a caller reads when it wants them. `tests/integration/gpu_learner.rs` checks one and
 //! several updates against `Sac::update` from the same weights, minibatch and noise.
 
 use super::learner::{

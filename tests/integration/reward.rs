@@ -1,7 +1,6 @@
 //! Reward values at known states (eqs. 7-11), termination and truncation.
 
-mod common;
-use common::*;
+use crate::common::*;
 use mavtrack::config::Config;
 use mavtrack::env::observe::observe;
 use mavtrack::env::reward::reward;

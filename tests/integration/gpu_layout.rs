@@ -59,7 +59,7 @@ fn the_checked_in_shared_wgsl_is_the_generators_output() {
     let have = std::fs::read_to_string(&path).unwrap_or_default();
     assert!(
         have == want,
-        "shaders/shared.wgsl is stale: run `UPDATE_WGSL=1 cargo test --release --test gpu_layout`\n--- generated ---\n{want}"
+        "shaders/shared.wgsl is stale: run `UPDATE_WGSL=1 cargo test --release --test integration gpu_layout::`\n--- generated ---\n{want}"
     );
     assert!(
         mavtrack::gpu::ENV_WGSL.starts_with(&want),

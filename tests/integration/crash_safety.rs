@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-mod common;
+use crate::common;
 
 fn dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("mavtrack-crash-{}-{name}", std::process::id()));

@@ -8,8 +8,7 @@
 //! step, family, flags) must agree exactly except where a value lies within tolerance of a
 //! threshold; such cases are counted and reported.
 
-mod common;
-use common::*;
+use crate::common::*;
 use mavtrack::config::Config;
 use mavtrack::env::{flags, BatchedEnv, CpuEnv, EnvState, EpisodeParams, SimParams, StepOut};
 use mavtrack::gpu::{GpuContext, GpuEnv};

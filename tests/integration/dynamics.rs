@@ -1,7 +1,6 @@
 //! Closed forms and invariants of the training model (paper eqs. 1-3).
 
-mod common;
-use common::*;
+use crate::common::*;
 use mavtrack::config::{Config, ModelVariant, ThrustRateMapping};
 use mavtrack::env::dynamics::{action_to_command, advance, integrate_segment};
 use mavtrack::env::kernel::step_env;
@@ -198,7 +197,7 @@ fn fine_reference(alpha: f64, actions: &[[f32; 4]]) -> ([f64; 3], [f64; 4]) {
 
 /// Integration error of the default 4 sub-steps against the fine reference, over 2 s of
 /// aggressive commands that also drive the thrust into saturation. Measured (f32 kernel,
-/// `cargo test --release --test dynamics -- --nocapture`): 1.6e-5 m with 1 sub-step, 3e-6 m
+/// `cargo test --release --test integration dynamics:: -- --nocapture`): 1.6e-5 m with 1 sub-step, 3e-6 m
 /// with 2, 7e-6 m with 4, 1e-5 m with 16: past 2 sub-steps f32 rounding, not truncation, dominates
 /// (rotation and thrust are exact per segment). The default is 2.
 #[test]

@@ -2,8 +2,7 @@
 //! the actor observation against the critic's noise-free relative velocity and acceleration,
 //! and against the LQG baseline's own estimator fed the same readings.
 
-mod common;
-use common::OneEnv;
+use crate::common::OneEnv;
 use mavtrack::config::Config;
 use mavtrack::control::lqg::{Lqg, LqgDesign};
 use mavtrack::env::filter::FILTER_OBS_DIM;

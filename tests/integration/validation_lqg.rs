@@ -1,7 +1,6 @@
 //! The validation model (rate loop), the LQG baseline, and the Monte Carlo evaluation.
 
-mod common;
-use common::*;
+use crate::common::*;
 use mavtrack::config::{Config, ModelVariant, StartThrust, ThrustRateMapping};
 use mavtrack::control::LqgDesign;
 use mavtrack::env::kernel::step_env;

@@ -8,8 +8,7 @@ use mavtrack::train::{evaluate, train, TrainOptions};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
-mod common;
-use common::tiny_config;
+use crate::common::{self, tiny_config};
 
 /// The trained actor's parameters (the policy file's metadata holds wall-clock provenance).
 fn actor_params(out: &Path) -> Vec<f32> {
@@ -784,7 +783,7 @@ fn sac_learns_the_easy_setting() {
 
 /// The same with the whole iteration resident on the wgpu adapter (environments, acting,
 /// replay ring, updates: `backend = "wgpu"`, `train.learner = "device"`). Ignored: about half
-/// an hour on lavapipe (2 cores); `cargo test --release --test train -- --ignored`.
+/// an hour on lavapipe (2 cores); `cargo test --release --test integration train:: -- --ignored`.
 #[test]
 #[ignore]
 fn the_resident_device_loop_learns_the_easy_setting() {

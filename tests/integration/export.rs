@@ -4,8 +4,7 @@
 //! model's nominal and worst-corner cells to the Rust policy's tracking error; `mavtrack act`
 //! reads the contract's CSV columns.
 
-mod common;
-use common::OneEnv;
+use crate::common::OneEnv;
 use mavtrack::config::Config;
 use mavtrack::env::{BatchedEnv, CpuEnv, StepOut, ACT_DIM};
 use mavtrack::eval::{cell_config, run_cell, run_cell_acting, Controller};

@@ -19,8 +19,7 @@ use mavtrack::nn::linalg::matmul;
 use mavtrack::nn::{Activations, Adam, Mlp};
 use mavtrack::rng::CounterRng;
 
-mod common;
-use common::gpu_context;
+use crate::common::gpu_context;
 
 const TOL: f32 = 1e-5;
 /// The head's exp, tanh and log are the adapter's, not libm's (a few ulps): 5e-5.

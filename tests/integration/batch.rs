@@ -1,7 +1,6 @@
 //! The batched API: reproducibility, reset distributions, and refusal of bad actions.
 
-mod common;
-use common::*;
+use crate::common::*;
 use mavtrack::config::{Config, PeriodDraw};
 use mavtrack::env::kernel::reset_env;
 use mavtrack::env::params::family;
