@@ -3,8 +3,8 @@
 // Mirrors the CPU reference function by function and in the same order (src/rng.rs,
 // src/math.rs, src/env/{dynamics,target,observe,reward,kernel}.rs). The shared structs and
 // constants are not declared here: they are generated from the Rust definitions into
-// shaders/shared.wgsl, which is compiled before this file (src/wgsl.rs, tests/integration/gpu_layout.rs),
-// then shaders/rng.wgsl (the hash the learner's kernels use too).
+// shaders/shared.wgsl, which is compiled before this file (src/wgsl.rs,
+// tests/integration/gpu_layout.rs), then shaders/rng.wgsl (the hash the learner's kernels use too).
 // Entry points: `reset_main` (episode 0 of every environment) and `step_main` (K steps per
 // dispatch, state kept in registers between them).
 

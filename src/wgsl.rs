@@ -3,8 +3,8 @@
 //! declarations of those structs and of the shared constants are generated from them
 //! ([`shared_declarations`]) into `shaders/shared.wgsl`, which the kernel is compiled with
 //! (`gpu::ENV_WGSL` = `shared.wgsl` + `env.wgsl`). A test compares the checked-in file with the
-//! generator's output (`UPDATE_WGSL=1 cargo test --release --test integration gpu_layout::` rewrites it)
-//! and the layouts through naga.
+//! generator's output (`UPDATE_WGSL=1 cargo test --release --test integration gpu_layout::`
+//! rewrites it) and the layouts through naga.
 
 use std::fmt::Write as _;
 

@@ -12,8 +12,8 @@
 //!
 //! The noise the update draws (u', the actor's reparameterisation, the CAPS perturbation) is
 //! read from [`GpuNoise`]; the statistics of [`crate::sac::agent::UpdateStats`] land in a
-//! small buffer that a caller reads when it wants them. `tests/integration/gpu_learner.rs` checks one and
-//! several updates against `Sac::update` from the same weights, minibatch and noise.
+//! small buffer that a caller reads when it wants them. `tests/integration/gpu_learner.rs`
+//! checks one and several updates against `Sac::update` from the same weights, minibatch and noise.
 
 use super::learner::{
     buffer, buffer_from, read_f32, GpuMlp, LearnerKernels, Op, PassOptions, SquashBuffers,

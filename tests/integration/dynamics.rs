@@ -197,9 +197,9 @@ fn fine_reference(alpha: f64, actions: &[[f32; 4]]) -> ([f64; 3], [f64; 4]) {
 
 /// Integration error of the default 4 sub-steps against the fine reference, over 2 s of
 /// aggressive commands that also drive the thrust into saturation. Measured (f32 kernel,
-/// `cargo test --release --test integration dynamics:: -- --nocapture`): 1.6e-5 m with 1 sub-step, 3e-6 m
-/// with 2, 7e-6 m with 4, 1e-5 m with 16: past 2 sub-steps f32 rounding, not truncation, dominates
-/// (rotation and thrust are exact per segment). The default is 2.
+/// `cargo test --release --test integration dynamics:: -- --nocapture`): 1.6e-5 m with 1
+/// sub-step, 3e-6 m with 2, 7e-6 m with 4, 1e-5 m with 16: past 2 sub-steps f32 rounding, not
+/// truncation, dominates (rotation and thrust are exact per segment). The default is 2.
 #[test]
 fn integration_error_against_fine_reference_is_small() {
     let actions = wobble_actions(40, 0.9);
