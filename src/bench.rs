@@ -194,23 +194,24 @@ pub fn random_replay(
 ) -> crate::sac::ReplayBuffer {
     let sim = crate::env::SimParams::from_config(config);
     let h = sim.actor_obs_dim();
-    let mut replay =
-        crate::sac::ReplayBuffer::new(n, h, sim.command_obs_dim(), crate::env::CRITIC_OBS_DIM);
+    let c = crate::env::CRITIC_OBS_DIM;
+    let mut replay = crate::sac::ReplayBuffer::new(n, h, sim.command_obs_dim(), c);
     let mut obs = vec![0.0f32; h + 3];
-    let mut rest = vec![0.0f32; 9 + 9 + 4];
+    // [o_c, next o_c, u]
+    let mut rest = vec![0.0f32; 2 * c + 4];
     for _ in 0..n {
         rng.fill_normal(&mut obs);
         rng.fill_normal(&mut rest);
         let next: Vec<f32> = obs[3..].to_vec();
         replay.push(
             &obs[..h],
-            &rest[..9],
-            &rest[18..22],
+            &rest[..c],
+            &rest[2 * c..],
             rest[0],
             false,
             false,
             &next,
-            &rest[9..18],
+            &rest[c..2 * c],
         );
     }
     replay
