@@ -198,7 +198,7 @@ pub fn random_replay(
     let mut replay = crate::sac::ReplayBuffer::new(n, h, sim.command_obs_dim(), c);
     let mut obs = vec![0.0f32; h + 3];
     // [o_c, next o_c, u]
-    let mut rest = vec![0.0f32; 2 * c + 4];
+    let mut rest = vec![0.0f32; 2 * c + crate::env::ACT_DIM];
     for _ in 0..n {
         rng.fill_normal(&mut obs);
         rng.fill_normal(&mut rest);

@@ -57,10 +57,10 @@ fn history_is_oldest_first_and_filled_at_reset() {
 fn observed_command_state_is_the_thrust_and_the_last_applied_action() {
     let mut base = Config::default();
     base.domain.delay = [0.0, 0.0];
-    base.task.observe_command = false; // the paper's layout, to compare the history part against
-                                       // lambda = a lambda_max: the applied command is the clamped action (a relative mapping
-                                       // observes its own lambda / lambda_max;
-                                       // tests/integration/dynamics.rs checks the mappings).
+    // The paper's layout, to compare the history part against.
+    base.task.observe_command = false;
+    // lambda = a lambda_max: the applied command is the clamped action (a relative mapping
+    // observes its own lambda / lambda_max; tests/integration/dynamics.rs checks the mappings).
     base.task.thrust_rate_mapping = mavtrack::config::ThrustRateMapping::Absolute;
     let mut c = base.clone();
     c.task.observe_command = true;
