@@ -202,7 +202,6 @@ pub fn random_replay(
     for _ in 0..n {
         rng.fill_normal(&mut obs);
         rng.fill_normal(&mut rest);
-        let next: Vec<f32> = obs[3..].to_vec();
         replay.push(
             &obs[..h],
             &rest[..c],
@@ -210,7 +209,7 @@ pub fn random_replay(
             rest[0],
             false,
             false,
-            &next,
+            &obs[3..],
             &rest[c..2 * c],
         );
     }
