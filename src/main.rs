@@ -47,6 +47,20 @@ enum Command {
         #[arg(long, default_value = "configs/default.toml")]
         config: PathBuf,
     },
+    /// Write the ensemble of policies with one contract as one policy file: an actor whose
+    /// mean is the members' mean (the members side by side), trimmed when they are; exports
+    /// and `eval` read it as any policy.
+    Ensemble {
+        /// The member policy files, two or more.
+        #[arg(long = "policy", required = true, num_args = 1..)]
+        policies: Vec<PathBuf>,
+        /// Where to write the ensemble.
+        #[arg(long)]
+        out: PathBuf,
+        /// Config file (TOML): its m0, g and the action saturation, for the trim.
+        #[arg(long, default_value = "configs/default.toml")]
+        config: PathBuf,
+    },
     /// Write the policy a training checkpoint would have shipped (its averaged actor), e.g. to
     /// evaluate a run's intermediate checkpoints.
     Export {
@@ -476,6 +490,31 @@ fn run(cli: Cli) -> Result<()> {
                 rayon::current_num_threads()
             );
             print!("{}", mavtrack::gpu::info_text());
+        }
+        Command::Ensemble {
+            policies,
+            out,
+            config,
+        } => {
+            let c = load(&config)?;
+            let members = policies
+                .iter()
+                .map(|p| mavtrack::sac::policy::Policy::load(p))
+                .collect::<Result<Vec<_>>>()?;
+            let e = mavtrack::sac::policy::Policy::mean_of(&members)?;
+            let e = if members.iter().all(|m| m.is_trimmed()) {
+                e.trimmed(&e.fitted_sim(&c)?)?
+            } else {
+                e
+            };
+            e.save(&out)?;
+            println!(
+                "ensemble of {} policies, actor {:?}{}; wrote {}",
+                members.len(),
+                e.meta.actor_sizes,
+                if e.is_trimmed() { ", trimmed" } else { "" },
+                out.display()
+            );
         }
         Command::Trim {
             policy,

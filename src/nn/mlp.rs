@@ -232,6 +232,73 @@ impl Mlp {
         assert_eq!(self.sizes, src.sizes);
         polyak(&mut self.params, &src.params, tau);
     }
+
+    /// One network whose output is the mean of `members`' outputs, for any input: the members
+    /// side by side. The first layer's columns and every hidden layer's blocks are the
+    /// members' (zero between members, so their hidden units never mix), and the output layer
+    /// is the members' divided by their number, `y = (1/K) sum_k y_k`. The members must have
+    /// one shape and be without layer normalisation (a normalised row would mix them); the
+    /// result is `K` times as wide in every hidden layer.
+    pub fn mean_of(members: &[Mlp]) -> Result<Mlp, String> {
+        let first = members
+            .first()
+            .ok_or("an ensemble needs at least one member")?;
+        for (k, m) in members.iter().enumerate() {
+            if m.sizes != first.sizes {
+                return Err(format!(
+                    "member {k} has layer sizes {:?}, member 0 {:?}: an ensemble's members share one shape",
+                    m.sizes, first.sizes
+                ));
+            }
+            if m.layer_norm {
+                return Err(format!(
+                    "member {k} normalises its hidden layers: only plain MLPs can be placed side by side"
+                ));
+            }
+        }
+        let k_n = members.len();
+        let last = first.num_layers() - 1;
+        let width = |l: usize| {
+            if l == 0 || l == first.num_layers() {
+                first.sizes[l]
+            } else {
+                k_n * first.sizes[l]
+            }
+        };
+        let sizes: Vec<usize> = (0..=first.num_layers()).map(width).collect();
+        let mut params = Vec::new();
+        for l in 0..first.num_layers() {
+            let (n_in, n_out) = (first.sizes[l], first.sizes[l + 1]);
+            let (w_in, w_out) = (width(l), width(l + 1));
+            let mut w = vec![0.0f32; w_in * w_out];
+            let mut b = vec![0.0f32; w_out];
+            for (k, m) in members.iter().enumerate() {
+                let (w_off, b_off) = m.layer_offsets(l);
+                let mw = &m.params[w_off..w_off + n_in * n_out];
+                let mb = &m.params[b_off..b_off + n_out];
+                // Where member k's block sits: its own rows (inputs) unless the layer reads
+                // the shared input, its own columns (outputs) unless it writes the shared output.
+                let row0 = if l == 0 { 0 } else { k * n_in };
+                let col0 = if l == last { 0 } else { k * n_out };
+                let scale = if l == last { 1.0 / k_n as f32 } else { 1.0 };
+                for i in 0..n_in {
+                    for j in 0..n_out {
+                        w[(row0 + i) * w_out + col0 + j] += scale * mw[i * n_out + j];
+                    }
+                }
+                for j in 0..n_out {
+                    b[col0 + j] += scale * mb[j];
+                }
+            }
+            params.extend(w);
+            params.extend(b);
+        }
+        Ok(Mlp {
+            sizes,
+            params,
+            layer_norm: false,
+        })
+    }
 }
 
 /// Each `n`-wide row of `z` to `(z - mean) / sqrt(var + eps)` (biased variance), keeping the

@@ -692,6 +692,64 @@ impl Policy {
         Ok(p)
     }
 
+    /// Whether the file's actions are trimmed ([`Policy::trimmed`]).
+    pub fn is_trimmed(&self) -> bool {
+        self.meta.action_trim != [0.0; ACT]
+    }
+
+    /// The ensemble of `members` (policies with one contract and one actor shape): one actor
+    /// whose mean and log-std are the members' means ([`Mlp::mean_of`]), so its action is
+    /// `s tanh(mean_k mu_k)`, untrimmed; trim it with [`Policy::trimmed`] for trimmed members.
+    /// Every metadata field but the trim, the actor's shape and the provenance must agree, and
+    /// the first that does not is named. The provenance is member 0's, with `members` (their
+    /// number) and each member's `member<k>_seed` and `member<k>_updates`.
+    pub fn mean_of(members: &[Policy]) -> Result<Policy> {
+        ensure!(
+            !members.is_empty(),
+            "an ensemble needs at least one member policy"
+        );
+        let contract = |p: &Policy| -> Result<serde_json::Map<String, serde_json::Value>> {
+            let mut v = match serde_json::to_value(&p.meta)? {
+                serde_json::Value::Object(o) => o,
+                _ => bail!("policy metadata is not an object"),
+            };
+            for k in ["action_trim", "actor_sizes", "provenance", "crate_version"] {
+                v.remove(k);
+            }
+            Ok(v)
+        };
+        let first = contract(&members[0])?;
+        for (k, m) in members.iter().enumerate().skip(1) {
+            let other = contract(m)?;
+            for (field, value) in &first {
+                let theirs = other.get(field).unwrap_or(&serde_json::Value::Null);
+                ensure!(
+                    theirs == value,
+                    "ensemble member {k} has {field} = {theirs}, member 0 {value}: the members must share one contract"
+                );
+            }
+        }
+        let actors: Vec<Mlp> = members.iter().map(|m| m.actor.clone()).collect();
+        let actor = Mlp::mean_of(&actors).map_err(anyhow::Error::msg)?;
+        let mut meta = members[0].meta.clone();
+        meta.actor_sizes = actor.sizes.clone();
+        meta.action_trim = [0.0; ACT];
+        meta.crate_version = env!("CARGO_PKG_VERSION").into();
+        meta.provenance
+            .insert("members".into(), members.len().to_string());
+        for (k, m) in members.iter().enumerate() {
+            for key in ["seed", "updates"] {
+                let v = m.meta.provenance.get(key).cloned().unwrap_or_default();
+                meta.provenance.insert(format!("member{k}_{key}"), v);
+            }
+        }
+        Ok(Policy {
+            actor,
+            meta,
+            ws: Activations::default(),
+        })
+    }
+
     /// Deterministic actions for a batch of actor observations.
     pub fn act(&mut self, obs: &[f32], actions: &mut [f32]) {
         let b = actions.len() / ACT;

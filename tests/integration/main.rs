@@ -9,6 +9,7 @@ mod cli_errors;
 mod config;
 mod crash_safety;
 mod dynamics;
+mod ensemble;
 mod export;
 mod filter;
 mod gpu_layout;
