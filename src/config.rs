@@ -462,6 +462,18 @@ pub struct TrainConfig {
     /// file: 16).
     #[serde(default = "default_steps_per_submit")]
     pub steps_per_submit: usize,
+    /// Members of the run's ensemble: member k trains as a run of its own with seed `seed +
+    /// MEMBER_SEED_STRIDE k` (and every budget), and the run's policy is their mean
+    /// ([`crate::sac::policy::Policy::mean_of`]); 1 (or absent from a file): a single run.
+    #[serde(default = "default_members")]
+    pub members: usize,
+}
+
+/// Seeds between an ensemble's members (`train.members`): member 0 is the run's own seed.
+pub const MEMBER_SEED_STRIDE: u32 = 1000;
+
+fn default_members() -> usize {
+    1
 }
 
 fn default_filter_jerk_std() -> f64 {
@@ -727,6 +739,7 @@ impl Default for Config {
                 select_fast_delays: vec![0.0, 0.05],
                 learner: Learner::Cpu,
                 steps_per_submit: 16,
+                members: 1,
             },
             lqg: LqgConfig {
                 q_pos: 1.0,
@@ -1130,6 +1143,21 @@ impl Config {
         }
 
         let tr = &self.train;
+        if !(1..=16).contains(&tr.members) {
+            return Err(bad("train.members", tr.members, "in [1, 16]"));
+        }
+        let last_member = MEMBER_SEED_STRIDE as u64 * (tr.members as u64 - 1);
+        if self.seed as u64 + last_member > u32::MAX as u64 {
+            return Err(bad(
+                "seed",
+                self.seed,
+                format!(
+                    "at most {} with train.members = {}: the last member trains with seed + {last_member}",
+                    u32::MAX as u64 - last_member,
+                    tr.members
+                ),
+            ));
+        }
         if !(1..=1 << 22).contains(&tr.num_envs) {
             return Err(bad("train.num_envs", tr.num_envs, "in [1, 4194304]"));
         }

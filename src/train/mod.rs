@@ -11,6 +11,7 @@
 
 mod device;
 pub mod evaluate;
+pub mod members;
 pub mod metrics;
 pub mod provenance;
 mod resume;
@@ -120,9 +121,19 @@ fn budget_fraction(c: &Config, p: &Progress) -> f64 {
     f.min(1.0)
 }
 
-/// Train, or continue training, in `opts.out`. `stop` (Ctrl-C) ends the session with a
-/// checkpoint.
+/// Train, or continue training, in `opts.out`: one run, or with `train.members > 1` an
+/// ensemble of runs ([`members`]). `stop` (Ctrl-C) ends the session with a checkpoint.
 pub fn train(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> {
+    config.validate()?;
+    if config.train.members > 1 {
+        members::train_ensemble(config, opts, stop)
+    } else {
+        train_single(config, opts, stop)
+    }
+}
+
+/// One run in `opts.out` (`train.members = 1`, or one member of an ensemble).
+fn train_single(config: &Config, opts: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> {
     config.validate()?;
     let t = &config.train;
     if t.select_every_updates > 0 && t.select_seed == config.eval.seed {

@@ -189,6 +189,12 @@ fn checkpoint_meta(t: &LoadedTensors) -> Result<(Config, Progress)> {
 /// The config of the run in `out` as its latest checkpoint holds it: what `train --resume`
 /// continues with (the budgets may then be extended).
 pub fn run_config(out: &Path) -> Result<Config> {
+    if super::members::is_ensemble_run(out) {
+        // An ensemble's members hold the checkpoints; the run's own config is its record.
+        let path = out.join("config.toml");
+        return Config::load(&path)
+            .with_context(|| format!("--resume: {} is the ensemble run's config", path.display()));
+    }
     let dir = checkpoint_dir(&out.join("ckpt"), "latest")?
         .with_context(|| format!("--resume: {} has no checkpoint", out.display()))?;
     let t = LoadedTensors::read(&dir.join("model.safetensors"))?;

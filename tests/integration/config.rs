@@ -173,6 +173,9 @@ fn every_validation_error_names_field_value_and_range() {
     // The absolute thrust observed (no washout) has a mass-dependent equilibrium: no trim.
     expect_err(|c| c.task.thrust_washout = 0.0, "train.trim_policy");
     expect_err(|c| c.task.episode_duration = 0.0, "task.episode_duration");
+    expect_err(|c| c.train.members = 0, "train.members");
+    expect_err(|c| c.train.members = 17, "train.members");
+    expect_err(|c| (c.train.members, c.seed) = (3, u32::MAX - 1500), "seed");
     expect_err(|c| c.task.episode_duration = 40.01, "task.episode_duration"); // not whole steps
     expect_err(|c| c.reward.beta = 0.0, "reward.beta");
     expect_err(|c| c.reward.k_v = -0.4, "reward.k_v");

@@ -193,6 +193,73 @@ fn a_stopped_and_resumed_run_equals_an_uninterrupted_one() {
     assert!(err.contains("--resume"), "{err}");
 }
 
+/// `train.members = 2`: member 0 is the single run of the seed, member 1 the run of seed +
+/// 1000, the run's policy their trimmed mean; a run cut inside its first member and resumed
+/// writes the same ensemble, and `run_config` reads the ensemble's own config back.
+#[test]
+fn an_ensemble_run_trains_its_members_and_ships_their_mean_and_resumes_exactly() {
+    let mut c = tiny_config();
+    c.train.budget_updates = 200;
+    let stop = AtomicBool::new(false);
+    let single = dir("ensemble-single");
+    train(&c, &opts(&single, false, None), &stop).unwrap();
+    let mut e = c.clone();
+    e.train.members = 2;
+    let straight = dir("ensemble-straight");
+    let s = train(&e, &opts(&straight, false, None), &stop).unwrap();
+    assert_eq!(s.progress.updates, 400, "the members' updates summed");
+    assert_eq!(
+        actor_params(&straight.join("member0")),
+        actor_params(&single),
+        "member 0 is the single run of the seed"
+    );
+    assert_ne!(
+        actor_params(&straight.join("member1")),
+        actor_params(&single),
+        "member 1 trains with another seed"
+    );
+    let members: Vec<Policy> = (0..2)
+        .map(|k| Policy::load(&straight.join(format!("member{k}/policy.safetensors"))).unwrap())
+        .collect();
+    let sim = mavtrack::env::SimParams::from_config(&c);
+    let want = Policy::mean_of(&members).unwrap().trimmed(&sim).unwrap();
+    let shipped = Policy::load(&straight.join("policy.safetensors")).unwrap();
+    assert_eq!(shipped.actor.params, want.actor.params);
+    assert_eq!(shipped.meta.action_trim, want.meta.action_trim);
+    assert_eq!(shipped.meta.provenance["members"], "2");
+    assert_eq!(
+        shipped.meta.provenance["member1_seed"],
+        (c.seed + 1000).to_string()
+    );
+    assert_eq!(shipped.meta.provenance["updates"], "400");
+    // Cut inside member 0, then resumed: the same ensemble.
+    let staged = dir("ensemble-staged");
+    train(&e, &opts(&staged, false, Some(130)), &stop).unwrap();
+    assert!(
+        !staged.join("policy.safetensors").exists(),
+        "no ensemble before every member ends"
+    );
+    assert!(!staged.join("member1").exists());
+    assert_eq!(
+        mavtrack::train::run_config(&staged).unwrap().train.members,
+        2
+    );
+    train(&e, &opts(&staged, true, None), &stop).unwrap();
+    let resumed = Policy::load(&staged.join("policy.safetensors")).unwrap();
+    assert_eq!(resumed.actor.params, shipped.actor.params);
+    assert_eq!(resumed.meta.action_trim, shipped.meta.action_trim);
+    // A fresh run into a used ensemble directory is refused, and so is an ensemble into a
+    // single run's directory.
+    let err = train(&e, &opts(&staged, false, None), &stop)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("--resume"), "{err}");
+    let err = train(&e, &opts(&single, false, None), &stop)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("single run"), "{err}");
+}
+
 /// `sac.learning_rate_final`: the rate falls linearly over the update budget, the run differs
 /// from a constant-rate one, and a stopped and resumed run equals an uninterrupted one.
 #[test]
