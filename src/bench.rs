@@ -516,6 +516,7 @@ pub fn train_rate(
     c.train.select_every_updates = 0;
     c.train.checkpoint_every_updates = 0;
     c.train.log_every_updates = updates.max(1);
+    c.train.members = 1; // the rate of one run
     let dir = std::env::temp_dir().join(format!(
         "mavtrack-bench-train-{}-{num_envs}-{batch}-{backend:?}-{learner:?}",
         std::process::id()

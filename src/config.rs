@@ -702,7 +702,7 @@ impl Default for Config {
                 gamma: 0.99,
                 n_step: 1,
                 tau: 0.005,
-                target_entropy: -4.0,
+                target_entropy: -8.0,
                 initial_temperature: 1.0,
                 log_std_range: [-20.0, 2.0],
                 initial_log_std: 0.0,
@@ -739,7 +739,7 @@ impl Default for Config {
                 select_fast_delays: vec![0.0, 0.05],
                 learner: Learner::Cpu,
                 steps_per_submit: 16,
-                members: 1,
+                members: 2,
             },
             lqg: LqgConfig {
                 q_pos: 1.0,

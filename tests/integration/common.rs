@@ -81,6 +81,7 @@ pub fn tiny_config() -> Config {
     };
     c.sac.actor_hidden = vec![32, 32];
     c.sac.critic_hidden = vec![32, 32];
+    c.train.members = 1; // one run (the ensemble's own tests set their members)
     c.sac.batch_size = 64;
     c.sac.buffer_size = 5_000;
     c.train.num_envs = 4;

@@ -67,6 +67,8 @@ fn paper_toml_is_the_default_recipe_less_our_changes() {
         "train.select_every_updates",
         "task.lost_distance",
         "target.amplitude_z",
+        "sac.target_entropy",
+        "train.members",
     ];
     let mut sorted_keys = keys.clone();
     sorted_keys.sort();
@@ -105,6 +107,7 @@ fn gpu_toml_is_the_default_recipe_at_large_batch() {
         "train.log_every_updates",
         "train.select_every_updates",
         "sac.actor_average_tau",
+        "train.members",
     ];
     expected.sort();
     assert_eq!(keys, expected);

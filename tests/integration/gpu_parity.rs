@@ -600,6 +600,7 @@ fn training_runs_on_the_wgpu_backend_and_resumes() {
         backend: mavtrack::config::Backend::Wgpu,
         ..Config::default()
     };
+    c.train.members = 1;
     c.sac.actor_hidden = vec![16];
     c.sac.critic_hidden = vec![16];
     c.sac.batch_size = 32;

@@ -35,10 +35,20 @@ fn shipped_policy_fits_the_default_config() {
     shipped()
         .check_compatible(&mavtrack::env::SimParams::from_config(&c))
         .unwrap();
+    let hidden: Vec<usize> = c
+        .sac
+        .actor_hidden
+        .iter()
+        .map(|h| h * c.train.members)
+        .collect();
     assert_eq!(
         shipped().meta.actor_sizes,
-        [&[45 + 3 + 6 + 5][..], &c.sac.actor_hidden, &[8]].concat(),
-        "the default recipe's actor"
+        [&[45 + 3 + 6 + 5][..], &hidden, &[8]].concat(),
+        "the default recipe's actor: its members side by side"
+    );
+    assert_eq!(
+        shipped().meta.provenance["members"],
+        c.train.members.to_string()
     );
     assert!(
         shipped().observes_command() && shipped().observes_attitude() && shipped().observes_filter(),

@@ -790,6 +790,7 @@ fn easy_setting() -> Config {
     }; // tests never depend on a GPU
     c.domain.alpha = [1.0, 1.0];
     c.domain.delay = [0.0, 0.0];
+    c.train.members = 1; // the learner alone
     c.sac.action_scale = [0.25; 4];
     c.task.noise_std = 0.0;
     c.task.observe_filter = false; // no measurement noise to filter
@@ -863,7 +864,7 @@ fn the_resident_device_loop_learns_the_easy_setting() {
     learns_the_easy_setting(&c, "learn-device");
 }
 
-/// The default recipe itself (`Config::default`, only its budget cut to 40 k updates, about a
+/// The default recipe itself (`Config::default`, one member, its budget cut to 40 k updates, about a
 /// minute, no checkpoints, and the latest policy kept: at this budget the run's own choice
 /// would rank policies that all still diverge): its policy's error on the run's evaluation
 /// episodes is under half of what hovering in place reaches there (measured: 2.24 m against
@@ -880,6 +881,7 @@ fn the_default_recipe_learns_in_a_short_budget() {
     c.train.checkpoint_every_updates = 0;
     c.train.eval_every_updates = 0;
     c.train.select_every_updates = 0;
+    c.train.members = 1; // one member: the ensemble's mean is checked in its own test
     let (n, seed) = (c.train.eval_episodes, c.train.eval_seed);
     let (trained, hover) = train_then_evaluate(&c, "default-short", n, seed);
     eprintln!(
