@@ -90,6 +90,15 @@ pub fn train_ensemble(
         ensemble = ensemble.trimmed(&sim)?;
     }
     let p = &mut ensemble.meta.provenance;
+    // Each member's own choice, named as its; the run's own keys are the ensemble's.
+    if let Some(chosen) = p.remove("selected") {
+        p.insert("member0_selected".into(), chosen);
+    }
+    for (k, m) in members.iter().enumerate().skip(1) {
+        if let Some(chosen) = m.meta.provenance.get("selected") {
+            p.insert(format!("member{k}_selected"), chosen.clone());
+        }
+    }
     p.insert("seed".into(), config.seed.to_string());
     let total = |f: fn(&TrainSummary) -> u64| summaries.iter().map(f).sum::<u64>().to_string();
     p.insert("env_steps".into(), total(|s| s.progress.env_steps));

@@ -171,16 +171,16 @@ fn shipped_policy_tracks_within_its_documented_error() {
 /// (alpha, delay, bound in cm) for 4 runs of 40 s: the nominal cell, the light corner at no
 /// delay, (0.8, 50 ms), the worst corner (0.6, 50 ms), and from the stress suite alpha 1.0
 /// under 80 ms and alpha 1.5 under 50 ms. The full tables (20 runs, docs/eval_default) have
-/// 1.8, 3.1, 2.3, 4.7, 2.2 and 4.0 cm there; these 4 runs measured 2.65, 4.16, 3.49, 5.56,
-/// 3.05 and 4.66 cm. About 25% margin; a broken contract (the filter's estimates among it)
-/// sends the error to metres.
+/// 1.6, 2.9, 2.0, 3.8, 1.9 and 3.8 cm there; these 4 runs measured 2.52, 4.01, 3.10, 4.90,
+/// 2.76 and 4.37 cm. About 25% margin; a broken contract (the filter's estimates among it, or
+/// the ensemble's members mixed) sends the error to metres.
 const BOUNDS: [(f64, f64, f64); 6] = [
-    (1.0, 0.0, 3.3),
-    (0.6, 0.0, 5.2),
-    (0.8, 0.05, 4.4),
-    (0.6, 0.05, 7.0),
-    (1.0, 0.08, 3.8),
-    (1.5, 0.05, 5.8),
+    (1.0, 0.0, 3.2),
+    (0.6, 0.0, 5.0),
+    (0.8, 0.05, 3.9),
+    (0.6, 0.05, 6.1),
+    (1.0, 0.08, 3.5),
+    (1.5, 0.05, 5.5),
 ];
 
 /// The hour recipe's policy (`policies/hour.safetensors`, 3 x 256, 200 k updates) fits the

@@ -232,6 +232,11 @@ fn an_ensemble_run_trains_its_members_and_ships_their_mean_and_resumes_exactly()
         (c.seed + 1000).to_string()
     );
     assert_eq!(shipped.meta.provenance["updates"], "400");
+    assert!(!shipped.meta.provenance.contains_key("selected"));
+    assert_eq!(
+        shipped.meta.provenance["member1_selected"],
+        members[1].meta.provenance["selected"]
+    );
     // Cut inside member 0, then resumed: the same ensemble.
     let staged = dir("ensemble-staged");
     train(&e, &opts(&staged, false, Some(130)), &stop).unwrap();
