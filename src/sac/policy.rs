@@ -702,7 +702,8 @@ impl Policy {
     /// `s tanh(mean_k mu_k)`, untrimmed; trim it with [`Policy::trimmed`] for trimmed members.
     /// Every metadata field but the trim, the actor's shape and the provenance must agree, and
     /// the first that does not is named. The provenance is member 0's, with `members` (their
-    /// number) and each member's `member<k>_seed` and `member<k>_updates`.
+    /// number) and, where the members record them, each member's `member<k>_seed`,
+    /// `member<k>_updates` and `member<k>_selected` (its own choice, so `selected` is dropped).
     pub fn mean_of(members: &[Policy]) -> Result<Policy> {
         ensure!(
             !members.is_empty(),
@@ -737,10 +738,13 @@ impl Policy {
         meta.crate_version = env!("CARGO_PKG_VERSION").into();
         meta.provenance
             .insert("members".into(), members.len().to_string());
+        meta.provenance.remove("selected");
         for (k, m) in members.iter().enumerate() {
-            for key in ["seed", "updates"] {
-                let v = m.meta.provenance.get(key).cloned().unwrap_or_default();
-                meta.provenance.insert(format!("member{k}_{key}"), v);
+            for key in ["seed", "updates", "selected"] {
+                if let Some(v) = m.meta.provenance.get(key) {
+                    meta.provenance
+                        .insert(format!("member{k}_{key}"), v.clone());
+                }
             }
         }
         Ok(Policy {

@@ -41,8 +41,8 @@ pub fn train_ensemble(
 ) -> Result<TrainSummary> {
     let out = &opts.out;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let lock = RunLock::acquire(out)?;
-    if out.join("ckpt").join("latest.json").exists() {
+    let _lock = RunLock::acquire(out)?;
+    if holds_checkpoint(out) {
         bail!(
             "{} holds a single run (train.members = 1): an ensemble run needs a directory of its own",
             out.display()
@@ -63,7 +63,7 @@ pub fn train_ensemble(
     for k in 0..k_n {
         let mc = member_config(config, k);
         let dir = member_dir(out, k);
-        let resume = opts.resume && dir.join("ckpt").join("latest.json").exists();
+        let resume = opts.resume && holds_checkpoint(&dir);
         let member_opts = TrainOptions {
             out: dir,
             resume,
@@ -77,7 +77,6 @@ pub fn train_ensemble(
         summaries.push(s);
         if !finished || stop.load(Ordering::Relaxed) {
             // Cut: the member has checkpointed, and a later --resume goes on from it.
-            drop(lock);
             return Ok(summed(summaries, out));
         }
     }
@@ -89,26 +88,21 @@ pub fn train_ensemble(
         let sim = ensemble.fitted_sim(config)?;
         ensemble = ensemble.trimmed(&sim)?;
     }
+    let total = summed(summaries, out);
     let p = &mut ensemble.meta.provenance;
-    // Each member's own choice, named as its; the run's own keys are the ensemble's.
-    if let Some(chosen) = p.remove("selected") {
-        p.insert("member0_selected".into(), chosen);
-    }
-    for (k, m) in members.iter().enumerate().skip(1) {
-        if let Some(chosen) = m.meta.provenance.get("selected") {
-            p.insert(format!("member{k}_selected"), chosen.clone());
-        }
-    }
     p.insert("seed".into(), config.seed.to_string());
-    let total = |f: fn(&TrainSummary) -> u64| summaries.iter().map(f).sum::<u64>().to_string();
-    p.insert("env_steps".into(), total(|s| s.progress.env_steps));
-    p.insert("updates".into(), total(|s| s.progress.updates));
+    p.insert("env_steps".into(), total.progress.env_steps.to_string());
+    p.insert("updates".into(), total.progress.updates.to_string());
     p.insert("config".into(), toml::to_string(config)?);
-    let minutes: f64 = summaries.iter().map(|s| s.progress.wall_secs / 60.0).sum();
+    let minutes = total.progress.wall_secs / 60.0;
     p.insert("wall_minutes".into(), format!("{minutes:.2}"));
     ensemble.save(&out.join("policy.safetensors"))?;
-    drop(lock);
-    Ok(summed(summaries, out))
+    Ok(total)
+}
+
+/// Whether `dir` holds a run's checkpoint (`ckpt/latest.json`).
+fn holds_checkpoint(dir: &Path) -> bool {
+    dir.join("ckpt").join("latest.json").exists()
 }
 
 /// The last member's summary with the counters summed over the members.
